@@ -1,0 +1,237 @@
+"""Reduced-order building model: per-zone ARX (paper eqs. 6–7, SPEC §2).
+
+For zone ``i`` and control interval ``k`` (the interval that ends at the temperature
+stamp ``T[k]``)::
+
+    T^i[k] = Σ_{j=1..n_a} a^{ij} T^i[k-j] + Σ_{j=1..n_b} b^{ij} · u^i[k-j+1] + offset^i
+    u^i[k] = [T_out[k], Q_HVAC^i[k], Q_solar^i[k], Q_int^i[k], T^l[k-1] (l ≠ i, zone order)]
+    Q_HVAC^i[k] = C_p ṁ^i[k] (T^i[k-1] - T_da[k])
+
+i.e. the action and gains *of* interval ``k`` are paired with the temperature at its end,
+and the zone temperatures entering ``u`` are those at its start. With ``n_a = n_b = 1``
+(the paper's choice and the default) the model is a one-step map
+``T[k] = F(T[k-1], ṁ[k], T_da[k], T_out[k], Q_solar[k], Q_int[k])``.
+
+:class:`ARXParams` is plain data (JSON) — the single source of truth read by the torch
+module (env), by numpy (system identification) and by Pyomo (MPC).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import constants as C
+
+#: names of the per-zone ARX inputs in ``u^i`` (``T_other_*`` are the other zones in order)
+INPUT_NAMES: tuple[str, ...] = (
+    "T_out",
+    "Q_hvac",
+    "Q_solar",
+    "Q_int",
+    "T_other_1",
+    "T_other_2",
+    "T_other_3",
+    "T_other_4",
+)
+N_INPUTS: int = len(INPUT_NAMES)
+
+
+def other_zones(i: int, n_zones: int = C.N_ZONES) -> list[int]:
+    """Indices of the zones other than ``i`` in ascending order (0-based)."""
+    return [j for j in range(n_zones) if j != i]
+
+
+@dataclass
+class ARXParams:
+    """Parameters of the five per-zone ARX models.
+
+    Attributes:
+        a: ``(n_zones, n_a)`` autoregressive coefficients [-].
+        b: ``(n_zones, n_b, N_INPUTS)`` input coefficients; column order :data:`INPUT_NAMES`.
+            Units: K/K for temperatures, K per (kg/s·K) for Q_hvac, K/kW for solar/internal.
+        offset: ``(n_zones,)`` constant term [°C].
+        c_p: specific heat used in Q_HVAC (paper: 1.0).
+        metrics: fit quality (RMSE per zone etc.), free-form.
+        meta: provenance (dataset hash, fit window), free-form.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    offset: np.ndarray
+    c_p: float = C.C_P
+    metrics: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.a = np.asarray(self.a, dtype=np.float64)
+        self.b = np.asarray(self.b, dtype=np.float64)
+        self.offset = np.asarray(self.offset, dtype=np.float64)
+        nz = self.a.shape[0]
+        if self.a.ndim != 2 or self.b.ndim != 3 or self.b.shape[0] != nz or self.b.shape[2] != N_INPUTS:
+            raise ValueError(
+                f"ARXParams shapes: a {self.a.shape} must be (zones, n_a), b {self.b.shape} must be "
+                f"(zones, n_b, {N_INPUTS}), offset {self.offset.shape} must be (zones,)"
+            )
+        if self.offset.shape != (nz,):
+            raise ValueError(f"offset shape {self.offset.shape} != ({nz},)")
+        for name in ("a", "b", "offset"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"ARXParams.{name} contains NaN/inf")
+
+    @property
+    def n_zones(self) -> int:
+        return int(self.a.shape[0])
+
+    @property
+    def n_a(self) -> int:
+        return int(self.a.shape[1])
+
+    @property
+    def n_b(self) -> int:
+        return int(self.b.shape[1])
+
+    def first_order(self) -> dict[str, np.ndarray]:
+        """The n_a = n_b = 1 model in matrix form (raises for higher orders).
+
+        ``T_next = a*T + b_out*T_out + b_hvac*c_p*ṁ*(T - T_da) + b_solar*Q_solar
+        + b_int*Q_int + coupling @ T + offset``, with ``coupling[i, l]`` the coefficient of
+        ``T^l`` in zone ``i``'s model (zero diagonal). All arrays float64.
+        """
+        if self.n_a != 1 or self.n_b != 1:
+            raise ValueError(f"first_order() needs n_a = n_b = 1, got n_a={self.n_a}, n_b={self.n_b}")
+        nz = self.n_zones
+        b = self.b[:, 0, :]
+        coupling = np.zeros((nz, nz))
+        for i in range(nz):
+            coupling[i, other_zones(i, nz)] = b[i, 4:]
+        return {
+            "a": self.a[:, 0].copy(),
+            "b_out": b[:, 0].copy(),
+            "b_hvac": b[:, 1].copy(),
+            "b_solar": b[:, 2].copy(),
+            "b_int": b[:, 3].copy(),
+            "coupling": coupling,
+            "offset": self.offset.copy(),
+        }
+
+    # ---------------------------------------------------------------- I/O
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "model": "ARX",
+            "n_a": self.n_a,
+            "n_b": self.n_b,
+            "zones": list(C.ZONE_NAMES[: self.n_zones]),
+            "inputs": list(INPUT_NAMES),
+            "c_p": self.c_p,
+            "a": self.a.tolist(),
+            "b": self.b.tolist(),
+            "offset": self.offset.tolist(),
+            "metrics": self.metrics,
+            "meta": self.meta,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ARXParams":
+        missing = [k for k in ("a", "b", "offset") if k not in d]
+        if missing:
+            raise ValueError(f"ARX parameter record lacks keys {missing}")
+        if list(d.get("inputs", INPUT_NAMES)) != list(INPUT_NAMES):
+            raise ValueError(f"ARX inputs {d.get('inputs')} differ from this code's {list(INPUT_NAMES)}")
+        return cls(
+            a=np.asarray(d["a"]),
+            b=np.asarray(d["b"]),
+            offset=np.asarray(d["offset"]),
+            c_p=float(d.get("c_p", C.C_P)),
+            metrics=d.get("metrics", {}),
+            meta=d.get("meta", {}),
+        )
+
+    def save(self, path: str | Path) -> None:
+        """Write JSON (full float64 precision via repr)."""
+        path = Path(path)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=1))
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ARXParams":
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def arx_step_numpy(
+    params: ARXParams,
+    T: np.ndarray,
+    m_dot: np.ndarray,
+    T_da: np.ndarray,
+    T_out: np.ndarray,
+    Q_solar: np.ndarray,
+    Q_int: np.ndarray,
+) -> np.ndarray:
+    """One step of the first-order ROM in numpy; shapes as :meth:`ARXModel.forward`."""
+    p = params.first_order()
+    T = np.asarray(T, dtype=np.float64)
+    T_da = np.asarray(T_da, dtype=np.float64)[..., None]
+    T_out = np.asarray(T_out, dtype=np.float64)[..., None]
+    q_hvac = params.c_p * np.asarray(m_dot) * (T - T_da)
+    return (
+        p["a"] * T
+        + p["b_out"] * T_out
+        + p["b_hvac"] * q_hvac
+        + p["b_solar"] * np.asarray(Q_solar)
+        + p["b_int"] * np.asarray(Q_int)
+        + T @ p["coupling"].T
+        + p["offset"]
+    )
+
+
+class ARXModel(nn.Module):
+    """Batched torch ROM (first order, ``n_a = n_b = 1``).
+
+    Parameters are registered as buffers (not trained); ``.to(dtype)`` switches precision.
+    """
+
+    def __init__(self, params: ARXParams, dtype: torch.dtype = torch.float32) -> None:
+        super().__init__()
+        self.params = params
+        for k, v in params.first_order().items():
+            self.register_buffer(k, torch.as_tensor(v, dtype=dtype))
+        self.c_p = float(params.c_p)
+
+    def forward(
+        self,
+        T: torch.Tensor,
+        m_dot: torch.Tensor,
+        T_da: torch.Tensor,
+        T_out: torch.Tensor,
+        Q_solar: torch.Tensor,
+        Q_int: torch.Tensor,
+    ) -> torch.Tensor:
+        """Zone temperatures at the end of the interval.
+
+        Args:
+            T: zone temperatures at the start, ``(..., 5)`` [°C].
+            m_dot: supply air flows, ``(..., 5)`` [kg/s].
+            T_da: discharge air temperature, ``(...)`` [°C].
+            T_out: outdoor temperature of the interval, ``(...)`` [°C].
+            Q_solar: window-transmitted solar gains, ``(..., 5)`` [kW].
+            Q_int: internal sensible gains, ``(..., 5)`` [kW].
+        Returns:
+            ``(..., 5)`` [°C].
+        """
+        q_hvac = self.c_p * m_dot * (T - T_da.unsqueeze(-1))
+        return (
+            self.a * T
+            + self.b_out * T_out.unsqueeze(-1)
+            + self.b_hvac * q_hvac
+            + self.b_solar * Q_solar
+            + self.b_int * Q_int
+            + T @ self.coupling.T
+            + self.offset
+        )

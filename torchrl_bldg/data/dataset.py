@@ -1,0 +1,216 @@
+"""Building datasets: EnergyPlus traces on disk, their metadata and the exogenous series.
+
+A dataset is a folder with
+- ``excitation.csv.gz`` — the system-identification run (randomized actions),
+- ``baseline.csv.gz`` — the run under the rule-based controller (realistic initial states),
+- ``dataset.json`` — the metadata record (format version, EnergyPlus version, weather file
+  name and SHA-256, model hash, run period, column units, SHA-256 of each trace's values),
+written last and atomically: a folder without ``dataset.json`` is incomplete.
+
+Each trace row is one 5-minute control interval. ``month, day, hour, minute`` give the
+interval's *start*; ``T_1..T_5`` are zone mean air temperatures at its *end*; actions
+``m_dot_*``, ``T_da`` act during it; ``T_out``, ``Q_solar_*``, ``Q_int_*`` are the values
+EnergyPlus reports for it (interval averages, stamped at its end).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from ..building import constants as C
+
+FORMAT_VERSION = 1
+ASSETS_DIR = Path(__file__).resolve().parent / "assets"
+DEFAULT_SITE = "tampa"
+
+Z = range(1, C.N_ZONES + 1)
+#: column name → unit, in file order
+TRACE_UNITS: dict[str, str] = {
+    "month": "-",
+    "day": "-",
+    "hour": "h",
+    "minute": "min",
+    "day_of_week": "0=Mon..6=Sun",
+    "weekday": "1 if Mon-Fri",
+    "T_out": "degC",
+    **{f"T_{i}": "degC" for i in Z},
+    **{f"Q_solar_{i}": "kW" for i in Z},
+    **{f"Q_int_{i}": "kW" for i in Z},
+    **{f"m_dot_{i}": "kg/s" for i in Z},
+    "T_da": "degC",
+    "T_attic": "degC",
+}
+TRACE_COLUMNS: tuple[str, ...] = tuple(TRACE_UNITS)
+RUNS: tuple[str, ...] = ("excitation", "baseline")
+
+
+class DatasetError(ValueError):
+    """A dataset file or folder is missing, incomplete or malformed."""
+
+
+def frame_digest(df: pd.DataFrame) -> str:
+    """SHA-256 of a trace's values (float64, column order), independent of CSV formatting."""
+    h = hashlib.sha256()
+    h.update(",".join(df.columns).encode())
+    h.update(np.ascontiguousarray(df.to_numpy(dtype=np.float64)).tobytes())
+    return h.hexdigest()
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def validate_trace(df: pd.DataFrame, name: str = "trace") -> pd.DataFrame:
+    """Check columns, NaNs and the 5-minute grid; return the frame in canonical column order."""
+    missing = [c for c in TRACE_COLUMNS if c not in df.columns]
+    if missing:
+        raise DatasetError(f"{name}: missing columns {missing}")
+    df = df[list(TRACE_COLUMNS)]
+    bad = df.columns[df.isna().any()].tolist()
+    if bad:
+        first = int(np.flatnonzero(df[bad].isna().any(axis=1).to_numpy())[0])
+        raise DatasetError(f"{name}: NaN values in columns {bad} (first at row {first})")
+    if len(df) % C.STEPS_PER_DAY != 0:
+        raise DatasetError(f"{name}: {len(df)} rows is not a whole number of {C.STEPS_PER_DAY}-step days")
+    minutes = (df["hour"].to_numpy() * 60 + df["minute"].to_numpy()).astype(int)
+    expected = np.tile(np.arange(0, 24 * 60, 5), len(df) // C.STEPS_PER_DAY)
+    if not np.array_equal(minutes, expected):
+        row = int(np.flatnonzero(minutes != expected)[0])
+        raise DatasetError(f"{name}: rows are not a contiguous 5-minute grid from 00:00 (first break at row {row})")
+    return df.reset_index(drop=True)
+
+
+def write_dataset(folder: str | Path, traces: dict[str, pd.DataFrame], meta: dict[str, Any]) -> Path:
+    """Write traces and the metadata record; the metadata goes last so a crash leaves no
+    folder that looks complete."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    meta_path = folder / "dataset.json"
+    if meta_path.exists():
+        meta_path.unlink()
+    record = dict(meta)
+    record["format_version"] = FORMAT_VERSION
+    record["columns"] = TRACE_UNITS
+    record["traces"] = {}
+    for name, df in traces.items():
+        df = validate_trace(df, name)
+        tmp = folder / f".{name}.csv.gz.tmp"
+        df.to_csv(tmp, index=False, float_format="%.10g", compression={"method": "gzip", "mtime": 0})
+        tmp.replace(folder / f"{name}.csv.gz")
+        record["traces"][name] = {"file": f"{name}.csv.gz", "rows": len(df), "values_sha256": frame_digest(df)}
+    tmp = folder / ".dataset.json.tmp"
+    tmp.write_text(json.dumps(record, indent=1, sort_keys=True))
+    tmp.replace(meta_path)
+    return folder
+
+
+@dataclass
+class BuildingDataset:
+    """The two EnergyPlus traces of one site plus their metadata record."""
+
+    excitation: pd.DataFrame
+    baseline: pd.DataFrame
+    meta: dict[str, Any]
+    folder: Path | None = None
+
+    @classmethod
+    def load(cls, folder: str | Path) -> "BuildingDataset":
+        folder = Path(folder)
+        meta_path = folder / "dataset.json"
+        if not meta_path.exists():
+            raise DatasetError(f"{folder}: no dataset.json (missing or incomplete dataset)")
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as e:
+            raise DatasetError(f"{meta_path}: malformed JSON ({e})") from e
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise DatasetError(f"{meta_path}: format_version {meta.get('format_version')} != {FORMAT_VERSION}")
+        traces = {}
+        for name in RUNS:
+            path = folder / f"{name}.csv.gz"
+            if not path.exists():
+                raise DatasetError(f"{path}: missing trace file")
+            try:
+                df = pd.read_csv(path)
+            except Exception as e:  # pandas raises several types for corrupt files
+                raise DatasetError(f"{path}: cannot be read as CSV ({e})") from e
+            traces[name] = validate_trace(df, str(path))
+        return cls(traces["excitation"], traces["baseline"], meta, folder)
+
+    @classmethod
+    def default(cls, site: str = DEFAULT_SITE) -> "BuildingDataset":
+        """The dataset shipped inside the package for ``site`` (default: Tampa TMY3)."""
+        return cls.load(ASSETS_DIR / site)
+
+
+def day_index(df: pd.DataFrame) -> dict[tuple[int, int], int]:
+    """Map ``(month, day)`` → row of that day's 00:00 interval."""
+    starts = np.flatnonzero((df["hour"].to_numpy() == 0) & (df["minute"].to_numpy() == 0))
+    return {(int(df["month"].iat[r]), int(df["day"].iat[r])): int(r) for r in starts}
+
+
+@dataclass
+class ExogenousSeries:
+    """Per-interval exogenous inputs over the whole run period as tensors (N rows).
+
+    Attributes:
+        T_out: ``(N,)`` outdoor dry-bulb [°C].
+        Q_solar: ``(N, 5)`` window-transmitted solar per zone [kW].
+        Q_int: ``(N, 5)`` internal sensible gains per zone [kW].
+        hour: ``(N,)`` hours since midnight at interval start [h].
+        weekday: ``(N,)`` bool, Mon–Fri.
+        T_init: ``(N, 5)`` baseline-run zone temperature at each interval's *end* [°C];
+            the initial state of the day starting at row r is ``T_init[r - 1]``.
+        days: ``(month, day)`` → row of its 00:00 interval.
+    """
+
+    T_out: torch.Tensor
+    Q_solar: torch.Tensor
+    Q_int: torch.Tensor
+    hour: torch.Tensor
+    weekday: torch.Tensor
+    T_init: torch.Tensor
+    days: dict[tuple[int, int], int]
+
+    @classmethod
+    def from_trace(cls, df: pd.DataFrame, dtype: torch.dtype = torch.float32) -> "ExogenousSeries":
+        z = [f"{{}}_{i}" for i in Z]
+
+        def cols(prefix: str) -> torch.Tensor:
+            return torch.as_tensor(df[[f.format(prefix) for f in z]].to_numpy(), dtype=dtype)
+
+        return cls(
+            T_out=torch.as_tensor(df["T_out"].to_numpy(), dtype=dtype),
+            Q_solar=cols("Q_solar"),
+            Q_int=cols("Q_int"),
+            hour=torch.as_tensor((df["hour"] + df["minute"] / 60.0).to_numpy(), dtype=dtype),
+            weekday=torch.as_tensor(df["weekday"].to_numpy() > 0),
+            T_init=cols("T"),
+            days=day_index(df),
+        )
+
+    def day_row(self, month: int, day: int) -> int:
+        """Row of the 00:00 interval of ``(month, day)``; needs a previous day for history."""
+        key = (int(month), int(day))
+        if key not in self.days:
+            raise KeyError(f"day {month:02d}-{day:02d} is not in the dataset (have {min(self.days)}..{max(self.days)})")
+        r = self.days[key]
+        if r < C.DR_NOTICE_STEPS:
+            raise KeyError(f"day {month:02d}-{day:02d} has no previous-day history in the dataset")
+        return r
+
+    def month_days(self, month: int) -> list[tuple[int, int]]:
+        """Days of ``month`` present with history (sorted)."""
+        return sorted(k for k, r in self.days.items() if k[0] == month and r >= C.DR_NOTICE_STEPS)
