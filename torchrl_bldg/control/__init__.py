@@ -1,1 +1,5 @@
-"""torchrl_bldg.control"""
+"""Classical controllers: the rule-based baseline and the MPC baselines (Pyomo lives here only)."""
+
+from ..building.rule_based import RuleBasedController
+
+__all__ = ["RuleBasedController"]
