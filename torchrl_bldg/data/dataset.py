@@ -26,29 +26,13 @@ import pandas as pd
 import torch
 
 from ..building import constants as C
+from ..energyplus.trace import TRACE_COLUMNS, TRACE_UNITS
 
 FORMAT_VERSION = 1
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 DEFAULT_SITE = "tampa"
 
 Z = range(1, C.N_ZONES + 1)
-#: column name → unit, in file order
-TRACE_UNITS: dict[str, str] = {
-    "month": "-",
-    "day": "-",
-    "hour": "h",
-    "minute": "min",
-    "day_of_week": "0=Mon..6=Sun",
-    "weekday": "1 if Mon-Fri",
-    "T_out": "degC",
-    **{f"T_{i}": "degC" for i in Z},
-    **{f"Q_solar_{i}": "kW" for i in Z},
-    **{f"Q_int_{i}": "kW" for i in Z},
-    **{f"m_dot_{i}": "kg/s" for i in Z},
-    "T_da": "degC",
-    "T_attic": "degC",
-}
-TRACE_COLUMNS: tuple[str, ...] = tuple(TRACE_UNITS)
 RUNS: tuple[str, ...] = ("excitation", "baseline")
 
 
@@ -109,7 +93,8 @@ def write_dataset(folder: str | Path, traces: dict[str, pd.DataFrame], meta: dic
         tmp = folder / f".{name}.csv.gz.tmp"
         df.to_csv(tmp, index=False, float_format="%.10g", compression={"method": "gzip", "mtime": 0})
         tmp.replace(folder / f"{name}.csv.gz")
-        record["traces"][name] = {"file": f"{name}.csv.gz", "rows": len(df), "values_sha256": frame_digest(df)}
+        on_disk = pd.read_csv(folder / f"{name}.csv.gz")  # digest of the values as a reader sees them
+        record["traces"][name] = {"file": f"{name}.csv.gz", "rows": len(df), "values_sha256": frame_digest(on_disk)}
     tmp = folder / ".dataset.json.tmp"
     tmp.write_text(json.dumps(record, indent=1, sort_keys=True))
     tmp.replace(meta_path)
@@ -214,3 +199,20 @@ class ExogenousSeries:
     def month_days(self, month: int) -> list[tuple[int, int]]:
         """Days of ``month`` present with history (sorted)."""
         return sorted(k for k, r in self.days.items() if k[0] == month and r >= C.DR_NOTICE_STEPS)
+
+
+def site_dir(site: str = DEFAULT_SITE) -> Path:
+    """Folder of a shipped site's assets (dataset, ROM, fit report)."""
+    return ASSETS_DIR / site
+
+
+def load_rom(site_or_folder: str | Path = DEFAULT_SITE):
+    """The fitted ROM (:class:`~torchrl_bldg.building.rom.ARXParams`) of a shipped site or a dataset folder."""
+    from ..building.rom import ARXParams
+
+    p = Path(site_or_folder)
+    folder = p if p.is_dir() else site_dir(str(site_or_folder))
+    path = folder / "rom.json"
+    if not path.exists():
+        raise DatasetError(f"{path}: no fitted ROM (run `python -m torchrl_bldg.data.generate`)")
+    return ARXParams.load(path)

@@ -1,0 +1,141 @@
+"""System identification of the per-zone ARX ROM by least squares (SPEC §2, paper §II-B).
+
+Regression for zone ``i`` (see :mod:`torchrl_bldg.building.rom` for the alignment)::
+
+    T^i[k] = Σ_{j=1..n_a} a^{ij} T^i[k-j] + Σ_{j=1..n_b} b^{ij} · u^i[k-j+1] + offset^i
+
+fitted on the rows of the training window, scored by one-step and 24-hour free-run RMSE on
+the validation days (each free run starts from the measured midnight temperatures and is
+driven by the measured actions and gains of that day).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import constants as C
+from .rom import N_INPUTS, ARXParams, other_zones
+
+
+@dataclass
+class Signals:
+    """Aligned per-interval signals, N rows (row k = interval k; T[k] at its end).
+
+    Attributes:
+        T: ``(N, 5)`` zone temperatures at interval end [°C].
+        T_out: ``(N,)`` [°C]; Q_solar, Q_int: ``(N, 5)`` [kW];
+        m_dot: ``(N, 5)`` [kg/s]; T_da: ``(N,)`` [°C].
+    """
+
+    T: np.ndarray
+    T_out: np.ndarray
+    Q_solar: np.ndarray
+    Q_int: np.ndarray
+    m_dot: np.ndarray
+    T_da: np.ndarray
+
+    @classmethod
+    def from_trace(cls, df) -> "Signals":
+        z = range(1, C.N_ZONES + 1)
+        g = lambda p: df[[f"{p}_{i}" for i in z]].to_numpy(dtype=np.float64)  # noqa: E731
+        return cls(g("T"), df["T_out"].to_numpy(float), g("Q_solar"), g("Q_int"), g("m_dot"), df["T_da"].to_numpy(float))
+
+    def __len__(self) -> int:
+        return len(self.T_out)
+
+
+def inputs(sig: Signals, T_prev: np.ndarray, k: np.ndarray, i: int, c_p: float = C.C_P) -> np.ndarray:
+    """``u^i[k]`` for rows ``k`` given the zone temperatures at the interval starts ``T_prev (len(k), 5)``.
+
+    Returns ``(len(k), N_INPUTS)`` in :data:`~torchrl_bldg.building.rom.INPUT_NAMES` order.
+    """
+    q_hvac = c_p * sig.m_dot[k, i] * (T_prev[:, i] - sig.T_da[k])
+    return np.column_stack([sig.T_out[k], q_hvac, sig.Q_solar[k, i], sig.Q_int[k, i], T_prev[:, other_zones(i)]])
+
+
+def regression(sig: Signals, rows: np.ndarray, i: int, n_a: int, n_b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Design matrix ``X (len(rows), n_a + n_b·N_INPUTS + 1)`` and target ``y`` for zone ``i``.
+
+    Every row ``k`` must have ``k - max(n_a, n_b) >= 0``.
+    """
+    rows = np.asarray(rows)
+    if rows.min() < max(n_a, n_b):
+        raise ValueError("regression rows need max(n_a, n_b) rows of history")
+    cols = [sig.T[rows - j, i][:, None] for j in range(1, n_a + 1)]
+    for j in range(1, n_b + 1):
+        k = rows - j + 1
+        cols.append(inputs(sig, sig.T[k - 1], k, i))
+    cols.append(np.ones((len(rows), 1)))
+    return np.hstack(cols), sig.T[rows, i]
+
+
+def fit_arx(sig: Signals, train_rows: np.ndarray, n_a: int = 1, n_b: int = 1) -> ARXParams:
+    """Least-squares ARX fit per zone on ``train_rows`` (numpy ``lstsq``, float64)."""
+    nz = C.N_ZONES
+    a = np.zeros((nz, n_a))
+    b = np.zeros((nz, n_b, N_INPUTS))
+    off = np.zeros(nz)
+    for i in range(nz):
+        X, y = regression(sig, train_rows, i, n_a, n_b)
+        theta, *_ = np.linalg.lstsq(X, y, rcond=None)
+        a[i] = theta[:n_a]
+        b[i] = theta[n_a : n_a + n_b * N_INPUTS].reshape(n_b, N_INPUTS)
+        off[i] = theta[-1]
+    return ARXParams(a=a, b=b, offset=off)
+
+
+def simulate(params: ARXParams, sig: Signals, start: int, n_steps: int, T_hist: np.ndarray | None = None) -> np.ndarray:
+    """Free-run the ROM (any order) for rows ``start .. start+n_steps-1`` driven by ``sig``'s
+    actions and gains, from the measured history before ``start``.
+
+    Returns predicted ``T (n_steps, 5)`` at the ends of those intervals.
+    """
+    p = max(params.n_a, params.n_b)
+    if start < p:
+        raise ValueError(f"free run needs {p} rows of history before start")
+    T = np.array(sig.T[start - p : start] if T_hist is None else T_hist, dtype=np.float64)  # (p, 5) history
+    out = np.zeros((n_steps, C.N_ZONES))
+    # u history for n_b > 1 is built from predicted temperatures (true free run)
+    u_hist: list[np.ndarray] = []
+    for j in range(params.n_b - 1, 0, -1):
+        k = start - j
+        u_hist.append(np.stack([inputs(sig, T[p - j - 1 : p - j], np.array([k]), i)[0] for i in range(C.N_ZONES)]))
+    for s in range(n_steps):
+        k = start + s
+        u_now = np.stack([inputs(sig, T[-1:], np.array([k]), i)[0] for i in range(C.N_ZONES)])  # (5, N_INPUTS)
+        us = [u_now] + u_hist[::-1]  # lag 1, lag 2, ...
+        new = params.offset.copy()
+        for j in range(params.n_a):
+            new += params.a[:, j] * T[-1 - j]
+        for j in range(params.n_b):
+            new += np.einsum("zi,zi->z", params.b[:, j, :], us[j])
+        out[s] = new
+        T = np.vstack([T[1:], new[None]]) if p > 0 else T
+        u_hist = ([u_now] + u_hist[::-1])[: params.n_b - 1][::-1]
+    return out
+
+
+def one_step_rmse(params: ARXParams, sig: Signals, rows: np.ndarray) -> np.ndarray:
+    """Per-zone RMSE [K] of one-step predictions from measured history at ``rows``."""
+    err = np.zeros((len(rows), C.N_ZONES))
+    for i in range(C.N_ZONES):
+        X, y = regression(sig, rows, i, params.n_a, params.n_b)
+        theta = np.concatenate([params.a[i], params.b[i].reshape(-1), [params.offset[i]]])
+        err[:, i] = X @ theta - y
+    return np.sqrt((err**2).mean(0))
+
+
+def free_run_rmse(params: ARXParams, sig: Signals, day_starts: list[int], n_steps: int = C.STEPS_PER_DAY) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """Per-zone RMSE [K] of 24-hour free runs started at each row in ``day_starts``.
+
+    Returns ``(rmse (5,), {start: predicted T (n_steps, 5)})``.
+    """
+    preds = {}
+    sq = []
+    for r in day_starts:
+        pred = simulate(params, sig, r, n_steps)
+        preds[r] = pred
+        sq.append((pred - sig.T[r : r + n_steps]) ** 2)
+    return np.sqrt(np.concatenate(sq).mean(0)), preds
