@@ -12,6 +12,7 @@ epJSON with EnergyPlus itself (``--convert-only``), then
   and gives each conditioned zone a ``ZoneHVAC:IdealLoadsAirSystem`` named
   ``"<zone> Ideal Loads"`` with ``NoLimit`` heating/cooling limits and no humidity or OA
   control, whose supply mass flow and temperature the co-simulation actuates;
+- fixes the occupants' sensible heat fraction (0.6) so internal gains are exogenous;
 - drops reports the runner does not need (tables, meters, SQLite, utility tariffs).
 """
 
@@ -116,6 +117,9 @@ DEFAULT_EPW = "USA_FL_Tampa.Intl.AP.722110_TMY3.epw"
 #: regime of the paper (cooling-dominated, DR-relevant power levels of 30–120 kW).
 DEFAULT_ZONE_MULTIPLIER = 3
 
+#: sensible fraction of the occupants' heat (ASHRAE office work ≈ 0.55–0.65 around 24 °C)
+PEOPLE_SENSIBLE_FRACTION = 0.6
+
 
 def convert_to_epjson(idf: str | os.PathLike) -> dict[str, Any]:
     """Convert an IDF to epJSON with the bundled EnergyPlus (``--convert-only``)."""
@@ -175,6 +179,12 @@ def actuate(
         raise ValueError(f"zone_multiplier must be >= 1, got {zone_multiplier}")
     for z in zones:
         m["Zone"][z]["multiplier"] = int(zone_multiplier)
+    # fixed sensible fraction of occupant heat: with "Autocalculate" EnergyPlus makes it depend on
+    # zone temperature (up to ±50 % of the people's sensible gain between a 17 °C and a 24 °C zone),
+    # which would make Q_int endogenous to the control; the ROM and the env treat it as exogenous
+    for people in m.get("People", {}).values():
+        people["sensible_heat_fraction"] = PEOPLE_SENSIBLE_FRACTION
+        people.pop("thermal_comfort_model_1_type", None)
     m["Timestep"] = {"Timestep 1": {"number_of_timesteps_per_hour": int(timesteps_per_hour)}}
     bm, bd, em, ed = run_period
     m["RunPeriod"] = {
