@@ -174,14 +174,14 @@ class ExogenousSeries:
         z = [f"{{}}_{i}" for i in Z]
 
         def cols(prefix: str) -> torch.Tensor:
-            return torch.as_tensor(df[[f.format(prefix) for f in z]].to_numpy(), dtype=dtype)
+            return torch.as_tensor(df[[f.format(prefix) for f in z]].to_numpy(copy=True), dtype=dtype)
 
         return cls(
-            T_out=torch.as_tensor(df["T_out"].to_numpy(), dtype=dtype),
+            T_out=torch.as_tensor(df["T_out"].to_numpy(copy=True), dtype=dtype),
             Q_solar=cols("Q_solar"),
             Q_int=cols("Q_int"),
-            hour=torch.as_tensor((df["hour"] + df["minute"] / 60.0).to_numpy(), dtype=dtype),
-            weekday=torch.as_tensor(df["weekday"].to_numpy() > 0),
+            hour=torch.as_tensor((df["hour"] + df["minute"] / 60.0).to_numpy(copy=True), dtype=dtype),
+            weekday=torch.as_tensor(df["weekday"].to_numpy(copy=True) > 0),
             T_init=cols("T"),
             days=day_index(df),
         )

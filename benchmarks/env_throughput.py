@@ -1,0 +1,205 @@
+"""Env throughput: lean path vs stored TorchRL rollout vs Gymnasium SyncVectorEnv.
+
+For each batch size B (default 1, 64, 1024, 4096, 16384), with a uniform random policy
+in the normalized action space, measures env steps per second (B × steps / wall time):
+
+* ``lean``   — ``BuildingEnv.evaluate_policy``: one full day (288 steps), episode sums
+  only, no trajectory stored (what ES uses);
+* ``stored`` — ``BuildingEnv.rollout(steps)`` with TorchRL's random action
+  (``env.rand_action``), storing the whole trajectory TensorDict (what PPO's collector
+  does); ``steps = clip(stored_max_frames // B, 8, 288)`` to bound memory (a full day at
+  B = 16384 would be ~10 GB);
+* ``gym``    — ``gymnasium.vector.SyncVectorEnv`` of B ``FiveZoneGymEnv`` (the registered
+  Gymnasium face, same tensor code with a batch of one) stepped with random actions for
+  ``steps = clip(gym_max_frames // B, 4, 287)``; only for ``B <= gym_max_b`` (default 1024),
+  larger B is skipped (it would take minutes and says nothing new: cost is linear in B).
+
+Timing is best of ``--repeats`` runs after one warm-up, with one torch thread by default
+(``--threads``: with two intra-op threads on a 2-core machine that other jobs share, every
+op waits for a descheduled thread and throughput drops 10–30×; on an idle machine two
+threads gain up to ~1.5× at large B). Prints a table, the ratios, and as
+the last line a JSON object with every figure. Data: the shipped dataset when complete,
+else the synthetic stand-in (``torchrl_bldg.envs.synthetic``), reported in the JSON.
+
+    python benchmarks/env_throughput.py                 # full table (~1 min on 2 cores)
+    python benchmarks/env_throughput.py --sizes 1,1024 --repeats 1 --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+TARGET_LEAN_SPS = 1_000_000
+TARGET_RATIO_AT_1024 = 100.0
+
+
+def _data(force_synthetic: bool):
+    from torchrl_bldg.building.rom import ARXParams
+    from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, BuildingDataset
+
+    d = ASSETS_DIR / DEFAULT_SITE
+    if not force_synthetic and all((d / f).exists() for f in ("dataset.json", "baseline.csv.gz", "rom.json")):
+        return BuildingDataset.default(), ARXParams.load(d / "rom.json"), f"shipped:{DEFAULT_SITE}"
+    from torchrl_bldg.envs.synthetic import write_synthetic_dataset
+
+    ds, rom = write_synthetic_dataset(tempfile.mkdtemp(prefix="bench_synth_"))
+    return ds, rom, "synthetic"
+
+
+def _best(fn, repeats: int) -> float:
+    fn()  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_lean(env, repeats: int) -> tuple[float, int]:
+    B = env.batch_size[0]
+    gen = torch.Generator().manual_seed(0)
+
+    def policy(obs: torch.Tensor) -> torch.Tensor:
+        return torch.rand(obs.shape[0], 6, generator=gen, dtype=obs.dtype).mul_(2.0).sub_(1.0)
+
+    dt = _best(lambda: env.evaluate_policy(policy), repeats)
+    return B * 288 / dt, 288
+
+
+def bench_stored(env, steps: int, repeats: int) -> tuple[float, int]:
+    B = env.batch_size[0]
+    dt = _best(lambda: env.rollout(steps, break_when_any_done=False), repeats)
+    return B * steps / dt, steps
+
+
+def bench_gym(ds, rom, B: int, steps: int, repeats: int) -> tuple[float, int]:
+    import gymnasium as gym
+
+    from torchrl_bldg.envs import FiveZoneGymEnv
+
+    venv = gym.vector.SyncVectorEnv([lambda: FiveZoneGymEnv(dataset=ds, rom=rom) for _ in range(B)])
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1.0, 1.0, (steps, B, 6)).astype(np.float32)
+
+    def run():
+        venv.reset(seed=0)
+        for k in range(steps):
+            venv.step(actions[k])
+
+    # time only the steps: subtract one reset
+    t_reset = _best(lambda: venv.reset(seed=0), 1)
+    dt = max(_best(run, repeats) - t_reset, 1e-9)
+    venv.close()
+    return B * steps / dt, steps
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default="1,64,1024,4096,16384", help="comma-separated batch sizes")
+    ap.add_argument("--repeats", type=int, default=2, help="timed runs per figure (best is kept)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads (default 1; 0 = torch default). Two threads can be faster on an idle "
+        "2-core machine but collapse (10-30x slower) when other jobs share the cores",
+    )
+    ap.add_argument("--stored-max-frames", type=int, default=1 << 19, help="cap B*steps of the stored rollout")
+    ap.add_argument("--gym-max-b", type=int, default=1024, help="largest B run under SyncVectorEnv")
+    ap.add_argument("--gym-max-frames", type=int, default=20_000, help="cap B*steps of the gym runs")
+    ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    ap.add_argument("--synthetic", action="store_true", help="use the synthetic dataset even if assets exist")
+    args = ap.parse_args(argv)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    sizes = [int(s) for s in args.sizes.split(",") if s]
+    dtype = getattr(torch, args.dtype)
+
+    from torchrl_bldg.envs import BuildingEnv
+
+    ds, rom, data_tag = _data(args.synthetic)
+    rows = []
+    for B in sizes:
+        env = BuildingEnv(B, dataset=ds, rom=rom, seed=0, dtype=dtype)
+        lean, lean_steps = bench_lean(env, args.repeats)
+        st_steps = int(np.clip(args.stored_max_frames // B, 8, 288))
+        stored, st_steps = bench_stored(env, st_steps, args.repeats)
+        gym_sps, gym_steps = None, None
+        if B <= args.gym_max_b:
+            g_steps = int(np.clip(args.gym_max_frames // B, 4, 287))
+            gym_sps, gym_steps = bench_gym(ds, rom, B, g_steps, args.repeats)
+        rows.append(
+            {
+                "B": B,
+                "lean_sps": lean,
+                "lean_steps": lean_steps,
+                "stored_sps": stored,
+                "stored_steps": st_steps,
+                "gym_sps": gym_sps,
+                "gym_steps": gym_steps,
+                "lean_over_gym": None if gym_sps is None else lean / gym_sps,
+                "stored_over_gym": None if gym_sps is None else stored / gym_sps,
+                "lean_over_stored": lean / stored,
+            }
+        )
+        del env
+
+    def f(x, fmt="{:>14,.0f}"):
+        return fmt.format(x) if x is not None else f"{'skipped':>14}"
+
+    def r(x):
+        return f"{x:>10.1f}x" if x is not None else f"{'-':>11}"
+
+    print(f"env steps/s, random policy, {data_tag} data, torch threads = {torch.get_num_threads()}, dtype {args.dtype}")
+    print(f"{'B':>6} {'lean':>14} {'stored':>14} {'gym-vector':>14} {'lean/gym':>11} {'stored/gym':>11} {'lean/stored':>11}")
+    for row in rows:
+        print(
+            f"{row['B']:>6} {f(row['lean_sps'])} {f(row['stored_sps'])} {f(row['gym_sps'])} "
+            f"{r(row['lean_over_gym'])} {r(row['stored_over_gym'])} {r(row['lean_over_stored'])}"
+        )
+    print(
+        f"steps per figure: lean 288 (a full day); stored {[row['stored_steps'] for row in rows]}; "
+        f"gym {[row['gym_steps'] for row in rows]} (SyncVectorEnv capped at B <= {args.gym_max_b}, "
+        f"B*steps <= {args.gym_max_frames})"
+    )
+    largest = max(rows, key=lambda x: x["B"])
+    at1024 = next((x for x in rows if x["B"] == 1024), None)
+    targets = {
+        "lean_sps_at_largest_B": largest["lean_sps"],
+        "lean_sps_target": TARGET_LEAN_SPS,
+        "lean_target_met": largest["lean_sps"] >= TARGET_LEAN_SPS,
+        "lean_over_gym_at_1024": None if at1024 is None else at1024["lean_over_gym"],
+        "ratio_target": TARGET_RATIO_AT_1024,
+        "ratio_target_met": None
+        if at1024 is None or at1024["lean_over_gym"] is None
+        else at1024["lean_over_gym"] >= TARGET_RATIO_AT_1024,
+    }
+    print(
+        f"targets: lean >= {TARGET_LEAN_SPS:,} steps/s at B={largest['B']}: {targets['lean_target_met']}; "
+        f"lean/gym >= {TARGET_RATIO_AT_1024:.0f}x at B=1024: {targets['ratio_target_met']}"
+    )
+    result = {
+        "benchmark": "env_throughput",
+        "data": data_tag,
+        "dtype": args.dtype,
+        "torch_threads": torch.get_num_threads(),
+        "cpu_count": __import__("os").cpu_count(),
+        "platform": platform.platform(),
+        "torch": torch.__version__,
+        "results": rows,
+        "targets": targets,
+    }
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()

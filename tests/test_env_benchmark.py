@@ -1,0 +1,25 @@
+"""Smoke test of benchmarks/env_throughput.py at toy sizes (the real run is manual)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "env_throughput.py"
+
+
+def test_benchmark_script_prints_table_and_json(capsys):
+    spec = importlib.util.spec_from_file_location("env_throughput", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["--sizes", "1,8", "--repeats", "1", "--stored-max-frames", "64", "--gym-max-frames", "40", "--gym-max-b", "4"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    result = json.loads(lines[-1])
+    assert [r["B"] for r in result["results"]] == [1, 8]
+    r1, r8 = result["results"]
+    assert r1["lean_sps"] > 0 and r1["stored_sps"] > 0 and r1["gym_sps"] > 0 and r1["lean_steps"] == 288
+    assert r8["gym_sps"] is None and r8["stored_steps"] == 8  # gym capped at B <= 4; stored steps clipped to >= 8
+    assert r1["lean_over_gym"] == r1["lean_sps"] / r1["gym_sps"]
+    assert any("lean/gym" in line for line in lines[:-1])
+    assert set(result["targets"]) >= {"lean_target_met", "ratio_target_met"}

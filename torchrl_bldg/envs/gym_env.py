@@ -1,0 +1,145 @@
+"""Gymnasium face of the five-zone building env: one episode per env object.
+
+Registered as ``"torchrl_bldg/FiveZone-v0"`` when :mod:`torchrl_bldg.envs` is imported
+(``gymnasium.make("torchrl_bldg/FiveZone-v0")``; without a prior import use
+``gymnasium.make("torchrl_bldg.envs:torchrl_bldg/FiveZone-v0")``). It runs the very same
+tensor code as :class:`~torchrl_bldg.envs.BuildingEnv` (shared per-dataset core, batch of
+one), so dynamics, costs and observations are identical.
+
+* ``observation_space``: ``Box(OBS_LOW, OBS_HIGH, (108,), float32)`` — the normalized
+  108-vector of :class:`BuildingEnv` (layout in ``torchrl_bldg.envs.building_env``).
+* ``action_space``: ``Box(-1, 1, (6,), float32)`` normalized; mapped affinely to
+  ``[ṁ1..ṁ5 kg/s, T_da °C]``; out-of-bound actions are clipped, NaN/inf raise ValueError.
+* ``reward`` = −stage cost; ``terminated`` after 288 steps (end of the day), never truncated.
+* ``info`` (fresh objects every call): ``step_of_day``, ``month``, ``day``, ``T_zone``
+  (5,) °C, and after a step ``discomfort``, ``energy`` kWh, ``dr_violation`` kW², ``power``
+  kW, ``cost``, ``comfort_low``/``comfort_high`` °C, ``p_bar_now`` kW, ``action_physical`` (6,).
+* ``mode="train"``: each reset draws a July day and a DR event (paper distribution) from a
+  torch generator seeded from ``self.np_random`` (so ``reset(seed=s)`` is reproducible).
+  ``mode="eval"``: ``cases`` (list[EpisodeSpec]) are run in order, cycling; a seeded reset
+  restarts at the first case; ``reset(options={"case_index": i})`` picks one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from ..building import constants as C
+from ..building.rom import ARXParams
+from ..data.dataset import BuildingDataset
+from ..data.dr import EpisodeSpec
+from .building_env import OBS_DIM, OBS_HIGH, OBS_LOW, T_STEPS, UNIT_LOC, UNIT_SCALE, _get_core
+
+ENV_ID = "torchrl_bldg/FiveZone-v0"
+_STEP_INFO = ("discomfort", "energy", "dr_violation", "power", "cost", "comfort_low", "comfort_high", "p_bar_now")
+
+
+class FiveZoneGymEnv(gym.Env):
+    """Single-episode Gymnasium env; args as :class:`~torchrl_bldg.envs.BuildingEnv`."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        mode: str = "train",
+        cases: Sequence[EpisodeSpec] | None = None,
+        dataset: BuildingDataset | None = None,
+        rom: ARXParams | None = None,
+        dtype: torch.dtype = torch.float32,
+        train_months: tuple[int, ...] = (7,),
+        occupied_hours: tuple[float, float] = C.OCCUPIED_HOURS,
+        init_noise_std: float = 0.0,
+        render_mode: str | None = None,
+    ) -> None:
+        if mode not in ("train", "eval"):
+            raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
+        if render_mode is not None:
+            raise ValueError("FiveZoneGymEnv has no render modes")
+        self.mode = mode
+        self.init_noise_std = float(init_noise_std)
+        self._core = _get_core(dataset, rom, dtype, torch.device("cpu"), tuple(train_months), tuple(occupied_hours))
+        self._cases = None
+        if mode == "eval":
+            if not cases:
+                raise ValueError("mode='eval' needs a non-empty list of cases")
+            self._cases = self._core.cases_to_td(list(cases))
+            self._core.episodes(self._cases)
+        self._next_case = 0
+        self._gen = torch.Generator()
+        self._gen.manual_seed(0)
+        self.observation_space = gym.spaces.Box(
+            OBS_LOW.astype(np.float32), OBS_HIGH.astype(np.float32), shape=(OBS_DIM,), dtype=np.float32
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(C.ACTION_DIM,), dtype=np.float32)
+        self._ep = None
+        self._T: torch.Tensor | None = None
+        self._t = 0
+        self._buf = torch.empty(1, OBS_DIM, dtype=dtype)
+
+    def _obs(self) -> np.ndarray:
+        self._core.obs_lean(self._buf, self._T, self._t, self._ep)
+        return self._buf[0].numpy().astype(np.float32)  # astype copies
+
+    def _info(self) -> dict[str, Any]:
+        return {
+            "step_of_day": self._t,
+            "month": self._month,
+            "day": self._day,
+            "T_zone": self._T[0].numpy().astype(np.float64),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self._gen.manual_seed(int(self.np_random.integers(0, 2**62)))
+        options = options or {}
+        if self.mode == "eval":
+            if seed is not None:
+                self._next_case = 0
+            i = int(options.get("case_index", self._next_case)) % len(self._cases)
+            self._next_case = i + 1
+            cases = self._cases[i : i + 1]
+        else:
+            cases = self._core.sample_cases(1, self._gen, self.init_noise_std)
+        self._ep = self._core.episodes(cases)
+        self._T = self._ep.T_init.clone()
+        self._t = 0
+        r0 = int(self._ep.row0[0])
+        self._month, self._day = int(self._core.row_month[r0]), int(self._core.row_day[r0])
+        self._buf[:, 53] = (self._ep.weekday.to(self._buf.dtype) - UNIT_LOC) / UNIT_SCALE
+        return self._obs(), self._info()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if self._ep is None:
+            raise RuntimeError("call reset() before step()")
+        if self._t >= T_STEPS:
+            raise RuntimeError("episode finished (288 steps); call reset()")
+        a = torch.from_numpy(np.array(action, dtype=np.float64).reshape(1, C.ACTION_DIM))
+        a_phys = self._core.physical_action(a)
+        T_next, power, e, d, v, cost, low, high, p_now = self._core.advance(self._T, a_phys, self._t, self._ep)
+        self._T = T_next
+        self._t += 1
+        info = self._info()
+        vals = torch.cat([d, e, v, power, cost, low, high, p_now]).tolist()
+        info.update(zip(_STEP_INFO, vals))
+        info["action_physical"] = a_phys[0].numpy().astype(np.float64)
+        terminated = self._t >= T_STEPS
+        return self._obs(), -vals[4], terminated, False, info
+
+    def episode_spec(self) -> EpisodeSpec:
+        """Day and DR event of the current episode."""
+        return self._core.spec(self._ep, 0)
+
+    def episode_exogenous(self) -> dict[str, Any]:
+        """Perfect forecast of the current episode (see ``BuildingEnv.episode_exogenous``)."""
+        return self._core.exogenous(self._ep, 0)
+
+
+def register_gym_env() -> None:
+    """Register :data:`ENV_ID` with Gymnasium (idempotent)."""
+    if ENV_ID not in gym.envs.registry:
+        gym.register(id=ENV_ID, entry_point="torchrl_bldg.envs.gym_env:FiveZoneGymEnv")
