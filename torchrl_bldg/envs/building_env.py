@@ -319,8 +319,8 @@ class _Core:
         self.T_init_row = s.T_init.to(dev)
         self.n_rows = int(self.T_out.shape[0])
         b = dataset.baseline
-        self.row_month = torch.as_tensor(b["month"].to_numpy(), dtype=torch.long, device=dev)
-        self.row_day = torch.as_tensor(b["day"].to_numpy(), dtype=torch.long, device=dev)
+        self.row_month = torch.as_tensor(b["month"].to_numpy(copy=True), dtype=torch.long, device=dev)
+        self.row_day = torch.as_tensor(b["day"].to_numpy(copy=True), dtype=torch.long, device=dev)
         # a day is usable when it has a previous-day history and a complete day of rows
         self.valid_days = _usable_days(s)
         valid = torch.zeros(self.n_rows, dtype=torch.bool)
