@@ -1,0 +1,60 @@
+# Stage 1: OpenAI-ES on the default building (recipes/es.py). Override any key on the
+# command line: python recipes/es.py es.population_size=256 train.generations=300
+seed: 0
+run_name: null              # default: es-<date>-<time>-s<seed>
+output_dir: outputs/es      # run folder: <output_dir>/<run_name>
+threads: 1                  # torch intra-op threads (1 is robust on a shared 2-core machine; null = torch default)
+init_policy: null           # ES fine-tuning: models:/<name>@<alias>, runs:/<id>/policy, a policy dir or a checkpoint
+
+task:
+  name: building            # building (BuildingEnv on the shipped Tampa data) | tracking (synthetic, tests)
+  dataset: null             # building dataset folder (default: the shipped one)
+  init_noise_std: 0.0       # K, noise on the initial zone temperatures of training episodes
+  episode_steps: 16         # tracking task only
+
+policy:                     # the shared MLP [108, 256, 128, 128, 64, 64, 32, 16, 6], tanh
+  hidden: [256, 128, 128, 64, 64, 32, 16]
+  init: normc               # RLlib ES init: unit-norm rows, output rows of norm output_std, zero biases
+  output_std: 0.01
+
+es:
+  population_size: 128      # members per generation (paper: 683 workers); ceil(P/2) antithetic pairs
+  episodes_per_member: 2    # training days per member (shared by both members of a pair: CRN)
+  sigma: 0.02               # perturbation scale
+  lr: 0.01                  # Adam step size alpha_1 (fine-tuning ablation: 5e-6, 1e-5, 1e-6)
+  l2_coeff: 0.005           # L2 weight decay (RLlib default)
+  adam_beta1: 0.9
+  adam_beta2: 0.999
+  adam_eps: 1.0e-8
+  perturbation: lowrank     # lowrank (rank-r factors per layer, fused vmap path) | dense (iid Gaussian)
+  rank: 1
+  fitness_shaping: centered_rank
+
+train:
+  generations: 300
+  max_wall_time_s: null     # stop (with a checkpoint and the final policy) after this much wall time
+  eval_every: 5             # generations between validations of the center policy
+  checkpoint_every: 10      # generations between checkpoints (center, Adam state, RNG, counters)
+  keep_checkpoints: 3
+  log_checkpoints: true     # also log each checkpoint to MLflow
+  env_steps_offset: 0       # start the env-step axis here (fine-tuning: the base run's env steps, as in paper Fig. 2)
+  sleep_per_generation_s: 0 # testing aid (makes a run slow enough to be killed mid-way)
+
+validation:                 # fixed training days, each without DR and with one DR event (dr_seed)
+  days: [[7, 2], [7, 7], [7, 10], [7, 14], [7, 17], [7, 21], [7, 24], [7, 29]]
+  dr_seed: 7
+  n_cases: 16               # tracking task only
+
+backend:
+  name: local               # local | ray
+  num_actors: 2
+  address: null             # ray.init address of an existing cluster (e.g. auto); null: local cluster
+  num_cpus_per_actor: 1
+  runtime_env: null         # ray runtime_env when the package is not installed on the cluster nodes, e.g. {working_dir: .}
+
+tracking:
+  enabled: true
+  tracking_uri: null        # null: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db
+  experiment: bldg-es
+  register_name: bldg-es    # registered model name (null: do not register)
+  register_alias: champion  # moved to this run's version when its validation cost is the best so far

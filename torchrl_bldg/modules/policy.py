@@ -1,0 +1,219 @@
+"""The shared policy network of both learning stages (SPEC §4, paper §V-A).
+
+:class:`PolicyMLP` is the paper's MLP ``[108, 256, 128, 128, 64, 64, 32, 16, out]`` with
+``tanh`` after the input layer and every hidden layer and no output activation:
+
+* ``out = 6``: the deterministic ES policy — normalized action ``a ∈ [-1, 1]^6``
+  (``[ṁ1..ṁ5, T_da]``, see :mod:`torchrl_bldg.building.actions`), clipped to the box;
+* ``out = 12``: the loc/scale network of a PPO actor — ``[loc (6) | scale parameter (6)]``,
+  to be split by ``tensordict.nn.NormalParamExtractor``;
+* ``out = 1``: a value network built on the same hidden layers.
+
+Every instance has the same parameter names (``layers.0 … layers.7``), so ES → PPO
+transfer is a copy of ``layers.0..6`` plus rows ``0:6`` of ``layers.7`` (:func:`copy_es_weights`).
+
+The class also carries the *fused low-rank perturbed* forward used by the ES population
+(:meth:`PolicyMLP.perturbed_forward`): for a member with per-layer factors ``U, V, v`` the
+layer computes ``h Wᵀ + b + (h V + v) Uᵀ`` with the *shared* center weights ``W, b``,
+which under :func:`torch.vmap` becomes one shared matmul over the whole population plus
+cheap per-member terms (see :mod:`torchrl_bldg.es.population`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+from ..building import constants as C
+from ..building.actions import to_physical
+
+#: paper's hidden layer widths
+HIDDEN_SIZES: tuple[int, ...] = (256, 128, 128, 64, 64, 32, 16)
+#: observation size (SPEC §3)
+OBS_DIM: int = 108
+#: normalized action size
+ACTION_DIM: int = C.ACTION_DIM
+
+
+def normc_(weight: torch.Tensor, std: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """RLlib/OpenAI-ES ``normc`` initializer, in place: Gaussian rows of Euclidean norm ``std``.
+
+    Args:
+        weight: ``(out, in)`` weight of a linear layer (each row = one unit's incoming weights).
+        std: norm of each row.
+    """
+    with torch.no_grad():
+        w = torch.randn(weight.shape, generator=generator, dtype=weight.dtype, device=weight.device)
+        w *= std / w.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        weight.copy_(w)
+    return weight
+
+
+class PolicyMLP(nn.Module):
+    """MLP ``[obs_dim, *hidden, out_dim]``, tanh on input/hidden layers, linear output.
+
+    Args:
+        out_dim: 6 (ES policy), 12 (PPO loc/scale) or 1 (value).
+        obs_dim: input size (108).
+        hidden: hidden widths (paper: ``(256, 128, 128, 64, 64, 32, 16)``).
+        init: ``"normc"`` (RLlib ES: rows of norm 1, output rows of norm ``output_std``,
+            zero biases) or ``"torch"`` (PyTorch's default ``nn.Linear`` init).
+        output_std: row norm of the output layer under ``"normc"`` (small: start near the
+            middle of the action box).
+        seed: if given, the initialization uses its own generator (reproducible without
+            touching the global RNG).
+
+    Shapes: ``forward(x)``: ``(..., obs_dim) → (..., out_dim)``.
+    """
+
+    def __init__(
+        self,
+        out_dim: int = ACTION_DIM,
+        obs_dim: int = OBS_DIM,
+        hidden: Sequence[int] = HIDDEN_SIZES,
+        init: str = "normc",
+        output_std: float = 0.01,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__()
+        if out_dim < 1 or obs_dim < 1 or any(h < 1 for h in hidden):
+            raise ValueError(f"layer sizes must be positive: obs {obs_dim}, hidden {tuple(hidden)}, out {out_dim}")
+        if init not in ("normc", "torch"):
+            raise ValueError(f"init must be 'normc' or 'torch', got {init!r}")
+        self.obs_dim = int(obs_dim)
+        self.out_dim = int(out_dim)
+        self.hidden = tuple(int(h) for h in hidden)
+        self.init = init
+        self.output_std = float(output_std)
+        sizes = (self.obs_dim, *self.hidden, self.out_dim)
+        if seed is None:
+            self._build(sizes, None)
+        else:  # reproducible and without consuming the global RNG
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(seed))
+                self._build(sizes, torch.Generator().manual_seed(int(seed)))
+
+    def _build(self, sizes: tuple[int, ...], gen: torch.Generator | None) -> None:
+        self.layers = nn.ModuleList(nn.Linear(i, o) for i, o in zip(sizes[:-1], sizes[1:]))
+        if self.init == "normc":
+            for k, lin in enumerate(self.layers):
+                normc_(lin.weight, self.output_std if k == len(self.layers) - 1 else 1.0, gen)
+                nn.init.zeros_(lin.bias)
+
+    # ------------------------------------------------------------------ plain forward
+    def hidden_features(self, x: torch.Tensor) -> torch.Tensor:
+        """Output of the last hidden layer (after tanh): ``(..., obs_dim) → (..., hidden[-1])``."""
+        for lin in self.layers[:-1]:
+            x = torch.tanh(lin(x))
+        return x
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw network output ``(..., obs_dim) → (..., out_dim)`` (no output activation)."""
+        return self.layers[-1](self.hidden_features(x))
+
+    # ------------------------------------------------------------------ action helpers
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic normalized action ``(..., 108) → (..., 6)`` in ``[-1, 1]``.
+
+        The first 6 outputs (the whole output for ES, the loc part for PPO), clipped to the
+        box exactly as the env clips them.
+        """
+        return self.forward(obs)[..., :ACTION_DIM].clamp(-1.0, 1.0)
+
+    def physical_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic physical action ``(..., 108) → (..., 6)``: ``[ṁ1..ṁ5 kg/s, T_da °C]``."""
+        return to_physical(self.act(obs))
+
+    # ------------------------------------------------------------------ perturbed forward
+    def perturbed_forward(self, x: torch.Tensor, factors: Sequence[Sequence[torch.Tensor]]) -> torch.Tensor:
+        """Forward pass of the center weights plus a low-rank perturbation of every layer.
+
+        Layer ``k`` uses ``[W_k | b_k] + U_k [V_k; v_kᵀ]ᵀ`` (the augmented matrix plus a rank-r
+        term), computed without forming it: ``h W_kᵀ + b_k + (h V_k + v_k) U_kᵀ`` — the
+        shared center matmul plus ``O(r (in + out))`` work per observation.
+
+        Args:
+            x: ``(n, obs_dim)`` observations of one member (``torch.vmap`` adds the member dim).
+            factors: per layer ``(U, V, v)``: rank 1 — ``U (out,)``, ``V (in,)``, ``v ()``;
+                rank r — ``U (out, r)``, ``V (in, r)``, ``v (r,)``. ``U`` carries the scale
+                ``σ/√r`` and the antithetic sign (see
+                :func:`torchrl_bldg.es.population.lowrank_factors`).
+        Returns:
+            ``(n, out_dim)`` raw output.
+        """
+        h = x
+        last = len(self.layers) - 1
+        for k, (lin, (u, v, vb)) in enumerate(zip(self.layers, factors)):
+            base = torch.addmm(lin.bias, h, lin.weight.t())
+            if u.dim() == 1:  # rank 1: one dot product and one fused multiply-add per row
+                h = torch.addcmul(base, (h @ v + vb).unsqueeze(-1), u)
+            else:
+                h = torch.addmm(base, h @ v + vb, u.t())
+            if k < last:
+                h = torch.tanh(h)
+        return h
+
+    def layer_shapes(self) -> list[tuple[int, int]]:
+        """``[(out_k, in_k)]`` of every linear layer, input to output."""
+        return [(lin.out_features, lin.in_features) for lin in self.layers]
+
+    # ------------------------------------------------------------------ (de)serialization
+    def config(self) -> dict[str, Any]:
+        """Constructor arguments (JSON-serializable) that rebuild this architecture."""
+        return {
+            "out_dim": self.out_dim,
+            "obs_dim": self.obs_dim,
+            "hidden": list(self.hidden),
+            "init": self.init,
+            "output_std": self.output_std,
+        }
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> "PolicyMLP":
+        """Rebuild from :meth:`config` (unknown keys are rejected)."""
+        allowed = {"out_dim", "obs_dim", "hidden", "init", "output_std"}
+        extra = set(config) - allowed
+        if extra:
+            raise ValueError(f"unknown PolicyMLP config keys {sorted(extra)}")
+        return cls(**dict(config))
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def copy_es_weights(es_policy: PolicyMLP, target: PolicyMLP) -> PolicyMLP:
+    """Copy an ES policy (out 6) into ``target``: every hidden layer, and the output rows that exist.
+
+    For a PPO loc/scale net (out 12) this fills ``layers.0..6`` and rows ``0:6`` (the loc part)
+    of ``layers.7``, leaving the scale rows as they are, so ``target(x)[..., :6] == es_policy(x)``.
+    For a value net (out 1) only the hidden layers are copied (its head stays fresh).
+    Returns ``target``.
+    """
+    if es_policy.obs_dim != target.obs_dim or es_policy.hidden != target.hidden:
+        raise ValueError("architectures differ in input or hidden sizes")
+    with torch.no_grad():
+        for src, dst in zip(es_policy.layers[:-1], target.layers[:-1]):
+            dst.weight.copy_(src.weight)
+            dst.bias.copy_(src.bias)
+        if target.out_dim >= es_policy.out_dim:
+            target.layers[-1].weight[: es_policy.out_dim].copy_(es_policy.layers[-1].weight)
+            target.layers[-1].bias[: es_policy.out_dim].copy_(es_policy.layers[-1].bias)
+    return target
+
+
+def deterministic_actor(policy: PolicyMLP, in_key: str = "observation", out_key: str = "action"):
+    """TorchRL/tensordict module ``observation → action`` (normalized, clipped) for env rollouts."""
+    from tensordict.nn import TensorDictModule
+
+    class _Act(nn.Module):
+        def __init__(self, net: PolicyMLP) -> None:
+            super().__init__()
+            self.net = net
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return self.net.act(obs)
+
+    return TensorDictModule(_Act(policy), in_keys=[in_key], out_keys=[out_key])
