@@ -12,4 +12,6 @@ test: install
 data: install
 	$(PY) -m torchrl_bldg.data.generate
 
-reproduce: data
+# main job: stage-1 ES on the embedded default building (shipped Tampa data + ROM), tracked in MLflow
+reproduce: install
+	$(PY) recipes/es.py
