@@ -226,15 +226,15 @@ CASE_KEYS: tuple[str, ...] = ("day_row", "dr_start", "dr_duration", "dr_limit")
 def normalize_observation(pieces: Mapping[str, torch.Tensor]) -> torch.Tensor:
     """Physical pieces (keys :data:`PIECE_KEYS`, shapes ``(..., n)``) → normalized ``(..., 108)``."""
     x = torch.cat([pieces[k] for k in PIECE_KEYS], dim=-1)
-    loc = torch.as_tensor(OBS_LOC, dtype=x.dtype, device=x.device)
-    scale = torch.as_tensor(OBS_SCALE, dtype=x.dtype, device=x.device)
+    loc = torch.tensor(OBS_LOC, dtype=x.dtype, device=x.device)
+    scale = torch.tensor(OBS_SCALE, dtype=x.dtype, device=x.device)
     return (x - loc) / scale
 
 
 def split_observation(obs: torch.Tensor) -> dict[str, torch.Tensor]:
     """Normalized ``(..., 108)`` → physical pieces (inverse of :func:`normalize_observation`)."""
-    loc = torch.as_tensor(OBS_LOC, dtype=obs.dtype, device=obs.device)
-    scale = torch.as_tensor(OBS_SCALE, dtype=obs.dtype, device=obs.device)
+    loc = torch.tensor(OBS_LOC, dtype=obs.dtype, device=obs.device)
+    scale = torch.tensor(OBS_SCALE, dtype=obs.dtype, device=obs.device)
     x = obs * scale + loc
     return {k: x[..., s] for k, s in OBS_SLICES.items()}
 
