@@ -326,7 +326,7 @@ def test_lazy_reset_from_observation(rom, exo):
 
 @pytest.mark.skip(
     reason="measured > 7 min of CPU with ripopt on 2 cores (288-step NLPs); the oracle bound is "
-    "checked on all 20 test cases by benchmarks/mpc_solve_time.py — run this test by hand with --runxfail/-k"
+    "checked on all 20 test cases by benchmarks/mpc_solve_time.py (remove this mark to run it by hand)"
 )
 def test_shrinking_horizon_never_worse_than_rule_based(rom, exo):
     """MPC-ROM with the shrinking horizon (oracle) vs the rule-based controller on two test

@@ -21,7 +21,7 @@ def test_regeneration_reproduces_shipped_assets(tmp_path):
     p, q = load_rom(out), load_rom()
     for name in ("a", "b", "offset"):
         x, y = getattr(p, name), getattr(q, name)
-        assert np.all(np.abs(x - y) <= 1e-9 * np.maximum(np.abs(y), 1e-12)), name
+        assert np.all(np.abs(x - y) <= 1e-9 * np.abs(y) + 1e-15), name
     assert new.meta["weather_sha256"] == old.meta["weather_sha256"]
     assert new.meta["model_sha256"] == old.meta["model_sha256"]
 

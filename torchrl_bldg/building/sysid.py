@@ -79,7 +79,11 @@ def fit_arx(sig: Signals, train_rows: np.ndarray, n_a: int = 1, n_b: int = 1) ->
     off = np.zeros(nz)
     for i in range(nz):
         X, y = regression(sig, train_rows, i, n_a, n_b)
-        theta, *_ = np.linalg.lstsq(X, y, rcond=None)
+        # regressors that are identically zero (e.g. solar on the windowless core zone) carry
+        # no information: their coefficients are exactly 0 rather than lstsq round-off
+        keep = np.any(X != 0.0, axis=0)
+        theta = np.zeros(X.shape[1])
+        theta[keep], *_ = np.linalg.lstsq(X[:, keep], y, rcond=None)
         a[i] = theta[:n_a]
         b[i] = theta[n_a : n_a + n_b * N_INPUTS].reshape(n_b, N_INPUTS)
         off[i] = theta[-1]
