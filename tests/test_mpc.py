@@ -281,6 +281,12 @@ def test_nonconverged_and_crashed_solves_fall_back(rom, exo, state_fix, monkeypa
     a = ctl(obs_at(exo, CASE_DR, T_FIX, state_fix))
     assert ctl.fallback_count == 1 and "400" in ctl.fallback_log[0].reason  # iteration limit
     assert np.all(np.isfinite(a)) and np.all(a >= np.asarray(C.ACTION_LOW)) and np.all(a <= np.asarray(C.ACTION_HIGH))
+    # repeated failures: every step falls back (counted), solves are retried with back-off
+    for t in range(T_FIX + 1, T_FIX + 21):
+        ctl(obs_at(exo, CASE_DR, t, state_fix))
+    assert ctl.fallback_count == 21
+    assert ctl.n_solves == 5  # attempts at T_FIX + 0, 1, 3, 7, 15 (next one at + 27)
+    assert "waiting after" in ctl.fallback_log[2].reason
     # solver binary missing / crashing: still no exception
     import torchrl_bldg.control.mpc as mpc_mod
 
@@ -324,29 +330,29 @@ def test_lazy_reset_from_observation(rom, exo):
     assert ctl.spec == EpisodeSpec(8, 3, None) and ctl.fallback_count == 0
 
 
-@pytest.mark.skip(
-    reason="measured > 7 min of CPU with ripopt on 2 cores (288-step NLPs); the oracle bound is "
-    "checked on all 20 test cases by benchmarks/mpc_solve_time.py (remove this mark to run it by hand)"
-)
 def test_shrinking_horizon_never_worse_than_rule_based(rom, exo):
-    """MPC-ROM with the shrinking horizon (oracle) vs the rule-based controller on two test
-    days (a weekday and a weekend day), with and without DR (all ten days:
-    benchmarks/mpc_solve_time.py). Re-planning every 144 steps (12 h) keeps the test short;
-    the plan safeguard makes the bound hold by construction on the exact model. IPOPT when
-    installed (CI): ripopt needs 20–60 s for the 288-step DR-day problems."""
+    """MPC-ROM with the shrinking horizon (oracle) is never worse than the rule-based
+    controller: two test days (a weekday and a weekend day) with and without DR, with IPOPT
+    (installed in CI; ≈ 15 s). ripopt 0.8.2 needs minutes for the 288-step DR-day NLPs (and
+    often does not converge), so without IPOPT only the weekday without DR runs. All 20 test
+    cases: benchmarks/mpc_solve_time.py. Re-planning every 144 steps keeps the test short;
+    the plan safeguard makes the bound hold by construction on the exact model."""
     cases = [c for c in evaluation_cases() if (c.month, c.day) in ((8, 2), (8, 5))]
+    solver = "cyipopt" if solver_available("cyipopt") else "ripopt"
+    if solver == "ripopt":
+        if REQUIRE_IPOPT:
+            pytest.fail("cyipopt/IPOPT required (TORCHRL_BLDG_REQUIRE_IPOPT) but not available")
+        cases = [c for c in cases if c.dr is None][:1]
     for spec in cases:
-        mpc = MPCController(rom, exo, horizon=None, resolve_every=144, solver="auto")
+        mpc = MPCController(rom, exo, horizon=None, resolve_every=144, solver=solver)
         out_m = rom_closed_loop(mpc, rom, exo, spec)
         out_r = rom_closed_loop(RuleBasedController(), rom, exo, spec)
         assert out_m["cost"].sum() <= out_r["cost"].sum() + 1e-9, spec.label
         assert out_m["cost"].sum() < 0.9 * out_r["cost"].sum(), spec.label  # and clearly better
-        if mpc.solver.name == "cyipopt":
-            assert mpc.fallback_count == 0 and mpc.n_solves == 2, mpc.fallback_log
-        # exact model: the closed-loop cost is at most the cost realized before the first
-        # accepted plan plus that plan's predicted cost (= the cost predicted at t = 0)
-        t1, predicted = mpc.prediction_log[0]
-        assert out_m["cost"].sum() <= out_m["cost"][:t1].sum() + predicted + 1e-6
+        assert mpc.fallback_count == 0 and mpc.n_solves == 2, mpc.fallback_log
+        # exact model: the closed-loop cost is at most the cost predicted at t = 0
+        t0, predicted = mpc.prediction_log[0]
+        assert t0 == 0 and out_m["cost"].sum() <= predicted + 1e-6
 
 
 def test_energyplus_style_use_warmup_and_unknown_days(rom, exo):

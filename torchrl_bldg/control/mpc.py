@@ -50,7 +50,10 @@ from the measured state so the initial point satisfies the dynamics); with IPOPT
 NL file goes through Pyomo's persistent APPSI writer, which only refreshes changed values
 (see :class:`PyomoSolver`). A failed, non-converged or non-finite solve never raises: the
 controller falls back to the shifted previous plan, else to the rule-based action, and
-counts/logs the event (``fallback_count``, ``fallback_log``).
+counts/logs the event (``fallback_count``, ``fallback_log``); the next solve starts from the
+failed solve's last iterate, and after repeated failures solves are retried with an
+exponential back-off (1, 2, 4, … ≤ ``max_backoff`` steps) so a struggling solver cannot
+stall an evaluation.
 
 EnergyPlus co-simulation: ``reset(None)`` is enough — the day (and no DR event) is taken
 from ``obs["month"]``/``obs["day"]``; ``obs["warmup"]`` steps get the rule-based action
@@ -698,6 +701,9 @@ class MPCController:
         resolve_every: re-solve every this many steps and follow the plan in between
             (default 1 = classical receding horizon).
         occupied_hours: comfort schedule (must match the env's).
+        max_backoff: after ``j`` consecutive failed solves the next solve is attempted
+            ``min(2^(j-1), max_backoff)`` steps later (fallback actions in between, counted),
+            so a solver that keeps failing cannot stall an evaluation.
 
     Attributes:
         fallback_count: number of steps whose action came from a fallback.
@@ -723,6 +729,7 @@ class MPCController:
         safeguard: bool | None = None,
         resolve_every: int = 1,
         occupied_hours: tuple[float, float] = C.OCCUPIED_HOURS,
+        max_backoff: int = 12,
     ) -> None:
         if horizon is not None and not (1 <= int(horizon) <= C.STEPS_PER_DAY):
             raise ValueError(f"horizon must be in 1..{C.STEPS_PER_DAY} or None, got {horizon}")
@@ -761,6 +768,8 @@ class MPCController:
         self._plan_t0 = -1
         self._last_solve_t = -1
         self._warm_iter: tuple[int, np.ndarray] | None = None
+        self._fail_streak, self._next_try_t = 0, -1
+        self.max_backoff = int(max_backoff)
 
     # ------------------------------------------------------------------ public API
     @property
@@ -778,6 +787,7 @@ class MPCController:
         self._plan, self._plan_t0 = None, -1
         self._last_solve_t = -1
         self._warm_iter = None
+        self._fail_streak, self._next_try_t = 0, -1
         self.solver._last_duals = None
         self.last_plan = None
         self.prediction_log = []
@@ -1001,6 +1011,8 @@ class MPCController:
             off = t - self._plan_t0
             if 0 < off < min(self.resolve_every, len(self._plan)):
                 return self._plan[off].copy()
+        if t < self._next_try_t:  # back off after consecutive failed solves
+            return self._do_fallback(t, T, f"waiting after {self._fail_streak} failed solve(s)")
         n = min(self.n_model, C.STEPS_PER_DAY - t)
         try:
             self._set_active(n)
@@ -1019,8 +1031,11 @@ class MPCController:
             if self._h is not None:
                 warm = self._iterate_plan(min(n, self.n_model))
                 self._warm_iter = None if warm is None else (t, warm)
+            self._fail_streak += 1
+            self._next_try_t = t + min(2 ** (self._fail_streak - 1), self.max_backoff)
             return self._do_fallback(t, T, f"{type(exc).__name__}: {exc}")
         self._warm_iter = None
+        self._fail_streak, self._next_try_t = 0, -1
         predicted = obj
         if self.safeguard:
             predicted = self.plan_cost(t, T, plan)
