@@ -66,7 +66,9 @@ def test_estimator_is_unbiased_for_the_true_gradient(mode):
     """E[ĝ] = Cov(ε) ∇F = ∇F: both perturbation distributions have identity covariance."""
     policy = PolicyMLP(obs_dim=4, hidden=(5,), out_dim=3, seed=0)  # 43 parameters
     es = OpenAIES(policy, ESConfig(population_size=6000, perturbation=mode, fitness_shaping="none", sigma=0.05, seed=2))
-    target = es.center.detach().clone().apply(lambda t: t + torch.randn_like(t))
+    # the target comes from its own generator: the test must not depend on which tests ran before
+    g = torch.Generator().manual_seed(5)
+    target = es.center.detach().clone().apply(lambda t: t + torch.randn(t.shape, generator=g, dtype=t.dtype))
     fit = es.evaluate_params(quadratic_fitness(target))
     ghat, grad = flat(es.search_gradient(fit)), flat(target) - flat(es.center)
     cos = torch.nn.functional.cosine_similarity(ghat, grad, 0)
