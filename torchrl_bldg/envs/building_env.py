@@ -272,6 +272,7 @@ class _Episodes:
     row0: torch.Tensor  # (n,) long, dataset row of 00:00
     weekday: torch.Tensor  # (n,) bool
     weekday_idx: torch.Tensor  # (n,) long 0/1
+    weekday_n: torch.Tensor  # (n,) float, normalized weekday flag (observation slot)
     dr_start: torch.Tensor  # (n,) long
     dr_end: torch.Tensor  # (n,) long, start + duration (== start when no event)
     dr_limit: torch.Tensor  # (n,) float kW
@@ -416,6 +417,7 @@ class _Core:
             row0=row0,
             weekday=self.weekday_row[row0],
             weekday_idx=self.weekday_row[row0].long(),
+            weekday_n=(self.weekday_row[row0].to(self.dtype) - UNIT_LOC) / UNIT_SCALE,
             dr_start=start,
             dr_end=end,
             dr_limit=limit,
@@ -493,10 +495,13 @@ class _Core:
     def obs_lean(self, out: torch.Tensor, T: torch.Tensor, t: int, ep: _Episodes) -> torch.Tensor:
         """Write the normalized observation at the common step ``t`` into ``out`` (n, 108).
 
-        Slot 53 (weekday) is constant over an episode and must be filled by the caller once.
+        The one writer of the normalized vector: the lean rollout reuses ``out`` every step,
+        the differentiable rollout passes a fresh tensor each step (autograd records the
+        slice copies, so gradients flow from the observation back into ``T``).
         """
-        torch.sub(T, T_ZONE_LOC, out=out[:, 0:5]).div_(T_ZONE_SCALE)
+        out[:, 0:5].copy_(T).sub_(T_ZONE_LOC).div_(T_ZONE_SCALE)
         out[:, 5:53] = ep.T_out_win_n[:, t : t + K]
+        out[:, 53] = ep.weekday_n
         out[:, 54] = self.sin_tab[t]
         out[:, 55] = self.cos_tab[t]
         out[:, 56:104] = ep.p_bar_n[:, t : t + K]
@@ -616,6 +621,55 @@ def cases_to_td(
     dataset = dataset if dataset is not None else _default_dataset()
     s = ExogenousSeries.from_trace(dataset.baseline, dtype=dtype)
     return _cases_td(cases, _usable_days(s), s.T_init, dtype, device)
+
+
+# ----------------------------------------------------------------------------- rollout
+def _rollout(
+    core: _Core,
+    policy: Callable[[torch.Tensor], torch.Tensor],
+    ep: _Episodes,
+    check_finite: bool,
+    differentiable: bool,
+    bptt_truncation: int | None,
+) -> TensorDict:
+    """The 288-step rollout behind :meth:`BuildingEnv.evaluate_policy` (grad mode set by the caller)."""
+    n = ep.row0.shape[0]
+    dt, dev = core.dtype, core.device
+    obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)
+    T = ep.T_init.clone()
+    acc = torch.zeros(4, n, dtype=dt, device=dev)  # cost, ΣD, E, V
+    peak = torch.full((n,), -math.inf, dtype=dt, device=dev)
+    k = int(bptt_truncation) if bptt_truncation is not None else 0
+    for t in range(T_STEPS):
+        if differentiable:
+            obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)  # fresh: the graph keeps the old one
+        core.obs_lean(obs, T, t, ep)
+        a = policy(obs)
+        a_phys = core.physical_action(a) if check_finite else core.to_physical_clipped(a)
+        T, power, e, d, v, cost, _, _, _ = core.advance(T, a_phys, t, ep)
+        if differentiable:
+            acc = acc + torch.stack((cost, d, e, v))
+            peak = torch.maximum(peak, power)
+            if k and (t + 1) % k == 0:
+                T = T.detach()
+        else:
+            acc[0] += cost
+            acc[1] += d
+            acc[2] += e
+            acc[3] += v
+            torch.maximum(peak, power, out=peak)
+    return TensorDict(
+        {
+            "return": -acc[0],
+            "cost": acc[0],
+            "discomfort": acc[1],
+            "energy": acc[2],
+            "dr_violation": acc[3],
+            "peak_power": peak,
+        },
+        batch_size=[n],
+        device=dev,
+    )
 
 
 # ----------------------------------------------------------------------------- env
@@ -841,63 +895,55 @@ class BuildingEnv(EnvBase):
         out.set("truncated", torch.zeros_like(done))
         return out
 
-    # ------------------------------------------------------------------ lean path
-    @torch.no_grad()
+    # ------------------------------------------------------------------ lean / differentiable rollout
     def evaluate_policy(
         self,
         policy: Callable[[torch.Tensor], torch.Tensor],
         cases: TensorDictBase | Sequence[EpisodeSpec] | None = None,
         *,
         check_finite: bool = True,
+        differentiable: bool = False,
+        bptt_truncation: int | None = None,
     ) -> TensorDict:
         """Run ``policy`` for one full day on each case and return episode sums.
 
+        One implementation of the step (``_Core.advance``) and of the observation
+        (``_Core.obs_lean``) serves both modes; they differ only in how tensors are held:
+
+        * ``differentiable=False`` (lean, ES): under ``torch.no_grad``; the observation is
+          one buffer rewritten in place every step (a policy must not keep a reference to
+          it) and the sums are accumulated in place.
+        * ``differentiable=True`` (DPC): with grad enabled; every step writes a fresh
+          observation tensor and the sums are built out of place, so the returned sums
+          carry the graph back to the policy's parameters (and to ``T_init`` if it requires
+          grad). ``bptt_truncation=k`` detaches the zone-temperature state after every
+          ``k`` steps (truncated BPTT; the per-step cost terms keep their gradient through
+          the actions of the step).
+
         Args:
-            policy: ``obs (n, 108) normalized → action (n, 6) normalized``; the obs tensor
-                is a reused buffer (do not keep references to it).
+            policy: ``obs (n, 108) normalized → action (n, 6) normalized``.
             cases: cases TensorDict or ``list[EpisodeSpec]`` (any ``n``); default: ``B``
                 fresh training draws (train mode, advancing the env generator) or the
                 fixed cases (eval mode).
             check_finite: raise ``ValueError`` on NaN/inf actions (one reduction per step).
+            differentiable: keep the autograd graph (see above).
+            bptt_truncation: only with ``differentiable``: detach ``T`` every this many steps.
         Returns:
             TensorDict(batch ``[n]``): ``"return"`` (Σ reward), ``"cost"``, ``"discomfort"``,
             ``"energy"`` [kWh], ``"dr_violation"`` [kW²], ``"peak_power"`` [kW].
         """
+        if bptt_truncation is not None:
+            if not differentiable:
+                raise ValueError("bptt_truncation needs differentiable=True")
+            if int(bptt_truncation) < 1:
+                raise ValueError(f"bptt_truncation must be a positive number of steps, got {bptt_truncation}")
         core = self._core
         if cases is None:
             cases = self._default_cases(self.batch_size[0])
         elif not isinstance(cases, TensorDictBase):
             cases = core.cases_to_td(list(cases))
-        ep = core.episodes(cases)
-        n = ep.row0.shape[0]
-        dt, dev = self.dtype, self.device
-        obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)
-        obs[:, 53] = (ep.weekday.to(dt) - UNIT_LOC) / UNIT_SCALE
-        T = ep.T_init.clone()
-        acc = torch.zeros(4, n, dtype=dt, device=dev)  # cost, ΣD, E, V
-        peak = torch.full((n,), -math.inf, dtype=dt, device=dev)
-        for t in range(T_STEPS):
-            core.obs_lean(obs, T, t, ep)
-            a = policy(obs)
-            a_phys = core.physical_action(a) if check_finite else core.to_physical_clipped(a)
-            T, power, e, d, v, cost, _, _, _ = core.advance(T, a_phys, t, ep)
-            acc[0] += cost
-            acc[1] += d
-            acc[2] += e
-            acc[3] += v
-            torch.maximum(peak, power, out=peak)
-        return TensorDict(
-            {
-                "return": -acc[0],
-                "cost": acc[0],
-                "discomfort": acc[1],
-                "energy": acc[2],
-                "dr_violation": acc[3],
-                "peak_power": peak,
-            },
-            batch_size=[n],
-            device=dev,
-        )
+        with torch.set_grad_enabled(bool(differentiable)):
+            return _rollout(core, policy, core.episodes(cases), check_finite, bool(differentiable), bptt_truncation)
 
     # ------------------------------------------------------------------ introspection
     def _check_reset(self) -> _Episodes:

@@ -33,7 +33,7 @@ from ..building import constants as C
 from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
-from .building_env import OBS_DIM, OBS_HIGH, OBS_LOW, T_STEPS, UNIT_LOC, UNIT_SCALE, _get_core
+from .building_env import OBS_DIM, OBS_HIGH, OBS_LOW, T_STEPS, _get_core
 
 ENV_ID = "torchrl_bldg/FiveZone-v0"
 _STEP_INFO = ("discomfort", "energy", "dr_violation", "power", "cost", "comfort_low", "comfort_high", "p_bar_now")
@@ -110,7 +110,6 @@ class FiveZoneGymEnv(gym.Env):
         self._t = 0
         r0 = int(self._ep.row0[0])
         self._month, self._day = int(self._core.row_month[r0]), int(self._core.row_day[r0])
-        self._buf[:, 53] = (self._ep.weekday.to(self._buf.dtype) - UNIT_LOC) / UNIT_SCALE
         return self._obs(), self._info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
