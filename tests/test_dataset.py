@@ -112,3 +112,79 @@ def test_fit_report_shipped():
     rom = json.loads((site_dir() / "rom.json").read_text())
     assert len(rom["metrics"]["free_run_24h_rmse_K"]) == 5
     assert rom["meta"]["dataset_values_sha256"] == BuildingDataset.default().meta["traces"]["excitation"]["values_sha256"]
+
+
+# ---------------------------------------------------------------- integrity against dataset.json
+def _shipped_copy(tmp_path):
+    import shutil
+
+    folder = tmp_path / "tampa"
+    folder.mkdir(parents=True)
+    for f in ("dataset.json", "excitation.csv.gz", "baseline.csv.gz"):
+        shutil.copy(site_dir() / f, folder / f)
+    return folder
+
+
+def _rewrite(path, mutate):
+    df = mutate(pd.read_csv(path))
+    df.to_csv(path, index=False, float_format="%.10g", compression={"method": "gzip", "compresslevel": 1})
+
+
+def test_copied_shipped_dataset_loads_and_matches(tmp_path):
+    folder = _shipped_copy(tmp_path)
+    ds = BuildingDataset.load(folder)
+    pd.testing.assert_frame_equal(ds.excitation, BuildingDataset.default().excitation)
+
+
+def test_edited_values_are_refused(tmp_path):
+    """+15 K on T_out passes every structural check (no NaN, same grid) but not the digest."""
+    folder = _shipped_copy(tmp_path)
+
+    def warmer(df):
+        df["T_out"] = df["T_out"] + 15.0
+        return df
+
+    _rewrite(folder / "excitation.csv.gz", warmer)
+    with pytest.raises(DatasetError, match=r"excitation\.csv\.gz: values SHA-256 \w+… differs from dataset\.json") as e:
+        BuildingDataset.load(folder)
+    assert "edited or is corrupt" in str(e.value)
+    assert f"python -m torchrl_bldg.data.generate --epw USA_FL_Tampa.Intl.AP.722110_TMY3.epw --out {folder}" in str(e.value)
+    from torchrl_bldg.data.dataset import _regenerate_hint
+
+    assert "make data" in _regenerate_hint(site_dir(), {})  # the shipped assets' own command
+
+    # one value in one cell of the other trace is enough
+    folder = _shipped_copy(tmp_path / "b")
+
+    def poke(df):
+        df.loc[5000, "Q_int_2"] += 1e-3
+        return df
+
+    _rewrite(folder / "baseline.csv.gz", poke)
+    with pytest.raises(DatasetError, match=r"baseline\.csv\.gz: values SHA-256"):
+        BuildingDataset.load(folder)
+
+
+def test_row_count_and_run_period_are_checked(tmp_path):
+    folder = _shipped_copy(tmp_path)
+    _rewrite(folder / "baseline.csv.gz", lambda df: df.iloc[: -C.STEPS_PER_DAY])  # drop Aug 10: still whole days
+    with pytest.raises(DatasetError, match=r"baseline\.csv\.gz: 11808 rows, dataset\.json records 12096"):
+        BuildingDataset.load(folder)
+
+    folder = _shipped_copy(tmp_path / "rp")
+    meta = json.loads((folder / "dataset.json").read_text())
+    meta["run_period"] = [7, 1, 8, 11]
+    (folder / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"run_period \[7, 1, 8, 11\] \(42 days\) differs from excitation\.csv\.gz, which runs 06-30 to 08-10"):
+        BuildingDataset.load(folder)
+
+    meta["run_period"] = [6, 31, 8, 10]
+    (folder / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match="not a valid date range"):
+        BuildingDataset.load(folder)
+
+    del meta["traces"]["excitation"]["values_sha256"]
+    meta["run_period"] = [6, 30, 8, 10]
+    (folder / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"traces\.excitation lacks 'rows' or 'values_sha256'"):
+        BuildingDataset.load(folder)

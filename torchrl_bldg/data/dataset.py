@@ -5,7 +5,8 @@ A dataset is a folder with
 - ``baseline.csv.gz`` — the run under the rule-based controller (realistic initial states),
 - ``dataset.json`` — the metadata record (format version, EnergyPlus version, weather file
   name and SHA-256, model hash, run period, column units, SHA-256 of each trace's values),
-written last and atomically: a folder without ``dataset.json`` is incomplete.
+written last and atomically: a folder without ``dataset.json`` is incomplete. Loading verifies
+each trace against this record (row count, values SHA-256, run period).
 
 Each trace row is one 5-minute control interval. ``month, day, hour, minute`` give the
 interval's *start*; ``T_1..T_5`` are zone mean air temperatures at its *end*; actions
@@ -101,6 +102,67 @@ def write_dataset(folder: str | Path, traces: dict[str, pd.DataFrame], meta: dic
     return folder
 
 
+def _regenerate_hint(folder: Path, meta: dict[str, Any]) -> str:
+    if folder.resolve().is_relative_to(ASSETS_DIR):
+        return "regenerate the shipped assets with `make data`"
+    if meta.get("generator"):
+        return f"regenerate it with {meta['generator']}"
+    epw = meta.get("weather_file", "<weather file>")
+    return f"regenerate it with `python -m torchrl_bldg.data.generate --epw {epw} --out {folder}`"
+
+
+def verify_traces(folder: str | Path, traces: dict[str, pd.DataFrame], meta: dict[str, Any]) -> None:
+    """Check loaded traces against their ``dataset.json`` record.
+
+    Per trace: the ``rows`` count and the ``values_sha256`` of the values
+    (:func:`frame_digest`, canonical column order); over the dataset: the ``run_period``
+    ``[begin_month, begin_day, end_month, end_day]`` (when recorded) against each trace's
+    first and last day and its number of days. Raises :class:`DatasetError` naming the file
+    and what differs. Costs one SHA-256 over the float64 values (~30 ms per 12k-row trace).
+    """
+    folder = Path(folder)
+    meta_path = folder / "dataset.json"
+    hint = _regenerate_hint(folder, meta)
+    records = meta.get("traces")
+    if not isinstance(records, dict):
+        raise DatasetError(f"{meta_path}: no 'traces' record (rows and values_sha256 per trace); {hint}")
+    for name, df in traces.items():
+        fname = f"{name}.csv.gz"
+        rec = records.get(name)
+        if not isinstance(rec, dict) or "rows" not in rec or "values_sha256" not in rec:
+            raise DatasetError(f"{meta_path}: traces.{name} lacks 'rows' or 'values_sha256'; {hint}")
+        if len(df) != rec["rows"]:
+            raise DatasetError(
+                f"{folder / fname}: {len(df)} rows, dataset.json records {rec['rows']}; "
+                f"the file was edited, truncated or replaced — {hint}"
+            )
+        digest = frame_digest(df)
+        if digest != rec["values_sha256"]:
+            raise DatasetError(
+                f"{folder / fname}: values SHA-256 {digest[:12]}… differs from dataset.json "
+                f"({str(rec['values_sha256'])[:12]}…); the file was edited or is corrupt — {hint}"
+            )
+    rp = meta.get("run_period")
+    if rp is None:
+        return
+    if not (isinstance(rp, list) and len(rp) == 4 and all(isinstance(v, int) for v in rp)):
+        raise DatasetError(f"{meta_path}: run_period {rp!r} is not [begin_month, begin_day, end_month, end_day]")
+    try:
+        first, last = pd.Timestamp(2001, rp[0], rp[1]), pd.Timestamp(2001, rp[2], rp[3])
+    except ValueError as e:
+        raise DatasetError(f"{meta_path}: run_period {rp} is not a valid date range ({e})") from e
+    n_days = (last - first).days % 365 + 1  # a period may wrap over New Year
+    for name, df in traces.items():
+        got = [int(df["month"].iat[0]), int(df["day"].iat[0]), int(df["month"].iat[-1]), int(df["day"].iat[-1])]
+        days = len(df) // C.STEPS_PER_DAY
+        if got != list(rp) or days != n_days:
+            raise DatasetError(
+                f"{meta_path}: run_period {list(rp)} ({n_days} days) differs from {name}.csv.gz, which runs "
+                f"{got[0]:02d}-{got[1]:02d} to {got[2]:02d}-{got[3]:02d} ({days} days); "
+                f"dataset.json or the trace was edited — {hint}"
+            )
+
+
 @dataclass
 class BuildingDataset:
     """The two EnergyPlus traces of one site plus their metadata record."""
@@ -112,6 +174,13 @@ class BuildingDataset:
 
     @classmethod
     def load(cls, folder: str | Path) -> "BuildingDataset":
+        """Read and verify a dataset folder.
+
+        Checks the metadata record, each trace's columns, NaNs and 5-minute grid
+        (:func:`validate_trace`), then its row count, values SHA-256 and the run period
+        against ``dataset.json`` (:func:`verify_traces`); any mismatch is a
+        :class:`DatasetError` naming the file.
+        """
         folder = Path(folder)
         meta_path = folder / "dataset.json"
         if not meta_path.exists():
@@ -132,6 +201,7 @@ class BuildingDataset:
             except Exception as e:  # pandas raises several types for corrupt files
                 raise DatasetError(f"{path}: cannot be read as CSV ({e})") from e
             traces[name] = validate_trace(df, str(path))
+        verify_traces(folder, traces, meta)
         return cls(traces["excitation"], traces["baseline"], meta, folder)
 
     @classmethod
