@@ -96,3 +96,54 @@ def test_missing_and_malformed_weather(tmp_path):
     trunc.write_text("\n".join(lines))
     with pytest.raises(EPWError, match="line 201 has 10 fields"):
         run_cosimulation(RuleBasedController(), epw=trunc, run_period=SHORT)
+
+
+def _tampa_lines():
+    from torchrl_bldg.energyplus.model import weather_path
+
+    return weather_path("USA_FL_Tampa.Intl.AP.722110_TMY3.epw").read_text().splitlines()
+
+
+def test_epw_cut_mid_file_says_where_it_ends_and_what_is_missing(tmp_path):
+    from torchrl_bldg.energyplus.cosim import check_epw
+
+    lines = _tampa_lines()
+    assert check_epw("USA_FL_Tampa.Intl.AP.722110_TMY3.epw").name.startswith("USA_FL_Tampa")
+    cut = tmp_path / "cut.epw"
+    cut.write_text("\n".join(lines[: 8 + 4413]) + "\n")  # 183 days + 21 hours of Jan 1 .. Jul 3
+    with pytest.raises(EPWError) as e:
+        check_epw(cut)
+    msg = str(e.value)
+    assert "file ends after line 4421 (07/03 hour 21) with 4413 records" in msg
+    assert "needs 8760" in msg and "the last day is incomplete: 24 records needed, found 21" in msg
+
+    # cut at a whole day: the day count is fine, the data period (1/1 - 12/31) is not
+    cut.write_text("\n".join(lines[: 8 + 24 * 100]) + "\n")
+    with pytest.raises(EPWError, match=r"ends after line 2408 \(04/10 hour 24\) with 2400 records; .* needs 8760; the last day is complete"):
+        check_epw(cut)
+
+    # cut inside the last line: names the line, the record and the fields that are missing
+    cut.write_text("\n".join(lines[: 8 + 4413] + [",".join(lines[8 + 4413].split(",")[:12])]))
+    with pytest.raises(EPWError, match=r"file ends mid-record: line 4422 \(07/03 hour 22\) has 12 of 35 fields, the last is "
+                       r"field 12 \(Extraterrestrial Direct Normal Radiation\); field 13 \(Horizontal Infrared"):
+        check_epw(cut)
+
+
+def test_epw_bad_record_names_line_and_field(tmp_path):
+    from torchrl_bldg.energyplus.cosim import check_epw
+
+    lines = _tampa_lines()
+    bad = tmp_path / "bad.epw"
+    short = list(lines)
+    short[200] = ",".join(short[200].split(",")[:10])
+    bad.write_text("\n".join(short))
+    with pytest.raises(EPWError, match=r"line 201 has 10 fields, EPW weather records need 35: field 11 \(Extraterrestrial Horizontal Radiation\) to field 35"):
+        check_epw(bad)
+    f = lines[300].split(",")
+    f[6] = "warm"
+    bad.write_text("\n".join(lines[:300] + [",".join(f)] + lines[301:]))
+    with pytest.raises(EPWError, match=r"line 301 field 7 \(Dry Bulb Temperature\) is 'warm', not a number"):
+        check_epw(bad)
+    bad.write_text("\n".join(lines[:300] + lines[301:]))  # one hour dropped mid-file
+    with pytest.raises(EPWError, match=r"line 301 \(01/13 hour 6\) follows hour 4 on line 300: a record is missing"):
+        check_epw(bad)

@@ -45,8 +45,46 @@ class EPWError(ValueError):
     """The weather file is missing or malformed."""
 
 
+#: the 35 fields of an EPW weather record (EnergyPlus Auxiliary Programs, "Weather Data Format")
+EPW_FIELDS: tuple[str, ...] = (
+    "Year", "Month", "Day", "Hour", "Minute", "Data Source and Uncertainty Flags",
+    "Dry Bulb Temperature", "Dew Point Temperature", "Relative Humidity", "Atmospheric Station Pressure",
+    "Extraterrestrial Horizontal Radiation", "Extraterrestrial Direct Normal Radiation",
+    "Horizontal Infrared Radiation Intensity", "Global Horizontal Radiation", "Direct Normal Radiation",
+    "Diffuse Horizontal Radiation", "Global Horizontal Illuminance", "Direct Normal Illuminance",
+    "Diffuse Horizontal Illuminance", "Zenith Luminance", "Wind Direction", "Wind Speed", "Total Sky Cover",
+    "Opaque Sky Cover", "Visibility", "Ceiling Height", "Present Weather Observation", "Present Weather Codes",
+    "Precipitable Water", "Aerosol Optical Depth", "Snow Depth", "Days Since Last Snowfall", "Albedo",
+    "Liquid Precipitation Depth", "Liquid Precipitation Quantity",
+)
+_EPW_NUMERIC = {1: int, 2: int, 3: int, 4: int, 7: float}  # field number → type checked
+
+
+def _field(k: int) -> str:
+    return f"field {k} ({EPW_FIELDS[k - 1]})"
+
+
+def _data_periods(p: Path, line: str) -> tuple[int, int]:
+    """``(records per hour, expected records)`` from the ``DATA PERIODS`` header (line 8)."""
+    f = [x.strip() for x in line.split(",")]
+    if f[0].upper() != "DATA PERIODS" or len(f) < 7:
+        raise EPWError(f"{p}: line 8 must be the DATA PERIODS header (e.g. 'DATA PERIODS,1,1,Data,Sunday, 1/ 1,12/31'), got {line[:80]!r}")
+    try:
+        rph = int(f[2])
+        (m0, d0), (m1, d1) = ([int(x) for x in f[i].split("/")[:2]] for i in (5, 6))
+        days = (pd.Timestamp(2001, m1, d1) - pd.Timestamp(2001, m0, d0)).days % 365 + 1
+    except ValueError as e:
+        raise EPWError(f"{p}: line 8 (DATA PERIODS) has unreadable records-per-hour or start/end dates: {line[:80]!r} ({e})") from e
+    return rph, days * 24 * rph
+
+
 def check_epw(path: str | os.PathLike) -> Path:
-    """Validate an EPW's structure (8 header lines, then 35-field hourly records) cheaply."""
+    """Validate an EPW's structure cheaply: 8 header lines (the last one ``DATA PERIODS``),
+    then 35-field records, hour after hour, as many as the data period needs.
+
+    Errors (:class:`EPWError`) name the line and field at fault; a file cut mid-way says
+    after which line and record (month/day hour) it ends and what is missing.
+    """
     p = weather_path(path)
     try:
         lines = p.read_text(errors="strict").splitlines()
@@ -54,21 +92,49 @@ def check_epw(path: str | os.PathLike) -> Path:
         raise EPWError(f"{p}: not a text EPW file ({e})") from e
     if len(lines) < 8 + 24 or not lines[0].startswith("LOCATION"):
         raise EPWError(f"{p}: not an EPW file (first line must start with LOCATION and it needs 8 header lines + hourly data)")
-    n_data = 0
+    rph, expected = _data_periods(p, lines[7])
+    last_i = max(i for i, line in enumerate(lines, start=1) if line.strip())
+    n_data, prev, prev_i, stamp = 0, None, 0, ""
     for i, line in enumerate(lines[8:], start=9):
         if not line.strip():
             continue
         fields = line.split(",")
+        bad_k = None
+        for k, typ in _EPW_NUMERIC.items():
+            try:
+                if k <= len(fields):
+                    typ(fields[k - 1])
+            except ValueError:
+                bad_k = k
+                break
+        at = f"{int(fields[1]):02d}/{int(fields[2]):02d} hour {int(fields[3])}" if bad_k is None and len(fields) > 3 else "date unreadable"
         if len(fields) < 35:
-            raise EPWError(f"{p}: line {i} has {len(fields)} fields, EPW weather records need 35")
-        try:
-            float(fields[6])  # dry-bulb
-            int(fields[1]), int(fields[2]), int(fields[3])
-        except ValueError as e:
-            raise EPWError(f"{p}: line {i} has a non-numeric date or dry-bulb field ({e})") from e
+            got = len(fields)
+            if i == last_i:
+                raise EPWError(
+                    f"{p}: file ends mid-record: line {i} ({at}) has {got} of 35 fields, the last is "
+                    f"{_field(got)}; {_field(got + 1)} to {_field(35)} are missing (the file looks truncated)"
+                )
+            raise EPWError(
+                f"{p}: line {i} has {got} fields, EPW weather records need 35: {_field(got + 1)} to {_field(35)} are missing"
+            )
+        if bad_k is not None:
+            raise EPWError(f"{p}: line {i} {_field(bad_k)} is {fields[bad_k - 1]!r}, not a number")
+        hour = int(fields[3])
+        if rph == 1:
+            if not 1 <= hour <= 24:
+                raise EPWError(f"{p}: line {i} {_field(4)} is {hour}, EPW hours run 1..24")
+            if prev is not None and hour != prev % 24 + 1:
+                raise EPWError(f"{p}: line {i} ({at}) follows hour {prev} on line {prev_i}: a record is missing or out of order")
+        prev, prev_i, stamp = hour, i, at
         n_data += 1
-    if n_data % 24 != 0 or n_data < 24:
-        raise EPWError(f"{p}: {n_data} hourly records is not a whole number of days")
+    per_day = 24 * rph
+    if n_data % per_day != 0 or n_data < per_day or n_data < expected:
+        missing = f"the last day is incomplete: {per_day} records needed, found {n_data % per_day}" if n_data % per_day else "the last day is complete"
+        raise EPWError(
+            f"{p}: file ends after line {last_i} ({stamp}) with {n_data} records; the DATA PERIODS header (line 8) "
+            f"needs {expected}; {missing} — the file looks truncated"
+        )
     return p
 
 
