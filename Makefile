@@ -1,22 +1,82 @@
 # The two commands of the README:  `make reproduce` (set up + main job)  and  `make test` (set up + tests).
-PY ?= python3
+#
+# Python: an active virtualenv ($VIRTUAL_ENV) is used as it is; otherwise the project
+# virtualenv .venv is created (from $(PYTHON), default python3) and used, so a Debian/Ubuntu
+# system python3 that refuses pip installs (PEP 668, "externally-managed-environment") works.
+# `make PY=/path/to/python ...` uses that interpreter directly, no virtualenv.
+# Dependencies install from the exact lock constraints.txt (pyproject.toml declares ranges).
+PYTHON ?= python3
+VENV ?= .venv
+LOCK := constraints.txt
+# the CPU build of torch pinned in the lock (+cpu) lives here; added when the host resolves
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+# the file Debian's libamplsolver-dev installs (system part of the IPOPT step)
+ASL_HEADER ?= /usr/include/ampl-netlib-solvers/asl.h
 
-.PHONY: install install-ipopt test reproduce data
+ifdef VIRTUAL_ENV
+PY ?= $(VIRTUAL_ENV)/bin/python
+PY_ORIGIN := the active virtualenv $(VIRTUAL_ENV)
+else
+PY ?= $(VENV)/bin/python
+PY_ORIGIN := the project virtualenv $(VENV) (created from $(PYTHON))
+endif
+ifneq ($(origin PY),file)
+PY_ORIGIN := PY=$(PY) as given
+endif
 
-install:
-	$(PY) -m pip install -q -e ".[test]"
+.PHONY: venv install install-ipopt ipopt-prereq ipopt-or-ripopt test data reproduce
+.NOTPARALLEL:
+
+# create .venv when it is the interpreter in use and does not exist yet; say which Python runs
+venv:
+	@if [ "$(PY)" = "$(VENV)/bin/python" ] && [ ! -x "$(VENV)/bin/python" ]; then \
+	  command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found; torchrl_bldg needs Python 3.11 (make PYTHON=/path/to/python3.11 ...)" >&2; exit 1; }; \
+	  $(PYTHON) -c 'import sys; raise SystemExit(sys.version_info[:2] != (3, 11))' || { \
+	    echo "make: torchrl_bldg needs Python 3.11 (pyproject.toml, constraints.txt); $(PYTHON) is $$($(PYTHON) -c 'import platform; print(platform.python_version())'). Install python3.11 and run: make PYTHON=python3.11 ..." >&2; exit 1; }; \
+	  $(PYTHON) -c 'import venv, ensurepip' 2>/dev/null || { \
+	    echo "make: '$(PYTHON) -m venv' is unavailable (no venv/ensurepip module). On Debian/Ubuntu install it: sudo apt-get install python3-venv  (or python3.11-venv), or activate a virtualenv of your own and rerun." >&2; exit 1; }; \
+	  echo "make: creating the project virtualenv $(VENV) with $$(command -v $(PYTHON)) ($$($(PYTHON) -c 'import platform; print(platform.python_version())'))"; \
+	  $(PYTHON) -m venv $(VENV) || { rm -rf $(VENV); echo "make: '$(PYTHON) -m venv $(VENV)' failed; on Debian/Ubuntu: sudo apt-get install python3-venv" >&2; exit 1; }; \
+	  echo '*' > $(VENV)/.gitignore; \
+	fi
+	@[ -x "$(PY)" ] || command -v "$(PY)" >/dev/null 2>&1 || { echo "make: $(PY) not found" >&2; exit 1; }
+	@echo "make: using Python $$($(PY) -c 'import sys; print(sys.executable)') ($$($(PY) -c 'import platform; print(platform.python_version())')) — $(PY_ORIGIN)"
+
+install: venv
+	@EXTRA=""; if $(PY) -c 'import socket, sys; socket.getaddrinfo(sys.argv[1], 443)' $$(echo "$(TORCH_INDEX)" | sed -E 's#^[a-z]+://([^/:]+).*#\1#') >/dev/null 2>&1; then EXTRA="--extra-index-url $(TORCH_INDEX)"; fi; \
+	echo "$(PY) -m pip install -q -e \".[test]\" -c $(LOCK) $$EXTRA"; \
+	$(PY) -m pip install -q -e ".[test]" -c $(LOCK) $$EXTRA
+
+# the system part of IPOPT (Debian libamplsolver-dev + cmake, g++, make) is there, or can be
+# installed (root or sudo); otherwise name what is missing and how to install it.  $(1): ERROR|WARNING
+define ipopt_prereq
+missing=""; [ -f "$(ASL_HEADER)" ] || missing=" libamplsolver-dev"; \
+for t in cmake g++ make; do command -v $$t >/dev/null 2>&1 || missing="$$missing $$t"; done; \
+if [ -z "$$missing" ] || [ "$$(id -u)" = 0 ] || command -v sudo >/dev/null 2>&1; then :; else \
+  echo "make: $(1): cannot install IPOPT: missing system package(s):$$missing (libamplsolver-dev is the AMPL solver library Pyomo's PyNumero builds against), and this user is neither root nor has sudo. Install as root (Debian/Ubuntu):  apt-get install --no-install-recommends$$missing  then rerun." >&2; \
+  exit 1; fi
+endef
+
+ipopt-prereq:
+	@$(call ipopt_prereq,ERROR)
 
 # real IPOPT for Pyomo's cyipopt interface (apt libamplsolver-dev + cyipopt-wheels + PyNumero build)
-install-ipopt: install
-	PYTHON=$(PY) bash ci/install_ipopt.sh
+install-ipopt: ipopt-prereq install
+	PYTHON=$(PY) PIP_CONSTRAINT=$(CURDIR)/$(LOCK) bash ci/install_ipopt.sh
+
+# `make reproduce`: the same IPOPT step, but a failure is a warning (MPC falls back to ripopt)
+ipopt-or-ripopt:
+	@if ( $(call ipopt_prereq,WARNING) ) && PYTHON=$(PY) PIP_CONSTRAINT=$(CURDIR)/$(LOCK) bash ci/install_ipopt.sh; then :; else \
+	  echo "make: WARNING: IPOPT is not installed; MPC uses the ripopt solver (pyomo-ripopt) instead" >&2; fi
 
 # TORCHRL_BLDG_REQUIRE_IPOPT=1: the ripopt-vs-IPOPT agreement test fails instead of skipping
 test: install-ipopt
 	TORCHRL_BLDG_REQUIRE_IPOPT=1 $(PY) -m pytest -q
 
+# TODO(helper A): the explicit option that regenerates the shipped assets
 data: install
 	$(PY) -m torchrl_bldg.data.generate
 
 # main job: stage-1 ES on the embedded default building (shipped Tampa data + ROM), tracked in MLflow
-reproduce: install
+reproduce: install ipopt-or-ripopt
 	$(PY) recipes/es.py
