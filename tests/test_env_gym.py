@@ -58,7 +58,9 @@ def test_gym_episode_equals_batched_env(make_env, gym_kwargs):
         nxt = benv.step(td)["next"]
         td = nxt.clone()
         n += 1
-        assert not truncated
+        # the registration's TimeLimit(288) flags the last step as truncated too; the day's
+        # end itself is a termination
+        assert truncated == (n == C.STEPS_PER_DAY)
         np.testing.assert_allclose(obs, nxt["observation"][0].numpy(), atol=1e-5)
         assert r == pytest.approx(nxt["reward"].item(), rel=1e-5, abs=1e-5)
         assert info["cost"] == pytest.approx(nxt["cost"].item(), rel=1e-5, abs=1e-5)

@@ -54,3 +54,38 @@ KAPPA: tuple[float, float, float] = (1.0, 1.0, 1.0)
 P_BAR_NORMAL: float = 80.0
 #: DR announcement horizon = observation look-ahead K [steps]
 DR_NOTICE_STEPS: int = 48
+
+# ----------------------------------------------------------------------------- observation layout
+#: T_out history length = P̄ look-ahead of the observation = DR notice [steps]
+OBS_HISTORY: int = DR_NOTICE_STEPS
+#: the pieces of the observation vector, in order, with their widths (named once, here):
+#: zone temperatures, T_out history, time features [weekday, sin, cos of the hour],
+#: P̄ look-ahead, step of day, cost weights w_t = [w_D, w_E, w_V]
+OBS_PIECES: tuple[tuple[str, int], ...] = (
+    ("T_zone", N_ZONES),
+    ("T_out_hist", OBS_HISTORY),
+    ("time_features", 3),
+    ("p_bar", OBS_HISTORY),
+    ("step_frac", 1),
+    ("weights", 3),
+)
+
+
+def _obs_slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for name, width in OBS_PIECES:
+        out[name] = slice(start, start + width)
+        start += width
+    return out
+
+
+#: slot of each piece in the observation vector
+OBS_SLICES: dict[str, slice] = _obs_slices()
+#: size of the observation vector (the input of every policy): 108
+OBS_DIM: int = sum(width for _, width in OBS_PIECES)
+#: single slots inside "time_features"
+OBS_WEEKDAY: int = OBS_SLICES["time_features"].start
+OBS_SIN_HOUR: int = OBS_WEEKDAY + 1
+OBS_COS_HOUR: int = OBS_WEEKDAY + 2
+#: the single slot of "step_frac"
+OBS_STEP_FRAC: int = OBS_SLICES["step_frac"].start

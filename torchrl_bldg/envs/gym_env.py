@@ -1,15 +1,17 @@
 """Gymnasium face of the five-zone building env: one episode per env object.
 
-Registered as ``"torchrl_bldg/FiveZone-v0"`` when :mod:`torchrl_bldg.envs` is imported
-(``gymnasium.make("torchrl_bldg/FiveZone-v0")``; without a prior import use
-``gymnasium.make("torchrl_bldg.envs:torchrl_bldg/FiveZone-v0")``). It runs the very same
+Registered as ``"torchrl_bldg/FiveZone-v0"`` (``max_episode_steps=288``) when
+:mod:`torchrl_bldg` is imported — cheaply, with a string entry point, without importing
+torch. Without a prior import: ``gymnasium.make("torchrl_bldg:torchrl_bldg/FiveZone-v0")``.
+It runs the very same
 tensor code as :class:`~torchrl_bldg.envs.BuildingEnv` (shared per-dataset core, batch of
 one), so dynamics, costs and observations are identical.
 
 * ``observation_space``: ``Box(OBS_LOW, OBS_HIGH, (108,), float32)`` — the normalized
   108-vector of :class:`BuildingEnv` (layout in ``torchrl_bldg.envs.building_env``).
 * ``action_space``: ``Box(-1, 1, (6,), float32)`` normalized; mapped affinely to
-  ``[ṁ1..ṁ5 kg/s, T_da °C]``; out-of-bound actions are clipped, NaN/inf raise ValueError.
+  ``[ṁ1..ṁ5 kg/s, T_da °C]``; out-of-bound actions are clipped, NaN/inf raise ValueError;
+  ``None``, scalars and other shapes raise ValueError saying shape ``(6,)`` is expected.
 * ``reward`` = −stage cost; ``terminated`` after 288 steps (end of the day), never truncated.
 * ``info`` (fresh objects every call): ``step_of_day``, ``month``, ``day``, ``T_zone``
   (5,) °C, and after a step ``discomfort``, ``energy`` kWh, ``dr_violation`` kW², ``power``
@@ -29,18 +31,22 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from .. import ENV_ID, register_gym_env
 from ..building import constants as C
 from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
-from .building_env import OBS_DIM, OBS_HIGH, OBS_LOW, T_STEPS, _get_core
+from .config import _UNSET, EnvConfig, resolve_config
+from .core import get_core
+from .layout import OBS_DIM, OBS_HIGH, OBS_LOW, T_STEPS
 
-ENV_ID = "torchrl_bldg/FiveZone-v0"
+__all__ = ["ENV_ID", "FiveZoneGymEnv", "register_gym_env"]
 _STEP_INFO = ("discomfort", "energy", "dr_violation", "power", "cost", "comfort_low", "comfort_high", "p_bar_now")
 
 
 class FiveZoneGymEnv(gym.Env):
-    """Single-episode Gymnasium env; args as :class:`~torchrl_bldg.envs.BuildingEnv`."""
+    """Single-episode Gymnasium env; args as :class:`~torchrl_bldg.envs.BuildingEnv` (CPU only;
+    ``config=EnvConfig(...)`` instead of ``dataset`` … ``occupied_hours``)."""
 
     metadata = {"render_modes": []}
 
@@ -48,13 +54,15 @@ class FiveZoneGymEnv(gym.Env):
         self,
         mode: str = "train",
         cases: Sequence[EpisodeSpec] | None = None,
-        dataset: BuildingDataset | None = None,
-        rom: ARXParams | None = None,
-        dtype: torch.dtype = torch.float32,
-        train_months: tuple[int, ...] = (7,),
-        occupied_hours: tuple[float, float] = C.OCCUPIED_HOURS,
+        dataset: BuildingDataset | None = _UNSET,
+        rom: ARXParams | None = _UNSET,
+        dtype: torch.dtype = _UNSET,
+        train_months: tuple[int, ...] = _UNSET,
+        occupied_hours: tuple[float, float] = _UNSET,
         init_noise_std: float = 0.0,
         render_mode: str | None = None,
+        *,
+        config: EnvConfig | None = None,
     ) -> None:
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
@@ -62,7 +70,14 @@ class FiveZoneGymEnv(gym.Env):
             raise ValueError("FiveZoneGymEnv has no render modes")
         self.mode = mode
         self.init_noise_std = float(init_noise_std)
-        self._core = _get_core(dataset, rom, dtype, torch.device("cpu"), tuple(train_months), tuple(occupied_hours))
+        cfg = resolve_config(
+            config, dataset=dataset, rom=rom, dtype=dtype, train_months=train_months, occupied_hours=occupied_hours
+        )
+        if cfg.device.type != "cpu":
+            raise ValueError(f"FiveZoneGymEnv runs on the CPU (numpy in, numpy out); got device {cfg.device}")
+        self.config = cfg
+        dtype = cfg.dtype
+        self._core = get_core(cfg)
         self._cases = None
         if mode == "eval":
             if not cases:
@@ -82,7 +97,7 @@ class FiveZoneGymEnv(gym.Env):
         self._buf = torch.empty(1, OBS_DIM, dtype=dtype)
 
     def _obs(self) -> np.ndarray:
-        self._core.obs_lean(self._buf, self._T, self._t, self._ep)
+        self._core.write_observation(self._buf, self._T, self._t, self._ep)
         return self._buf[0].numpy().astype(np.float32)  # astype copies
 
     def _info(self) -> dict[str, Any]:
@@ -117,13 +132,12 @@ class FiveZoneGymEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self._t >= T_STEPS:
             raise RuntimeError("episode finished (288 steps); call reset()")
-        a = torch.from_numpy(np.array(action, dtype=np.float64).reshape(1, C.ACTION_DIM))
-        a_phys = self._core.physical_action(a)
-        T_next, power, e, d, v, cost, low, high, p_now = self._core.advance(self._T, a_phys, self._t, self._ep)
-        self._T = T_next
+        a_phys = self._core.physical_action(_action_array(action))
+        s = self._core.advance(self._T, a_phys, self._t, self._ep)
+        self._T = s.T_next
         self._t += 1
         info = self._info()
-        vals = torch.cat([d, e, v, power, cost, low, high, p_now]).tolist()
+        vals = torch.cat([s.discomfort, s.energy, s.dr_violation, s.power, s.cost, s.comfort_low, s.comfort_high, s.p_bar_now]).tolist()
         info.update(zip(_STEP_INFO, vals))
         info["action_physical"] = a_phys[0].numpy().astype(np.float64)
         terminated = self._t >= T_STEPS
@@ -138,7 +152,15 @@ class FiveZoneGymEnv(gym.Env):
         return self._core.exogenous(self._ep, 0)
 
 
-def register_gym_env() -> None:
-    """Register :data:`ENV_ID` with Gymnasium (idempotent)."""
-    if ENV_ID not in gym.envs.registry:
-        gym.register(id=ENV_ID, entry_point="torchrl_bldg.envs.gym_env:FiveZoneGymEnv")
+def _action_array(action: Any) -> torch.Tensor:
+    """A Gymnasium action → ``(1, 6)`` float64 tensor; clear errors for None, scalars, wrong shapes."""
+    want = f"an array of shape ({C.ACTION_DIM},) = [m_dot_1..m_dot_5, T_da] normalized in [-1, 1]"
+    if action is None:
+        raise ValueError(f"FiveZoneGymEnv.step: the action is None; expected {want}")
+    try:
+        arr = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"FiveZoneGymEnv.step: expected {want}, got {type(action).__name__} ({e})") from None
+    if arr.shape != (C.ACTION_DIM,):
+        raise ValueError(f"FiveZoneGymEnv.step: expected {want}, got shape {arr.shape}")
+    return torch.from_numpy(arr.reshape(1, C.ACTION_DIM).copy())

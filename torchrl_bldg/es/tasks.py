@@ -14,6 +14,8 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from ..building import constants as C
+
 
 class TrackingTask:
     """Track a fixed nonlinear target action from a drifting observation.
@@ -24,13 +26,13 @@ class TrackingTask:
     future. Cases: initial states ``x_0 ~ N(0, 0.5²)`` from the caller's generator.
 
     Args:
-        obs_dim: observation size (108 to match the building policy).
-        act_dim: action size (6).
+        obs_dim: observation size (default ``OBS_DIM`` = 108, the building observation).
+        act_dim: action size (default ``ACTION_DIM`` = 6).
         episode_steps: steps per episode.
         seed: fixes ``K*`` and the action-coupling matrix.
     """
 
-    def __init__(self, obs_dim: int = 108, act_dim: int = 6, episode_steps: int = 16, seed: int = 0) -> None:
+    def __init__(self, obs_dim: int = C.OBS_DIM, act_dim: int = C.ACTION_DIM, episode_steps: int = 16, seed: int = 0) -> None:
         g = torch.Generator().manual_seed(int(seed))
         self.obs_dim, self.act_dim, self.episode_steps = int(obs_dim), int(act_dim), int(episode_steps)
         self.K = torch.randn(act_dim, obs_dim, generator=g) * (1.5 / obs_dim**0.5)

@@ -1,0 +1,439 @@
+"""The batch-independent simulation core of the building env: episodes, one step, one observation.
+
+* :class:`_Episodes` — the per-episode tensors built once at reset (day row, DR event,
+  initial state, the 336-step windows of T_out and P̄).
+* :class:`StepTerms` — what one step returns (next state and the step's cost terms).
+* :class:`_Core` — everything that does not depend on the batch (exogenous series, ROM,
+  per-step tables), with *the* step (:meth:`_Core.advance`) and *the* observation writer
+  (:meth:`_Core.write_observation`) that the TorchRL env, the lean and differentiable
+  rollouts and the Gymnasium face all run. Cached per :class:`~.config.EnvConfig`
+  (:func:`get_core`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from ..building import constants as C
+from ..building.actions import to_physical
+from ..building.costs import comfort_band, discomfort, dr_violation, energy, hvac_power, stage_cost
+from ..building.rom import ARXModel, ARXParams
+from ..data.dataset import BuildingDataset, ExogenousSeries
+from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
+from .config import EnvConfig, default_dataset
+from .layout import (
+    CASE_KEYS,
+    K,
+    OBS_COS_HOUR,
+    OBS_DIM,
+    OBS_SIN_HOUR,
+    OBS_SLICES,
+    OBS_STEP_FRAC,
+    OBS_WEEKDAY,
+    P_BAR_LOC,
+    P_BAR_SCALE,
+    T_OUT_LOC,
+    T_OUT_SCALE,
+    T_STEPS,
+    T_ZONE_LOC,
+    T_ZONE_SCALE,
+    UNIT_LOC,
+    UNIT_SCALE,
+    WIN,
+)
+
+__all__ = ["StepTerms", "cases_to_td", "get_core"]
+
+_S_T_ZONE = OBS_SLICES["T_zone"]
+_S_T_OUT = OBS_SLICES["T_out_hist"]
+_S_P_BAR = OBS_SLICES["p_bar"]
+_S_WEIGHTS = OBS_SLICES["weights"]
+
+
+class StepTerms(NamedTuple):
+    """One step of all episodes (``_Core.advance``); all ``(n,)`` except ``T_next`` ``(n, 5)``."""
+
+    T_next: torch.Tensor  #: zone temperatures T_{t+1} [°C]
+    power: torch.Tensor  #: HVAC power P_t [kW]
+    energy: torch.Tensor  #: E_t = P_t Δt [kWh]
+    discomfort: torch.Tensor  #: ΣD over the zones on T_{t+1} [K or K²]
+    dr_violation: torch.Tensor  #: V_t [kW²]
+    cost: torch.Tensor  #: w_t · [ΣD, E, V]
+    comfort_low: torch.Tensor  #: band of step t [°C]
+    comfort_high: torch.Tensor  #: band of step t [°C]
+    p_bar_now: torch.Tensor  #: P̄_t [kW]
+
+
+@dataclass
+class _Episodes:
+    """Per-episode tensors built once at reset (n episodes)."""
+
+    row0: torch.Tensor  # (n,) long, dataset row of 00:00
+    weekday: torch.Tensor  # (n,) bool
+    weekday_idx: torch.Tensor  # (n,) long 0/1
+    weekday_n: torch.Tensor  # (n,) float, normalized weekday flag (observation slot)
+    dr_start: torch.Tensor  # (n,) long
+    dr_end: torch.Tensor  # (n,) long, start + duration (== start when no event)
+    dr_limit: torch.Tensor  # (n,) float kW
+    T_init: torch.Tensor  # (n, 5) °C
+    T_out_win: torch.Tensor  # (n, 336) T_out rows r0-48 … r0+287 °C
+    T_out_win_n: torch.Tensor  # normalized
+    p_bar: torch.Tensor  # (n, 336) P̄ steps 0 … 335 kW
+    p_bar_n: torch.Tensor  # normalized
+
+    def assign(self, mask: torch.Tensor, other: "_Episodes") -> None:
+        """Overwrite the entries ``mask`` (bool (n,)) with ``other`` (``mask.sum()`` episodes)."""
+        idx = mask.nonzero().squeeze(-1)
+        for name in self.__dataclass_fields__:
+            getattr(self, name).index_copy_(0, idx, getattr(other, name))
+
+
+class _Core:
+    """Everything that does not depend on the batch: exogenous series, ROM, tables.
+
+    Shared (cached) between env objects built from the same dataset/ROM/dtype/device —
+    important for the Gymnasium face, where a vector env holds one object per episode.
+    """
+
+    def __init__(self, config: EnvConfig, dataset: BuildingDataset, rom: ARXParams) -> None:
+        self.config = config
+        self.dataset, self.rom_params = dataset, rom
+        dtype, device = config.dtype, config.device
+        self.dtype, self.device = dtype, device
+        self.occupied_hours = config.occupied_hours
+        self.train_months = config.train_months
+        s = ExogenousSeries.from_trace(dataset.baseline, dtype=dtype)
+        self.series = s
+        dev = device
+        self.T_out = s.T_out.to(dev)
+        self.T_out_n = (self.T_out - T_OUT_LOC) / T_OUT_SCALE
+        self.Q_solar = s.Q_solar.to(dev).contiguous()
+        self.Q_int = s.Q_int.to(dev).contiguous()
+        self.weekday_row = s.weekday.to(dev)
+        self.T_init_row = s.T_init.to(dev)
+        self.n_rows = int(self.T_out.shape[0])
+        b = dataset.baseline
+        self.row_month = torch.as_tensor(b["month"].to_numpy(copy=True), dtype=torch.long, device=dev)
+        self.row_day = torch.as_tensor(b["day"].to_numpy(copy=True), dtype=torch.long, device=dev)
+        # a day is usable when it has a previous-day history and a complete day of rows
+        self.valid_days = _usable_days(s)
+        valid = torch.zeros(self.n_rows, dtype=torch.bool)
+        for r in self.valid_days.values():
+            valid[r] = True
+        self.valid_row = valid.to(dev)
+        train = sorted(r for (m, d), r in self.valid_days.items() if m in self.train_months)
+        if not train:
+            raise ValueError(
+                f"no usable days of months {self.train_months} in the dataset "
+                f"(has {min(s.days)}..{max(s.days)})"
+            )
+        self.train_rows = torch.tensor(train, dtype=torch.long, device=dev)
+        self.rom = ARXModel(rom, dtype=dtype).to(dev)
+        # per-step tables, index t = 0 … 288
+        t = torch.arange(T_STEPS + 1, dtype=torch.float64)
+        ang = 2.0 * math.pi * t / T_STEPS
+        self.hour_tab = (t / C.STEPS_PER_HOUR).to(dtype=dtype, device=dev)
+        self.sin_tab = torch.sin(ang).to(dtype=dtype, device=dev)
+        self.cos_tab = torch.cos(ang).to(dtype=dtype, device=dev)
+        self.frac_tab = (t / T_STEPS).to(dtype=dtype, device=dev)
+        self.frac_tab_n = (self.frac_tab - UNIT_LOC) / UNIT_SCALE
+        self.w_tab = torch.tensor([C.W_NORMAL, C.W_DR], dtype=dtype, device=dev)  # (2, 3)
+        self.w_tab_n = (self.w_tab - UNIT_LOC) / UNIT_SCALE
+        # comfort band of step t for [non-weekday, weekday]: (289, 2) each, from costs.comfort_band
+        lo, hi = comfort_band(self.hour_tab.unsqueeze(-1), torch.tensor([False, True], device=dev), self.occupied_hours)
+        self.band_low_tab, self.band_high_tab = lo.contiguous(), hi.contiguous()
+        # the affine map of actions.to_physical as (offset, scale): phys = offset + scale * a_norm
+        ends = to_physical(torch.tensor([[-1.0] * C.ACTION_DIM, [1.0] * C.ACTION_DIM], dtype=torch.float64))
+        self.act_offset = ((ends[1] + ends[0]) / 2).to(dtype=dtype, device=dev)
+        self.act_scale = ((ends[1] - ends[0]) / 2).to(dtype=dtype, device=dev)
+        self.steps_win = torch.arange(WIN, device=dev)
+        self.hist_idx = torch.arange(K, device=dev)
+
+    # ------------------------------------------------------------------ cases
+    def sample_cases(self, n: int, generator: torch.Generator, init_noise_std: float) -> TensorDict:
+        dev = self.device
+        pick = torch.randint(0, len(self.train_rows), (n,), generator=generator, device=dev)
+        rows = self.train_rows[pick]
+        has, start, dur, limit = sample_dr_batch(generator, n, device=dev)
+        T0 = self.T_init_row[rows - 1]
+        if init_noise_std > 0:
+            T0 = T0 + init_noise_std * torch.randn(n, C.N_ZONES, generator=generator, device=dev, dtype=self.dtype)
+        return TensorDict(
+            {
+                "day_row": rows,
+                "dr_start": start,
+                "dr_duration": dur,
+                "dr_limit": limit.to(self.dtype),
+                "T_init": T0,
+            },
+            batch_size=[n],
+            device=dev,
+        )
+
+    def cases_to_td(self, cases: Sequence[EpisodeSpec]) -> TensorDict:
+        return _cases_td(cases, self.valid_days, self.T_init_row, self.dtype, self.device)
+
+    def episodes(self, cases: TensorDictBase) -> _Episodes:
+        """Validate a cases TensorDict and build its per-episode tensors."""
+        missing = [k for k in CASE_KEYS if k not in cases.keys()]
+        if missing:
+            raise KeyError(f"cases TensorDict lacks keys {missing} (needs {list(CASE_KEYS)}, optional 'T_init')")
+        dev = self.device
+        # clones: the episode tensors are updated in place by sub-batch resets
+        row0 = cases.get("day_row").to(dev).long().reshape(-1).clone()
+        n = row0.shape[0]
+        start = cases.get("dr_start").to(dev).long().reshape(n).clone()
+        dur = cases.get("dr_duration").to(dev).long().reshape(n).clone()
+        limit = cases.get("dr_limit").to(device=dev, dtype=self.dtype).reshape(n).clone()
+        if ((row0 < 0) | (row0 >= self.n_rows)).any() or not bool(self.valid_row[row0.clamp(0, self.n_rows - 1)].all()):
+            bad = row0[~self.valid_row[row0.clamp(0, self.n_rows - 1)] | (row0 < 0) | (row0 >= self.n_rows)]
+            raise ValueError(f"day_row values {bad[:8].tolist()} are not 00:00 rows of usable days")
+        if ((start < 0) | (start >= T_STEPS) | (dur < 0)).any():
+            raise ValueError("dr_start must be in 0..287 and dr_duration >= 0")
+        has = dur > 0
+        if (has & ~(torch.isfinite(limit) & (limit > 0))).any():
+            raise ValueError("dr_limit must be a positive finite number of kW where dr_duration > 0")
+        if "T_init" in cases.keys():
+            T0 = cases.get("T_init").to(device=dev, dtype=self.dtype).reshape(n, C.N_ZONES)
+            if not bool(torch.isfinite(T0).all()):
+                raise ValueError("T_init contains NaN/inf")
+        else:
+            T0 = self.T_init_row[row0 - 1]
+        limit = torch.where(has, limit, torch.full_like(limit, C.P_BAR_NORMAL))
+        start = torch.where(has, start, torch.zeros_like(start))
+        end = start + dur
+        rows_win = row0.unsqueeze(-1) - K + self.steps_win  # (n, 336)
+        T_out_win = self.T_out[rows_win]
+        steps = self.steps_win.unsqueeze(0)
+        in_dr = (steps >= start.unsqueeze(-1)) & (steps < end.unsqueeze(-1))
+        p_bar = torch.where(in_dr, limit.unsqueeze(-1), torch.full_like(T_out_win, C.P_BAR_NORMAL))
+        return _Episodes(
+            row0=row0,
+            weekday=self.weekday_row[row0],
+            weekday_idx=self.weekday_row[row0].long(),
+            weekday_n=(self.weekday_row[row0].to(self.dtype) - UNIT_LOC) / UNIT_SCALE,
+            dr_start=start,
+            dr_end=end,
+            dr_limit=limit,
+            T_init=T0.clone(),
+            T_out_win=T_out_win,
+            T_out_win_n=(T_out_win - T_OUT_LOC) / T_OUT_SCALE,
+            p_bar=p_bar,
+            p_bar_n=(p_bar - P_BAR_LOC) / P_BAR_SCALE,
+        )
+
+    # ------------------------------------------------------------------ dynamics
+    def physical_action(self, a_norm: torch.Tensor) -> torch.Tensor:
+        """Check, clip to [-1, 1] and map a normalized ``(n, 6)`` action to physical units."""
+        if not isinstance(a_norm, torch.Tensor):
+            raise TypeError(
+                f"the action must be a tensor of shape (…, {C.ACTION_DIM}) normalized in [-1, 1], got {type(a_norm).__name__}"
+            )
+        if a_norm.ndim < 1 or a_norm.shape[-1] != C.ACTION_DIM:
+            raise ValueError(
+                f"the action must have shape (…, {C.ACTION_DIM}) = [m_dot_1..m_dot_5, T_da] normalized in [-1, 1], "
+                f"got shape {tuple(a_norm.shape)}"
+            )
+        finite = torch.isfinite(a_norm).all(-1)
+        if not bool(finite.all()):
+            bad = (~finite).nonzero().squeeze(-1)
+            more = f" (+{len(bad) - 8} more)" if len(bad) > 8 else ""
+            raise ValueError(
+                f"BuildingEnv: NaN/inf in the action of batch entries {bad[:8].tolist()}{more} "
+                f"({len(bad)} of {a_norm.shape[0]}); their actions: {a_norm[bad[:4]].tolist()}"
+            )
+        return self.to_physical_clipped(a_norm)
+
+    def to_physical_clipped(self, a_norm: torch.Tensor) -> torch.Tensor:
+        """Clip to [-1, 1] and apply the ``actions.to_physical`` affine map (no checks)."""
+        return torch.addcmul(self.act_offset, a_norm.to(self.dtype).clamp(-1.0, 1.0), self.act_scale)
+
+    def advance(self, T: torch.Tensor, a_phys: torch.Tensor, t: int | torch.Tensor, ep: _Episodes) -> StepTerms:
+        """One step of all episodes: ``T_{t+1}`` and the step-``t`` terms (DESIGN.md stage cost).
+
+        ``t`` is a Python int (all episodes at the same step: rollouts, Gymnasium) or a
+        ``(n,)`` long tensor (TorchRL env after sub-batch resets). Pure function of its
+        inputs (no in-place ops), so autograd passes through it.
+        """
+        wd = ep.weekday_idx
+        if isinstance(t, int):
+            T_out = ep.T_out_win[:, K + t]
+            p_now = ep.p_bar[:, t]
+            low = self.band_low_tab[t].index_select(0, wd)
+            high = self.band_high_tab[t].index_select(0, wd)
+        else:
+            T_out = ep.T_out_win.gather(1, (t + K).unsqueeze(-1)).squeeze(-1)
+            p_now = ep.p_bar.gather(1, t.unsqueeze(-1)).squeeze(-1)
+            low = self.band_low_tab[t, wd]
+            high = self.band_high_tab[t, wd]
+        rows = ep.row0 + t
+        Q_solar = self.Q_solar.index_select(0, rows)
+        Q_int = self.Q_int.index_select(0, rows)
+        in_dr = (ep.dr_start <= t) & (ep.dr_end > t)
+        m_dot, T_da = a_phys[:, : C.N_ZONES], a_phys[:, C.N_ZONES]
+        power = hvac_power(m_dot, T_da, T_out)
+        e = energy(power)
+        T_next = self.rom(T, m_dot, T_da, T_out, Q_solar, Q_int)
+        d = discomfort(T_next, low.unsqueeze(-1), high.unsqueeze(-1)).sum(-1)
+        v = dr_violation(power, p_now)
+        w = self.w_tab.index_select(0, in_dr.long())
+        cost = stage_cost(w, d, e, v)
+        return StepTerms(T_next, power, e, d, v, cost, low, high, p_now)
+
+    def pieces(self, T: torch.Tensor, t: torch.Tensor, ep: _Episodes) -> dict[str, torch.Tensor]:
+        """Physical observation pieces (keys ``OBS_SLICES``) at per-episode steps ``t`` ((n,) long).
+
+        The TorchRL env outputs these next to the normalized vector; ``normalize_observation``
+        of them equals :meth:`write_observation` (tested).
+        """
+        idx = t.unsqueeze(-1) + self.hist_idx  # (n, 48)
+        in_dr = (ep.dr_start <= t) & (ep.dr_end > t)
+        f = ep.weekday.to(self.dtype)
+        return {
+            "T_zone": T,
+            "T_out_hist": ep.T_out_win.gather(1, idx),
+            "time_features": torch.stack([f, self.sin_tab[t], self.cos_tab[t]], dim=-1),
+            "p_bar": ep.p_bar.gather(1, idx),
+            "step_frac": self.frac_tab[t].unsqueeze(-1),
+            "weights": self.w_tab.index_select(0, in_dr.long()),
+        }
+
+    def write_observation(self, out: torch.Tensor, T: torch.Tensor, t: int, ep: _Episodes) -> torch.Tensor:
+        """Write the normalized observation at the common step ``t`` into ``out`` ``(n, 108)``.
+
+        The one writer of the normalized vector. The lean rollout and the Gymnasium face
+        reuse ``out`` every step; the differentiable rollout passes a fresh tensor each
+        step, and autograd records the slice copies, so gradients flow from the
+        observation back into ``T``. Every slot is written (nothing carried over).
+        """
+        out[:, _S_T_ZONE].copy_(T).sub_(T_ZONE_LOC).div_(T_ZONE_SCALE)
+        out[:, _S_T_OUT] = ep.T_out_win_n[:, t : t + K]
+        out[:, OBS_WEEKDAY] = ep.weekday_n
+        out[:, OBS_SIN_HOUR] = self.sin_tab[t]
+        out[:, OBS_COS_HOUR] = self.cos_tab[t]
+        out[:, _S_P_BAR] = ep.p_bar_n[:, t : t + K]
+        out[:, OBS_STEP_FRAC] = self.frac_tab_n[t]
+        in_dr = (ep.dr_start <= t) & (ep.dr_end > t)
+        out[:, _S_WEIGHTS] = self.w_tab_n.index_select(0, in_dr.long())
+        return out
+
+    def observation(self, T: torch.Tensor, t: int, ep: _Episodes) -> torch.Tensor:
+        """A fresh normalized observation ``(n, 108)`` (:meth:`write_observation` into a new tensor)."""
+        return self.write_observation(torch.empty(T.shape[0], OBS_DIM, dtype=self.dtype, device=self.device), T, t, ep)
+
+    # ------------------------------------------------------------------ forecasts
+    def exogenous(self, ep: _Episodes, i: int) -> dict[str, Any]:
+        r0 = int(ep.row0[i])
+        rows = slice(r0, r0 + T_STEPS)
+        start, end = int(ep.dr_start[i]), int(ep.dr_end[i])
+        dr_mask = np.zeros(T_STEPS, dtype=bool)
+        dr_mask[start:end] = True
+        weekday = bool(ep.weekday[i])
+        hour = self.hour_tab[:T_STEPS]
+        low, high = comfort_band(hour, torch.tensor(weekday), self.occupied_hours)
+        w = np.where(dr_mask[:, None], np.asarray(C.W_DR), np.asarray(C.W_NORMAL))
+        f64 = lambda x: x.detach().to("cpu", torch.float64).numpy().copy()  # noqa: E731
+        return {
+            "spec": self.spec(ep, i),
+            "month": int(self.row_month[r0]),
+            "day": int(self.row_day[r0]),
+            "weekday": weekday,
+            "row": r0,
+            "hour": f64(hour),
+            "T_out": f64(self.T_out[rows]),
+            "Q_solar": f64(self.Q_solar[rows]),
+            "Q_int": f64(self.Q_int[rows]),
+            "T_out_hist": f64(self.T_out[r0 - K : r0]),
+            "p_bar": f64(ep.p_bar[i]),
+            "dr_mask": dr_mask,
+            "weights": w,
+            "comfort_low": f64(low),
+            "comfort_high": f64(high),
+            "T_init": f64(ep.T_init[i]),
+        }
+
+    def spec(self, ep: _Episodes, i: int) -> EpisodeSpec:
+        r0 = int(ep.row0[i])
+        dur = int(ep.dr_end[i] - ep.dr_start[i])
+        ev = None if dur == 0 else DREvent(int(ep.dr_start[i]), dur, float(ep.dr_limit[i]))
+        return EpisodeSpec(int(self.row_month[r0]), int(self.row_day[r0]), ev)
+
+
+_CORES: dict[tuple, tuple[_Core, Any, Any]] = {}
+
+
+def get_core(config: EnvConfig) -> _Core:
+    """The (cached) core of ``config``; envs of equal configs share it (keyed on the identity
+    of the dataset and ROM objects)."""
+    dataset = config.resolved_dataset()
+    rom = config.rom
+    key = (id(dataset), id(rom), config.dtype, str(config.device), config.train_months, config.occupied_hours)
+    hit = _CORES.get(key)
+    if hit is not None and hit[1] is dataset and hit[2] is rom:
+        return hit[0]
+    params = rom if rom is not None else config.resolved_rom()
+    core = _Core(config, dataset, params)
+    _CORES[key] = (core, dataset, rom)  # keep refs so the ids stay valid
+    return core
+
+
+def _usable_days(series: ExogenousSeries) -> dict[tuple[int, int], int]:
+    """Days with a previous-day history (48 rows) and a complete day of rows."""
+    n_rows = int(series.T_out.shape[0])
+    return {k: r for k, r in series.days.items() if r >= K and r + T_STEPS <= n_rows}
+
+
+def _cases_td(
+    cases: Sequence[EpisodeSpec],
+    valid_days: Mapping[tuple[int, int], int],
+    T_init_row: torch.Tensor,
+    dtype: torch.dtype,
+    device: torch.device | str,
+) -> TensorDict:
+    rows, start, dur, limit = [], [], [], []
+    for c in cases:
+        key = (int(c.month), int(c.day))
+        if key not in valid_days:
+            raise KeyError(
+                f"day {key[0]:02d}-{key[1]:02d} is not a usable day of the dataset (it needs the previous "
+                f"day for history and a full day of rows; usable: {min(valid_days)}..{max(valid_days)})"
+            )
+        rows.append(valid_days[key])
+        ev = c.dr
+        start.append(0 if ev is None else int(ev.start))
+        dur.append(0 if ev is None else int(ev.duration))
+        limit.append(C.P_BAR_NORMAL if ev is None else float(ev.p_limit))
+    rows_t = torch.tensor(rows, dtype=torch.long, device=T_init_row.device)
+    return TensorDict(
+        {
+            "day_row": rows_t,
+            "dr_start": torch.tensor(start, dtype=torch.long),
+            "dr_duration": torch.tensor(dur, dtype=torch.long),
+            "dr_limit": torch.tensor(limit, dtype=dtype),
+            "T_init": T_init_row[rows_t - 1].to(dtype),
+        },
+        batch_size=[len(rows)],
+    ).to(device)
+
+
+def cases_to_td(
+    cases: Sequence[EpisodeSpec],
+    dataset: BuildingDataset | None = None,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+) -> TensorDict:
+    """``list[EpisodeSpec]`` → cases TensorDict (batch ``[len(cases)]``) for ``dataset``
+    (default: the shipped dataset): ``day_row``, ``dr_start``, ``dr_duration`` (0 = no
+    event), ``dr_limit`` [kW] (80 = no event), ``T_init`` (n, 5) = baseline midnight [°C]."""
+    dataset = dataset if dataset is not None else default_dataset()
+    s = ExogenousSeries.from_trace(dataset.baseline, dtype=dtype)
+    return _cases_td(cases, _usable_days(s), s.T_init, dtype, device)
+
+

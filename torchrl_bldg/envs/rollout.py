@@ -1,0 +1,84 @@
+"""The whole-day rollout behind ``BuildingEnv.evaluate_policy``: lean (ES) or differentiable (DPC).
+
+Both modes run the same step (:meth:`~.core._Core.advance`) and the same observation
+writer (:meth:`~.core._Core.write_observation`); they differ only in how tensors are held:
+
+* lean: under ``torch.no_grad``, one observation buffer rewritten in place every step,
+  episode sums accumulated in place — no TensorDicts and no trajectory in the loop;
+* differentiable: grad enabled, a fresh observation tensor every step, sums built out of
+  place, optionally detaching the zone-temperature state every ``bptt_truncation`` steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict
+
+from .core import _Core, _Episodes
+from .layout import OBS_DIM, T_STEPS
+
+__all__ = ["rollout_sums"]
+
+
+def rollout_sums(
+    core: _Core,
+    policy: Callable[[torch.Tensor], torch.Tensor],
+    ep: _Episodes,
+    *,
+    check_finite: bool = True,
+    differentiable: bool = False,
+    bptt_truncation: int | None = None,
+) -> TensorDict:
+    """Run ``policy`` (normalized ``(n, 108) → (n, 6)``) for 288 steps on the episodes ``ep``.
+
+    Returns:
+        TensorDict(batch ``[n]``): ``"return"`` (Σ reward), ``"cost"``, ``"discomfort"``,
+        ``"energy"`` [kWh], ``"dr_violation"`` [kW²] (episode sums) and ``"peak_power"`` [kW].
+    """
+    if bptt_truncation is not None:
+        if not differentiable:
+            raise ValueError("bptt_truncation needs differentiable=True")
+        if int(bptt_truncation) < 1:
+            raise ValueError(f"bptt_truncation must be a positive number of steps, got {bptt_truncation}")
+    k = int(bptt_truncation) if bptt_truncation is not None else 0
+    with torch.set_grad_enabled(bool(differentiable)):
+        n = ep.row0.shape[0]
+        dt, dev = core.dtype, core.device
+        obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)
+        T = ep.T_init.clone()
+        acc = torch.zeros(4, n, dtype=dt, device=dev)  # cost, ΣD, E, V
+        peak = torch.full((n,), -math.inf, dtype=dt, device=dev)
+        for t in range(T_STEPS):
+            if differentiable:
+                obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)  # fresh: the graph keeps the old one
+            core.write_observation(obs, T, t, ep)
+            a = policy(obs)
+            a_phys = core.physical_action(a) if check_finite else core.to_physical_clipped(a)
+            s = core.advance(T, a_phys, t, ep)
+            T = s.T_next
+            if differentiable:
+                acc = acc + torch.stack((s.cost, s.discomfort, s.energy, s.dr_violation))
+                peak = torch.maximum(peak, s.power)
+                if k and (t + 1) % k == 0:
+                    T = T.detach()
+            else:
+                acc[0] += s.cost
+                acc[1] += s.discomfort
+                acc[2] += s.energy
+                acc[3] += s.dr_violation
+                torch.maximum(peak, s.power, out=peak)
+    return TensorDict(
+        {
+            "return": -acc[0],
+            "cost": acc[0],
+            "discomfort": acc[1],
+            "energy": acc[2],
+            "dr_violation": acc[3],
+            "peak_power": peak,
+        },
+        batch_size=[n],
+        device=dev,
+    )
