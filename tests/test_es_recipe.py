@@ -1,9 +1,11 @@
-"""recipes/es.py: checkpoint → kill → resume equals an uninterrupted run; ES fine-tuning
-from an existing policy; the building default config runs end to end."""
+"""recipes/es.py as a user runs it: checkpoint → kill / SIGTERM → resume equals an
+uninterrupted run (exit 143 after SIGTERM), ES fine-tuning from an existing policy, the
+fine-tuning ablation as a Hydra sweep, config errors before any run folder, the building
+default config end to end."""
 
 from __future__ import annotations
 
-import importlib.util
+import json
 import os
 import signal
 import subprocess
@@ -14,18 +16,12 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchrl_bldg.tracking import CliArgs, load_checkpoint, latest_valid_checkpoint, load_policy, run_cli
+
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "es.py"
-
-
-def load_recipe():
-    spec = importlib.util.spec_from_file_location("es_recipe", RECIPE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-es_recipe = load_recipe()
+sys.path.insert(0, str(RECIPE.parent))
+import es as es_recipe  # noqa: E402  (recipes/es.py: config + wiring + the visible loop)
 
 TOY = [
     "task.name=tracking",
@@ -38,6 +34,7 @@ TOY = [
     "tracking.enabled=false",
     "validation.n_cases=8",
 ]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 def toy_cfg(tmp_path, *extra):
@@ -45,7 +42,8 @@ def toy_cfg(tmp_path, *extra):
 
 
 def final_state(run_dir: Path) -> dict:
-    ckpt = torch.load(sorted((run_dir / "checkpoints").glob("ckpt_*.pt"))[-1], weights_only=True)
+    path, ckpt, skipped = latest_valid_checkpoint(run_dir / "checkpoints")
+    assert not skipped
     return ckpt
 
 
@@ -67,39 +65,67 @@ def test_in_process_interrupt_and_resume_is_exact(tmp_path):
     assert s1["stopped"] == "stop_after_generations" and s1["generation"] == 3
     # resumes from the generation-2 checkpoint (generation 3 was lost, as in a kill)
     s2 = es_recipe.train(part_cfg, run_dir=Path(s1["run_dir"]), resume=True, progress=False)
-    assert s2["generation"] == 8 and s2["stopped"] == "completed"
+    assert s2["generation"] == 8 and s2["stopped"] == "completed" and s2["exit_code"] == 0
     assert_same_run(final_state(Path(full["run_dir"])), final_state(Path(s2["run_dir"])))
     assert s2["env_steps"] == full["env_steps"]
     assert s2["validation"]["cost"] == pytest.approx(full["validation"]["cost"], rel=1e-6)
+    # the best policy of the run sits in policy_best/ and is what the summary calls best
+    best = load_policy(Path(full["run_dir"]) / "policy_best", obs_dim=None)
+    v = es_recipe.make_validation(toy_cfg(tmp_path)["validation"], es_recipe.make_env_factory(toy_cfg(tmp_path)["task"], 0)())
+    assert v.evaluate(best)["cost"] == pytest.approx(full["best"]["val_cost"], rel=1e-6)
+    assert full["best"]["val_cost"] <= full["validation"]["cost"]
 
 
-def test_checkpoint_kill_resume_subprocess(tmp_path):
-    """SIGKILL the recipe after its generation-4 checkpoint, resume: same result as uninterrupted."""
-    full = es_recipe.train(toy_cfg(tmp_path, "run_name=ref"), progress=False)
-    run_dir = tmp_path / "killed"
-    cmd = [sys.executable, str(RECIPE), "--no-progress", *TOY, f"output_dir={tmp_path}", "run_name=killed", "train.sleep_per_generation_s=0.5"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    target = run_dir / "checkpoints" / "ckpt_000004.pt"
-    deadline = time.time() + 120
-    while not target.exists() and time.time() < deadline and proc.poll() is None:
+def test_sigkill_and_sigterm_then_resume_equal_an_uninterrupted_run(tmp_path, capsys):
+    """Two real recipe processes: one SIGKILLed after its generation-4 checkpoint, one sent
+    SIGTERM (→ checkpoint, summary ``interrupted``, exit 143). ``--resume`` of each ends
+    bit-identical to the uninterrupted run."""
+    procs = {}
+    for sig, name in ((signal.SIGKILL, "killed"), (signal.SIGTERM, "termed")):  # both at once: half the wall time
+        cmd = [sys.executable, str(RECIPE), "--no-progress", *TOY, f"output_dir={tmp_path}", f"run_name={name}", "train.sleep_per_generation_s=1.0"]
+        procs[name] = (sig, subprocess.Popen(cmd, cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+    ref = final_state(Path(es_recipe.train(toy_cfg(tmp_path, "run_name=ref"), progress=False)["run_dir"]))
+    waiting, deadline = dict(procs), time.time() + 180
+    while waiting and time.time() < deadline:  # signal each run as soon as its generation-4 checkpoint exists
+        for name, (sig, proc) in list(waiting.items()):
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            if (tmp_path / name / "checkpoints" / "ckpt_000004.pt.sha256").exists():
+                os.kill(proc.pid, sig)
+                del waiting[name]
         time.sleep(0.05)
-    assert target.exists(), proc.stderr.read().decode()[-2000:] if proc.poll() is not None else "no checkpoint in time"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL
-    assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
-    out = subprocess.run(
-        [sys.executable, str(RECIPE), "--no-progress", "--resume", str(run_dir), "train.sleep_per_generation_s=0"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert_same_run(final_state(Path(full["run_dir"])), final_state(run_dir))
+    assert not waiting, f"no checkpoint in time: {list(waiting)}"
+    for name, (sig, proc) in procs.items():
+        run_dir = tmp_path / name
+        proc.wait(timeout=120)
+        if sig == signal.SIGKILL:
+            assert proc.returncode == -signal.SIGKILL
+            assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
+        else:
+            assert proc.returncode == 143, proc.stderr.read().decode()[-2000:]
+            s = json.loads((run_dir / "summary.json").read_text())
+            assert s["stopped"] == "interrupted" and s["signal"] == "SIGTERM" and s["exit_code"] == 143
+            assert 4 <= s["generation"] < 8 and final_state(run_dir)["generation"] == s["generation"]
+        argv = ["--no-progress", "--resume", str(run_dir), "train.sleep_per_generation_s=0"]
+        assert run_cli(es_recipe.main, es_recipe.DEFAULT_CONFIG, es_recipe.__doc__, es_recipe.validate, argv=argv) == 0
+        assert_same_run(ref, final_state(run_dir))
+
+
+def test_resume_falls_back_to_the_newest_valid_checkpoint(tmp_path):
+    full = es_recipe.train(toy_cfg(tmp_path, "run_name=ref"), progress=False)
+    cfg = toy_cfg(tmp_path, "run_name=part")
+    s1 = es_recipe.train(cfg, stop_after_generations=6, progress=False)
+    newest = Path(s1["run_dir"]) / "checkpoints" / "ckpt_000006.pt"
+    data = bytearray(newest.read_bytes())
+    for i in range(200, 264):  # 64 flipped bytes
+        data[i] ^= 0xFF
+    newest.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match=r"falling back to ckpt_000004.pt"):
+        s2 = es_recipe.train(cfg, run_dir=Path(s1["run_dir"]), resume=True, progress=False)
+    assert s2["resumed_from"].endswith("ckpt_000004.pt") and "SHA-256 mismatch" in s2["skipped_checkpoints"][0][1]
+    assert_same_run(final_state(Path(full["run_dir"])), final_state(Path(s2["run_dir"])))
 
 
 def test_es_fine_tuning_from_an_existing_policy(tmp_path):
-    from torchrl_bldg.tracking import load_policy
-
     base = es_recipe.train(toy_cfg(tmp_path, "run_name=base"), progress=False)
     pol0 = load_policy(base["policy_dir"])
     ft = es_recipe.train(
@@ -108,15 +134,56 @@ def test_es_fine_tuning_from_an_existing_policy(tmp_path):
     )
     pol1 = load_policy(ft["policy_dir"])
     # the fine-tuning run starts at the loaded policy (same validation cost at generation 0)
-    rows = [l for l in (Path(ft["run_dir"]) / "tracking" / "metrics.jsonl").read_text().splitlines()]
-    import json
-
-    first_val = next(json.loads(r)["metrics"]["val/cost"] for r in rows if "val/cost" in json.loads(r)["metrics"])
+    rows = [json.loads(r) for r in (Path(ft["run_dir"]) / "tracking" / "metrics.jsonl").read_text().splitlines()]
+    first_val = next(r["metrics"]["val/cost"] for r in rows if "val/cost" in r["metrics"])
     assert first_val == pytest.approx(base["validation"]["cost"], rel=1e-6)
     # ... and a tiny learning rate keeps it close: every weight moves by at most ~4 lr
     for (k, a), b in zip(pol0.state_dict().items(), pol1.state_dict().values()):
         assert (a - b).abs().max() <= 4 * 1e-6 + 1e-7, k
         assert not torch.equal(a, b), k
+
+
+def test_fine_tuning_ablation_is_a_hydra_sweep(tmp_path, capsys):
+    """``-m es.lr=a,b,c``: one run folder per learning rate, each with its lr; exit 0."""
+    argv = ["-m", "--no-progress", *TOY, f"output_dir={tmp_path}", "train.generations=2", "es.lr=1e-2,1e-3,1e-4", "run_name=ft-lr${es.lr}"]
+    assert run_cli(es_recipe.main, es_recipe.DEFAULT_CONFIG, es_recipe.__doc__, es_recipe.validate, argv=argv) == 0
+    dirs = sorted(p.name for p in tmp_path.iterdir() if p.is_dir() and p.name != "sweeps")
+    assert dirs == ["ft-lr0.0001", "ft-lr0.001", "ft-lr0.01"]
+    (record,) = tmp_path.glob("sweeps/*/multirun.yaml")  # Hydra's record of the sweep, beside the runs
+    assert "es.lr=1e-2,1e-3,1e-4" in record.read_text()
+    for d in dirs:
+        s = json.loads((tmp_path / d / "summary.json").read_text())
+        assert s["stopped"] == "completed" and s["generation"] == 2
+        assert load_checkpoint(latest_valid_checkpoint(tmp_path / d / "checkpoints")[0])["config"]["es"]["lr"] == float(d[len("ft-lr"):])
+    assert not list(tmp_path.glob("**/.hydra")) and not list(tmp_path.glob("**/*.log"))
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("es.lrr=1", "unknown config key 'es.lrr' — did you mean 'es.lr'?"),
+        ("es.lr=abc", "es.lr='abc': expected a number"),
+        ("es.population_size=1", "es.population_size=1: must be >= 2"),
+        ("train.generations=0", "train.generations=0: must be a positive integer"),
+        ("backend.name=slurm", "backend.name='slurm'"),
+    ],
+)
+def test_config_errors_are_one_line_and_leave_no_folder(tmp_path, capsys, override, message):
+    argv = ["--no-progress", *TOY, f"output_dir={tmp_path / 'out'}", override]
+    assert run_cli(es_recipe.main, es_recipe.DEFAULT_CONFIG, es_recipe.__doc__, es_recipe.validate, argv=argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_help_lists_the_config_keys_and_cfg_job_prints_the_config(capsys):
+    assert run_cli(es_recipe.main, es_recipe.DEFAULT_CONFIG, es_recipe.__doc__, es_recipe.validate, argv=["--help"]) == 0
+    out = capsys.readouterr().out
+    for key in ("es.lr = 0.01", "es.population_size = 128", "train.generations", "validation.days", "--resume RUN_DIR"):
+        assert key in out
+    assert run_cli(es_recipe.main, es_recipe.DEFAULT_CONFIG, es_recipe.__doc__, es_recipe.validate, argv=["--cfg", "job", "es.lr=5e-6"]) == 0
+    out = capsys.readouterr().out
+    assert "lr: 5.0e-06" in out and "population_size: 128" in out
 
 
 def test_building_default_config_smoke(tmp_path):
@@ -130,5 +197,8 @@ def test_building_default_config_smoke(tmp_path):
     s = es_recipe.train(cfg, progress=False)
     assert s["generation"] == 2 and s["env_steps"] == 2 * 4 * 288
     v, rb = s["validation"], s["rule_based_validation"]
-    assert set(v) >= {"cost", "cost_dr", "cost_nodr", "energy_dr", "discomfort_nodr"}
+    assert set(v) >= {"cost", "cost_dr", "cost_nodr", "energy_dr", "discomfort_nodr", "peak_power_dr"}
     assert rb["cost_dr"] > 0 and rb["cost_nodr"] > 0
+    # the checkpoint holds a policy any evaluation can read back
+    pol = load_policy(latest_valid_checkpoint(Path(s["run_dir"]) / "checkpoints")[0])
+    torch.testing.assert_close(pol.act(torch.zeros(2, 108)), load_policy(s["policy_dir"]).act(torch.zeros(2, 108)))

@@ -1,9 +1,9 @@
 """Tracking layer (SPEC §8): MLflow runs vs env steps, offline fallback when the server is
-unreachable, checkpoints, config overrides, the registry and weights-only policy loading."""
+unreachable, checkpoints, the registry and weights-only policy loading; the ES recipe's
+tracking end to end (registered best policy, aliases)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import pickle
 import socket
@@ -14,8 +14,8 @@ import torch
 
 from torchrl_bldg.modules import PolicyMLP
 from torchrl_bldg.tracking import (
+    IntegrityError,
     TrackingRun,
-    apply_overrides,
     latest_checkpoint,
     list_checkpoints,
     load_checkpoint,
@@ -28,6 +28,16 @@ from torchrl_bldg.tracking import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def es_recipe():
+    import sys
+
+    if str(ROOT / "recipes") not in sys.path:
+        sys.path.insert(0, str(ROOT / "recipes"))
+    import es
+
+    return es
 
 
 def dead_http_uri() -> str:
@@ -114,9 +124,7 @@ def test_offline_run_replays_when_the_store_comes_back(tmp_path):
 
 
 def test_recipe_completes_with_unreachable_tracking(tmp_path, monkeypatch):
-    spec = importlib.util.spec_from_file_location("es_recipe_t", ROOT / "recipes" / "es.py")
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
+    recipe = es_recipe()
     monkeypatch.setenv("MLFLOW_TRACKING_URI", dead_http_uri())
     cfg = recipe.load_config(
         recipe.DEFAULT_CONFIG,
@@ -136,9 +144,7 @@ def test_recipe_completes_with_unreachable_tracking(tmp_path, monkeypatch):
 def test_recipe_logs_learning_curve_checkpoints_policy_and_registers(tmp_path, monkeypatch):
     from mlflow.tracking import MlflowClient
 
-    spec = importlib.util.spec_from_file_location("es_recipe_t2", ROOT / "recipes" / "es.py")
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
+    recipe = es_recipe()
     uri = sqlite_uri(tmp_path)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     cfg = recipe.load_config(
@@ -155,13 +161,17 @@ def test_recipe_logs_learning_curve_checkpoints_policy_and_registers(tmp_path, m
     val = c.get_metric_history(run.info.run_id, "val/cost")
     assert [m.step for m in val] == [0, 2 * steps_per_gen, 4 * steps_per_gen]  # x-axis = env steps
     arts = {a.path for a in c.list_artifacts(run.info.run_id)}
-    assert {"policy", "checkpoints", "config.yaml", "summary.json"} <= arts
-    assert s["registered"]["promoted_to"] == "champion"
-    pol = load_policy("models:/toy-es@champion", tracking_uri=uri)
-    ref = load_policy_dir(Path(s["run_dir"]) / "policy")
+    assert {"policy", "policy_best", "checkpoints", "config.yaml", "summary.json"} <= arts
+    reg = s["registered"]
+    assert reg["promoted"] and reg["champion"] == reg["best_version"]
+    # champion = the run's BEST policy (policy_best/), last = its final policy
     x = torch.randn(3, 108)
-    torch.testing.assert_close(pol(x), ref(x))
-    assert load_policy("models:/toy-es@last", tracking_uri=uri).config() == ref.config()
+    best = load_policy_dir(Path(s["run_dir"]) / "policy_best")
+    final = load_policy_dir(Path(s["run_dir"]) / "policy")
+    torch.testing.assert_close(load_policy("models:/toy-es@champion", tracking_uri=uri).act(x), best.act(x))
+    torch.testing.assert_close(load_policy("models:/toy-es@last", tracking_uri=uri).act(x), final.act(x))
+    mv = c.get_model_version_by_alias("toy-es", "champion")
+    assert float(mv.tags["val_cost"]) == pytest.approx(s["best"]["val_cost"]) and mv.tags["val_protocol"] == s["val_protocol"]
 
 
 def test_register_and_load_by_alias_roundtrip(tmp_path):
@@ -193,10 +203,19 @@ def test_policy_loading_never_unpickles_code(tmp_path):
     _Evil.target = str(tmp_path / "pwned")
     with open(pdir / "policy.pt", "wb") as f:
         torch.save({"x": _Evil()}, f)
-    with pytest.raises(pickle.UnpicklingError):
+    with pytest.raises(IntegrityError, match="SHA-256 mismatch"):
+        load_policy_dir(pdir)
+    # even with the checksum updated to the malicious bytes, nothing is unpickled
+    rec = json.loads((pdir / "policy.json").read_text())
+    from torchrl_bldg.tracking import sha256_file
+
+    rec["weights"]["sha256"] = sha256_file(pdir / "policy.pt")
+    (pdir / "policy.json").write_text(json.dumps(rec))
+    with pytest.raises(IntegrityError, match="objects other than tensors"):
         load_policy_dir(pdir)
     assert not (tmp_path / "pwned").exists()
-    (pdir / "policy.json").write_text(json.dumps({"format": 1, "class": "os.system", "config": {}}))
+    rec["class"] = "os.system"
+    (pdir / "policy.json").write_text(json.dumps(rec))
     with pytest.raises(ValueError, match="unknown policy class"):
         load_policy_dir(pdir)
 
@@ -205,16 +224,6 @@ def test_checkpoints_are_atomic_and_rotated(tmp_path):
     for g in (2, 4, 6, 8):
         save_checkpoint(tmp_path, g, {"generation": g, "t": torch.arange(3)}, keep=2)
     assert [p.name for p in list_checkpoints(tmp_path)] == ["ckpt_000006.pt", "ckpt_000008.pt"]
+    assert sorted(p.name for p in tmp_path.glob("*.sha256")) == ["ckpt_000006.pt.sha256", "ckpt_000008.pt.sha256"]
     assert load_checkpoint(latest_checkpoint(tmp_path))["generation"] == 8
     assert not list(tmp_path.glob(".*.tmp"))
-
-
-def test_config_overrides():
-    cfg = {"es": {"lr": 0.01, "perturbation": "lowrank"}, "init_policy": None, "validation": {"days": [[7, 1]]}}
-    out = apply_overrides(cfg, ["es.lr=5e-6", "es.perturbation=dense", "init_policy=models:/x@champion", "validation.days=[[7,2],[7,3]]"])
-    assert out["es"]["lr"] == 5e-6 and isinstance(out["es"]["lr"], float)
-    assert out["es"]["perturbation"] == "dense" and out["init_policy"] == "models:/x@champion"
-    assert out["validation"]["days"] == [[7, 2], [7, 3]]
-    assert cfg["es"]["lr"] == 0.01  # input untouched
-    with pytest.raises(KeyError, match="unknown config key"):
-        apply_overrides(cfg, ["es.learning_rate=1"])

@@ -38,7 +38,7 @@ train:
   keep_checkpoints: 3
   log_checkpoints: true     # also log each checkpoint to MLflow
   env_steps_offset: 0       # start the env-step axis here (fine-tuning: the base run's env steps, as in paper Fig. 2)
-  sleep_per_generation_s: 0 # testing aid (makes a run slow enough to be killed mid-way)
+  sleep_per_generation_s: 0.0 # testing aid (makes a run slow enough to be killed mid-way)
 
 validation:                 # fixed training days, each without DR and with one DR event (dr_seed)
   days: [[7, 2], [7, 7], [7, 10], [7, 14], [7, 17], [7, 21], [7, 24], [7, 29]]
