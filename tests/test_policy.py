@@ -94,29 +94,90 @@ def test_es_weights_transfer_into_ppo_and_value_nets():
     assert value(x).shape == (5, 1)
 
 
-def test_loc_scale_network_of_a_torchrl_actor():
-    from tensordict import TensorDict
-    from tensordict.nn import NormalParamExtractor, TensorDictModule
-    from torchrl.modules import ProbabilisticActor, TanhNormal
-
+def _saturating_es_policy() -> PolicyMLP:
+    """An ES policy whose actions hit both bounds of the box on ordinary observations."""
     es = PolicyMLP(out_dim=6, seed=0)
-    net = copy_es_weights(es, PolicyMLP(out_dim=12, seed=1))
-    module = TensorDictModule(nn.Sequential(net, NormalParamExtractor()), in_keys=["observation"], out_keys=["loc", "scale"])
-    actor = ProbabilisticActor(module, in_keys=["loc", "scale"], distribution_class=TanhNormal, return_log_prob=True)
-    td = actor(TensorDict({"observation": torch.randn(4, 108)}, batch_size=[4]))
-    assert td["action"].shape == (4, 6)
-    assert td["action"].abs().max() <= 1.0
-    torch.testing.assert_close(td["loc"], es(td["observation"]))
-    assert torch.all(td["scale"] > 0)
+    with torch.no_grad():
+        es.layers[-1].weight.mul_(300.0)  # output ~ ±3 → many actions clipped at ±1
+        es.layers[-1].bias.copy_(torch.tensor([0.0, 2.0, -2.0, 0.5, -0.5, 0.0]))
+    return es
+
+
+def test_deterministic_ppo_action_equals_es_action():
+    """The warm-started PPO actor acts exactly like the ES policy (clamp(loc)), saturated actions included."""
+    from tensordict import TensorDict
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    from torchrl_bldg.modules import make_ppo_actor_critic
+
+    es = _saturating_es_policy()
+    ac = make_ppo_actor_critic(es, init_std=0.1, seed=3)
+    obs = torch.cat([torch.randn(256, 108), 5.0 * torch.randn(256, 108), torch.rand(256, 108) * 2 - 1])
+    ref = es.act(obs)
+    assert (ref.abs() == 1.0).float().mean() > 0.2, "the test must cover saturated actions"
+    assert ((ref.abs() < 1.0) & (ref.abs() > 0.05)).float().mean() > 0.1, "and unsaturated ones"
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = ac.actor(TensorDict({"observation": obs}, batch_size=[obs.shape[0]]))
+    # the actor's mode is the raw loc (not tanh(loc)); the env clips it to the box like ES's act
+    torch.testing.assert_close(td["action"], es(obs), rtol=0, atol=0)
+    torch.testing.assert_close(td["action"].clamp(-1, 1), ref, rtol=0, atol=0)
+    torch.testing.assert_close(ac.act(obs), ref, rtol=0, atol=0)
+    # the exploration scale is the configured sigma, not softplus-mapped ~1
+    torch.testing.assert_close(td["scale"], torch.full_like(td["scale"], 0.1))
+    # sampling explores around the ES action with that sigma
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        s = ac.actor(TensorDict({"observation": obs[:1].expand(20000, 108)}, batch_size=[20000]))
+    with torch.no_grad():
+        loc = es(obs[:1])
+    assert abs(float((s["action"] - loc).std()) - 0.1) < 0.005
+    lp = torch.distributions.Normal(loc, 0.1).log_prob(s["action"][:5]).sum(-1)
+    torch.testing.assert_close(s["action_log_prob"][:5], lp)
+
+
+def test_ppo_critic_is_es_hidden_layers_plus_fresh_head_and_pickles():
+    import pickle
+
+    from tensordict import TensorDict
+
+    from torchrl_bldg.modules import PPOActorCritic, make_ppo_actor_critic
+
+    es = _saturating_es_policy()
+    ac = make_ppo_actor_critic(es, init_std=0.05, seed=1)
+    x = torch.randn(9, 108)
+    torch.testing.assert_close(ac.value_net.hidden_features(x), es.hidden_features(x))
+    assert ac.value_net.layers[-1].weight.shape == (1, 16)
+    assert not torch.equal(ac.value_net.layers[-1].weight, es.layers[-1].weight[:1])
+    v = ac.critic(TensorDict({"observation": x}, batch_size=[9]))["state_value"]
+    assert v.shape == (9, 1)
+    # the critic trains separately from the actor: a value-head step leaves the action unchanged
+    ac.value_net.layers[3].weight.data.add_(1.0)
+    torch.testing.assert_close(ac.act(x), es.act(x))
+    torch.testing.assert_close(ac.std(), torch.full((6,), 0.05))
+    # picklable (multi-process collectors) with actor and critic sharing the module's parameters
+    clone = pickle.loads(pickle.dumps(ac))
+    assert clone.actor.module[0].module[0] is clone.loc_net
+    torch.testing.assert_close(clone.act(x), ac.act(x))
+    # config round trip
+    rebuilt = PPOActorCritic.from_config(ac.config())
+    rebuilt.load_state_dict(ac.state_dict())
+    torch.testing.assert_close(rebuilt.act(x), ac.act(x))
+    with pytest.raises(ValueError, match="unknown"):
+        PPOActorCritic.from_config({**ac.config(), "tanh": True})
+    with pytest.raises(ValueError, match="differs"):
+        make_ppo_actor_critic(PolicyMLP(out_dim=6, hidden=(32, 16), seed=0)).load_es_policy(es)
 
 
 def test_deterministic_actor_module():
+    import pickle
+
     from tensordict import TensorDict
 
     net = PolicyMLP(seed=0)
     mod = deterministic_actor(net)
     td = mod(TensorDict({"observation": torch.randn(3, 108)}, batch_size=[3]))
     torch.testing.assert_close(td["action"], net.act(td["observation"]))
+    clone = pickle.loads(pickle.dumps(mod))  # module-level class: picklable
+    torch.testing.assert_close(clone(td.clone())["action"], td["action"])
 
 
 def test_perturbed_forward_equals_explicitly_perturbed_weights():

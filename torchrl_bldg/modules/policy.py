@@ -204,16 +204,23 @@ def copy_es_weights(es_policy: PolicyMLP, target: PolicyMLP) -> PolicyMLP:
     return target
 
 
-def deterministic_actor(policy: PolicyMLP, in_key: str = "observation", out_key: str = "action"):
-    """TorchRL/tensordict module ``observation → action`` (normalized, clipped) for env rollouts."""
+class DeterministicAct(nn.Module):
+    """``obs → clamp(net(obs)[..., :6], -1, 1)`` of any module with an ``act`` method (module level: picklable)."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net.act(obs)
+
+
+def deterministic_actor(policy: nn.Module, in_key: str = "observation", out_key: str = "action"):
+    """TorchRL/tensordict module ``observation → action`` (normalized, clipped) for env rollouts.
+
+    ``policy`` is a :class:`PolicyMLP` or any module with a deterministic ``act(obs)`` (e.g.
+    :class:`torchrl_bldg.modules.ppo.PPOActorCritic`). The result pickles (multi-process collectors).
+    """
     from tensordict.nn import TensorDictModule
 
-    class _Act(nn.Module):
-        def __init__(self, net: PolicyMLP) -> None:
-            super().__init__()
-            self.net = net
-
-        def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            return self.net.act(obs)
-
-    return TensorDictModule(_Act(policy), in_keys=[in_key], out_keys=[out_key])
+    return TensorDictModule(DeterministicAct(policy), in_keys=[in_key], out_keys=[out_key])

@@ -1,0 +1,118 @@
+"""recipes/ppo.py as a user runs it: SIGTERM → checkpoint + exit 143 → --resume equals an
+uninterrupted run; a warm start acts exactly like its ES policy; config errors before any
+run folder; the parallelism ablation composes as a sweep."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_bldg.tracking import ConfigError, latest_valid_checkpoint, load_policy, save_policy, sweep_jobs
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "ppo.py"
+sys.path.insert(0, str(RECIPE.parent))
+import ppo as ppo_recipe  # noqa: E402
+
+TINY = [
+    "model.hidden=[16,8]",
+    "ppo.num_envs=4",
+    "ppo.steps_per_env=96",
+    "ppo.epochs=1",
+    "ppo.minibatch_size=128",
+    "ppo.value_warmup_batches=1",
+    "ppo.actor_lr=1e-3",
+    "train.total_env_steps=2304",  # 6 batches of 4 x 96
+    "train.eval_every=2",
+    "train.checkpoint_every=1",
+    "validation.days=[[7,2]]",
+    "tracking.enabled=false",
+]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def tiny_cfg(tmp_path, *extra):
+    return ppo_recipe.load_config(ppo_recipe.DEFAULT_CONFIG, [*TINY, f"output_dir={tmp_path}", *extra])
+
+
+def final_trainer_state(run_dir: Path) -> dict:
+    _, ckpt, skipped = latest_valid_checkpoint(run_dir / "checkpoints")
+    assert not skipped
+    return ckpt["trainer"]
+
+
+def test_sigterm_checkpoint_and_resume_equal_uninterrupted_run(tmp_path):
+    ref = ppo_recipe.train(tiny_cfg(tmp_path, "run_name=ref"), progress=False)
+    assert ref["stopped"] == "completed" and ref["batches"] == 6 and ref["exit_code"] == 0
+
+    run_dir = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, str(RECIPE), *TINY, f"output_dir={tmp_path}", "run_name=killed", "--no-progress"],
+        env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    )
+    t0 = time.time()
+    while not list((run_dir / "checkpoints").glob("ckpt_*.pt")):
+        assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
+        assert time.time() - t0 < 240, "no checkpoint appeared"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    out = proc.communicate(timeout=120)[0].decode()
+    assert proc.returncode == 143, out[-3000:]
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["stopped"] == "interrupted" and s["signal"] == "SIGTERM" and s["batches"] < 6
+
+    resumed = ppo_recipe.train(ppo_recipe.load_config(run_dir / "config.yaml"), run_dir=run_dir, resume=True, progress=False)
+    assert resumed["stopped"] == "completed" and resumed["batches"] == 6
+    a, b = final_trainer_state(tmp_path / "ref"), final_trainer_state(run_dir)
+    assert (a["batches"], a["env_steps"], a["updates"]) == (b["batches"], b["env_steps"], b["updates"])
+    for k, v in a["actor_critic"].items():
+        assert torch.equal(v, b["actor_critic"][k]), k
+    for k in ("exp_avg", "exp_avg_sq"):
+        for i, st in a["actor_optim"]["state"].items():
+            assert torch.equal(st[k], b["actor_optim"]["state"][i][k])
+    assert resumed["validation"] == ref["validation"]
+    # the saved policies are PPOActorCritic in the one registry format
+    pol = load_policy(run_dir / "policy")
+    assert type(pol).__name__ == "PPOActorCritic"
+
+
+def test_warm_start_from_es_policy_folder_acts_like_it(tmp_path):
+    from torchrl_bldg.modules import PolicyMLP
+
+    es = PolicyMLP(out_dim=6, hidden=(16, 8), seed=5)
+    save_policy(es, tmp_path / "es_policy", meta={"recipe": "es", "env_steps": 1234})
+    s = ppo_recipe.train(
+        tiny_cfg(tmp_path, "run_name=ws", f"init_policy={tmp_path / 'es_policy'}", "train.total_env_steps=384", "train.env_steps_offset=1234"),
+        progress=False,
+    )
+    # batch 1 is value warm-up: the actor is still the ES policy, so validation costs agree exactly
+    assert s["start_validation"] == s["validation"]
+    assert s["env_steps"] == 1234 + 384 and s["init"].startswith("es:")
+    pol = load_policy(tmp_path / "ws" / "policy")
+    x = torch.randn(64, 108) * 2
+    torch.testing.assert_close(pol.act(x), es.act(x), rtol=0, atol=0)
+    rows = [json.loads(line) for line in (tmp_path / "ws" / "tracking" / "metrics.jsonl").read_text().splitlines()]
+    steps = sorted({r["step"] for r in rows})
+    assert steps[0] == 1234, "the PPO curve starts where ES ended"
+    keys = set().union(*(r["metrics"] for r in rows))
+    for k in ("val/cost_dr", "val/cost_nodr", "ppo/kl", "ppo/clip_fraction", "ppo/entropy", "ppo/value_loss", "ppo/explained_variance"):
+        assert k in keys, k
+
+
+def test_config_errors_before_any_run_folder(tmp_path):
+    with pytest.raises(ConfigError, match="num_workers"):
+        ppo_recipe.train(tiny_cfg(tmp_path, "run_name=bad", "ppo.num_workers=3"), progress=False)
+    with pytest.raises(ConfigError, match="task.name"):
+        ppo_recipe.train(tiny_cfg(tmp_path, "run_name=bad", "task.name=tracking"), progress=False)
+    assert not (tmp_path / "bad").exists()
+    # the parallelism ablation (paper Fig. 3) is a sweep over ppo.num_envs under one budget
+    jobs = sweep_jobs(["ppo.num_envs=1,8,64,512", "train.total_env_steps=2000000"])
+    assert [j[0] for j in jobs] == [f"ppo.num_envs={n}" for n in (1, 8, 64, 512)]
