@@ -70,3 +70,106 @@ def test_free_run_uses_predictions_not_measurements():
     one = one_step_rmse(wrong, sig, np.arange(100, 388)).mean()
     free, _ = free_run_rmse(wrong, sig, [100])
     assert free.mean() > 2 * one
+
+
+# ----------------------------------------------------------------- output-error fit (issue 8 §1)
+import torch  # noqa: E402
+from torch.func import jacfwd  # noqa: E402
+
+from torchrl_bldg.building.sysid_oe import FreeRun, _pack, fit_arx_oe, spectral_radius  # noqa: E402
+
+
+def output_noise_signals(params, n_days=12, steps=96, noise=0.3, seed=3):
+    """Noise-free ARX trajectories with white *measurement* noise on T (output error):
+    the regressors of least squares are noisy, so LS is biased; OE is not."""
+    sig = simulated_signals(params, n=n_days * steps + 1, seed=seed)
+    rng = np.random.default_rng(seed + 100)
+    sig.T = sig.T + rng.normal(0, noise, sig.T.shape)
+    return sig, [1 + d * steps for d in range(n_days)], steps
+
+
+def test_oe_jacobian_matches_autodiff_through_arxmodel():
+    true = known_params()
+    sig, starts, _ = output_noise_signals(true, n_days=3, steps=20)
+    fr = FreeRun([(sig, starts)], n_steps=20)
+    theta = torch.as_tensor(_pack(true))
+    r, J = fr.residuals_and_jacobian(theta)
+    J_ad = jacfwd(fr.residuals)(theta)  # forward-mode autodiff through ARXModel.forward
+    torch.testing.assert_close(r, fr.residuals(theta), rtol=0, atol=1e-12)
+    torch.testing.assert_close(J, J_ad, rtol=1e-10, atol=1e-10)
+
+
+def test_oe_recovers_parameters_where_ls_is_biased():
+    true = known_params()
+    sig, starts, steps = output_noise_signals(true)
+    rows = np.arange(1, len(sig))
+    ls = fit_arx(sig, rows)
+    oe, info = fit_arx_oe([(sig, starts)], ls, n_steps=steps, max_iter=30)
+    assert info.converged and info.cost_final < info.cost_initial
+    err = lambda p: np.abs(p.a - true.a).max()  # noqa: E731
+    # errors-in-variables: the noisy T[k-1] regressor shrinks LS's a (measured: 0.20 off);
+    # OE is consistent (measured: 0.036 off, estimation variance of 12 short noisy days)
+    assert err(ls) > 0.1
+    assert err(oe) < 0.06 and err(oe) < err(ls) / 4
+    assert np.abs(oe.offset - true.offset).max() < np.abs(ls.offset - true.offset).max() / 2
+    # and it is the better simulator on fresh noise-free data
+    clean = simulated_signals(true, n=600, seed=11)
+    # (measured: 0.033 vs 0.045 K worst zone)
+    assert free_run_rmse(oe, clean, [100, 400], 150)[0].max() < 0.85 * free_run_rmse(ls, clean, [100, 400], 150)[0].max()
+
+
+def test_oe_keeps_every_zone_stable_on_integrating_data():
+    """Data of a system with a > 1 per zone: least squares returns |a| > 1, the output-error
+    fit (a = tanh α) stays inside |a| < 1 for every zone."""
+    b = np.zeros((5, 1, 8))
+    b[:, 0, 1] = -0.001
+    unstable = ARXParams(np.full((5, 1), 1.02), b, np.zeros(5))
+    sig = simulated_signals(unstable, n=8 * 30 + 1, seed=5)
+    # separate 24-step segments, each re-anchored at 24 °C so the data stays bounded
+    starts = [1 + d * 30 for d in range(8)]
+    for s in starts:
+        sig.T[s - 1] = 24.0
+        for k in range(s, s + 24):
+            sig.T[k] = simulate(unstable, sig, k, 1)[0]
+    ls = fit_arx(sig, np.concatenate([np.arange(s, s + 24) for s in starts]))
+    assert np.all(ls.a > 1.0)
+    oe, _ = fit_arx_oe([(sig, starts)], ls, n_steps=24, max_iter=20)
+    assert np.all(np.abs(oe.a) < 1.0)
+
+
+def test_shipped_rom_meets_free_run_goal_and_is_no_worse_than_ls_on_rule_based_run():
+    """Issue 8 §1 acceptance, recomputed from the shipped traces and the shipped ROM."""
+    from torchrl_bldg.data.dataset import BuildingDataset, day_index, load_rom
+
+    ds = BuildingDataset.default()
+    rom = load_rom()
+    sig, bsig = Signals.from_trace(ds.excitation), Signals.from_trace(ds.baseline)
+    di, bdi = day_index(ds.excitation), day_index(ds.baseline)
+    val, bval = [di[(8, d)] for d in range(1, 11)], [bdi[(8, d)] for d in range(1, 11)]
+    ls = fit_arx(sig, np.flatnonzero(ds.excitation["month"].to_numpy() == 7))
+    fr, _ = free_run_rmse(rom, sig, val)
+    fb, _ = free_run_rmse(rom, bsig, bval)
+    fb_ls, _ = free_run_rmse(ls, bsig, bval)
+    assert rom.metrics["method"] in ("ls", "oe", "oe-excitation")
+    np.testing.assert_allclose(fr, rom.metrics["free_run_24h_rmse_K"], rtol=1e-9)
+    np.testing.assert_allclose(fb, rom.metrics["free_run_24h_rmse_baseline_run_K"], rtol=1e-9)
+    assert fr.max() <= 0.5, fr
+    assert np.all(fb <= fb_ls + 1e-12), (fb, fb_ls)
+    assert np.all(np.abs(rom.a) < 1.0)
+    assert spectral_radius(rom, np.full(5, 0.22)) < 1.0 and spectral_radius(rom, np.full(5, 2.2)) < 1.0
+
+
+def test_oe_lowers_free_run_error_on_shipped_excitation_days():
+    """A short OE fit on a few July excitation days lowers the free-run error of the LS start
+    on those days, and on unseen August days too."""
+    from torchrl_bldg.data.dataset import BuildingDataset, day_index
+
+    ds = BuildingDataset.default()
+    sig = Signals.from_trace(ds.excitation)
+    di = day_index(ds.excitation)
+    ls = fit_arx(sig, np.flatnonzero(ds.excitation["month"].to_numpy() == 7))
+    train = [di[(7, d)] for d in range(1, 32, 3)]
+    oe, info = fit_arx_oe([(sig, train)], ls, max_iter=8)
+    assert info.cost_final < 0.9 * info.cost_initial
+    val = [di[(8, d)] for d in range(1, 11)]
+    assert free_run_rmse(oe, sig, val)[0].mean() < free_run_rmse(ls, sig, val)[0].mean()
