@@ -202,3 +202,14 @@ def test_building_default_config_smoke(tmp_path):
     # the checkpoint holds a policy any evaluation can read back
     pol = load_policy(latest_valid_checkpoint(Path(s["run_dir"]) / "checkpoints")[0])
     torch.testing.assert_close(pol.act(torch.zeros(2, 108)), load_policy(s["policy_dir"]).act(torch.zeros(2, 108)))
+
+
+@pytest.mark.slow
+def test_ray_backend_recipe_equals_the_local_recipe(tmp_path):
+    """``backend.name=ray`` (a local 2-actor Ray cluster) through the whole recipe ends at the
+    same ES state as the local backend (the update depends only on seeds and scalar returns)."""
+    pytest.importorskip("ray")
+    local = es_recipe.train(toy_cfg(tmp_path, "run_name=local", "train.generations=4"), progress=False)
+    ray_run = es_recipe.train(toy_cfg(tmp_path, "run_name=ray", "train.generations=4", "backend.name=ray", "backend.num_actors=2"), progress=False)
+    assert_same_run(final_state(Path(local["run_dir"])), final_state(Path(ray_run["run_dir"])))
+    assert ray_run["validation"]["cost"] == pytest.approx(local["validation"]["cost"], rel=1e-6)

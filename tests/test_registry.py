@@ -209,3 +209,13 @@ def test_champion_is_the_best_validated_version_and_last_the_latest_final(tmp_pa
     assert r3["champion"] == r3["best_version"] and r3["promoted"]
     assert torch.equal(load_policy("models:/bldg-t@champion", tracking_uri=uri).act(x), b3.act(x))
     assert torch.equal(load_policy(f"models:/bldg-t/{r1['best_version']}", tracking_uri=uri).act(x), b1.act(x))
+
+
+def test_load_policy_from_a_missing_store_fails_clearly(tmp_path):
+    """A registry URI against a store that does not exist is refused (D2's store check), and
+    no empty store is created on the way."""
+    store = pytest.importorskip("torchrl_bldg.tracking.store", reason="the store module (helper D2) is not in this checkout")
+    missing = tmp_path / "elsewhere" / "mlflow.db"
+    with pytest.raises(store.StoreError, match=r"no MLflow store at .*elsewhere/mlflow.db"):
+        load_policy("models:/bldg-es@champion", tracking_uri=f"sqlite:///{missing}")
+    assert not missing.exists()

@@ -54,6 +54,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .checkpoint import IntegrityError
+
 #: Hydra settings of every recipe job: Hydra itself creates no folders and no log files
 HYDRA_FIXED = (
     "hydra.run.dir=.",
@@ -356,7 +358,8 @@ def run_cli(
         validate: the recipe's value checks (run for every job before anything is written).
         argv: arguments (default ``sys.argv[1:]``).
     Returns:
-        exit status: 0, 130 (Ctrl-C), 143 (SIGTERM), 1 (a job failed), 2 (config error).
+        exit status: 0, 130 (Ctrl-C), 143 (SIGTERM), 1 (a job failed), 2 (config error,
+        or a run folder / checkpoint that cannot be used — one line on stderr).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     prog = os.path.relpath(sys.argv[0]) if sys.argv and sys.argv[0] else "recipe.py"
@@ -402,7 +405,16 @@ def run_cli(
             from hydra.core.hydra_config import HydraConfig
 
             print(f"[sweep] job {len(results)}: {' '.join(HydraConfig.get().overrides.task) or '(defaults)'}", file=sys.stderr, flush=True)
-        results.append(main(cfg, CliArgs(resume=resume, progress=flags["progress"], overrides=tuple(overrides))))
+        try:
+            results.append(main(cfg, CliArgs(resume=resume, progress=flags["progress"], overrides=tuple(overrides))))
+        except (ConfigError, IntegrityError) as e:  # a clear one-line cause (bad folder, corrupted file): no traceback
+            print(f"error: {e}", file=sys.stderr)
+            results.append({"exit_code": 2})
+        except FileNotFoundError as e:
+            if not str(e).startswith("--resume"):
+                raise
+            print(f"error: {e}", file=sys.stderr)
+            results.append({"exit_code": 2})
 
     hargv = [*overrides, *HYDRA_FIXED]
     if flags["multirun"]:  # Hydra's multirun.yaml goes beside the runs: <output_dir>/sweeps/<time>/
@@ -426,10 +438,12 @@ def run_cli(
         code = e.code if isinstance(e.code, int) else 1
         if code:
             return code
+    except KeyboardInterrupt:  # a second signal outside a recipe's loop
+        return 130
     finally:
         sys.argv = old
     codes = [int((r or {}).get("exit_code", 0) or 0) for r in results]
-    for special in (143, 130, 1):
+    for special in (143, 130, 2, 1):
         if special in codes:
             return special
     return max(codes, default=0)

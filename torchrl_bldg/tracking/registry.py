@@ -265,14 +265,17 @@ def _client(uri: str | None):
     return u, MlflowClient(tracking_uri=u, registry_uri=u)
 
 
-def _check_store(u: str) -> None:
-    """D2's store check (clear error instead of silently creating an empty store), when present."""
-    if importlib.util.find_spec(__package__ + ".store") is None:
-        return
-    store = importlib.import_module(__package__ + ".store")
-    check = getattr(store, "check_store_exists", None)
-    if check is not None:
-        check(u)
+def _reader_uri(tracking_uri: str | None) -> str:
+    """The store a reader (``load_policy``) queries: D2's ``store.check_store_exists`` when
+    this installation has it (resolves the default store in its documented way and raises a
+    clear error instead of silently creating an empty store), else :func:`~.run.resolve_tracking_uri`."""
+    if importlib.util.find_spec(__package__ + ".store") is not None:
+        check = getattr(importlib.import_module(__package__ + ".store"), "check_store_exists", None)
+        if check is not None:
+            return str(check(tracking_uri))
+    from .run import resolve_tracking_uri
+
+    return resolve_tracking_uri(tracking_uri)
 
 
 def register_policy(
@@ -386,8 +389,7 @@ def load_policy(uri: str | Path, tracking_uri: str | None = None, obs_dim: int |
         return policy_from_checkpoint(p, obs_dim)
     if not s.startswith(("models:/", "runs:/")) and "://" not in s:
         raise FileNotFoundError(f"{s}: no such policy folder or checkpoint file (and not a models:/ or runs:/ URI)")
-    u, client = _client(tracking_uri)
-    _check_store(u)
+    u, client = _client(_reader_uri(tracking_uri))
     source = s
     if s.startswith("models:/"):
         body = s[len("models:/") :].strip("/")
