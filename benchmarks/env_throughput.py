@@ -18,8 +18,9 @@ Timing is best of ``--repeats`` runs after one warm-up, with one torch thread by
 (``--threads``: with two intra-op threads on a 2-core machine that other jobs share, every
 op waits for a descheduled thread and throughput drops 10–30×; on an idle machine two
 threads gain up to ~1.5× at large B). Prints a table, the ratios, and as
-the last line a JSON object with every figure. Data: the shipped dataset when complete,
-else the synthetic stand-in (``torchrl_bldg.envs.synthetic``), reported in the JSON.
+the last line a JSON object with every figure, also written to
+``benchmarks/results/env_throughput.json`` (``--out``). Data: the shipped dataset when
+complete, else the synthetic stand-in (``torchrl_bldg.envs.synthetic``), reported in the JSON.
 
     python benchmarks/env_throughput.py                 # full table (~1 min on 2 cores)
     python benchmarks/env_throughput.py --sizes 1,1024 --repeats 1 --threads 1
@@ -32,12 +33,14 @@ import json
 import platform
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 TARGET_LEAN_SPS = 1_000_000
 TARGET_RATIO_AT_1024 = 100.0
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "env_throughput.json"
 
 
 def _data(force_synthetic: bool):
@@ -117,6 +120,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--gym-max-frames", type=int, default=20_000, help="cap B*steps of the gym runs")
     ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic dataset even if assets exist")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help="where to write the JSON result (default: %(default)s)")
     args = ap.parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -197,6 +201,9 @@ def main(argv: list[str] | None = None) -> dict:
         "results": rows,
         "targets": targets,
     }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result))
     return result
 

@@ -9,11 +9,11 @@ from pathlib import Path
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "env_throughput.py"
 
 
-def test_benchmark_script_prints_table_and_json(capsys):
+def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
     spec = importlib.util.spec_from_file_location("env_throughput", SCRIPT)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    mod.main(["--sizes", "1,8", "--repeats", "1", "--stored-max-frames", "64", "--gym-max-frames", "40", "--gym-max-b", "4"])
+    mod.main(["--sizes", "1,8", "--repeats", "1", "--stored-max-frames", "64", "--gym-max-frames", "40", "--gym-max-b", "4", "--out", str(tmp_path / "r.json")])
     lines = capsys.readouterr().out.strip().splitlines()
     result = json.loads(lines[-1])
     assert [r["B"] for r in result["results"]] == [1, 8]
@@ -23,3 +23,4 @@ def test_benchmark_script_prints_table_and_json(capsys):
     assert r1["lean_over_gym"] == r1["lean_sps"] / r1["gym_sps"]
     assert any("lean/gym" in line for line in lines[:-1])
     assert set(result["targets"]) >= {"lean_target_met", "ratio_target_met"}
+    assert json.loads((tmp_path / "r.json").read_text()) == result

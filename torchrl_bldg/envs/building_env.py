@@ -147,7 +147,6 @@ from .core import StepTerms, _Episodes, cases_to_td, get_core
 from .layout import (
     CASE_KEYS,
     INFO_KEYS,
-    K,
     OBS_DIM,
     OBS_HIGH,
     OBS_LOC,
@@ -284,9 +283,7 @@ class BuildingEnv(EnvBase):
 
         obs = {"observation": box(OBS_DIM)}
         if self.physical_pieces:
-            obs.update(
-                T_zone=box(5), T_out_hist=box(K), time_features=box(3), p_bar=box(K), step_frac=box(1), weights=box(3)
-            )
+            obs.update({key: box(s.stop - s.start) for key, s in OBS_SLICES.items()})
         obs.update(
             step_of_day=Bounded(low=0, high=T_STEPS, shape=B, dtype=torch.int64, device=dev),
             month=Unbounded(shape=B, dtype=torch.int64, device=dev),

@@ -8,7 +8,7 @@ tensor code as :class:`~torchrl_bldg.envs.BuildingEnv` (shared per-dataset core,
 one), so dynamics, costs and observations are identical.
 
 * ``observation_space``: ``Box(OBS_LOW, OBS_HIGH, (108,), float32)`` — the normalized
-  108-vector of :class:`BuildingEnv` (layout in ``torchrl_bldg.envs.building_env``).
+  108-vector of :class:`BuildingEnv` (layout in :mod:`torchrl_bldg.envs.layout`).
 * ``action_space``: ``Box(-1, 1, (6,), float32)`` normalized; mapped affinely to
   ``[ṁ1..ṁ5 kg/s, T_da °C]``; out-of-bound actions are clipped, NaN/inf raise ValueError;
   ``None``, scalars and other shapes raise ValueError saying shape ``(6,)`` is expected.
