@@ -1,0 +1,198 @@
+"""Differentiable predictive control (DPC): policy gradients through the ROM rollout.
+
+The env's ROM, power and cost are torch code, so the mean daily cost of a batch of training
+episodes is a differentiable function of the policy weights. :class:`DPC` minimizes it by
+backpropagation through time over the whole day (or truncated BPTT), with Adam, gradient-norm
+clipping and a learning-rate schedule. Every step draws a fresh batch of training episodes
+exactly as the env's train mode draws them (July days, the paper's DR distribution, the env's
+``init_noise_std``) from the env's own generator, so a run is reproducible from its seed and a
+checkpoint (``state_dict`` holds the generator state) resumes it exactly.
+
+The rollout is the env's own (:meth:`torchrl_bldg.envs.BuildingEnv.evaluate_policy` with
+``differentiable=True``): the same step and observation code as the lean ES path and the
+TorchRL path — DPC adds no dynamics or costs of its own.
+
+The policy acts with :meth:`~torchrl_bldg.modules.PolicyMLP.act` (clamp to [-1, 1], as ES
+acts and as the env clips), so the gradient is the exact gradient of the evaluated cost;
+saturated action components contribute no gradient.
+
+Algorithm code only: no files, no tracking (the recipe ``recipes/dpc.py`` does that).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+
+from ..envs.layout import T_STEPS
+
+__all__ = ["DPC", "DPCConfig"]
+
+SCHEDULES = ("cosine", "constant", "linear")
+
+
+@dataclass
+class DPCConfig:
+    """Hyper-parameters of :class:`DPC`.
+
+    Attributes:
+        lr: Adam step size at the start (after warm-up).
+        lr_final: step size at the last step (``cosine`` / ``linear`` schedules).
+        schedule: ``cosine`` (default), ``linear`` or ``constant``.
+        warmup_steps: linear lr warm-up from ``lr / 10`` over this many steps.
+        steps: planned number of gradient steps (the schedule's length).
+        episodes_per_step: training days per gradient step (the batch).
+        grad_clip: max global gradient norm (``None``/0: no clipping).
+        bptt_truncation: detach the zone temperatures every this many steps (``None``: full
+            288-step BPTT).
+        cost_scale: the loss is ``cost_scale ×`` the mean daily cost (keeps the gradient norm
+            in a range where ``grad_clip`` means something; Adam itself is scale-free).
+        weight_decay: decoupled weight decay (AdamW); 0 = plain Adam.
+        adam_beta1, adam_beta2, adam_eps: Adam constants.
+    """
+
+    lr: float = 1e-3
+    lr_final: float = 1e-4
+    schedule: str = "cosine"
+    warmup_steps: int = 0
+    steps: int = 400
+    episodes_per_step: int = 128
+    grad_clip: float | None = 1.0
+    bptt_truncation: int | None = None
+    cost_scale: float = 0.01
+    weight_decay: float = 0.0
+    adam_beta1: float = 0.9
+    adam_beta2: float = 0.999
+    adam_eps: float = 1e-8
+
+    def __post_init__(self) -> None:
+        if not self.lr > 0 or not self.lr_final >= 0:
+            raise ValueError(f"dpc.lr={self.lr}, dpc.lr_final={self.lr_final}: need lr > 0 and lr_final >= 0")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"dpc.schedule={self.schedule!r}: use one of {list(SCHEDULES)}")
+        if int(self.steps) < 1 or int(self.episodes_per_step) < 1 or int(self.warmup_steps) < 0:
+            raise ValueError(f"dpc.steps={self.steps}, dpc.episodes_per_step={self.episodes_per_step}, dpc.warmup_steps={self.warmup_steps}: need steps >= 1, episodes >= 1, warmup >= 0")
+        if self.bptt_truncation is not None and not 1 <= int(self.bptt_truncation) <= T_STEPS:
+            raise ValueError(f"dpc.bptt_truncation={self.bptt_truncation}: a number of steps in 1..{T_STEPS}, or null")
+        if self.grad_clip is not None and self.grad_clip < 0:
+            raise ValueError(f"dpc.grad_clip={self.grad_clip}: must be >= 0 or null")
+        if not self.cost_scale > 0:
+            raise ValueError(f"dpc.cost_scale={self.cost_scale}: must be > 0")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "DPCConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown DPC option(s) {unknown} (known: {sorted(names)})")
+        return cls(**dict(d))
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class DPC:
+    """Gradient descent on the mean daily cost through the differentiable ROM rollout.
+
+    Args:
+        policy: the policy module (``act(obs) → action`` in [-1, 1]); its parameters are
+            optimized in place.
+        cfg: :class:`DPCConfig`.
+
+    ``step(env)`` does one gradient step on ``cfg.episodes_per_step`` fresh training episodes
+    of ``env`` (a :class:`~torchrl_bldg.envs.BuildingEnv` in train mode) and returns its
+    statistics; ``state_dict()`` / ``load_state_dict()`` hold everything for an exact resume
+    (policy, optimizer, schedule position, the env generator's state is the caller's — see
+    :meth:`state_dict`'s ``env`` argument).
+    """
+
+    def __init__(self, policy: torch.nn.Module, cfg: DPCConfig) -> None:
+        self.policy = policy
+        self.cfg = cfg
+        params = [p for p in policy.parameters() if p.requires_grad]
+        kw = dict(lr=cfg.lr, betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps)
+        self.optimizer = torch.optim.AdamW(params, weight_decay=cfg.weight_decay, **kw) if cfg.weight_decay else torch.optim.Adam(params, **kw)
+        self.iteration = 0
+        self._set_lr()
+
+    # ------------------------------------------------------------------ schedule
+    def lr_at(self, k: int) -> float:
+        """Step size of gradient step ``k`` (0-based)."""
+        c = self.cfg
+        if c.warmup_steps and k < c.warmup_steps:
+            return c.lr * (0.1 + 0.9 * k / c.warmup_steps)
+        if c.schedule == "constant":
+            return c.lr
+        span = max(1, int(c.steps) - int(c.warmup_steps) - 1)
+        x = min(1.0, max(0.0, (k - c.warmup_steps) / span))
+        if c.schedule == "linear":
+            return c.lr + (c.lr_final - c.lr) * x
+        return c.lr_final + 0.5 * (c.lr - c.lr_final) * (1.0 + math.cos(math.pi * x))
+
+    def _set_lr(self) -> None:
+        lr = self.lr_at(self.iteration)
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+
+    # ------------------------------------------------------------------ one step
+    def loss(self, env, cases) -> tuple[torch.Tensor, Any]:
+        """Scaled mean daily cost of ``cases`` (with grad) and the episode sums."""
+        out = env.evaluate_policy(self.policy.act, cases, differentiable=True, bptt_truncation=self.cfg.bptt_truncation)
+        return out.get("cost").mean() * self.cfg.cost_scale, out
+
+    def step(self, env) -> dict[str, float]:
+        """One gradient step on fresh training episodes drawn by ``env`` (train mode)."""
+        t0 = time.perf_counter()
+        self._set_lr()
+        cases = env.sample_cases(int(self.cfg.episodes_per_step))
+        loss, out = self.loss(env, cases)
+        t_fwd = time.perf_counter() - t0
+        if not bool(torch.isfinite(loss)):
+            raise FloatingPointError(f"DPC step {self.iteration}: the training cost is {float(loss)} (diverged); lower dpc.lr or set dpc.grad_clip")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [p for g in self.optimizer.param_groups for p in g["params"]]
+        if self.cfg.grad_clip:
+            gnorm = torch.nn.utils.clip_grad_norm_(params, float(self.cfg.grad_clip))
+        else:
+            gnorm = torch.linalg.vector_norm(torch.stack([p.grad.detach().norm() for p in params if p.grad is not None]))
+        if not bool(torch.isfinite(gnorm)):
+            self.optimizer.zero_grad(set_to_none=True)
+            raise FloatingPointError(f"DPC step {self.iteration}: non-finite gradient norm {float(gnorm)}")
+        self.optimizer.step()
+        self.iteration += 1
+        n = int(self.cfg.episodes_per_step)
+        with torch.no_grad():
+            stats = {f"{k}_mean": float(out.get(k).double().mean()) for k in ("cost", "discomfort", "energy", "dr_violation", "peak_power")}
+        stats.update(
+            {
+                "loss": float(loss.detach()),
+                "grad_norm": float(gnorm),
+                "lr": float(self.optimizer.param_groups[0]["lr"]),
+                "env_steps": n * T_STEPS,
+                "time_forward_s": t_fwd,
+                "time_step_s": time.perf_counter() - t0,
+            }
+        )
+        return stats
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """Policy weights, optimizer state, iteration and config (tensors / plain data only)."""
+        return {
+            "policy": {k: v.detach().clone() for k, v in self.policy.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "iteration": int(self.iteration),
+            "config": self.cfg.as_dict(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"], strict=True)
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.iteration = int(state["iteration"])
+        self._set_lr()
