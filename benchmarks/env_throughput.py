@@ -14,7 +14,9 @@ in the normalized action space, measures env steps per second (B × steps / wall
   ``steps = clip(gym_max_frames // B, 4, 287)``; only for ``B <= gym_max_b`` (default 1024),
   larger B is skipped (it would take minutes and says nothing new: cost is linear in B).
 
-Timing is best of ``--repeats`` runs after one warm-up, with one torch thread by default
+Timing is best of ``--repeats`` runs after one warm-up (wall clock; with one thread also
+``lean_sps_cpu_time``, the lean path per second of process CPU time, which other jobs on
+the cores barely affect; the JSON records the load average), with one torch thread by default
 (``--threads``: with two intra-op threads on a 2-core machine that other jobs share, every
 op waits for a descheduled thread and throughput drops 10–30×; on an idle machine two
 threads gain up to ~1.5× at large B). Prints a table, the ratios, and as
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import tempfile
 import time
@@ -64,6 +67,28 @@ def _best(fn, repeats: int) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def _best_cpu(fn, repeats: int) -> float:
+    """Best process CPU time of ``fn`` (robust to other jobs sharing the cores, one thread)."""
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        c0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - c0)
+    return best
+
+
+def bench_lean_cpu(env, repeats: int) -> float:
+    """Lean-path env steps per second of *process CPU time* (see :func:`_best_cpu`)."""
+    B = env.batch_size[0]
+    gen = torch.Generator().manual_seed(0)
+
+    def policy(obs: torch.Tensor) -> torch.Tensor:
+        return torch.rand(obs.shape[0], 6, generator=gen, dtype=obs.dtype).mul_(2.0).sub_(1.0)
+
+    return B * 288 / max(_best_cpu(lambda: env.evaluate_policy(policy), repeats), 1e-9)
 
 
 def bench_lean(env, repeats: int) -> tuple[float, int]:
@@ -130,10 +155,12 @@ def main(argv: list[str] | None = None) -> dict:
     from torchrl_bldg.envs import BuildingEnv
 
     ds, rom, data_tag = _data(args.synthetic)
+    load_start = os.getloadavg()[0]
     rows = []
     for B in sizes:
         env = BuildingEnv(B, dataset=ds, rom=rom, seed=0, dtype=dtype)
         lean, lean_steps = bench_lean(env, args.repeats)
+        lean_cpu = bench_lean_cpu(env, args.repeats) if torch.get_num_threads() == 1 else None
         st_steps = int(np.clip(args.stored_max_frames // B, 8, 288))
         stored, st_steps = bench_stored(env, st_steps, args.repeats)
         gym_sps, gym_steps = None, None
@@ -145,6 +172,7 @@ def main(argv: list[str] | None = None) -> dict:
                 "B": B,
                 "lean_sps": lean,
                 "lean_steps": lean_steps,
+                "lean_sps_cpu_time": lean_cpu,
                 "stored_sps": stored,
                 "stored_steps": st_steps,
                 "gym_sps": gym_sps,
@@ -163,12 +191,13 @@ def main(argv: list[str] | None = None) -> dict:
         return f"{x:>10.1f}x" if x is not None else f"{'-':>11}"
 
     print(f"env steps/s, random policy, {data_tag} data, torch threads = {torch.get_num_threads()}, dtype {args.dtype}")
-    print(f"{'B':>6} {'lean':>14} {'stored':>14} {'gym-vector':>14} {'lean/gym':>11} {'stored/gym':>11} {'lean/stored':>11}")
+    print(f"{'B':>6} {'lean':>14} {'lean(cpu-t)':>14} {'stored':>14} {'gym-vector':>14} {'lean/gym':>11} {'stored/gym':>11} {'lean/stored':>11}")
     for row in rows:
         print(
-            f"{row['B']:>6} {f(row['lean_sps'])} {f(row['stored_sps'])} {f(row['gym_sps'])} "
+            f"{row['B']:>6} {f(row['lean_sps'])} {f(row['lean_sps_cpu_time'])} {f(row['stored_sps'])} {f(row['gym_sps'])} "
             f"{r(row['lean_over_gym'])} {r(row['stored_over_gym'])} {r(row['lean_over_stored'])}"
         )
+    print(f"load average (1 min) {load_start:.1f} at start, {os.getloadavg()[0]:.1f} at end, {os.cpu_count()} cores")
     print(
         f"steps per figure: lean 288 (a full day); stored {[row['stored_steps'] for row in rows]}; "
         f"gym {[row['gym_steps'] for row in rows]} (SyncVectorEnv capped at B <= {args.gym_max_b}, "
@@ -195,7 +224,9 @@ def main(argv: list[str] | None = None) -> dict:
         "data": data_tag,
         "dtype": args.dtype,
         "torch_threads": torch.get_num_threads(),
-        "cpu_count": __import__("os").cpu_count(),
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min_at_start": load_start,
+        "load_avg_1min_at_end": os.getloadavg()[0],
         "platform": platform.platform(),
         "torch": torch.__version__,
         "results": rows,
