@@ -18,7 +18,7 @@ PY ?= $(VIRTUAL_ENV)/bin/python
 PY_ORIGIN := the active virtualenv $(VIRTUAL_ENV)
 else
 PY ?= $(VENV)/bin/python
-PY_ORIGIN := the project virtualenv $(VENV) (created from $(PYTHON))
+PY_ORIGIN := the project virtualenv $(VENV)
 endif
 ifneq ($(origin PY),file)
 PY_ORIGIN := PY=$(PY) as given
@@ -42,10 +42,22 @@ venv:
 	@[ -x "$(PY)" ] || command -v "$(PY)" >/dev/null 2>&1 || { echo "make: $(PY) not found" >&2; exit 1; }
 	@echo "make: using Python $$($(PY) -c 'import sys; print(sys.executable)') ($$($(PY) -c 'import platform; print(platform.python_version())')) — $(PY_ORIGIN)"
 
+define pip_install
+EXTRA=""; if $(PY) -c 'import socket, sys; socket.getaddrinfo(sys.argv[1], 443)' $$(echo "$(TORCH_INDEX)" | sed -E 's#^[a-z]+://([^/:]+).*#\1#') >/dev/null 2>&1; then EXTRA="--extra-index-url $(TORCH_INDEX)"; fi; \
+echo "$(PY) -m pip install -q -e \".[test]\" -c $(LOCK) $$EXTRA"; \
+$(PY) -m pip install -q -e ".[test]" -c $(LOCK) $$EXTRA
+endef
+
+# into .venv: once, again when pyproject.toml or the lock change (stamp); any other Python: every time
+ifeq ($(PY),$(VENV)/bin/python)
+install: $(VENV)/.installed
+$(VENV)/.installed: pyproject.toml $(LOCK) | venv
+	@$(pip_install)
+	@touch $@
+else
 install: venv
-	@EXTRA=""; if $(PY) -c 'import socket, sys; socket.getaddrinfo(sys.argv[1], 443)' $$(echo "$(TORCH_INDEX)" | sed -E 's#^[a-z]+://([^/:]+).*#\1#') >/dev/null 2>&1; then EXTRA="--extra-index-url $(TORCH_INDEX)"; fi; \
-	echo "$(PY) -m pip install -q -e \".[test]\" -c $(LOCK) $$EXTRA"; \
-	$(PY) -m pip install -q -e ".[test]" -c $(LOCK) $$EXTRA
+	@$(pip_install)
+endif
 
 # the system part of IPOPT (Debian libamplsolver-dev + cmake, g++, make) is there, or can be
 # installed (root or sudo); otherwise name what is missing and how to install it.  $(1): ERROR|WARNING

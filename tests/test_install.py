@@ -72,18 +72,36 @@ def test_pyproject_declares_ranges_and_the_lock_satisfies_them():
 def test_lock_is_the_installed_dependency_closure():
     """Every package the declared dependencies pull in (as installed) is pinned at the version
     installed: CI and `make install` install with `-c constraints.txt`, so a drift means the
-    lock is stale (regenerate: python .ci/update_lock.py)."""
+    lock is stale (regenerate: python .ci/update_lock.py). Extras that are not installed here
+    (`make install` installs `.[test]`; `bench` and the IPOPT step's cyipopt-wheels are
+    optional) are left out of the comparison."""
+    from importlib import metadata
+
     sys.path.insert(0, str(ROOT / ".ci"))
     try:
         import update_lock
     finally:
         sys.path.pop(0)
-    closure = update_lock.closure(_declared() + [Requirement(r) for r in update_lock.EXTRA_REQUIREMENTS])
+
+    def installed(r: Requirement) -> bool:
+        try:
+            metadata.distribution(r.name)
+            return True
+        except metadata.PackageNotFoundError:
+            return False
+
+    everything = _declared() + [Requirement(r) for r in update_lock.EXTRA_REQUIREMENTS]
+    present = [r for r in everything if installed(r)]
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    required = [Requirement(r) for r in project["dependencies"] + project["optional-dependencies"]["test"]]
+    assert all(installed(r) for r in required), "runtime or test dependencies are not installed"
+    closure = update_lock.closure(present)
     closure.pop("torchrl-bldg", None)
     lock = _lock()
     assert sorted(set(closure) - set(lock)) == [], "installed dependencies missing from constraints.txt"
-    assert sorted(set(lock) - set(closure)) == [], "constraints.txt pins packages nothing needs"
     assert {n: v for n, v in closure.items() if lock[n] != v} == {}, "installed versions differ from constraints.txt"
+    if len(present) == len(everything):
+        assert sorted(set(lock) - set(closure)) == [], "constraints.txt pins packages nothing needs"
 
 
 # ---------------------------------------------------------------- Makefile
@@ -93,6 +111,7 @@ def _scratch() -> Path:
     d.chmod(0o755)
     shutil.copy(ROOT / "Makefile", d / "Makefile")
     shutil.copy(LOCK, d / "constraints.txt")
+    shutil.copy(ROOT / "pyproject.toml", d / "pyproject.toml")
     return d
 
 
