@@ -40,7 +40,7 @@ def make_actor_critic(cfg: Mapping[str, Any], seed: int):
 
     m = cfg["model"]
     if cfg.get("init_policy"):
-        pol = load_policy(cfg["init_policy"])
+        pol = load_policy(cfg["init_policy"], tracking_uri=(cfg.get("tracking") or {}).get("tracking_uri"))
         if isinstance(pol, PPOActorCritic):
             return pol.train(), f"ppo:{cfg['init_policy']}"
         if not isinstance(pol, PolicyMLP) or pol.out_dim != 6:
