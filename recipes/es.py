@@ -59,6 +59,11 @@ def validate(cfg: dict[str, Any]) -> None:
     for k in ("generations", "eval_every", "checkpoint_every", "keep_checkpoints"):
         if tr[k] is None or int(tr[k]) < 1:
             raise ConfigError(f"train.{k}={tr[k]}: must be a positive integer")
+    mw = tr.get("max_wall_time_s")
+    if mw is not None and (isinstance(mw, bool) or not isinstance(mw, (int, float)) or mw <= 0):
+        raise ConfigError(f"train.max_wall_time_s={mw!r}: expected a positive number of seconds or null")
+    if cfg["backend"]["name"] == "ray" and int(cfg["backend"]["num_actors"]) < 1:
+        raise ConfigError(f"backend.num_actors={cfg['backend']['num_actors']}: must be >= 1")
     if cfg["task"]["name"] not in TASKS:
         raise ConfigError(f"task.name={cfg['task']['name']!r}: use one of {list(TASKS)}")
     if cfg["backend"]["name"] not in ("local", "ray"):
