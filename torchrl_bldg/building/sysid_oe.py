@@ -53,6 +53,7 @@ class OEFitInfo:
     cost_initial: float  # mean squared free-run error at the start [K²]
     cost_final: float  # [K²]
     wall_s: float
+    cpu_s: float = float("nan")  # process CPU time (wall time is noisy on a shared machine)
     history: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -62,6 +63,7 @@ class OEFitInfo:
             "train_free_run_mse_K2_initial": self.cost_initial,
             "train_free_run_mse_K2_final": self.cost_final,
             "wall_s": round(self.wall_s, 2),
+            "cpu_s": round(self.cpu_s, 2),
         }
 
 
@@ -238,7 +240,7 @@ def fit_arx_oe(
 
 
 def _fit_arx_oe(runs: Runs, init: ARXParams, n_steps: int, max_iter: int, rtol: float, progress: bool) -> tuple[ARXParams, OEFitInfo]:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fr = FreeRun(runs, n_steps, init.c_p)
     used = [(sig, (np.asarray(st)[None, :] + np.arange(n_steps)[:, None]).reshape(-1)) for sig, st in runs if len(st)]
     free = ~np.logical_and.reduce([fixed_zero_mask(sig, rows) for sig, rows in used])
@@ -292,7 +294,7 @@ def _fit_arx_oe(runs: Runs, init: ARXParams, n_steps: int, max_iter: int, rtol: 
     params = _unpack(full(x).numpy(), init.c_p)
     if np.any(np.abs(params.a) >= 1.0):  # cannot happen: |a| <= A_MAX by construction
         raise FloatingPointError(f"output-error fit left the stable region: a = {params.a[:, 0].tolist()}")
-    info = OEFitInfo(iterations=it, converged=converged, cost_initial=history[0], cost_final=cost, wall_s=time.perf_counter() - t0, history=history)
+    info = OEFitInfo(iterations=it, converged=converged, cost_initial=history[0], cost_final=cost, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, history=history)
     return params, info
 
 

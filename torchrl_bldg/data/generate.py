@@ -158,7 +158,7 @@ def fit_rom(ds: BuildingDataset, n_a: int = 1, n_b: int = 1, method: str = "ls",
     sig = Signals.from_trace(df)
     train = np.flatnonzero(df["month"].to_numpy() == TRAIN_MONTH)
     train = train[train >= max(n_a, n_b)]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fit_info: dict[str, Any] = {}
     if method == "ls":
         params = fit_arx(sig, train, n_a, n_b)
@@ -176,7 +176,7 @@ def fit_rom(ds: BuildingDataset, n_a: int = 1, n_b: int = 1, method: str = "ls",
             train_desc = f"excitation and rule-based runs, {len(runs[0][1])} + {len(bdays)} July days (24-h free runs)"
         params, info = fit_arx_oe(runs, init, progress=progress)
         fit_info = info.to_dict()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     params.metrics, preds = score(params, ds)
     params.meta = {
         "dataset_values_sha256": ds.meta["traces"]["excitation"]["values_sha256"],
@@ -185,6 +185,7 @@ def fit_rom(ds: BuildingDataset, n_a: int = 1, n_b: int = 1, method: str = "ls",
         "method": method,
         "fit": ROM_METHODS[method],
         "fit_wall_s": round(wall, 2),
+        "fit_cpu_s": round(cpu, 2),
     }
     if fit_info:
         params.meta["fit_info"] = fit_info
@@ -228,7 +229,7 @@ def fit_all(ds: BuildingDataset, rom_method: str = "auto", progress: bool = Fals
     params.metrics["method"] = chosen
     params.metrics["selection"] = SELECTION_RULE if rom_method == "auto" else f"--rom-method {rom_method}"
     params.metrics["methods"] = {
-        m: {k: p.metrics[k] for k in keys} | {"fit_wall_s": p.meta["fit_wall_s"]} | ({"fit_info": p.meta["fit_info"]} if "fit_info" in p.meta else {})
+        m: {k: p.metrics[k] for k in keys} | {"fit_wall_s": p.meta["fit_wall_s"], "fit_cpu_s": p.meta["fit_cpu_s"]} | ({"fit_info": p.meta["fit_info"]} if "fit_info" in p.meta else {})
         for m, (p, _) in fits.items()
     }
     params.metrics["stability"] = stability(params)
@@ -262,13 +263,19 @@ def write_report(folder: Path, ds: BuildingDataset, params, fits: dict, orders: 
         p = fits[name][0]
         info = p.meta.get("fit_info")
         extra = f"; {info['iterations']} LM iterations, converged: {info['converged']}" if info else ""
-        lines.append(f"- `{name}`: {ROM_METHODS[name]}. Fit wall time {p.meta['fit_wall_s']:.1f} s{extra}.")
-    hdr = " | ".join(f"{x} `{n}`" for x in ("one-step", "free-run exc.", "free-run rule-based") for n in methods)
-    lines += ["", f"RMSE per zone [K] on Aug 1–10 (shipped: `{chosen}`):", "", f"| zone | {hdr} |", "|---" * (1 + 3 * len(methods)) + "|"]
-    keys = ("one_step_rmse_K", "free_run_24h_rmse_K", "free_run_24h_rmse_baseline_run_K")
-    for i in range(C.N_ZONES):
-        cells = [f"{m['methods'][n][k][i]:.3f}" for k in keys for n in methods]
-        lines.append(f"| {i + 1} ({C.ZONE_LABELS[i]}) | " + " | ".join(cells) + " |")
+        lines.append(
+            f"- `{name}`: {ROM_METHODS[name]}. Fit time {p.meta['fit_wall_s']:.1f} s wall, {p.meta['fit_cpu_s']:.1f} s CPU{extra}."
+        )
+    tables = {
+        "one_step_rmse_K": "One-step RMSE [K], excitation run, Aug 1–10",
+        "free_run_24h_rmse_K": "24-h free-run RMSE [K], excitation run, Aug 1–10 (target ≤ 0.5 K)",
+        "free_run_24h_rmse_baseline_run_K": "24-h free-run RMSE [K], rule-based (baseline) run, Aug 1–10",
+    }
+    for key, title in tables.items():
+        lines += ["", f"{title}:", "", "| zone | " + " | ".join(f"`{n}`" + (" (shipped)" if n == chosen else "") for n in methods) + " |"]
+        lines.append("|---" * (1 + len(methods)) + "|")
+        for i in range(C.N_ZONES):
+            lines.append(f"| {i + 1} ({C.ZONE_LABELS[i]}) | " + " | ".join(f"{m['methods'][n][key][i]:.3f}" for n in methods) + " |")
     worst = {n: max(m["methods"][n]["free_run_24h_rmse_K"]) for n in methods}
     ls_base = np.asarray(m["methods"]["ls"]["free_run_24h_rmse_baseline_run_K"])
     lines += ["", "| method | worst zone free-run exc. [K] | ≤ 0.5 K in every zone | rule-based no worse than `ls` in every zone |", "|---|---|---|---|"]
@@ -276,9 +283,20 @@ def write_report(folder: Path, ds: BuildingDataset, params, fits: dict, orders: 
         ok_base = bool(np.all(np.asarray(m["methods"][n]["free_run_24h_rmse_baseline_run_K"]) <= ls_base + 1e-12))
         lines.append(f"| `{n}` | {worst[n]:.3f} | {'yes' if worst[n] <= 0.5 else 'no'} | {'yes' if ok_base else 'no'} |")
     st = m["stability"]
+    why = []
+    for n in methods:
+        if n == chosen:
+            continue
+        base_n = np.asarray(m["methods"][n]["free_run_24h_rmse_baseline_run_K"])
+        worse = [C.ZONE_LABELS[i] for i in range(C.N_ZONES) if base_n[i] > ls_base[i] + 1e-12]
+        if worse:
+            why.append(f"`{n}` is worse than `ls` on the rule-based run in zones {', '.join(worse)}")
+        elif worst[n] >= worst[chosen]:
+            why.append(f"`{n}` has a larger worst-zone free-run RMSE ({worst[n]:.3f} K vs {worst[chosen]:.3f} K)")
     lines += [
         "",
-        f"Shipped: `{chosen}` ({m['selection']}).",
+        f"Shipped: `{chosen}` ({m['selection']}). The choice uses the validation days Aug 1–10, which no fit sees."
+        + (f" Not shipped: {'; '.join(why)}." if why else ""),
         f"Stability of the shipped ROM: max |a_i| = {st['max_abs_a']:.3f}; spectral radius of the 5-zone state matrix "
         f"{st['spectral_radius_min_flow']:.3f} at minimum and {st['spectral_radius_max_flow']:.3f} at maximum supply flow.",
         "",
