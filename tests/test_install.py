@@ -108,10 +108,13 @@ def test_lock_is_the_installed_dependency_closure():
 def _scratch() -> Path:
     """A folder any user can read (pytest's tmp_path is private to root), with the Makefile."""
     d = Path(tempfile.mkdtemp(prefix="tb_install_"))
-    d.chmod(0o755)
-    shutil.copy(ROOT / "Makefile", d / "Makefile")
-    shutil.copy(LOCK, d / "constraints.txt")
-    shutil.copy(ROOT / "pyproject.toml", d / "pyproject.toml")
+    try:
+        d.chmod(0o755)
+        for f in ("Makefile", "constraints.txt", "pyproject.toml"):
+            shutil.copy(ROOT / f, d / f)
+    except BaseException:
+        shutil.rmtree(d)
+        raise
     return d
 
 
