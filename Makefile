@@ -85,9 +85,9 @@ ipopt-or-ripopt:
 test: install-ipopt
 	TORCHRL_BLDG_REQUIRE_IPOPT=1 $(PY) -m pytest -q
 
-# TODO(helper A): the explicit option that regenerates the shipped assets
+# regenerate the package's shipped Tampa assets (dataset, ROM, fit report) from EnergyPlus
 data: install
-	$(PY) -m torchrl_bldg.data.generate
+	$(PY) -m torchrl_bldg.data.generate --shipped
 
 # main job: stage-1 ES on the embedded default building (shipped Tampa data + ROM), tracked in MLflow
 reproduce: install ipopt-or-ripopt
