@@ -156,6 +156,10 @@ def test_fine_tuning_ablation_is_a_hydra_sweep(tmp_path, capsys):
         assert s["stopped"] == "completed" and s["generation"] == 2
         assert load_checkpoint(latest_valid_checkpoint(tmp_path / d / "checkpoints")[0])["config"]["es"]["lr"] == float(d[len("ft-lr"):])
     assert not list(tmp_path.glob("**/.hydra")) and not list(tmp_path.glob("**/*.log"))
+    # one run name for several jobs is refused before any job starts
+    clash = ["-m", *TOY, f"output_dir={tmp_path / 'clash'}", "es.lr=1e-2,1e-3", "run_name=same"]
+    assert run_cli(es_recipe.main, es_recipe.DEFAULT_CONFIG, es_recipe.__doc__, es_recipe.validate, argv=clash) == 2
+    assert "several jobs would share run_name=same" in capsys.readouterr().err and not (tmp_path / "clash").exists()
 
 
 @pytest.mark.parametrize(

@@ -280,7 +280,7 @@ def describe_keys(path: str | Path) -> str:
         value = value.strip()
         if not value:
             stack.append((indent, key))
-            lines_out.append(f"  {dotted}:" + (f"  # {comment.strip()}" if comment.strip() else ""))
+            lines_out.append(f"\n  {dotted}:" + (f"  # {comment.strip()}" if comment.strip() else ""))
         else:
             lines_out.append(f"  {dotted} = {value}" + (f"  # {comment.strip()}" if comment.strip() else ""))
     return "\n".join(lines_out)
@@ -382,11 +382,17 @@ def run_cli(
         known = dotted_keys(base)
         check_override_keys(overrides, known, allow_sweeps=flags["multirun"])
         if not flags["hydra_help"]:
+            folders: dict[tuple[Any, Any], int] = {}
             for job in sweep_jobs(overrides) if flags["multirun"] else [overrides]:
                 cfg = _compose(config_dir, name, job) if job else dict(base)
                 check_types(cfg, base)
                 if validate is not None:
                     run_validate(validate, cfg)
+                if cfg.get("run_name"):
+                    folders[(cfg.get("output_dir"), cfg["run_name"])] = folders.get((cfg.get("output_dir"), cfg["run_name"]), 0) + 1
+            clash = [rn for (_, rn), n in folders.items() if n > 1]
+            if clash:
+                raise ConfigError(f"-m: several jobs would share run_name={clash[0]}; give each its own, e.g. 'run_name=ft-lr${{es.lr}}', or leave run_name unset")
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
