@@ -2,15 +2,24 @@
 
 :class:`TrackingRun` wraps one MLflow run:
 
-* tracking URI: ``uri`` argument, else ``$MLFLOW_TRACKING_URI``, else
-  ``sqlite:///mlruns/mlflow.db`` (relative to the working directory — run recipes from the
-  repository root); new experiments of a SQLite store keep their artifacts beside the
-  database, ``<db folder>/artifacts/<experiment>`` (default ``mlruns/artifacts/<experiment>``);
+* tracking URI, resolved in one documented way (:func:`.store.resolve_store_uri`): the ``uri``
+  argument, else ``$MLFLOW_TRACKING_URI``, else ``sqlite:///mlruns/mlflow.db`` **relative to the
+  project root** — the nearest folder at or above the working directory holding
+  ``mlruns/mlflow.db`` or ``pyproject.toml`` (outside any project: this package's source
+  checkout, else the working directory). ``run.uri`` is the resolved (absolute) URI. New
+  experiments of a SQLite store keep their artifacts beside the database,
+  ``<db folder>/artifacts/<experiment>``, and carry ``mlflow.experimentKind =
+  custom_model_development`` (the MLflow UI's "Model training" view);
+* the store is created and migrated exactly once under a file lock before the run uses it
+  (:func:`.store.ensure_store`: several recipes starting at once on a fresh clone are safe); a
+  half-migrated store puts the run offline with the repair command in the warning;
 * params (the resolved, flattened config), tags (git revision, dirty flag, host, command),
   metrics against ``step`` = env steps (MLflow stores each point's wall-clock timestamp,
   so the UI can also plot against wall / relative time), artifacts;
 * a **local mirror** in ``local_dir``: ``metrics.jsonl`` (every logged point, always),
-  ``params.json``, ``tags.json`` and ``tracking_status.json`` (online/offline, why, the run id);
+  ``params.json``, ``tags.json`` and ``tracking_status.json`` (online/offline, why, the run id,
+  run name, parent run, every artifact logged) — everything
+  ``python -m torchrl_bldg.tracking.sync <run_dir>`` needs to upload an offline run later;
 * **failure tolerance**: if the tracking server cannot be reached at start, or a call fails
   later, the run switches to *offline*: it warns once, keeps logging to the mirror, retries
   the server every ``retry_interval_s`` and, once it answers, creates/continues the run and
@@ -34,19 +43,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
+from .store import DEFAULT_TRACKING_URI, StoreError, ensure_store, experiment_ui_url, get_or_create_experiment, resolve_store_uri
+
 _PARAM_MAX_LEN = 6000
 
 
 def resolve_tracking_uri(uri: str | None = None) -> str:
-    """``uri`` if given, else ``$MLFLOW_TRACKING_URI``, else :data:`DEFAULT_TRACKING_URI`."""
+    """The configured URI string: ``uri`` if given, else ``$MLFLOW_TRACKING_URI``, else
+    :data:`DEFAULT_TRACKING_URI` (still relative; :func:`.store.resolve_store_uri` turns it into
+    the absolute store path of the project root — use that one to open a client)."""
     return uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
-
-
-def _ensure_sqlite_dir(uri: str) -> None:
-    if uri.startswith("sqlite:///"):
-        path = Path(uri[len("sqlite:///") :])
-        path.parent.mkdir(parents=True, exist_ok=True)
 
 
 def git_info(path: str | Path | None = None) -> dict[str, str]:
@@ -92,7 +98,7 @@ class TrackingRun:
         experiment: MLflow experiment name (created if missing).
         local_dir: folder of the local mirror (created).
         run_name: MLflow run name.
-        uri: tracking URI (see :func:`resolve_tracking_uri`).
+        uri: tracking URI (resolved by :func:`.store.resolve_store_uri`; see the module docstring).
         run_id: continue this existing run (resume) instead of creating one.
         parent_run_id: make this a child run (``mlflow.parentRunId`` tag).
         tags: extra tags.
@@ -116,8 +122,9 @@ class TrackingRun:
         self.local_dir = Path(local_dir)
         self.local_dir.mkdir(parents=True, exist_ok=True)
         self.run_name = run_name
-        self.uri = resolve_tracking_uri(uri)
+        self.uri = resolve_store_uri(uri)
         self.run_id = run_id
+        self.experiment_id: str | None = None
         self.parent_run_id = parent_run_id
         self.enabled = bool(enabled)
         self.retry_interval_s = float(retry_interval_s)
@@ -136,9 +143,12 @@ class TrackingRun:
         #: metric points not yet accepted by the server: (key, value, timestamp_ms, step)
         self._pending: list[tuple[str, float, int, int]] = []
         self._pending_artifacts: list[tuple[str, str | None]] = []
+        #: every artifact logged (absolute path, artifact path) — recorded for a later sync
+        self._artifacts: list[tuple[str, str | None]] = []
         self._params_synced = False
         self._tags_synced = False
         self._metrics_file = open(self.local_dir / "metrics.jsonl", "a", buffering=1)
+        self._write_tags()
         if self.enabled:
             os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")
             os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
@@ -152,18 +162,10 @@ class TrackingRun:
         try:
             from mlflow.tracking import MlflowClient
 
-            _ensure_sqlite_dir(self.uri)
+            ensure_store(self.uri)  # create + migrate once, under a file lock (concurrent first use)
             client = MlflowClient(tracking_uri=self.uri, registry_uri=self.uri)
             if self.run_id is None:
-                exp = client.get_experiment_by_name(self.experiment)
-                if exp is None:
-                    art = None
-                    if self.uri.startswith("sqlite:///"):  # artifacts beside the database file
-                        db = Path(self.uri[len("sqlite:///") :])
-                        art = (db.parent / "artifacts" / self.experiment).resolve().as_uri()
-                    exp_id = client.create_experiment(self.experiment, artifact_location=art)
-                else:
-                    exp_id = exp.experiment_id
+                exp_id = self.experiment_id = get_or_create_experiment(client, self.experiment, self.uri)
                 tags = {}
                 if self.run_name:
                     tags["mlflow.runName"] = self.run_name
@@ -173,6 +175,7 @@ class TrackingRun:
                 self.run_id = run.info.run_id
             else:
                 info = client.get_run(self.run_id).info
+                self.experiment_id = info.experiment_id
                 if info.status != "RUNNING":
                     client.update_run(self.run_id, status="RUNNING")
             self._client = client
@@ -189,7 +192,10 @@ class TrackingRun:
     def _go_offline(self, e: BaseException) -> None:
         self.online = False
         self.failures += 1
-        self.offline_reason = f"{type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}"
+        if isinstance(e, StoreError):  # the whole message: it says how to repair the store
+            self.offline_reason = f"{type(e).__name__}: {e}"
+        else:
+            self.offline_reason = f"{type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}"
         if not self._warned:
             warnings.warn(
                 f"MLflow tracking at {self.uri} unavailable ({self.offline_reason}); training continues, "
@@ -253,10 +259,17 @@ class TrackingRun:
             "tracking_uri": self.uri,
             "experiment": self.experiment,
             "run_id": self.run_id,
+            "experiment_id": self.experiment_id,
+            "ui_url": experiment_ui_url(self.uri, self.experiment_id),
+            "run_name": self.run_name,
+            "parent_run_id": self.parent_run_id,
             "offline_reason": self.offline_reason,
             "failures": self.failures,
             "pending_metric_points": len(self._pending),
             "local_metrics": str(self.local_dir / "metrics.jsonl"),
+            "local_dir": str(self.local_dir.resolve()),
+            "pending_artifacts": len(self._pending_artifacts),
+            "artifacts": [list(a) for a in self._artifacts],
         }
         tmp = self.local_dir / ".tracking_status.json.tmp"
         tmp.write_text(json.dumps(status, indent=1))
@@ -273,9 +286,12 @@ class TrackingRun:
         self._params_synced = False
         self._try()
 
+    def _write_tags(self) -> None:
+        (self.local_dir / "tags.json").write_text(json.dumps(self._tags, indent=1, sort_keys=True))
+
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         self._tags.update({k: str(v) for k, v in tags.items()})
-        (self.local_dir / "tags.json").write_text(json.dumps(self._tags, indent=1, sort_keys=True))
+        self._write_tags()
         self._tags_synced = False
         self._try()
 
@@ -290,6 +306,9 @@ class TrackingRun:
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         """Log a file or a directory (copied when the server is reachable; queued otherwise)."""
         self._pending_artifacts.append((str(path), artifact_path))
+        rec = (str(Path(path).resolve()), artifact_path)
+        if rec not in self._artifacts:
+            self._artifacts.append(rec)
         self._try()
 
     def log_dict(self, obj: Any, name: str, artifact_path: str | None = None) -> Path:
