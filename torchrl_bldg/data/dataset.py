@@ -284,5 +284,6 @@ def load_rom(site_or_folder: str | Path = DEFAULT_SITE):
     folder = p if p.is_dir() else site_dir(str(site_or_folder))
     path = folder / "rom.json"
     if not path.exists():
-        raise DatasetError(f"{path}: no fitted ROM (run `python -m torchrl_bldg.data.generate`)")
+        hint = "`make data`" if folder.resolve() == site_dir(DEFAULT_SITE).resolve() else f"`python -m torchrl_bldg.data.generate --fit-only --out {folder}`"
+        raise DatasetError(f"{path}: no fitted ROM; fit one from the dataset with {hint}")
     return ARXParams.load(path)
