@@ -1,0 +1,325 @@
+"""The paper's figures from MLflow runs and an evaluation run folder (matplotlib, Agg).
+
+Usage::
+
+    python -m analysis.figures --eval outputs/evaluate/<run> [--tracking-uri URI] [--out analysis/figures]
+        [--two-stage-run ID] [--es-finetune-runs ID ...] [--dpc-runs ID ...] [--ppo-scratch-runs ID ...]
+        [--controller RL-PPO] [--day 8-2] [--plant rom]
+
+==================  =========================================================================
+file                source
+==================  =========================================================================
+``fig2_two_stage``  MLflow: two-stage parent (``bldg-two-stage``) → ES and PPO child runs,
+                    ``val/cost_dr`` / ``val/cost_nodr`` vs env steps; ES fine-tuning runs
+                    (``bldg-es`` with ``init_policy``) and DPC runs (``bldg-dpc``) when present
+``fig3_ppo_scratch`` MLflow: ``bldg-ppo`` runs tagged ``init = scratch``, one curve per ``ppo.num_envs``
+``fig5_day_profile`` ``traces.csv.gz``: one controller, one test day, with and without its DR event
+``fig6_controllers`` ``traces.csv.gz``: daily cost per controller and test day (DR / non-DR)
+``rom_vs_energyplus`` ``table_iii.csv``: mean daily cost per controller on both plants
+==================  =========================================================================
+
+A figure whose source is absent is skipped with the reason (returned and printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from .sources import PLANT_LABEL, EvalRun, Runs, daily_costs, order_controllers, run_label  # noqa: E402
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "figures"
+DPI = 120
+ZONE_NAMES = ("1 south", "2 east", "3 north", "4 west", "5 core")
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _log_if_wide(ax, values) -> None:
+    v = np.asarray([x for x in values if np.isfinite(x) and x > 0])
+    if len(v) and v.max() / v.min() > 30:
+        ax.set_yscale("log")
+
+
+# ============================================================================ Fig. 2
+def fig2_two_stage(runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_ids=None) -> tuple[Path | None, dict[str, Any]]:
+    """Two-stage validation curves (ES then PPO on one env-step axis), DR and non-DR panels."""
+    info: dict[str, Any] = {"runs": {}}
+    ts = runs.two_stage(parent_id)
+    curves: list[tuple[str, str, dict]] = []  # (label, run_id, style)
+    if ts is not None:
+        info["runs"]["two_stage_parent"] = ts["parent"].info.run_id
+        for key, color in (("es", "tab:red"), ("ppo", "tab:blue")):
+            if ts[key] is not None:
+                info["runs"][f"two_stage_{key}"] = ts[key].info.run_id
+                curves.append((f"stage {1 if key == 'es' else 2}: {key.upper()} {run_label(ts[key])}", ts[key].info.run_id, {"color": color, "lw": 2}))
+    ft_colors = iter(["tab:green", "goldenrod", "black", "tab:gray", "tab:brown"])
+    for r in runs.es_finetune(es_ft_ids):
+        lr = r.data.params.get("es.lr", "?")
+        info["runs"].setdefault("es_finetune", []).append(r.info.run_id)
+        curves.append((f"ES fine-tuning lr {lr} {run_label(r)}", r.info.run_id, {"color": next(ft_colors, "tab:gray"), "lw": 1.2}))
+    for r in runs.dpc(dpc_ids):
+        info["runs"].setdefault("dpc", []).append(r.info.run_id)
+        curves.append((f"DPC {run_label(r)}", r.info.run_id, {"color": "tab:purple", "lw": 1.2, "ls": "-."}))
+    if not curves:
+        info["skipped"] = f"no two-stage, ES fine-tuning or DPC runs in the MLflow store {runs.uri}"
+        return None, info
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8), sharex=True)
+    plotted = 0
+    for ax, key, title in zip(axes, ("val/cost_dr", "val/cost_nodr"), ("DR validation days", "non-DR validation days")):
+        vals = []
+        for label, rid, style in curves:
+            h = runs.history(rid, key)
+            if h.empty:
+                continue
+            ax.plot(h["step"], h["value"], label=label, **style)
+            vals.extend(h["value"].tolist())
+            plotted += 1
+        ax.set_title(title)
+        ax.set_xlabel("env steps (ES and PPO on one axis)")
+        ax.set_ylabel("mean daily validation cost [cost units / day]")
+        ax.grid(alpha=0.3)
+        _log_if_wide(ax, vals)
+    if plotted == 0:
+        plt.close(fig)
+        info["skipped"] = "the runs found log no val/cost_dr or val/cost_nodr"
+        return None, info
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.12 - 0.03 * (len(labels) // 2)))
+    fig.suptitle("Fig. 2 — two-stage learning curves (validation cost vs env steps)")
+    return _save(fig, out / "fig2_two_stage.png"), info
+
+
+# ============================================================================ Fig. 3
+def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None) -> tuple[Path | None, dict[str, Any]]:
+    """PPO from scratch, one curve per degree of parallelism (``ppo.num_envs``)."""
+    rs = runs.ppo_scratch(run_ids)
+    info: dict[str, Any] = {"runs": {"ppo_scratch": [r.info.run_id for r in rs]}}
+    if not rs:
+        info["skipped"] = "no PPO-from-scratch runs (bldg-ppo, tag init=scratch); run e.g. `python recipes/ppo.py -m ppo.num_envs=1,8,64,512 tracking.register_name=null`"
+        return None, info
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    cmap = plt.get_cmap("viridis")
+    nums = sorted({int(r.data.params.get("ppo.num_envs", "0") or 0) for r in rs})
+    vals = []
+    for r in sorted(rs, key=lambda r: int(r.data.params.get("ppo.num_envs", "0") or 0)):
+        n = int(r.data.params.get("ppo.num_envs", "0") or 0)
+        h = runs.history(r.info.run_id, "val/cost")
+        if h.empty:
+            continue
+        c = cmap(nums.index(n) / max(1, len(nums) - 1))
+        ax.plot(h["step"].clip(lower=1), h["value"], color=c, label=f"{n} envs per batch {run_label(r)}")
+        vals.extend(h["value"].tolist())
+    if not vals:
+        plt.close(fig)
+        info["skipped"] = "the PPO-from-scratch runs log no val/cost"
+        return None, info
+    ax.set_xscale("log")
+    _log_if_wide(ax, vals)
+    ax.set_xlabel("env steps (log)")
+    ax.set_ylabel("mean daily validation cost [cost units / day]")
+    ax.set_title("Fig. 3 — PPO from scratch at several degrees of parallelism")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    info["num_envs"] = nums
+    return _save(fig, out / "fig3_ppo_scratch.png"), info
+
+
+# ============================================================================ Fig. 5
+def pick_controller(ev: EvalRun, plant: str, wanted: str | None = None) -> str:
+    names = ev.controller_names(plant)
+    if wanted:
+        if wanted not in names:
+            raise ValueError(f"--controller {wanted!r}: not in the evaluation ({names})")
+        return wanted
+    return names[0]
+
+
+def pick_day(traces: pd.DataFrame, wanted: str | None = None) -> tuple[int, int]:
+    """``(month, day)``: ``wanted`` ("M-D") or the first day evaluated with and without DR."""
+    days = traces.groupby(["month", "day"])["has_dr"].nunique()
+    if wanted:
+        m, d = (int(x) for x in wanted.split("-"))
+        if (m, d) not in days.index:
+            raise ValueError(f"--day {wanted}: not among the evaluated days {[f'{a}-{b}' for a, b in days.index]}")
+        return m, d
+    both = days[days == 2]
+    return tuple(int(x) for x in (both.index[0] if len(both) else days.index[0]))
+
+
+def fig5_day_profile(ev: EvalRun, out: Path, controller=None, day=None, plant=None) -> tuple[Path | None, dict[str, Any]]:
+    """Seven panels: five zones (temperature, comfort band, flow), T_da, power with P̄."""
+    plant = plant or ev.plants[0]
+    tr = ev.traces
+    tr = tr[tr["plant"] == plant]
+    ctl = pick_controller(ev, plant, controller)
+    m, d = pick_day(tr[tr["controller"] == ctl], day)
+    g = tr[(tr["controller"] == ctl) & (tr["month"] == m) & (tr["day"] == d)]
+    info = {"controller": ctl, "day": f"{m}-{d}", "plant": plant}
+    fig, axes = plt.subplots(7, 1, figsize=(10, 16), sharex=True)
+    styles = {1: ("-", "DR day"), 0: ("--", "non-DR day")}
+    for has_dr, ep in g.groupby("has_dr"):
+        ep = ep.sort_values("step")
+        ls, tag = styles[int(has_dr)]
+        h = ep["hour"].to_numpy() + 1.0 / 24  # step midpoint not needed; hour of step start
+        for i in range(5):
+            ax = axes[i]
+            if has_dr == g["has_dr"].min():
+                ax.fill_between(h, ep["comfort_low"], ep["comfort_high"], step="post", color="tab:green", alpha=0.15, label="comfort band")
+            ax.plot(h, ep[f"T_next_{i + 1}"], color="black", ls=ls, lw=1.3, label=f"zone temperature, {tag}")
+            ax2 = ax.twinx() if not hasattr(ax, "_flow") else ax._flow
+            ax._flow = ax2
+            ax2.plot(h, ep[f"m_dot_{i + 1}"], color="tab:blue", ls=ls, lw=1.0, label=f"air flow, {tag}")
+            ax2.set_ylabel("ṁ [kg/s]", color="tab:blue")
+            ax.set_ylabel(f"zone {ZONE_NAMES[i]}\nT [°C]")
+        axes[5].plot(h, ep["T_da"], color="tab:orange", ls=ls, label=f"T_da, {tag}")
+        axes[6].plot(h, ep["power"], color="tab:red", ls=ls, label=f"P, {tag}")
+        if has_dr:
+            axes[6].step(h, ep["p_bar"], where="post", color="black", lw=1.0, label="P̄ (DR limit)")
+            on = ep["dr"].to_numpy().astype(bool)
+            if on.any():
+                a, b = h[on].min(), h[on].max() + 1.0 / 12
+                for ax in axes:
+                    ax.axvspan(a, b, color="gold", alpha=0.15, lw=0)
+                info["dr_window_h"] = [float(a), float(b)]
+    axes[5].set_ylabel("T_da [°C]")
+    axes[6].set_ylabel("HVAC power [kW]")
+    axes[6].set_xlabel("hour of day [h]")
+    axes[6].set_xlim(0, 24)
+    axes[6].set_xticks(range(0, 25, 2))
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    h1, l1 = axes[0].get_legend_handles_labels()
+    h2, l2 = axes[0]._flow.get_legend_handles_labels() if hasattr(axes[0], "_flow") else ([], [])
+    axes[0].legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left", ncol=2)
+    axes[5].legend(fontsize=7, loc="upper left")
+    axes[6].legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"Fig. 5 — {ctl} on {PLANT_LABEL.get(plant, plant)}, {m}/{d}: DR (solid, event shaded) vs non-DR (dashed)", y=0.995)
+    fig.tight_layout()
+    return _save(fig, out / "fig5_day_profile.png"), info
+
+
+# ============================================================================ Fig. 6
+def fig6_controllers(ev: EvalRun, out: Path, plant=None) -> tuple[Path | None, dict[str, Any]]:
+    """Daily cost per controller and test day, DR and non-DR panels."""
+    plant = plant or ev.plants[0]
+    d = daily_costs(ev.traces)
+    d = d[d["plant"] == plant]
+    ctls = order_controllers(d["controller"])
+    fig, axes = plt.subplots(2, 1, figsize=(max(8, 0.9 * d["case"].nunique() / 2 * len(ctls) / 3 + 4), 8))
+    for ax, has_dr, title in zip(axes, (1, 0), ("(a) DR scenarios", "(b) non-DR scenarios")):
+        g = d[d["has_dr"] == has_dr]
+        days = sorted({(int(a), int(b)) for a, b in zip(g["month"], g["day"])})
+        x = np.arange(len(days))
+        w = 0.8 / max(1, len(ctls))
+        for k, c in enumerate(ctls):
+            s = g[g["controller"] == c].set_index(["month", "day"])["cost"]
+            y = [float(s.get(dd, np.nan)) for dd in days]
+            ax.bar(x + (k - (len(ctls) - 1) / 2) * w, y, w, label=c)
+        ax.set_xticks(x, [f"{a}/{b}" for a, b in days])
+        ax.set_xlabel("test day [month/day]")
+        ax.set_ylabel("daily cost [cost units]")
+        ax.set_title(title)
+        ax.grid(alpha=0.3, axis="y")
+        _log_if_wide(ax, g["cost"].tolist())
+    axes[0].legend(fontsize=8, ncol=min(4, len(ctls)))
+    fig.suptitle(f"Fig. 6 — controller comparison per test day on {PLANT_LABEL.get(plant, plant)}")
+    fig.tight_layout()
+    return _save(fig, out / "fig6_controllers.png"), {"plant": plant, "controllers": ctls}
+
+
+# ============================================================================ ROM vs EnergyPlus
+def fig_rom_vs_energyplus(ev: EvalRun, out: Path) -> tuple[Path | None, dict[str, Any]]:
+    t3 = ev.table_iii
+    if not {"rom", "energyplus"} <= set(t3["plant"]):
+        return None, {"skipped": "the evaluation run has not both plants (run recipes/evaluate.py plant=both)"}
+    ctls = [c for c in ev.controller_names() if set(t3[t3["controller"] == c]["plant"]) >= {"rom", "energyplus"}]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    x = np.arange(len(ctls))
+    for ax, col, title in zip(axes, ("dr", "non_dr"), ("DR days", "non-DR days")):
+        vals = []
+        for k, plant in enumerate(("rom", "energyplus")):
+            s = t3[t3["plant"] == plant].set_index("controller")[col]
+            y = [float(s.get(c, np.nan)) for c in ctls]
+            vals += y
+            ax.bar(x + (k - 0.5) * 0.38, y, 0.38, label=PLANT_LABEL[plant])
+        ax.set_xticks(x, ctls, rotation=20)
+        ax.set_ylabel("mean daily cost [cost units / day]")
+        ax.set_xlabel("controller")
+        ax.set_title(title)
+        ax.grid(alpha=0.3, axis="y")
+        _log_if_wide(ax, vals)
+        ax.legend(fontsize=8)
+    fig.suptitle("ROM vs EnergyPlus plant — mean daily cost per controller")
+    fig.tight_layout()
+    return _save(fig, out / "rom_vs_energyplus.png"), {"controllers": ctls}
+
+
+# ============================================================================ all
+def make_figures(eval_dir, out=DEFAULT_OUT, tracking_uri=None, two_stage_run=None, es_finetune_runs=None, dpc_runs=None, ppo_scratch_runs=None, controller=None, day=None, plant=None) -> dict[str, dict[str, Any]]:
+    """Write every figure whose source exists; returns ``{name: {"path": …, "skipped": …, …}}``."""
+    out = Path(out)
+    ev = EvalRun.load(eval_dir)
+    done: dict[str, dict[str, Any]] = {}
+
+    def rec(name, res):
+        path, info = res
+        done[name] = {"path": str(path) if path else None, **info}
+
+    rec("fig5_day_profile", fig5_day_profile(ev, out, controller, day, plant))
+    rec("fig6_controllers", fig6_controllers(ev, out, plant))
+    rec("rom_vs_energyplus", fig_rom_vs_energyplus(ev, out))
+    try:
+        runs = Runs(tracking_uri)
+    except Exception as e:  # no store: the MLflow figures are skipped, the report says why
+        for k in ("fig2_two_stage", "fig3_ppo_scratch"):
+            done[k] = {"path": None, "skipped": f"MLflow store unusable ({type(e).__name__}: {e})"}
+        return done
+    rec("fig2_two_stage", fig2_two_stage(runs, out, two_stage_run, es_finetune_runs, dpc_runs))
+    rec("fig3_ppo_scratch", fig3_ppo_scratch(runs, out, ppo_scratch_runs))
+    return done
+
+
+def add_common_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--eval", required=True, help="evaluation run folder written by recipes/evaluate.py (outputs/evaluate/<run>)")
+    ap.add_argument("--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db)")
+    ap.add_argument("--two-stage-run", default=None, help="run id of the two-stage parent run (default: newest in bldg-two-stage)")
+    ap.add_argument("--es-finetune-runs", nargs="*", default=None, help="run ids of ES fine-tuning runs (default: bldg-es runs with init_policy)")
+    ap.add_argument("--dpc-runs", nargs="*", default=None, help="run ids of DPC runs (default: the 3 newest finished bldg-dpc runs)")
+    ap.add_argument("--ppo-scratch-runs", nargs="*", default=None, help="run ids of PPO-from-scratch runs (default: bldg-ppo runs tagged init=scratch)")
+    ap.add_argument("--controller", default=None, help="controller of Fig. 5 (default: the first of RL-PPO, RL-ES, RL-DPC, MPC-ROM, … evaluated)")
+    ap.add_argument("--day", default=None, help="test day of Fig. 5 as M-D, e.g. 8-2 (default: the first day run with and without DR)")
+    ap.add_argument("--plant", default=None, choices=["rom", "energyplus"], help="plant of Fig. 5 / Fig. 6 (default: rom when evaluated)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m analysis.figures", description=__doc__.split("\n\n")[0] + " Writes PNGs named in the module docstring.")
+    add_common_args(ap)
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help="figure folder (default: %(default)s)")
+    a = ap.parse_args(argv)
+    try:
+        done = make_figures(a.eval, a.out, a.tracking_uri, a.two_stage_run, a.es_finetune_runs, a.dpc_runs, a.ppo_scratch_runs, a.controller, a.day, a.plant)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for name, r in done.items():
+        print(f"{name}: {r['path'] if r['path'] else 'skipped — ' + r['skipped']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""The evaluation report: ``analysis/report.md`` and ``analysis/results.json``.
+
+Usage::
+
+    python -m analysis.report --eval outputs/evaluate/<run> [--tracking-uri URI] [--out analysis]
+        [--no-figures] [figure options of python -m analysis.figures]
+
+``results.json`` = ``{"rom": {"<controller>": {"non_dr": <mean daily cost>, "dr": …}}, "energyplus":
+{…}, "runs": {…MLflow run ids…}, "source": {…}}``. The costs are recomputed from the evaluation's
+``traces.csv.gz`` and checked against its ``table_iii.csv`` (a mismatch is an error). The report
+holds Table III and the KPI table, the figures, and the paper's comparisons (RL-PPO vs RL-ES,
+RL vs MPC-LIN, RL vs MPC-ROM, on each plant) measured against the project goal (RL-PPO within
+5 % of MPC-ROM and ahead of MPC-LIN, DR and non-DR, on both plants) and the paper's ratios; every
+shortfall is stated as a generated sentence from the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .sources import PLANT_LABEL, EvalRun, table_from_traces
+
+DEFAULT_OUT = Path(__file__).resolve().parent
+DAY_TYPES = (("dr", "DR"), ("non_dr", "non-DR"))
+#: the paper's Table III (RL-PPO, RL-ES, MPC-LIN, MPC-ROM; DR / non-DR mean daily cost)
+PAPER_TABLE_III = {"RL-PPO": {"dr": 16.31, "non_dr": 16.50}, "RL-ES": {"dr": 18.79, "non_dr": 17.28}, "MPC-LIN": {"dr": 18.50, "non_dr": 17.70}, "MPC-ROM": {"dr": 13.75, "non_dr": 15.26}}
+#: the ratios to MPC-ROM the issue quotes (rounded from the paper's Table III)
+PAPER_RATIOS = {"RL-PPO": {"dr": 1.19, "non_dr": 1.08}, "RL-ES": {"dr": 1.37, "non_dr": 1.13}, "MPC-LIN": {"dr": 1.35, "non_dr": 1.16}}
+GOAL_GAP = 1.05  # RL-PPO / MPC-ROM <= 1.05
+RL_NAMES = ("RL-PPO", "RL-ES", "RL-DPC", "ES→DPC")
+
+
+def check_against_table(ev: EvalRun, recomputed: dict, rtol: float = 1e-6) -> None:
+    """Table III of the run folder must equal the recomputation from its traces."""
+    for _, r in ev.table_iii.iterrows():
+        got = recomputed.get(r["plant"], {}).get(r["controller"])
+        if got is None:
+            raise ValueError(f"{ev.folder}: table_iii.csv lists {r['plant']}/{r['controller']} but traces.csv.gz has no trace of it")
+        for k in ("non_dr", "dr"):
+            a, b = float(r[k]), got[k]
+            if not (math.isnan(a) and math.isnan(b)) and not math.isclose(a, b, rel_tol=rtol, abs_tol=1e-9):
+                raise ValueError(f"{ev.folder}: table_iii.csv {r['plant']}/{r['controller']}/{k} = {a} but the traces give {b}")
+
+
+def ratio(res: dict, plant: str, a: str, b: str, key: str) -> float | None:
+    p = res.get(plant, {})
+    if a not in p or b not in p:
+        return None
+    x, y = p[a][key], p[b][key]
+    if not (np.isfinite(x) and np.isfinite(y)) or y == 0:
+        return None
+    return float(x / y)
+
+
+def fmt_ratio(r: float | None) -> str:
+    return "–" if r is None else f"{r:.3f}×"
+
+
+def comparisons(res: dict) -> dict[str, Any]:
+    """Every ratio the report states, per plant and day type (None where a controller is absent)."""
+    out: dict[str, Any] = {}
+    for plant in ("rom", "energyplus"):
+        if plant not in res:
+            continue
+        p: dict[str, Any] = {}
+        for key, _ in DAY_TYPES:
+            d = {}
+            for rl in RL_NAMES + ("MPC-LIN", "rule-based", "oracle"):
+                d[f"{rl}/MPC-ROM"] = ratio(res, plant, rl, "MPC-ROM", key)
+            for rl in RL_NAMES:
+                d[f"{rl}/MPC-LIN"] = ratio(res, plant, rl, "MPC-LIN", key)
+            d["RL-PPO/RL-ES"] = ratio(res, plant, "RL-PPO", "RL-ES", key)
+            p[key] = {k: v for k, v in d.items() if v is not None}
+        out[plant] = p
+    return out
+
+
+def goal_sentences(res: dict, comp: dict) -> list[str]:
+    """Generated sentences: the goal (RL-PPO ≤ 1.05 × MPC-ROM and < MPC-LIN) on each plant/day type."""
+    lines = []
+    for plant in ("rom", "energyplus"):
+        P = PLANT_LABEL[plant]
+        if plant not in res:
+            lines.append(f"- **{P}: not measured** — the evaluation run has no {P} plant (run `python recipes/evaluate.py plant=both`).")
+            continue
+        for key, label in DAY_TYPES:
+            c = comp[plant][key]
+            g = c.get("RL-PPO/MPC-ROM")
+            if g is None:
+                lines.append(f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — **not measured** (needs both RL-PPO and MPC-ROM in the evaluation).")
+            else:
+                ok = g <= GOAL_GAP
+                lines.append(f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — **{'met' if ok else 'not met'}: {g:.3f}× vs ≤ {GOAL_GAP:.2f}×** (gap {100 * (g - 1):+.1f} %).")
+            l_ = c.get("RL-PPO/MPC-LIN")
+            if l_ is None:
+                lines.append(f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **not measured** (needs both RL-PPO and MPC-LIN).")
+            else:
+                lines.append(f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **{'met' if l_ < 1 else 'not met'}: {l_:.3f}× vs < 1×** ({100 * (l_ - 1):+.1f} %).")
+    return lines
+
+
+def paper_sentences(comp: dict) -> list[str]:
+    lines = []
+    for plant, pc in comp.items():
+        for name, rr in PAPER_RATIOS.items():
+            for key, label in DAY_TYPES:
+                r = pc[key].get(f"{name}/MPC-ROM")
+                if r is None:
+                    lines.append(f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM not measured (paper {rr[key]:.2f}×).")
+                    continue
+                word = "better than" if r < rr[key] - 0.005 else ("worse than" if r > rr[key] + 0.005 else "equal to")
+                lines.append(f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM = {r:.3f}× vs the paper's {rr[key]:.2f}× — {word} the paper.")
+    return lines
+
+
+def rl_sentences(res: dict, comp: dict) -> list[str]:
+    lines = []
+    for plant, pc in comp.items():
+        P = PLANT_LABEL[plant]
+        for key, label in DAY_TYPES:
+            r = pc[key].get("RL-PPO/RL-ES")
+            if r is not None:
+                imp = 100 * (1 - r)
+                paper = 100 * (1 - PAPER_TABLE_III["RL-PPO"][key] / PAPER_TABLE_III["RL-ES"][key])
+                lines.append(f"- {P}, {label}: PPO fine-tuning {'reduces' if imp > 0 else 'does not reduce'} RL-ES's cost: {imp:+.1f} % (paper: {paper:.1f} %).")
+            for rl in RL_NAMES:
+                r = pc[key].get(f"{rl}/MPC-LIN")
+                if r is not None:
+                    lines.append(f"- {P}, {label}: {rl} vs MPC-LIN {r:.3f}× — {'ahead of' if r < 1 else 'behind'} MPC-LIN by {abs(100 * (1 - r)):.1f} %.")
+                r = pc[key].get(f"{rl}/MPC-ROM")
+                if r is not None:
+                    lines.append(f"- {P}, {label}: {rl} vs MPC-ROM {r:.3f}× (gap {100 * (r - 1):+.1f} %).")
+    # transfer: the learner whose cost grows least from the ROM to EnergyPlus
+    if "rom" in res and "energyplus" in res:
+        for key, label in DAY_TYPES:
+            growth = {}
+            for rl in RL_NAMES + ("MPC-ROM", "MPC-LIN"):
+                if rl in res["rom"] and rl in res["energyplus"] and res["rom"][rl][key]:
+                    growth[rl] = res["energyplus"][rl][key] / res["rom"][rl][key]
+            if growth:
+                lines.append(f"- ROM → EnergyPlus, {label}: cost ratio EnergyPlus/ROM " + ", ".join(f"{k} {v:.3f}×" for k, v in growth.items()) + ".")
+            learners = {k: v for k, v in growth.items() if k in ("RL-PPO", "RL-DPC", "ES→DPC")}
+            if "RL-PPO" in learners and len(learners) > 1:
+                best = min(learners, key=learners.get)
+                lines.append(f"- {label}: **{best}** transfers best to EnergyPlus among the learners ({', '.join(f'{k} {v:.3f}×' for k, v in learners.items())}).")
+    return lines
+
+
+def md_table_iii(res: dict, plant: str) -> str:
+    p = res[plant]
+    from .sources import order_controllers
+
+    names = order_controllers(p)
+    ref = p.get("MPC-ROM")
+    lines = ["| controller | DR | non-DR | DR / MPC-ROM | non-DR / MPC-ROM |", "|---|---|---|---|---|"]
+    for n in names:
+        dr, nd = p[n]["dr"], p[n]["non_dr"]
+        rd = f"{dr / ref['dr']:.3f}×" if ref else "–"
+        rn = f"{nd / ref['non_dr']:.3f}×" if ref else "–"
+        lines.append(f"| {n} | {dr:.2f} | {nd:.2f} | {rd} | {rn} |")
+    return "\n".join(lines) + "\n"
+
+
+def training_runs(tracking_uri: str | None, figure_info: dict) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for fig in figure_info.values():
+        for k, v in (fig.get("runs") or {}).items():
+            if v:
+                out[k] = v
+    return out
+
+
+def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwargs=None) -> dict[str, Any]:
+    """Write ``report.md`` and ``results.json`` into ``out``; returns the results dict."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ev = EvalRun.load(eval_dir)
+    rec = table_from_traces(ev.traces)
+    check_against_table(ev, rec)
+    fig_info: dict[str, Any] = {}
+    if figures:
+        from .figures import make_figures
+
+        fig_info = make_figures(eval_dir, out / "figures", tracking_uri, **(figure_kwargs or {}))
+    runs = {**(ev.results.get("runs") or {}), **{f"training.{k}": v for k, v in training_runs(tracking_uri, fig_info).items()}}
+    res = {p: rec[p] for p in ("rom", "energyplus") if p in rec}
+    results = {**res, "runs": runs, "source": {"eval_dir": str(Path(eval_dir).resolve()), "evaluate_run_id": ev.eval_run_id, "n_cases": len(ev.cases)}}
+    comp = comparisons(res)
+    results["ratios"] = comp
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(results, indent=1, ensure_ascii=False) + "\n")
+    tmp.replace(out / "results.json")
+
+    L: list[str] = ["# Evaluation report", ""]
+    L.append(f"Generated by `python -m analysis.report --eval {eval_dir}` from the evaluation run folder `{eval_dir}` "
+             f"(MLflow evaluation run `{ev.eval_run_id}`), {len(ev.cases)} cases ({sorted({(c['month'], c['day']) for c in ev.cases})} × with/without DR). "
+             "Every cost below is the mean daily cost recomputed from `traces.csv.gz` (equal to the run's `table_iii.csv`). "
+             "Absolute costs differ from the paper (different building data); the ratios are what compare.")
+    L.append("")
+    L.append("## Goal (RL-PPO within 5 % of MPC-ROM and ahead of MPC-LIN, DR and non-DR, both plants)")
+    L.append("")
+    L += goal_sentences(res, comp)
+    L.append("")
+    for plant in ("rom", "energyplus"):
+        if plant in res:
+            L += [f"## Table III — {PLANT_LABEL[plant]} plant (mean daily cost)", "", md_table_iii(res, plant)]
+    rl = rl_sentences(res, comp) or ["- none computable: the evaluation needs RL-PPO / RL-ES with MPC-ROM or MPC-LIN (controllers evaluated: " + ", ".join(ev.controller_names()) + ")."]
+    L += ["## Comparisons the paper makes", ""] + rl + [""]
+    L += ["## Against the paper's ratios (PPO/MPC-ROM 1.19 DR, 1.08 non-DR; ES/MPC-ROM 1.37 / 1.13; MPC-LIN/MPC-ROM 1.35 / 1.16)", ""] + paper_sentences(comp) + [""]
+    kmd = ev.folder / "kpis.md"
+    if kmd.is_file():
+        L += ["## KPIs (mean per day; K·h, kWh, kW, s)", "", kmd.read_text(), ""]
+    if fig_info:
+        L += ["## Figures", ""]
+        for name, f in fig_info.items():
+            if f.get("path"):
+                rel = os.path.relpath(f["path"], out)
+                srcs = ", ".join(f"{k}: {v}" for k, v in (f.get("runs") or {}).items() if v) or "evaluation traces"
+                L += [f"### {name}", "", f"![{name}]({rel})", "", f"Source: {srcs}.", ""]
+            else:
+                L += [f"### {name}", "", f"Not drawn: {f['skipped']}.", ""]
+    L += ["## MLflow runs behind these numbers", ""] + [f"- `{k}`: {', '.join(v) if isinstance(v, list) else v}" for k, v in runs.items()] + [""]
+    (out / "report.md").write_text("\n".join(L))
+    return results
+
+
+def main(argv=None) -> int:
+    from .figures import add_common_args
+
+    ap = argparse.ArgumentParser(prog="python -m analysis.report", description=__doc__.split("\n\n")[0])
+    add_common_args(ap)
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help="folder of report.md, results.json and figures/ (default: %(default)s)")
+    ap.add_argument("--no-figures", action="store_true", help="tables and comparisons only")
+    a = ap.parse_args(argv)
+    fk = {"two_stage_run": a.two_stage_run, "es_finetune_runs": a.es_finetune_runs, "dpc_runs": a.dpc_runs, "ppo_scratch_runs": a.ppo_scratch_runs, "controller": a.controller, "day": a.day, "plant": a.plant}
+    try:
+        build(a.eval, a.out, a.tracking_uri, figures=not a.no_figures, figure_kwargs=fk)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {Path(a.out) / 'report.md'} and {Path(a.out) / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
