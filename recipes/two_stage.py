@@ -140,7 +140,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
     with RecipeRun("two_stage", cfg, run_dir=run_dir, resume=False, validate=validate, handle_signals=False) as run:
         cfg = run.cfg  # run_name filled in
         es_cfg, ppo_cfg = stage_configs(cfg, run.dir)
-        es_dir, ppo_dir = run.dir / es_cfg["run_name"], run.dir / ppo_cfg["run_name"]
+        es_dir, ppo_dir = run.dir / "es", run.dir / "ppo"  # MLflow run names: <run>-es, <run>-ppo
         tracker = run.start_tracking(experiment=cfg["tracking"]["experiment"], tags={"stage": "parent"})
         parent = tracker.run_id if tracker.online else None
         uri = cfg["tracking"].get("tracking_uri")
