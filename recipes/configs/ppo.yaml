@@ -24,7 +24,7 @@ ppo:                        # torchrl_bldg.ppo.PPOConfig
   gamma: 0.99
   gae_lambda: 0.95
   clip_epsilon: 0.2
-  actor_lr: 5.0e-5          # alpha_2 (paper: 5e-6; measured here: 5e-5 improves faster at equal frames, see README)
+  actor_lr: 5.0e-5          # alpha_2 (paper: 5e-6). 5e-5 = the issue probe; measured here it improves non-DR days, 3e-4 diverged (KL 2.6)
   critic_lr: 1.0e-3
   adam_eps: 1.0e-5
   max_grad_norm: 0.5        # per network; 0 disables clipping
