@@ -212,9 +212,9 @@ def test_champion_is_the_best_validated_version_and_last_the_latest_final(tmp_pa
 
 
 def test_load_policy_from_a_missing_store_fails_clearly(tmp_path):
-    """A registry URI against a store that does not exist is refused (D2's store check), and
-    no empty store is created on the way."""
-    store = pytest.importorskip("torchrl_bldg.tracking.store", reason="the store module (helper D2) is not in this checkout")
+    """A registry URI against a store that does not exist is refused (tracking.store's check),
+    and no empty store is created on the way."""
+    from torchrl_bldg.tracking import store
     missing = tmp_path / "elsewhere" / "mlflow.db"
     with pytest.raises(store.StoreError, match=r"no MLflow store at .*elsewhere/mlflow.db"):
         load_policy("models:/bldg-es@champion", tracking_uri=f"sqlite:///{missing}")

@@ -36,7 +36,6 @@ protocol (tag ``val_protocol``; untagged older versions count as comparable).
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import json
 import math
 import tempfile
@@ -257,25 +256,22 @@ def policy_from_checkpoint(path: str | Path, obs_dim: int | None | str = "env") 
 
 # ============================================================================ registry
 def _client(uri: str | None):
+    """``(resolved URI, MlflowClient)`` of the store (one rule: :func:`.store.resolve_store_uri`)."""
     from mlflow.tracking import MlflowClient
 
-    from .run import resolve_tracking_uri
+    from .store import resolve_store_uri
 
-    u = resolve_tracking_uri(uri)
+    u = resolve_store_uri(uri)
     return u, MlflowClient(tracking_uri=u, registry_uri=u)
 
 
 def _reader_uri(tracking_uri: str | None) -> str:
-    """The store a reader (``load_policy``) queries: D2's ``store.check_store_exists`` when
-    this installation has it (resolves the default store in its documented way and raises a
-    clear error instead of silently creating an empty store), else :func:`~.run.resolve_tracking_uri`."""
-    if importlib.util.find_spec(__package__ + ".store") is not None:
-        check = getattr(importlib.import_module(__package__ + ".store"), "check_store_exists", None)
-        if check is not None:
-            return str(check(tracking_uri))
-    from .run import resolve_tracking_uri
+    """The store a reader (``load_policy``) queries: :func:`.store.check_store_exists` resolves
+    it and raises a clear ``StoreError`` naming the path instead of silently creating an
+    empty store (e.g. when run from another directory)."""
+    from .store import check_store_exists
 
-    return resolve_tracking_uri(tracking_uri)
+    return str(check_store_exists(tracking_uri))
 
 
 def register_policy(
