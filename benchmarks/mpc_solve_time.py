@@ -1,12 +1,13 @@
 """MPC solve time per step vs one RL policy decision, and the shrinking-horizon oracle check.
 
 1. **Solve time.** For MPC-ROM and MPC-LIN at horizons ``--horizons`` (default 12, 24, 48)
-   and each solver in ``--solvers`` (default ripopt, plus cyipopt/IPOPT when installed),
+   and each solver in ``--solvers`` (default: the default solver — cyipopt/IPOPT when
+   installed — then ripopt),
    one full closed-loop day (288 steps) of ``--case`` (default Aug 2 with its DR event)
    runs through ``BuildingEnv``; per decision we record the wall time of the controller
-   call (model update + NL write + solve + checks). Reported: median and p95 per step
-   [s], total per simulated day [s] (wall, and CPU of this process + solver processes),
-   fallbacks, the day's cost.
+   call (problem update + solve + checks). Reported: median and p95 per step [s], total
+   per simulated day [s] (wall, and CPU of this process + solver processes), fallbacks,
+   the day's cost, IPOPT iterations and the solver phases (setup / solve / load) [s].
 2. **RL decision.** A forward pass of the shared policy MLP
    ``[108, 256, 128, 128, 64, 64, 32, 16, 6]`` (tanh) on one observation, one torch
    thread, median over ``--rl-calls`` calls. Ratios MPC step / RL decision are printed.
@@ -16,13 +17,16 @@
    ``--workers`` processes (tqdm bar). Passes if MPC is never worse on any case.
 
 Literature reference: MPC with a 48-step look-ahead at about 430–480 s per simulated day
-with Pyomo + IPOPT. Target here: ≤ 30 s per day for MPC-ROM at horizon 48.
+with Pyomo + IPOPT. Target here: ≤ 10 s per day for MPC-ROM at horizon 48 with the
+default solver and 0 fallbacks.
 The machine's load average is recorded: on a shared 2-core box wall times include waiting
 for the CPU (compare the CPU figures).
 
     python benchmarks/mpc_solve_time.py                        # everything (~15 min on 2 cores)
-    python benchmarks/mpc_solve_time.py --horizons 48 --solvers ripopt --no-oracle
-The last line printed is a JSON object with every figure.
+    python benchmarks/mpc_solve_time.py --horizons 48 --models rom --solvers auto --no-oracle
+The last line printed is a JSON object with every figure; it is also written to
+``benchmarks/results/mpc_solve_time.json`` (``--out``). Top-level ``default_solver`` names
+the solver ``MPCController(solver="auto")`` uses here.
 """
 
 from __future__ import annotations
@@ -33,11 +37,13 @@ import os
 import platform
 import resource
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-TARGET_S_PER_DAY = 30.0
+TARGET_S_PER_DAY = 10.0
+RESULTS = Path(__file__).resolve().parent / "results" / "mpc_solve_time.json"
 LITERATURE_S_PER_DAY = (430.0, 480.0)
 
 
@@ -95,6 +101,7 @@ def time_config(spec, env_kwargs, horizon: int, linearized: bool, solver: str) -
     res = run_episode(ctl, spec, env=env)
     wall, cpu = time.perf_counter() - w0, cpu_seconds() - c0
     st = np.asarray(ctl.solve_times)
+    stats = ctl.stats()
     return {
         "controller": ctl.name,
         "solver": solver,
@@ -107,13 +114,16 @@ def time_config(spec, env_kwargs, horizon: int, linearized: bool, solver: str) -
         "cpu_s_per_day": cpu,
         "fallbacks": int(ctl.fallback_count),
         "cost": res.totals["cost"],
+        "interface": stats["interface"],
+        "iterations": stats["iterations"],
+        "phase_s": stats["phase_s"],
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizons", default="12,24,48")
-    ap.add_argument("--solvers", default="auto", help="comma list of ripopt,cyipopt,ipopt; auto = ripopt (+cyipopt if installed)")
+    ap.add_argument("--solvers", default="all", help="comma list of cyipopt,ripopt,ipopt; auto = the default solver only; all = default solver + ripopt")
     ap.add_argument("--models", default="rom,lin", help="comma list of rom,lin")
     ap.add_argument("--case", default="8-2-dr", help="M-D[-dr]: day of the timing runs, with its protocol DR event")
     ap.add_argument("--rl-calls", type=int, default=2000)
@@ -123,10 +133,11 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--synthetic", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--out", default=str(RESULTS), help="also write the JSON here ('' = do not)")
     args = ap.parse_args()
     torch.set_num_threads(1)
 
-    from torchrl_bldg.control.mpc import solver_available
+    from torchrl_bldg.control.mpc import default_solver, describe_solver, solver_available
     from torchrl_bldg.data.dr import EpisodeSpec, evaluation_cases
     from torchrl_bldg.evaluation.closed_loop import MPCFactory, RuleBasedFactory
     from torchrl_bldg.evaluation.parallel import evaluate_parallel
@@ -139,12 +150,17 @@ def main() -> None:
     month, day = int(parts[0]), int(parts[1])
     proto = {(c.month, c.day, c.dr is not None): c for c in evaluation_cases()}
     spec = proto[(month, day, len(parts) > 2 and parts[2].lower() == "dr")]
-    solvers = ["ripopt"] + (["cyipopt"] if solver_available("cyipopt") else []) if args.solvers == "auto" else args.solvers.split(",")
+    dflt = default_solver()
+    if args.solvers in ("auto", "all"):
+        solvers = [dflt] + (["ripopt"] if args.solvers == "all" and dflt != "ripopt" else [])
+    else:
+        solvers = args.solvers.split(",")
     horizons = [int(h) for h in args.horizons.split(",")]
     models = args.models.split(",")
 
     rl = rl_decision_time(args.rl_calls)
     print(f"data: {data_src}; case {spec.label}; load average {load0[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
+    print(f"default MPC solver: {dflt} = {describe_solver(dflt)}")
     print(f"RL policy decision ({rl['module']}): median {rl['median_s'] * 1e6:.1f} µs, p95 {rl['p95_s'] * 1e6:.1f} µs")
 
     rows = []
@@ -157,7 +173,8 @@ def main() -> None:
                 print(
                     f"{r['controller']:>14s} {solver:>8s}: median {r['median_s'] * 1e3:7.1f} ms  p95 {r['p95_s'] * 1e3:7.1f} ms  "
                     f"{r['s_per_day']:6.1f} s/day (CPU {r['cpu_s_per_day']:6.1f} s)  fallbacks {r['fallbacks']}  "
-                    f"cost {r['cost']:8.3f}  = {r['ratio_median_to_rl']:9.0f} × RL decision",
+                    f"cost {r['cost']:8.3f}  iters {r['iterations']}  phases {', '.join(f'{k} {v:.1f} s' for k, v in r['phase_s'].items())}  "
+                    f"= {r['ratio_median_to_rl']:9.0f} × RL decision",
                     flush=True,
                 )
     target = {}
@@ -166,7 +183,7 @@ def main() -> None:
             target[r["solver"]] = {
                 "s_per_day": r["s_per_day"],
                 "cpu_s_per_day": r["cpu_s_per_day"],
-                "meets_target": r["s_per_day"] <= TARGET_S_PER_DAY,
+                "meets_target": r["s_per_day"] <= TARGET_S_PER_DAY and r["fallbacks"] == 0,
                 "speedup_vs_literature": LITERATURE_S_PER_DAY[0] / r["s_per_day"],
             }
             print(
@@ -215,6 +232,7 @@ def main() -> None:
     result = {
         "benchmark": "mpc_solve_time",
         "data": data_src,
+        "default_solver": dflt,
         "case": spec.label,
         "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg(), "python": platform.python_version()},
         "rl_decision": rl,
@@ -223,7 +241,11 @@ def main() -> None:
         "target": target,
         "oracle": oracle,
     }
-    print(json.dumps(result))
+    line = json.dumps(result)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(line + "\n")
+    print(line)
 
 
 if __name__ == "__main__":

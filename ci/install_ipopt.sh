@@ -10,6 +10,9 @@
 # Each step is skipped when already done; the last line checks that
 # `SolverFactory("cyipopt").available()` is true and exits non-zero otherwise.
 #
+# Without root (and without password-less sudo) it stops with exit 1 and a message naming
+# the missing Debian package (libamplsolver-dev) and the one apt-get command to run.
+#
 # Usage: ci/install_ipopt.sh            (uses python3 on PATH; override with PYTHON=...)
 # CI: run it before the tests and export TORCHRL_BLDG_REQUIRE_IPOPT=1 so the ripopt/IPOPT
 # agreement test (tests/test_mpc.py) fails instead of skipping when IPOPT is missing.
@@ -18,17 +21,35 @@ set -euo pipefail
 PY="${PYTHON:-$(command -v python3 || command -v python)}"
 CYIPOPT_WHEELS_SPEC="${CYIPOPT_WHEELS_SPEC:-cyipopt-wheels==1.7.0.dev0}"
 SUDO=""
-if [ "$(id -u)" != "0" ]; then SUDO="sudo"; fi
-
 log() { echo "[install_ipopt] $*"; }
+die_no_root() {
+  cat >&2 <<MSG
+[install_ipopt] ERROR: IPOPT needs the Debian/Ubuntu package libamplsolver-dev (AMPL solver
+library, to build Pyomo's PyNumero interface) plus cmake, g++ and make, and this script
+cannot install them: $1.
+Install them once as root, then re-run this script (or 'make test'):
+    sudo apt-get install libamplsolver-dev cmake g++ make
+(Without IPOPT the MPC falls back to the slower ripopt solver; CI requires IPOPT.)
+MSG
+  exit 1
+}
 
 # ---------------------------------------------------------------- 1. system ASL
-if dpkg -s libamplsolver-dev >/dev/null 2>&1; then
+if dpkg -s libamplsolver-dev >/dev/null 2>&1 && command -v cmake >/dev/null 2>&1 && command -v g++ >/dev/null 2>&1; then
   log "libamplsolver-dev already installed"
 else
-  log "installing libamplsolver-dev (apt)"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends libamplsolver-dev cmake g++ make
+  command -v apt-get >/dev/null 2>&1 || die_no_root "apt-get is not available on this machine"
+  if [ "$(id -u)" != "0" ]; then
+    if command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
+      SUDO="sudo"
+    else
+      die_no_root "not running as root and no password-less sudo"
+    fi
+  fi
+  log "installing libamplsolver-dev cmake g++ make (apt)"
+  $SUDO apt-get update -qq || die_no_root "apt-get update failed"
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends libamplsolver-dev cmake g++ make \
+    || die_no_root "apt-get install failed"
 fi
 MULTIARCH="$(gcc -print-multiarch 2>/dev/null || dpkg-architecture -qDEB_HOST_MULTIARCH)"
 ASL_INCLUDE_DIR=/usr/include/ampl-netlib-solvers

@@ -1,5 +1,6 @@
 """MPC-ROM / MPC-LIN (torchrl_bldg.control.mpc): model, objective, linearization, solvers,
-fallbacks and the shrinking-horizon oracle bound, checked against the ROM directly."""
+fallbacks and the shrinking-horizon oracle bound, checked against the ROM directly.
+(Persistent-NLP details: test_mpc_solver.py; forecast checks: test_mpc_forecast.py.)"""
 
 from __future__ import annotations
 
@@ -12,14 +13,14 @@ from pyomo.core.expr.calculus.derivatives import differentiate
 from test_mpc_common import exogenous_of, obs_at, rom_closed_loop, rom_open_loop_cost
 
 from torchrl_bldg.building import constants as C
-from torchrl_bldg.building.rom import arx_step_numpy
-from torchrl_bldg.building.rule_based import RuleBasedController
+from torchrl_bldg.building.costs import stage_costs_np
+from torchrl_bldg.building.rom import RomNumpy, arx_step_numpy
+from torchrl_bldg.control import RuleBasedController
 from torchrl_bldg.control.mpc import (
     EpisodeArrays,
     MPCController,
-    PyomoSolver,
-    RomNumpy,
     build_mpc_model,
+    default_solver,
     solver_available,
 )
 from torchrl_bldg.data.dr import EpisodeSpec, dr_mask_series, evaluation_cases, p_bar_series
@@ -100,17 +101,17 @@ def test_plan_objective_equals_rom_cost(rom, exo, state_fix, linearized):
     # the quadratic discomfort branch and the DR term are really exercised
     dev = np.maximum(states[1:] - 25.0, 0)
     assert dev.max() > 1.0
+    T_pred = ctl.last_solution["T"]  # the NLP's predicted states (end of each step)
+    # ... which are the Pyomo model's variables once loaded
+    ctl.load_solution()
+    np.testing.assert_array_equal(T_pred, [[pyo.value(ctl.model.T[k + 1, i]) for i in range(5)] for k in range(12)])
     if not linearized:
         assert obj == pytest.approx(ref, rel=1e-6)
         assert ctl.last_predicted_cost == pytest.approx(ref, rel=1e-9)
         # predicted states of the NLP are the ROM's
-        T_pred = np.array([[pyo.value(ctl.model.T[k + 1, i]) for i in range(5)] for k in range(12)])
         np.testing.assert_allclose(T_pred, states[1:], atol=1e-6)
     else:
         # objective = the same cost on the model's predicted (linearized) trajectory
-        T_pred = np.array([[pyo.value(ctl.model.T[k + 1, i]) for i in range(5)] for k in range(12)])
-        from torchrl_bldg.control.mpc import stage_costs_np
-
         ep = ctl.ep
         sl = slice(T_FIX, T_FIX + 12)
         lin_cost = stage_costs_np(T_pred, plan, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]).sum()
@@ -244,12 +245,36 @@ def test_unknown_solver_is_rejected(rom, exo):
     assert solver_available("ripopt")
 
 
+def test_default_solver_is_ipopt_where_installed(rom, exo, caplog):
+    """IPOPT (cyipopt) is the default wherever it is installed, ripopt the fallback; the
+    controller says which one it uses (log once, ``solver_name``, ``stats()``)."""
+    import torchrl_bldg.control.mpc_controller as mc
+
+    expected = "cyipopt" if solver_available("cyipopt") else "ripopt"
+    if REQUIRE_IPOPT:
+        assert expected == "cyipopt"
+    assert default_solver() == expected
+    mc._LOGGED_SOLVERS.clear()
+    with caplog.at_level("INFO", logger="torchrl_bldg.control.mpc_controller"):
+        ctl = MPCController(rom, exo, horizon=6)
+        MPCController(rom, exo, horizon=6)
+    assert ctl.solver_name == expected and ctl.stats()["solver"] == expected
+    lines = [r for r in caplog.records if "MPC solver" in r.getMessage()]
+    assert len(lines) == 1 and ("IPOPT" in lines[0].getMessage() if expected == "cyipopt" else "ripopt" in lines[0].getMessage())
+
+
 # ------------------------------------------------------------------ fallbacks
-def test_infeasible_solve_falls_back_and_is_counted(rom, exo, state_fix, caplog):
-    ctl = MPCController(rom, exo, horizon=6)
-    ctl.reset(CASE_DR)
-    ctl._start_episode(CASE_DR)  # build the model now so a bad constraint can be added
-    ctl.model.bad = pyo.Constraint(expr=ctl.model.T_da[0] >= C.T_DA_MAX + 5.0)  # infeasible
+def make_infeasible(ctl, on: bool) -> None:
+    """Require zone 1 to be at >= 100 °C at the end of the first step (unreachable)."""
+    ctl.model.T[1, 0].setlb(100.0 if on else None)
+    ctl.solver.update_bounds_from_model()
+
+
+@pytest.mark.parametrize("solver", ["auto", "ripopt"])
+def test_infeasible_solve_falls_back_and_is_counted(rom, exo, state_fix, caplog, solver):
+    ctl = MPCController(rom, exo, horizon=6, solver=solver)
+    ctl.reset(CASE_DR)  # builds the model
+    make_infeasible(ctl, True)
     obs = obs_at(exo, CASE_DR, T_FIX, state_fix)
     with caplog.at_level("WARNING"):
         a0 = ctl(obs)
@@ -259,12 +284,12 @@ def test_infeasible_solve_falls_back_and_is_counted(rom, exo, state_fix, caplog)
     np.testing.assert_allclose(a0, RuleBasedController()(obs))
     assert "fallback" in caplog.text
     # a good solve gives a plan; a later failure falls back to the shifted previous plan
-    ctl.model.bad.deactivate()
+    make_infeasible(ctl, False)
     T1 = state_fix
     ctl(obs_at(exo, CASE_DR, T_FIX + 1, T1))
     assert ctl.fallback_count == 1 and ctl.last_plan is not None
     plan = ctl.last_plan.copy()
-    ctl.model.bad.activate()
+    make_infeasible(ctl, True)
     a2 = ctl(obs_at(exo, CASE_DR, T_FIX + 2, T1))
     assert ctl.fallback_count == 2 and ctl.fallback_log[-1].source == "shifted_plan"
     np.testing.assert_array_equal(a2, plan[1])
@@ -288,10 +313,10 @@ def test_nonconverged_and_crashed_solves_fall_back(rom, exo, state_fix, monkeypa
     assert ctl.n_solves == 5  # attempts at T_FIX + 0, 1, 3, 7, 15 (next one at + 27)
     assert "waiting after" in ctl.fallback_log[2].reason
     # solver binary missing / crashing: still no exception
-    import torchrl_bldg.control.mpc as mpc_mod
+    import torchrl_bldg.control.mpc_solver as solver_mod
 
-    monkeypatch.setattr(mpc_mod, "_ripopt_executable", lambda: "/nonexistent/ripopt")
-    ctl2 = MPCController(rom, exo, horizon=12)
+    monkeypatch.setattr(solver_mod, "_ripopt_executable", lambda: "/nonexistent/ripopt")
+    ctl2 = MPCController(rom, exo, horizon=12, solver="ripopt")
     ctl2.reset(CASE_DR)
     ctl2(obs_at(exo, CASE_DR, T_FIX, state_fix))
     assert ctl2.fallback_count == 1 and ctl2.fallback_log[0].source == "rule_based"

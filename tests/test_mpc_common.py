@@ -84,7 +84,7 @@ def rom_closed_loop(controller, params: ARXParams, exo: ExogenousSeries, spec: E
 
 # ---------------------------------------------------------------- sanity of the helpers
 def test_reference_loop_rule_based_is_sane(building_data):
-    from torchrl_bldg.building.rule_based import RuleBasedController
+    from torchrl_bldg.control import RuleBasedController
 
     ds, rom = building_data
     exo = exogenous_of(ds)

@@ -74,3 +74,35 @@ def test_shipped_rom_is_stable_and_physical():
     assert np.all((p["a"] > 0) & (p["a"] < 1))
     assert np.all(p["b_hvac"] < 0)
     assert np.all(p["b_out"] > 0)
+
+
+def test_rom_numpy_is_the_numpy_step_and_matches_torch(building_rom):
+    """The one numpy ROM step (RomNumpy) — batched, rollout, Jacobian — against ARXModel."""
+    from torchrl_bldg.building.rom import RomNumpy
+
+    rom = RomNumpy(building_rom)
+    rng = np.random.default_rng(5)
+    x = random_inputs(rng, (4, 3))
+    ref = ARXModel(building_rom, dtype=torch.float64)(**{k: torch.as_tensor(v) for k, v in x.items()}).numpy()
+    np.testing.assert_allclose(rom.step(**x), ref, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(arx_step_numpy(building_rom, **x), rom.step(**x))
+    # rollout = repeated steps
+    n = 20
+    seq = random_inputs(rng, (n,))
+    acts = np.concatenate([seq["m_dot"], seq["T_da"][:, None]], axis=1)
+    states = rom.rollout(seq["T"][0], acts, seq["T_out"], seq["Q_solar"], seq["Q_int"])
+    T = seq["T"][0]
+    for k in range(n):
+        T = ARXModel(building_rom, dtype=torch.float64)(*(torch.as_tensor(v) for v in (T, acts[k, :5], acts[k, 5], seq["T_out"][k], seq["Q_solar"][k], seq["Q_int"][k]))).numpy()
+        np.testing.assert_allclose(states[k + 1], T, atol=1e-11)
+    # analytic Jacobian vs autograd of the torch model
+    T0 = torch.as_tensor(x["T"][0, 0]).requires_grad_()
+    m0 = torch.as_tensor(x["m_dot"][0, 0]).requires_grad_()
+    d0 = torch.as_tensor(x["T_da"][0, 0]).requires_grad_()
+    args = [torch.as_tensor(x[k][0, 0]) for k in ("T_out", "Q_solar", "Q_int")]
+    f = lambda T_, m_, d_: ARXModel(building_rom, dtype=torch.float64)(T_, m_, d_, *args)  # noqa: E731
+    J = torch.autograd.functional.jacobian(f, (T0, m0, d0))
+    dT, dm, dda = rom.jacobian(x["T"][0, 0], x["m_dot"][0, 0], x["T_da"][0, 0])
+    np.testing.assert_allclose(dT, J[0].numpy(), atol=1e-12)
+    np.testing.assert_allclose(dm, J[1].numpy(), atol=1e-12)
+    np.testing.assert_allclose(dda, J[2].numpy(), atol=1e-12)

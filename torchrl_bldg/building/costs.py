@@ -1,11 +1,25 @@
-"""HVAC power, energy, discomfort and DR-violation costs (paper eqs. 1–4), batched torch.
+"""HVAC power, energy, discomfort and DR-violation costs (paper eqs. 1–5): torch and numpy.
 
-All functions broadcast over leading batch dimensions and work for float32 and float64.
-Units: temperatures in °C, mass flows in kg/s, power in kW, energy in kWh.
+Torch (the env, DPC; differentiable, float32/float64): :func:`hvac_power`, :func:`energy`,
+:func:`discomfort`, :func:`dr_violation`, :func:`stage_cost`, :func:`comfort_band`.
+
+Numpy float64 twins, same arguments and formulas, suffix ``_np`` (MPC, evaluation
+post-processing; checked against the torch versions to 1e-9 in ``tests/test_costs.py``):
+:func:`hvac_power_np`, :func:`energy_np`, :func:`discomfort_np`, :func:`dr_violation_np`,
+:func:`stage_cost_np`, :func:`comfort_band_np`, plus two trajectory helpers:
+
+* :func:`cost_terms_np` — every per-step term of a trajectory (``power``, ``energy``,
+  ``discomfort`` (Σ over zones), ``dr_violation``, ``cost``) from zone temperatures at the
+  end of each step, physical actions, T_out, comfort band, weights and P̄;
+* :func:`stage_costs_np` — just the per-step stage cost of the same inputs.
+
+All functions broadcast over leading batch dimensions.
+Units: temperatures in °C, mass flows in kg/s, power in kW, energy in kWh, violation kW².
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from . import constants as C
@@ -100,3 +114,73 @@ def comfort_band(
     low = torch.where(occ, torch.tensor(occupied[0], dtype=dtype), torch.tensor(unoccupied[0], dtype=dtype))
     high = torch.where(occ, torch.tensor(occupied[1], dtype=dtype), torch.tensor(unoccupied[1], dtype=dtype))
     return low, high
+
+
+# ============================================================================ numpy twins
+def hvac_power_np(m_dot, T_da, T_out, a: float = C.POWER_A, b: float = C.POWER_B, c: float = C.POWER_C) -> np.ndarray:
+    """Numpy :func:`hvac_power`: ``m_dot (..., 5)`` [kg/s], ``T_da, T_out (...)`` [°C] → ``(...)`` [kW]."""
+    total = np.asarray(m_dot, dtype=np.float64).sum(-1)
+    return a * (np.asarray(T_out, dtype=np.float64) - np.asarray(T_da, dtype=np.float64)) * total + b * total**3 + c
+
+
+def energy_np(power, dt_hours: float = C.DT_HOURS) -> np.ndarray:
+    """Numpy :func:`energy`: ``E = P Δt`` [kWh] from power [kW]."""
+    return np.asarray(power, dtype=np.float64) * dt_hours
+
+
+def discomfort_np(T, T_low, T_high) -> np.ndarray:
+    """Numpy :func:`discomfort`: per-zone ``max(δ, δ²)``, δ the distance [K] outside ``[T_low, T_high]``."""
+    T = np.asarray(T, dtype=np.float64)
+    dev = np.maximum(T - T_high, 0.0) + np.maximum(T_low - T, 0.0)
+    return np.maximum(dev, dev * dev)
+
+
+def dr_violation_np(power, P_bar) -> np.ndarray:
+    """Numpy :func:`dr_violation`: ``max(P - P̄, 0)²`` [kW²]."""
+    excess = np.maximum(np.asarray(power, dtype=np.float64) - P_bar, 0.0)
+    return excess * excess
+
+
+def stage_cost_np(weights, discomfort_sum, energy_kwh, violation, kappa: tuple[float, float, float] = C.KAPPA) -> np.ndarray:
+    """Numpy :func:`stage_cost`: ``w · [κ1 ΣD, κ2 E, κ3 V]``; ``weights (..., 3)``, others ``(...)``."""
+    w = np.asarray(weights, dtype=np.float64)
+    return w[..., 0] * kappa[0] * discomfort_sum + w[..., 1] * kappa[1] * energy_kwh + w[..., 2] * kappa[2] * violation
+
+
+def comfort_band_np(
+    hour_of_day,
+    weekday,
+    occupied_hours: tuple[float, float] = C.OCCUPIED_HOURS,
+    occupied: tuple[float, float] = C.COMFORT_OCCUPIED,
+    unoccupied: tuple[float, float] = C.COMFORT_UNOCCUPIED,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy :func:`comfort_band`: ``(T_low, T_high)`` [°C] of intervals starting at ``hour_of_day``."""
+    hour = np.asarray(hour_of_day, dtype=np.float64)
+    occ = np.asarray(weekday).astype(bool) & (hour >= occupied_hours[0]) & (hour < occupied_hours[1])
+    return np.where(occ, occupied[0], unoccupied[0]), np.where(occ, occupied[1], unoccupied[1])
+
+
+def cost_terms_np(T_next, actions, T_out, T_low, T_high, weights, P_bar) -> dict[str, np.ndarray]:
+    """Every stage-cost term of a trajectory (the env's ``td["next"]`` quantities), numpy float64.
+
+    Args:
+        T_next: ``(..., 5)`` zone temperatures at the end of each step [°C].
+        actions: ``(..., 6)`` physical actions ``[ṁ1..ṁ5 kg/s, T_da °C]`` of each step.
+        T_out, T_low, T_high, P_bar: ``(...)`` outdoor temperature, comfort band [°C] and
+            power limit [kW] of each step.
+        weights: ``(..., 3)`` cost weights w_t.
+    Returns:
+        dict of ``(...)`` arrays: ``power`` [kW], ``energy`` [kWh], ``discomfort`` (Σ over
+        zones), ``dr_violation`` [kW²], ``cost`` (stage cost).
+    """
+    a = np.asarray(actions, dtype=np.float64)
+    P = hvac_power_np(a[..., :5], a[..., 5], T_out)
+    E = energy_np(P)
+    D = discomfort_np(T_next, np.asarray(T_low, dtype=np.float64)[..., None], np.asarray(T_high, dtype=np.float64)[..., None]).sum(-1)
+    V = dr_violation_np(P, P_bar)
+    return {"power": P, "energy": E, "discomfort": D, "dr_violation": V, "cost": stage_cost_np(weights, D, E, V)}
+
+
+def stage_costs_np(T_next, actions, T_out, T_low, T_high, weights, P_bar) -> np.ndarray:
+    """Per-step stage cost ``(...)`` of a trajectory: ``cost_terms_np(...)["cost"]`` (same arguments)."""
+    return cost_terms_np(T_next, actions, T_out, T_low, T_high, weights, P_bar)["cost"]

@@ -14,6 +14,12 @@ and the zone temperatures entering ``u`` are those at its start. With ``n_a = n_
 
 :class:`ARXParams` is plain data (JSON) — the single source of truth read by the torch
 module (env), by numpy (system identification) and by Pyomo (MPC).
+
+The step itself exists twice, once per array library, checked against each other in
+``tests/test_rom.py``: :class:`ARXModel` (torch, batched, the env) and :class:`RomNumpy`
+(numpy float64: MPC warm starts and safeguard, synthetic data, test references;
+:func:`arx_step_numpy` is its one-call form). The Pyomo MPC model writes the same equation
+symbolically (``control/mpc_model.py``).
 """
 
 from __future__ import annotations
@@ -165,6 +171,65 @@ class ARXParams:
         return cls.from_dict(json.loads(Path(path).read_text()))
 
 
+class RomNumpy:
+    """The numpy first-order ROM step — the one numpy implementation of eq. 6–7.
+
+    ``T_next = A T + b_out T_out + b_hvac c_p ṁ (T - T_da) + b_solar Q_solar + b_int Q_int
+    + offset`` with ``A = diag(a) + coupling`` (:meth:`ARXParams.first_order`). The matrices
+    are taken once at construction, so a 288-step rollout costs about a millisecond (MPC
+    warm starts, the plan safeguard, synthetic data, test references). The torch twin used
+    by the env is :class:`ARXModel`; ``tests/test_rom.py`` checks the two agree to 1e-12.
+
+    Args:
+        params: the ROM (n_a = n_b = 1).
+    """
+
+    def __init__(self, params: ARXParams) -> None:
+        self.params = params
+        self.p = params.first_order()
+        self.c_p = float(params.c_p)
+        #: (5, 5) coefficients of the zone temperatures at the start of the step
+        self.A = np.diag(self.p["a"]) + self.p["coupling"]
+        self._bh = self.p["b_hvac"] * self.c_p
+
+    def step(self, T, m_dot, T_da, T_out, Q_solar, Q_int) -> np.ndarray:
+        """Zone temperatures ``(..., 5)`` [°C] at the end of the interval (batched).
+
+        Args:
+            T: ``(..., 5)`` zone temperatures at the start [°C]; m_dot: ``(..., 5)`` [kg/s];
+            T_da, T_out: ``(...)`` [°C]; Q_solar, Q_int: ``(..., 5)`` [kW].
+        """
+        T = np.asarray(T, dtype=np.float64)
+        T_da = np.asarray(T_da, dtype=np.float64)[..., None]
+        T_out = np.asarray(T_out, dtype=np.float64)[..., None]
+        p = self.p
+        return (
+            T @ self.A.T
+            + p["b_out"] * T_out
+            + self._bh * np.asarray(m_dot, dtype=np.float64) * (T - T_da)
+            + p["b_solar"] * np.asarray(Q_solar, dtype=np.float64)
+            + p["b_int"] * np.asarray(Q_int, dtype=np.float64)
+            + p["offset"]
+        )
+
+    def rollout(self, T0: np.ndarray, actions: np.ndarray, T_out: np.ndarray, Q_solar: np.ndarray, Q_int: np.ndarray) -> np.ndarray:
+        """States ``(n+1, 5)`` [°C] from ``T0 (5,)`` under ``actions (n, 6)`` (physical
+        ``[ṁ1..ṁ5, T_da]``) with exogenous ``T_out (n,)``, ``Q_solar, Q_int (n, 5)``."""
+        n = actions.shape[0]
+        T = np.empty((n + 1, np.shape(T0)[-1]))
+        T[0] = T0
+        for k in range(n):
+            T[k + 1] = self.step(T[k], actions[k, :5], actions[k, 5], T_out[k], Q_solar[k], Q_int[k])
+        return T
+
+    def jacobian(self, T: np.ndarray, m_dot: np.ndarray, T_da: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Partial derivatives of the step at one point: ``(∂F/∂T (5,5), ∂F/∂ṁ (5,5), ∂F/∂T_da (5,))``."""
+        dT = self.A + np.diag(self._bh * m_dot)
+        dm = np.diag(self._bh * (T - T_da))
+        dda = -self._bh * m_dot
+        return dT, dm, dda
+
+
 def arx_step_numpy(
     params: ARXParams,
     T: np.ndarray,
@@ -174,21 +239,12 @@ def arx_step_numpy(
     Q_solar: np.ndarray,
     Q_int: np.ndarray,
 ) -> np.ndarray:
-    """One step of the first-order ROM in numpy; shapes as :meth:`ARXModel.forward`."""
-    p = params.first_order()
-    T = np.asarray(T, dtype=np.float64)
-    T_da = np.asarray(T_da, dtype=np.float64)[..., None]
-    T_out = np.asarray(T_out, dtype=np.float64)[..., None]
-    q_hvac = params.c_p * np.asarray(m_dot) * (T - T_da)
-    return (
-        p["a"] * T
-        + p["b_out"] * T_out
-        + p["b_hvac"] * q_hvac
-        + p["b_solar"] * np.asarray(Q_solar)
-        + p["b_int"] * np.asarray(Q_int)
-        + T @ p["coupling"].T
-        + p["offset"]
-    )
+    """One step of the first-order ROM in numpy; shapes as :meth:`ARXModel.forward`.
+
+    Convenience form of :meth:`RomNumpy.step` (same code); build a :class:`RomNumpy` once
+    when stepping many times.
+    """
+    return RomNumpy(params).step(T, m_dot, T_da, T_out, Q_solar, Q_int)
 
 
 class ARXModel(nn.Module):

@@ -1,5 +1,42 @@
-"""Classical controllers: the rule-based baseline and the MPC baselines (Pyomo lives here only)."""
+"""Classical controllers: the rule-based baseline and the MPC baselines (Pyomo lives here only).
 
-from ..building.rule_based import RuleBasedController
+``from torchrl_bldg.control import MPCController, solver_available, default_solver`` — the
+MPC names are loaded lazily (Pyomo is imported on first use, not by ``import
+torchrl_bldg.control``).
+"""
 
-__all__ = ["RuleBasedController"]
+from __future__ import annotations
+
+from typing import Any
+
+try:  # the rule-based controller moves from building/ to control/ (issue 8)
+    from .rule_based import RuleBasedController
+except ModuleNotFoundError as _e:  # pragma: no cover - until the move lands
+    if _e.name != f"{__name__}.rule_based":
+        raise
+    from ..building.rule_based import RuleBasedController
+
+_MPC_NAMES = (
+    "EpisodeArrays",
+    "FallbackEvent",
+    "ForecastError",
+    "MPCController",
+    "PyomoSolver",
+    "SolveError",
+    "SolveInfo",
+    "build_mpc_model",
+    "check_forecast",
+    "default_solver",
+    "describe_solver",
+    "solver_available",
+)
+
+__all__ = ["RuleBasedController", *_MPC_NAMES]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MPC_NAMES:
+        from . import mpc
+
+        return getattr(mpc, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

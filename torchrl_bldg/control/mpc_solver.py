@@ -1,0 +1,499 @@
+"""NLP solvers for the MPC model (SPEC §5): IPOPT by default, ripopt as the pip-only fallback.
+
+Solvers (:data:`SOLVERS`; ``"auto"`` = :func:`default_solver`):
+
+* ``"cyipopt"`` — real IPOPT (3.14, MUMPS) in-process through Pyomo's PyNumero/cyipopt
+  interface; installed by ``ci/install_ipopt.sh`` (``make test``). **The default wherever
+  it is available.**
+* ``"ripopt"`` — the bundled binary of PyPI ``pyomo-ripopt`` (AMPL protocol); the
+  fallback when IPOPT is not installed (pip only). It needs 3–10× more iterations than
+  IPOPT in DR periods and may hit its time limit there.
+* ``"ipopt"`` — an ``ipopt`` executable on PATH (AMPL protocol).
+
+Interfaces (``interface=``):
+
+* ``"persistent"`` (default). For ``cyipopt``: one PyNumero :class:`PyomoNLP` is built from
+  the Pyomo model **once per controller** (the ASL problem with exact sparse first and
+  second derivatives); each solve only writes numpy arrays — the data variables of
+  :mod:`.mpc_model` (state, forecasts, weights, expansion point) pinned through equal
+  lower and upper bounds (IPOPT ``fixed_variable_treatment = make_parameter``), the tail
+  freeze, the primal warm start — and passes the shifted multipliers of the previous solve
+  (``warm_start_init_point``). No NL file is written after the first solve and no value
+  goes through Pyomo components. For the executables: Pyomo's persistent APPSI NL writer
+  (refreshes only changed values) + the AMPL ``.sol`` reader.
+* ``"factory"``: Pyomo's standard ``SolverFactory(name).solve`` (a fresh NL file every
+  solve), to cross-check the persistent paths.
+
+A solve counts as successful only if the solver reports a converged (locally) optimal point
+(AMPL solve code 0–99; IPOPT status 0/1) with finite values; :meth:`PyomoSolver.solve`
+raises :class:`SolveError` otherwise (the controller then falls back).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyomo.environ as pyo
+from pyomo.opt import SolverStatus, TerminationCondition
+
+from ..building import constants as C
+from .mpc_model import FROZEN_VARS, STEP_CONS, STEP_VARS, ModelHandles, ProblemData
+
+logger = logging.getLogger(__name__)
+
+SOLVERS: tuple[str, ...] = ("cyipopt", "ripopt", "ipopt")
+#: default options per solver (IPOPT option names; ripopt accepts the same).
+#: IPOPT's adaptive barrier update halves its iteration count on these warm-started problems.
+DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
+    "ripopt": {"tol": 1e-6, "max_iter": 500, "print_level": 0},
+    "cyipopt": {"tol": 1e-6, "max_iter": 500, "print_level": 0, "mu_strategy": "adaptive", "fixed_variable_treatment": "make_parameter"},
+    "ipopt": {"tol": 1e-6, "max_iter": 500, "print_level": 0, "mu_strategy": "adaptive"},
+}
+#: IPOPT options added when a solve is warm-started with the shifted previous multipliers
+WARM_START_OPTIONS: dict[str, Any] = {
+    "warm_start_init_point": "yes",
+    "mu_init": 1e-4,
+    "warm_start_bound_push": 1e-6,
+    "warm_start_bound_frac": 1e-6,
+    "warm_start_slack_bound_push": 1e-6,
+    "warm_start_slack_bound_frac": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+}
+_OK_TERMINATIONS = (TerminationCondition.optimal, TerminationCondition.locallyOptimal)
+
+
+class SolveError(RuntimeError):
+    """A solve that did not return a usable (converged, finite) solution."""
+
+
+def solver_available(name: str) -> bool:
+    """Whether solver ``name`` (one of :data:`SOLVERS`) can run here."""
+    if name not in SOLVERS:
+        raise ValueError(f"unknown solver {name!r}; choose from {SOLVERS}")
+    try:
+        if name == "ripopt":
+            return _ripopt_executable() is not None
+        if name == "ipopt":
+            return shutil.which("ipopt") is not None
+        from pyomo.contrib.pynumero.asl import AmplInterface
+
+        import cyipopt  # noqa: F401
+
+        return bool(AmplInterface.available())
+    except Exception:
+        return False
+
+
+def default_solver() -> str:
+    """``"cyipopt"`` (real IPOPT) when installed, else ``"ripopt"``."""
+    return "cyipopt" if solver_available("cyipopt") else "ripopt"
+
+
+def describe_solver(name: str) -> str:
+    """One line naming the solver in use (and the IPOPT version for cyipopt)."""
+    if name == "cyipopt":
+        try:
+            import cyipopt
+
+            ver = ".".join(map(str, cyipopt.IPOPT_VERSION))
+        except Exception:  # pragma: no cover
+            ver = "?"
+        return f"IPOPT {ver} in-process (cyipopt + PyNumero ASL)"
+    if name == "ripopt":
+        return f"ripopt (pyomo-ripopt bundled binary {_ripopt_executable()}); IPOPT not installed: run ci/install_ipopt.sh"
+    return f"ipopt executable {shutil.which('ipopt')}"
+
+
+def _ripopt_executable() -> str | None:
+    try:
+        from pyomo_ripopt.ripopt_solver import _bundled_binary
+    except ImportError:  # pragma: no cover - pyomo-ripopt is a dependency
+        return shutil.which("ripopt")
+    return _bundled_binary() or shutil.which("ripopt")
+
+
+def _appsi_available() -> bool:
+    try:
+        from pyomo.contrib.appsi.cmodel import cmodel_available
+
+        return bool(cmodel_available)
+    except Exception:
+        return False
+
+
+@dataclass
+class SolveInfo:
+    """Outcome of one solve: objective, solver code/message, wall times [s], iterations.
+
+    ``setup_time``: writing the problem's numbers (bounds and warm start arrays, or Pyomo
+    values + NL file); ``solve_time``: the solver call (incl. derivative evaluations);
+    ``load_time``: reading the solution back.
+    """
+
+    objective: float
+    code: int
+    message: str
+    setup_time: float
+    solve_time: float
+    load_time: float = 0.0
+    iterations: int = -1
+
+    @property
+    def write_time(self) -> float:  # name of the setup phase in earlier versions
+        return self.setup_time
+
+
+def nlp_objective(data: ProblemData, sol: dict[str, np.ndarray]) -> float:
+    """The model's objective (:func:`~.mpc_model.build_mpc_model`) at solution ``sol``."""
+    k1, k2, k3 = C.KAPPA
+    v, u, e, P = sol["v"], sol["u"], sol["e"], sol["P"]
+    disc = (v + 2.0 * u + u * u).sum(-1)
+    return float((data.w[:, 0] * k1 * disc + data.w[:, 1] * k2 * C.DT_HOURS * P + data.w[:, 2] * k3 * e * e).sum())
+
+
+class PyomoSolver:
+    """One NLP solver bound to one MPC model: ``bind(handles)`` once, then
+    ``solve(data, shift) -> dict of solution arrays`` (or :class:`SolveError`).
+
+    Args:
+        name: one of :data:`SOLVERS` or ``"auto"`` (:func:`default_solver`).
+        options: overrides of :data:`DEFAULT_SOLVER_OPTIONS` (IPOPT option names).
+        interface: ``"persistent"`` (default) or ``"factory"`` (module docstring).
+        time_limit: time limit per solve [s]: IPOPT ``max_cpu_time`` for the in-process
+            ``cyipopt`` (CPU seconds of this process, so a loaded machine does not turn slow
+            solves into failures), ``max_wall_time`` for the executables.
+
+    Attributes:
+        last_info: :class:`SolveInfo` of the latest successful solve.
+        last_iterate: ``{"m_dot": (N, 5), "T_da": (N,)}`` of the last *failed* solve's final
+            iterate when finite (the controller's next warm start), else None.
+        warm_duals: pass the shifted multipliers of the previous solve (cyipopt).
+    """
+
+    def __init__(self, name: str = "auto", options: dict[str, Any] | None = None, interface: str | None = None, time_limit: float | None = None) -> None:
+        if name == "auto":
+            name = default_solver()
+        if name not in SOLVERS:
+            raise ValueError(f"unknown solver {name!r}; choose from {SOLVERS} or 'auto'")
+        if interface is None:
+            interface = "persistent" if (name == "cyipopt" or _appsi_available()) else "factory"
+        if interface not in ("persistent", "factory"):
+            raise ValueError(f"interface must be 'persistent' or 'factory', got {interface!r}")
+        if interface == "persistent" and name != "cyipopt" and not _appsi_available():
+            raise RuntimeError("the persistent interface of the executables needs Pyomo's compiled APPSI extension")
+        self.name = name
+        self.interface = interface
+        self.options = {**DEFAULT_SOLVER_OPTIONS[name], **(options or {})}
+        self.time_limit = time_limit
+        self.warm_duals = True
+        self.last_info: SolveInfo | None = None
+        self.last_iterate: dict[str, np.ndarray] | None = None
+        self._h: ModelHandles | None = None
+        self._clear()
+
+    def _clear(self) -> None:
+        self._nlp = None
+        self._idx: dict[str, np.ndarray] = {}
+        self._data_idx: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._cidx: dict[str, np.ndarray] = {}
+        self._lb0 = self._ub0 = None
+        self._duals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._shift_maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._writer = None
+        self._tmpdir: str | None = None
+        self._factory = None
+
+    def __del__(self) -> None:
+        if getattr(self, "_tmpdir", None) is not None:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    def __getstate__(self) -> dict:  # picklable before use (parallel evaluation)
+        st = dict(self.__dict__)
+        st.update(_h=None, _nlp=None, _idx={}, _data_idx={}, _cidx={}, _lb0=None, _ub0=None, _duals=None, _shift_maps={},
+                  _writer=None, _tmpdir=None, _factory=None, last_iterate=None)
+        return st
+
+    def available(self) -> bool:
+        return solver_available(self.name)
+
+    def describe(self) -> str:
+        return describe_solver(self.name) + f", {self.interface} interface"
+
+    def reset_warm_start(self) -> None:
+        """Forget the previous solve's multipliers (new episode)."""
+        self._duals = None
+        self.last_iterate = None
+
+    def _opts(self) -> dict[str, Any]:
+        o = dict(self.options)
+        if self.name != "cyipopt":
+            o.pop("fixed_variable_treatment", None)
+        if self.time_limit is not None:
+            # in-process IPOPT: a CPU-time limit (robust to a loaded machine); executables: wall
+            o["max_cpu_time" if self.name == "cyipopt" else "max_wall_time"] = float(self.time_limit)
+        return o
+
+    # ------------------------------------------------------------------ binding
+    def bind(self, handles: ModelHandles) -> None:
+        """Attach the model (its handles); the PyNumero NLP is built lazily at the first solve."""
+        if handles is not self._h:
+            self._clear()
+            self._h = handles
+
+    def _build_pynumero(self) -> None:
+        """Build the ASL problem once: data variables unfixed (pinned by bounds per solve)."""
+        from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
+
+        h = self._h
+        assert h is not None
+        data_vars = [v for name in h.data_names() for v in h.flat(name)]
+        frozen = [v for v in (x for name in FROZEN_VARS for x in h.flat(name)) if v.fixed]
+        for v in data_vars + frozen:
+            v.unfix()
+        try:
+            nlp = PyomoNLP(h.model)
+        finally:
+            for v in data_vars + frozen:
+                v.fix()
+        self._nlp = nlp
+        pos = {id(v): j for j, v in enumerate(nlp.get_pyomo_variables())}
+        for name in h.data_names() + STEP_VARS:
+            shape = np.shape(np.asarray([[0.0] * len(r) if isinstance(r, list) else 0.0 for r in h.var[name]]))
+            j = np.asarray([pos.get(id(v), -1) for v in h.flat(name)], dtype=np.int64).reshape(shape)
+            if name in STEP_VARS and np.any(j < 0):
+                raise RuntimeError(f"MPC model: decision variable {name} missing from the NLP")
+            self._idx[name] = j
+        # data variables that multiply a zero ROM coefficient vanish from the problem:
+        # (flat positions in the data array, NLP indices) of those that remain
+        self._data_idx = {}
+        for name in h.data_names():
+            j = self._idx[name].reshape(-1)
+            keep = np.nonzero(j >= 0)[0]
+            self._data_idx[name] = (keep, j[keep])
+        for name in STEP_CONS:
+            c = h.con[name]
+            flat = [x for row in c for x in row] if isinstance(c[0], list) else list(c)
+            shape = (h.n_steps, len(c[0])) if isinstance(c[0], list) else (h.n_steps,)
+            self._cidx[name] = np.asarray(nlp.get_constraint_indices(flat), dtype=np.int64).reshape(shape)
+        self._lb0, self._ub0 = nlp.primals_lb().copy(), nlp.primals_ub().copy()
+        self._duals, self._shift_maps = None, {}
+
+    def update_bounds_from_model(self) -> None:
+        """Re-read the decision variables' bounds from the Pyomo model (after ``setlb``/
+        ``setub`` on the model; the persistent PyNumero problem keeps its own copy)."""
+        if self._nlp is None or self._h is None:
+            return
+        for name in STEP_VARS:
+            for var, j in zip(self._h.flat(name), self._idx[name].reshape(-1)):
+                self._lb0[j] = -np.inf if var.lb is None else var.lb
+                self._ub0[j] = np.inf if var.ub is None else var.ub
+
+    def _shift_map(self, d: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps (variables, constraints): entry j of a new solve inherits the multiplier
+        of entry ``map[j]`` of the solve ``d`` steps earlier (same component, step k + d)."""
+        if d not in self._shift_maps:
+            N = self._h.n_steps
+            src_k = np.minimum(np.arange(N) + d, N - 1)
+            vmap = np.arange(self._nlp.n_primals())
+            cmap = np.arange(self._nlp.n_constraints())
+            for name in STEP_VARS:
+                j = self._idx[name]
+                vmap[j] = j[src_k]
+            for name in STEP_CONS:
+                j = self._cidx[name]
+                cmap[j] = j[src_k]
+            for keep, j in self._data_idx.values():  # data: no multipliers worth keeping
+                vmap[j] = j
+            self._shift_maps[d] = (vmap, cmap)
+        return self._shift_maps[d]
+
+    # ------------------------------------------------------------------ persistent PyNumero
+    def _solve_pynumero(self, data: ProblemData, shift: int) -> tuple[dict[str, np.ndarray], float, int, str, int, float, float]:
+        from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP
+
+        t0 = time.perf_counter()
+        if self._nlp is None:
+            self._build_pynumero()
+        idx = self._idx
+        x0 = self._nlp.init_primals().copy()
+        lb, ub = self._lb0.copy(), self._ub0.copy()
+        for name, val in data.data_values().items():
+            keep, j = self._data_idx[name]
+            x0[j] = lb[j] = ub[j] = np.asarray(val, dtype=np.float64).reshape(-1)[keep]
+        for name, val in data.step_values().items():
+            x0[idx[name]] = val
+        if data.n < self._h.n_steps:  # freeze the tail
+            for name in FROZEN_VARS:
+                j = idx[name][data.n :]
+                lb[j] = ub[j] = x0[j]
+        x0 = np.clip(x0, lb, ub)
+
+        class _Pinned(CyIpoptNLP):
+            def x_init(self_):
+                return x0
+
+            def x_lb(self_):
+                return lb
+
+            def x_ub(self_):
+                return ub
+
+        it = [0]
+
+        def count(nlp_, alg_mod, iter_count, *rest) -> bool:  # 12-argument PyNumero callback
+            it[0] = int(iter_count)
+            return True
+
+        # the wrapper below assumes obj_factor = 1 in the NLP; a previous solve (restoration
+        # phase) may have left another value in this reused NLP
+        self._nlp.set_obj_factor(1.0)
+        prob = _Pinned(self._nlp, intermediate_callback=count)
+        opts = {"sb": "yes", **self._opts()}
+        duals = None
+        if self.warm_duals and self._duals is not None and shift >= 1:
+            vmap, cmap = self._shift_map(int(shift))
+            lam, zl, zu = self._duals
+            duals = (lam[cmap], zl[vmap], zu[vmap])
+            opts = {**WARM_START_OPTIONS, **opts}
+        for k, v in opts.items():
+            prob.add_option(k, v)
+        t1 = time.perf_counter()
+        try:
+            if duals is None:
+                x, info = prob.solve(x0)
+            else:
+                x, info = prob.solve(x0, lagrange=duals[0], zl=duals[1], zu=duals[2])
+        finally:
+            prob.close()
+        t2 = time.perf_counter()
+        status = int(info["status"])
+        # IPOPT: 0 = Solve_Succeeded, 1 = Solved_To_Acceptable_Level; map to AMPL codes
+        code = 0 if status in (0, 1) else (200 if status == 2 else (400 if status in (-1, -4, -5) else 500))
+        msg = info["status_msg"]
+        msg = (msg.decode() if isinstance(msg, bytes) else str(msg)) + f" after {it[0]} iterations"
+        x = np.asarray(x, dtype=np.float64)
+        sol = {name: x[idx[name]] for name in STEP_VARS}
+        if 0 <= code <= 99 and np.all(np.isfinite(x)):
+            self._duals = (np.asarray(info["mult_g"], float), np.asarray(info["mult_x_L"], float), np.asarray(info["mult_x_U"], float))
+        else:
+            self._duals = None
+        return sol, float(info["obj_val"]), code, msg, it[0], t1 - t0, t2 - t1
+
+    # ------------------------------------------------------------------ NL-file executables
+    def _solve_executable(self, data: ProblemData) -> tuple[dict[str, np.ndarray] | None, int, str, float, float]:
+        from pyomo.contrib.appsi.writers import NLWriter
+        from pyomo.contrib.solver.solvers.asl_sol_reader import parse_asl_sol_file
+
+        t0 = time.perf_counter()
+        h = self._h
+        h.write(data)
+        if self._tmpdir is None:
+            self._tmpdir = tempfile.mkdtemp(prefix="mpc_nl_")
+        if self._writer is None:
+            self._writer = NLWriter()
+            self._writer.config.symbolic_solver_labels = False
+        nl = os.path.join(self._tmpdir, "mpc.nl")
+        self._writer.write(h.model, nl)
+        t1 = time.perf_counter()
+        exe = _ripopt_executable() if self.name == "ripopt" else shutil.which("ipopt")
+        if exe is None:
+            raise SolveError(f"{self.name} executable not found")
+        sol_path = nl[:-3] + ".sol"
+        if os.path.exists(sol_path):
+            os.remove(sol_path)
+        cmd = [exe, nl, "-AMPL"] + [f"{k}={v}" for k, v in self._opts().items()]
+        timeout = None if self.time_limit is None else 2.0 * self.time_limit + 10.0
+        try:
+            out = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, timeout=timeout, check=False, text=True).stdout
+        except (subprocess.TimeoutExpired, OSError) as e:
+            raise SolveError(f"{self.name}: {type(e).__name__}: {e}") from e
+        if not os.path.exists(sol_path):
+            raise SolveError(f"{self.name}: no .sol file written")
+        with open(sol_path) as f:
+            res = parse_asl_sol_file(f)
+        msg = (res.message or "").strip()
+        m = re.search(r"after (\d+) iterations", out or "")
+        if m:
+            msg += f" after {m.group(1)} iterations"
+        code = int(res.solve_code if res.solve_code is not None else -1)
+        x = np.asarray(list(res.primals or []), dtype=np.float64)
+        variables = self._writer.get_ordered_vars()
+        t2 = time.perf_counter()
+        if len(x) != len(variables) or not np.all(np.isfinite(x)):
+            if 0 <= code <= 99:
+                raise SolveError(f"{self.name}: {len(x)} primal values for {len(variables)} variables or non-finite values")
+            return None, code, msg, t1 - t0, t2 - t1
+        if 0 <= code <= 99:
+            for v, val in zip(variables, x.tolist()):
+                v.set_value(val, skip_validation=True)
+            return h.read(), code, msg, t1 - t0, t2 - t1
+        pos = {id(v): j for j, v in enumerate(variables)}
+        it = {}
+        for name in ("m_dot", "T_da"):
+            flat = h.flat(name)
+            vals = [x[pos[id(v)]] if id(v) in pos else np.nan for v in flat]
+            it[name] = np.asarray(vals).reshape(np.shape(data.step_values()[name]))
+        return it, code, msg, t1 - t0, t2 - t1
+
+    # ------------------------------------------------------------------ SolverFactory
+    def _solve_factory(self, data: ProblemData) -> tuple[dict[str, np.ndarray] | None, int, str, float, float]:
+        t0 = time.perf_counter()
+        self._h.write(data)
+        model = self._h.model
+        if self._factory is None:
+            if self.name == "ripopt":
+                import pyomo_ripopt  # noqa: F401
+            self._factory = pyo.SolverFactory(self.name)
+        t1 = time.perf_counter()
+        if self.name == "cyipopt":
+            res = self._factory.solve(model, tee=False, load_solutions=False, options={"sb": "yes", **self._opts()})
+        else:
+            self._factory.options.update(self._opts())
+            res = self._factory.solve(model, tee=False, load_solutions=False)
+        term = res.solver.termination_condition
+        if term not in _OK_TERMINATIONS or res.solver.status not in (SolverStatus.ok, SolverStatus.warning):
+            return None, 500, f"status {res.solver.status}, termination {term}", t1 - t0, time.perf_counter() - t1
+        model.solutions.load_from(res)
+        return self._h.read(), 0, str(term), t1 - t0, time.perf_counter() - t1
+
+    # ------------------------------------------------------------------ main
+    def solve(self, data: ProblemData, shift: int = 1) -> dict[str, np.ndarray]:
+        """Solve the bound model for ``data``; returns the solution arrays of
+        :data:`~.mpc_model.STEP_VARS` (``(N, 5)`` / ``(N,)``, ``T[k]`` = end of step k).
+
+        Args:
+            shift: steps since the previous solve (dual warm start, cyipopt persistent).
+        Raises:
+            SolveError: not converged, failed, non-finite.
+        """
+        if self._h is None:
+            raise RuntimeError("PyomoSolver.solve before bind(handles)")
+        self.last_iterate = None
+        if self.name == "cyipopt" and self.interface == "persistent":
+            sol, obj, code, msg, iters, t_set, t_solve = self._solve_pynumero(data, shift)
+        else:
+            fn = self._solve_factory if self.interface == "factory" else self._solve_executable
+            sol, code, msg, t_set, t_solve = fn(data)
+            m = re.search(r"after (\d+) iterations", msg)
+            iters = int(m.group(1)) if m else -1
+            obj = nlp_objective(data, sol) if (sol is not None and 0 <= code <= 99) else float("nan")
+        t3 = time.perf_counter()
+        if not (0 <= code <= 99):
+            if sol is not None and np.all(np.isfinite(sol["m_dot"])) and np.all(np.isfinite(sol["T_da"])):
+                self.last_iterate = {"m_dot": np.asarray(sol["m_dot"]), "T_da": np.asarray(sol["T_da"])}
+            raise SolveError(f"{self.name}: solve code {code} ({msg})")
+        if not all(np.all(np.isfinite(v)) for v in sol.values()):
+            raise SolveError(f"{self.name}: non-finite primal values")
+        if not np.isfinite(obj):
+            raise SolveError(f"{self.name}: non-finite objective {obj}")
+        self.last_info = SolveInfo(obj, code, msg, t_set, t_solve, time.perf_counter() - t3, iters)
+        return sol
