@@ -126,10 +126,10 @@ def test_half_migrated_store_is_detected_and_repaired(tmp_path, template_store, 
     info = st.inspect_store(db)
     assert info["state"] == "half_migrated" and info["tmp_tables"] == ["_alembic_tmp_model_versions"]
     for fn in (st.ensure_store, st.check_store_exists):
-        with pytest.raises(st.StoreError, match=r"half-migrated.*_alembic_tmp_model_versions.*tracking\.store repair"):
+        with pytest.raises(st.StoreError, match=r"half-migrated.*_alembic_tmp_model_versions.*tracking\.store_cli repair"):
             fn(uri)
     # a run never raises: it goes offline and the warning says how to repair
-    with pytest.warns(UserWarning, match=r"half-migrated.*python -m torchrl_bldg\.tracking\.store repair"):
+    with pytest.warns(UserWarning, match=r"half-migrated.*python -m torchrl_bldg\.tracking\.store_cli repair"):
         run = TrackingRun("t-exp", tmp_path / "local", uri=uri, retry_interval_s=3600)
     assert not run.online
     run.finish()

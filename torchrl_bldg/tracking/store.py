@@ -20,7 +20,7 @@ naming the resolved path instead of creating an empty store.
 
 **Half-migrated stores** (an interrupted or raced migration: leftover ``_alembic_tmp_*`` tables,
 or a schema revision behind the installed MLflow's with tables missing) are detected and
-reported with the repair command ``python -m torchrl_bldg.tracking.store repair <uri>``
+reported with the repair command ``python -m torchrl_bldg.tracking.store_cli repair <uri>``
 (:func:`repair_store`: backs the file up, drops leftover temporary tables whose original table
 still exists, then finishes MLflow's migration under the lock).
 
@@ -143,7 +143,7 @@ def inspect_store(path: str | Path) -> dict:
 
 
 def _repair_hint(uri: str) -> str:
-    return f"repair it with `python -m torchrl_bldg.tracking.store repair {uri}` (backs the file up first)"
+    return f"repair it with `python -m torchrl_bldg.tracking.store_cli repair {uri}` (backs the file up first)"
 
 
 def _raise_for_state(info: dict, uri: str) -> None:
@@ -219,7 +219,7 @@ def check_store_exists(uri: str | None = None) -> str:
     db = sqlite_path(u)
     how = ("pass tracking_uri=… / --tracking-uri, set MLFLOW_TRACKING_URI=sqlite:////abs/path/mlflow.db, "
            "or run from the project folder whose mlruns/mlflow.db holds your runs (a writer — a training run, "
-           "`python -m torchrl_bldg.tracking.store init`, sync --create-store — creates a new store)")
+           "`python -m torchrl_bldg.tracking.store_cli init`, sync --create-store — creates a new store)")
     if db is None:
         if u.startswith("file:") or "://" not in u:
             folder = Path(u[len("file://") :] if u.startswith("file://") else u)
@@ -327,7 +327,7 @@ def experiment_ui_url(uri: str, experiment_id: str | None) -> str | None:
 # ============================================================================ CLI
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m torchrl_bldg.tracking.store",
+        prog="python -m torchrl_bldg.tracking.store_cli",
         description="Resolve, check, create or repair the MLflow store (see the module docstring for the resolution rule).",
     )
     ap.add_argument("action", choices=["where", "check", "init", "repair"],
@@ -350,6 +350,3 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(out))
     return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())
