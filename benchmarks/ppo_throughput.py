@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> dict:
         "collect_ratio_vs_sb3": None if b is None else a["collect_frames_per_s"] / b["collect_frames_per_s"],
         "update_ratio_vs_sb3": None if b is None else a["update_frames_per_s"] / b["update_frames_per_s"],
         "target_ratio": TARGET_RATIO,
-        "target_met": None if b is None else bool(a["frames_per_s"] / b["frames_per_s"] >= TARGET_RATIO),
+        "target_met": None if b is None else bool(a["frames_per_s"] / b["frames_per_s"] >= TARGET_RATIO),  # wall clock (see ratio_vs_sb3_cpu)
         "config": {**s, "frames_per_batch": fpb, "hidden": list(HIDDEN), "init_std": args.init_std, "seed": args.seed, "threads": args.threads, "quick": args.quick, "warmup_iterations": 1, "order": "interleaved"},
         "torchrl_bldg": a,
         "sb3": b,
@@ -297,7 +297,8 @@ def _print_table(r: dict) -> None:
         print(f"{name:14s} {x['frames_per_s']:10.0f} {x['collect_frames_per_s']:12.0f} {x['update_frames_per_s']:11.0f} {x['frames_per_s_cpu']:13.0f} {x['frames_trained']:9d}")
     if r["sb3"] is not None:
         print(f"{'ratio':14s} {r['ratio_vs_sb3']:9.1f}x {r['collect_ratio_vs_sb3']:11.1f}x {r['update_ratio_vs_sb3']:10.1f}x {r['ratio_vs_sb3_cpu']:12.1f}x"
-              f"   (goal ≥ {r['target_ratio']:.0f}x: {'met' if r['target_met'] else 'NOT met'})")
+              f"   (goal ≥ {r['target_ratio']:.0f}x: wall {'met' if r['target_met'] else 'NOT met'}, "
+              f"CPU time {'met' if r['ratio_vs_sb3_cpu'] >= r['target_ratio'] else 'NOT met'})")
     else:
         print("SB3 side skipped (--no-sb3): no ratio")
 
