@@ -41,6 +41,24 @@ def total_cost(env, policy, **kw) -> torch.Tensor:
     return env.evaluate_policy(policy, CASES, **kw)["cost"].sum()
 
 
+def agrees_with_differences(analytic: float, f_minus: float, f_0: float, f_plus: float, h: float) -> str:
+    """Check a directional derivative against central differences of the (lean) cost.
+
+    The day's cost is piecewise smooth (the discomfort ``max(δ, δ²)`` and the band edges
+    have kinks). Normally the central difference must match to 1e-4. If a kink lies within
+    ``h`` of the point (the one-sided differences disagree), the derivative must match the
+    one-sided difference of the smooth side. Returns ``"smooth"`` or ``"kink"``.
+    """
+    central = (f_plus - f_minus) / (2 * h)
+    if analytic == pytest.approx(central, rel=1e-4, abs=1e-6):
+        return "smooth"
+    fwd, bwd = (f_plus - f_0) / h, (f_0 - f_minus) / h
+    tol = 1e-2 * abs(analytic) + 1e-5
+    assert abs(fwd - bwd) > tol, f"no kink within h, yet d/dθ {analytic} != central difference {central}"
+    assert min(abs(analytic - fwd), abs(analytic - bwd)) <= tol, (analytic, fwd, bwd)
+    return "kink"
+
+
 def test_differentiable_costs_equal_lean(make_env):
     env = make_env(len(CASES), dtype=torch.float64)
     pol = make_policy(hidden=8)
@@ -68,30 +86,31 @@ def test_gradient_matches_central_differences(make_env, hidden):
     assert all(torch.isfinite(g).all() for g in grads)
     assert sum(float(g.abs().sum()) for g in grads) > 0
 
-    h = 1e-6
+    h = 1e-5  # roundoff of the day's cost dominates below ~1e-6
     gen = torch.Generator().manual_seed(7)
 
-    def fd(direction: list[torch.Tensor]) -> float:
-        vals = []
-        for sign in (1.0, -1.0):
-            with torch.no_grad():
-                for p, v in zip(params, direction):
-                    p.add_(sign * h * v)
-            vals.append(float(total_cost(env, pol)))  # lean path: an independent forward
-            with torch.no_grad():
-                for p, v in zip(params, direction):
-                    p.sub_(sign * h * v)
-        return (vals[0] - vals[1]) / (2 * h)
+    f_0 = float(total_cost(env, pol))  # lean path: an independent forward
+
+    def shifted(direction: list[torch.Tensor], sign: float) -> float:
+        with torch.no_grad():
+            for p, v in zip(params, direction):
+                p.add_(sign * h * v)
+        val = float(total_cost(env, pol))
+        with torch.no_grad():
+            for p, v in zip(params, direction):
+                p.sub_(sign * h * v)
+        return val
 
     # random directions through all weights, plus the last layer's bias coordinates
     directions = [[torch.randn(p.shape, generator=gen, dtype=p.dtype) for p in params] for _ in range(2)]
     e = [torch.zeros_like(p) for p in params]
     e[-1][5] = 1.0  # the T_da output's bias
     directions.append(e)
+    kinds = []
     for v in directions:
         analytic = sum(float((g * d).sum()) for g, d in zip(grads, v))
-        numeric = fd(v)
-        assert analytic == pytest.approx(numeric, rel=1e-4, abs=1e-6), (analytic, numeric)
+        kinds.append(agrees_with_differences(analytic, shifted(v, -1.0), f_0, shifted(v, 1.0), h))
+    assert kinds.count("smooth") >= 2, kinds
 
 
 def test_gradient_wrt_initial_state(make_env):
@@ -102,14 +121,17 @@ def test_gradient_wrt_initial_state(make_env):
     T0 = cases["T_init"].clone().requires_grad_(True)
     cases.set("T_init", T0)
     g = torch.autograd.grad(env.evaluate_policy(pol, cases, differentiable=True)["cost"].sum(), T0)[0]
-    h = 1e-6
-    for i, z in ((0, 0), (1, 4)):
+    h = 1e-4  # the cost sum carries ~1e-10 roundoff; central differences are O(h²) accurate
+    f_0 = float(env.evaluate_policy(pol, CASES)["cost"].sum())
+    kinds = []
+    for i, z in ((0, 0), (1, 4), (2, 2)):
         vals = []
-        for sign in (1.0, -1.0):
+        for sign in (-1.0, 1.0):
             c = env.cases_to_td(CASES)
             c["T_init"][i, z] += sign * h
             vals.append(float(env.evaluate_policy(pol, c)["cost"].sum()))
-        assert float(g[i, z]) == pytest.approx((vals[0] - vals[1]) / (2 * h), rel=1e-4, abs=1e-6)
+        kinds.append(agrees_with_differences(float(g[i, z]), vals[0], f_0, vals[1], h))
+    assert kinds.count("smooth") >= 2, kinds
 
 
 def test_bptt_truncation(make_env):
