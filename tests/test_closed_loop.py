@@ -88,7 +88,7 @@ def test_rule_based_closed_loop_batched_and_serial_agree(building_data, env_kwar
         pd.testing.assert_frame_equal(rb.trace[cols], rs.trace[cols])
     # the DR day's event is visible in the trace: lower limit, DR flag, more violation
     tr = batched[1].trace
-    dr = tr["dr"].to_numpy()
+    dr = tr["dr"].to_numpy().astype(bool)
     assert dr.sum() == CASES[1].dr.duration and np.all(tr["p_bar"].to_numpy()[dr] == pytest.approx(CASES[1].dr.p_limit))
     assert batched[1].totals["dr_violation"] > batched[0].totals["dr_violation"]
     df = summarize(batched)
@@ -187,6 +187,10 @@ def test_episode_kpis_by_hand():
             "energy": [4.0, 7.5, 3.75, 2.5],
             "dr_violation": [0.0, 2500.0, 25.0, 0.0],
             "decision_time": [0.1, 0.2, 0.3, 0.4],
+            "occupied": [1, 1, 0, 0],
+            "cost_discomfort": [1.0, 1.0, 1.0, 1.0],
+            "cost_energy": [0.0, 1.0, 2.0, 3.0],
+            "cost_dr": [0.0, 0.0, 0.0, 0.0],
         }
     )
     k = episode_kpis(tr)
