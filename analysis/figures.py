@@ -220,7 +220,7 @@ def fig6_controllers(ev: EvalRun, out: Path, plant=None) -> tuple[Path | None, d
     d = daily_costs(ev.traces)
     d = d[d["plant"] == plant]
     ctls = order_controllers(d["controller"])
-    fig, axes = plt.subplots(2, 1, figsize=(max(8, 0.9 * d["case"].nunique() / 2 * len(ctls) / 3 + 4), 8))
+    fig, axes = plt.subplots(2, 1, figsize=(min(18, max(8, 0.25 * d["case"].nunique() / 2 * len(ctls) + 4)), 8))
     for ax, has_dr, title in zip(axes, (1, 0), ("(a) DR scenarios", "(b) non-DR scenarios")):
         g = d[d["has_dr"] == has_dr]
         days = sorted({(int(a), int(b)) for a, b in zip(g["month"], g["day"])})

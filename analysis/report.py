@@ -154,6 +154,26 @@ def rl_sentences(res: dict, comp: dict) -> list[str]:
     return lines
 
 
+def controller_lines(ev: EvalRun) -> list[str]:
+    """Where each evaluated controller came from (``controllers.json``) and the MPC settings."""
+    L = ["## Controllers evaluated", ""]
+    for name, rec in (ev.controllers or {}).items():
+        if rec.get("kind") == "policy":
+            where = f"policy `{rec.get('uri')}`" + (f", registered `{rec['model']}` version {rec['version']}" if rec.get("model") else "") + (f", MLflow run `{rec['run_id']}`" if rec.get("run_id") else ", no MLflow run (a local policy folder)")
+        else:
+            opts = rec.get("options") or {}
+            where = f"`{rec.get('source')}`" + (f" ({', '.join(f'{k}={v}' for k, v in opts.items())})" if opts else "")
+        L.append(f"- **{name}**: {where}")
+    cfg_path = ev.folder / "config.yaml"
+    if cfg_path.is_file():
+        import yaml
+
+        h = ((yaml.safe_load(cfg_path.read_text()) or {}).get("mpc") or {}).get("horizon")
+        if h is not None and int(h) != 48 and any((r.get("source") or "").startswith("mpc") for r in ev.controllers.values()):
+            L.append(f"- Note: MPC ran at horizon {h}, **not the paper's 48** — its numbers are not the paper's baseline.")
+    return L if len(L) > 2 else []
+
+
 def md_table_iii(res: dict, plant: str) -> str:
     p = res[plant]
     from .sources import order_controllers
@@ -204,6 +224,8 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
              f"(MLflow evaluation run `{ev.eval_run_id}`), {len(ev.cases)} cases ({sorted({(c['month'], c['day']) for c in ev.cases})} × with/without DR). "
              "Every cost below is the mean daily cost recomputed from `traces.csv.gz` (equal to the run's `table_iii.csv`). "
              "Absolute costs differ from the paper (different building data); the ratios are what compare.")
+    L.append("")
+    L += controller_lines(ev)
     L.append("")
     L.append("## Goal (RL-PPO within 5 % of MPC-ROM and ahead of MPC-LIN, DR and non-DR, both plants)")
     L.append("")

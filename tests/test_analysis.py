@@ -160,6 +160,7 @@ def test_report_states_the_ratios_of_the_tables(eval_run, tmp_path):
         e = r["RL-ES"][key] / r["MPC-ROM"][key]
         assert re.search(rf"ROM, {label}: RL-ES/MPC-ROM = {e:.3f}× vs the paper's {(1.37 if key == 'dr' else 1.13):.2f}×", md)
     assert "**EnergyPlus: not measured**" in md
+    assert "- **MPC-LIN**: `mpc-lin` (horizon=6" in md and "MPC ran at horizon 6, **not the paper's 48**" in md
     assert "![fig5_day_profile](figures/fig5_day_profile.png)" in md and (tmp_path / "figures" / "fig6_controllers.png").is_file()
     assert res["runs"]["evaluate"] in md
     # the report's Table III rows are the results.json numbers
