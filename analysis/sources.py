@@ -146,11 +146,11 @@ class Runs:
                 return {"parent": p, "es": es[0] if es else None, "ppo": ppo[0] if ppo else None}
         return None
 
-    def es_finetune(self, run_ids: list[str] | None = None) -> list:
+    def es_finetune(self, run_ids: list[str] | None = None, limit: int = 5) -> list:
         """ES fine-tuning ablation runs (``bldg-es`` runs with an ``init_policy``)."""
         if run_ids:
             return [self.get(r) for r in run_ids]
-        return [r for r in self.experiment_runs("bldg-es") if r.data.params.get("init_policy") not in (None, "", "None", "null")]
+        return [r for r in self.experiment_runs("bldg-es") if r.data.params.get("init_policy") not in (None, "", "None", "null")][:limit]
 
     def dpc(self, run_ids: list[str] | None = None, limit: int = 3) -> list:
         if run_ids:
