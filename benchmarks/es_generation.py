@@ -17,7 +17,8 @@ Policy times are per generation = 288 env steps of forward passes (measured on
 ``--steps`` steps and scaled; each timing is the best of ``--repeats`` interleaved
 rounds to resist load from other processes). ``generation_s`` is one full ES generation
 on the building env (rollout of P·E episodes + update) with the default path.
-Ratios are to the roofline. The last line is JSON.
+Ratios are to the roofline. The last line is JSON, also written to
+``benchmarks/results/es_generation.json`` (``--out``).
 
 Usage: ``python benchmarks/es_generation.py [--populations 64 256 683] [--episodes 1]
 [--threads 1] [--steps 32] [--repeats 3] [--no-env]``
@@ -27,14 +28,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
+from pathlib import Path
 
 import torch
 
 from torchrl_bldg.es import ESConfig, OpenAIES
 from torchrl_bldg.es.population import count_flops_per_obs, lowrank_factors, population_policy
 from torchrl_bldg.modules import PolicyMLP
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "es_generation.json"
 
 STEPS_PER_DAY = 288
 
@@ -119,6 +124,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--loop-steps", type=int, default=4, help="timed env steps per measurement (loop, dense)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-env", action="store_true", help="skip the full-generation timing on the building env")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help="where to write the JSON (also printed as the last line)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     rows = []
@@ -145,7 +151,10 @@ def main(argv: list[str] | None = None) -> dict:
         "rows": rows,
         "target": "vmap_lowrank_ratio <= 2 at population 683, 1 episode per member",
         "target_met": None if target is None else bool(target["vmap_lowrank_ratio"] <= 2.0),
+        "load_average": list(os.getloadavg()),
     }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=1))
     print(json.dumps(result))
     return result
 
