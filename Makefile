@@ -87,7 +87,7 @@ test: install-ipopt
 
 # regenerate the package's shipped Tampa assets (dataset, ROM, fit report) from EnergyPlus
 data: install
-	$(PY) -m torchrl_bldg.data.generate --shipped
+	$(PY) -m torchrl_bldg.generation.generate --shipped
 
 # main job: stage-1 ES on the embedded default building (shipped Tampa data + ROM), tracked in MLflow
 reproduce: install ipopt-or-ripopt

@@ -22,7 +22,7 @@ op waits for a descheduled thread and throughput drops 10–30×; on an idle mac
 threads gain up to ~1.5× at large B). Prints a table, the ratios, and as
 the last line a JSON object with every figure, also written to
 ``benchmarks/results/env_throughput.json`` (``--out``). Data: the shipped dataset when
-complete, else the synthetic stand-in (``torchrl_bldg.envs.synthetic``), reported in the JSON.
+complete, else the synthetic stand-in (``torchrl_bldg.generation.synthetic``), reported in the JSON.
 
     python benchmarks/env_throughput.py                 # full table (~1 min on 2 cores)
     python benchmarks/env_throughput.py --sizes 1,1024 --repeats 1 --threads 1
@@ -53,7 +53,7 @@ def _data(force_synthetic: bool):
     d = ASSETS_DIR / DEFAULT_SITE
     if not force_synthetic and all((d / f).exists() for f in ("dataset.json", "baseline.csv.gz", "rom.json")):
         return BuildingDataset.default(), ARXParams.load(d / "rom.json"), f"shipped:{DEFAULT_SITE}"
-    from torchrl_bldg.envs.synthetic import write_synthetic_dataset
+    from torchrl_bldg.generation.synthetic import write_synthetic_dataset
 
     ds, rom = write_synthetic_dataset(tempfile.mkdtemp(prefix="bench_synth_"))
     return ds, rom, "synthetic"

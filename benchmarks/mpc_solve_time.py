@@ -56,7 +56,7 @@ def load_building(force_synthetic: bool = False):
         return BuildingDataset.default(), ARXParams.load(d / "rom.json"), f"shipped:{DEFAULT_SITE}"
     import tempfile
 
-    from torchrl_bldg.envs.synthetic import write_synthetic_dataset
+    from torchrl_bldg.generation.synthetic import write_synthetic_dataset
 
     ds, rom = write_synthetic_dataset(tempfile.mkdtemp(prefix="synthetic_building_"))
     return ds, rom, "synthetic"

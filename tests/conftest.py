@@ -2,7 +2,7 @@
 
 The shipped default (``torchrl_bldg/data/assets/tampa/{dataset.json, …, rom.json}``) is
 used when it is complete; otherwise a synthetic dataset with a hand-made stable ROM
-(:mod:`torchrl_bldg.envs.synthetic`) is written into a session temp folder. Which one
+(:mod:`torchrl_bldg.generation.synthetic`) is written into a session temp folder. Which one
 is in use is printed in the pytest header — nothing is skipped silently. Set
 ``TORCHRL_BLDG_TEST_SYNTHETIC=1`` to force the synthetic building.
 """
@@ -28,7 +28,7 @@ def shipped_assets_complete() -> bool:
 def pytest_report_header(config) -> str:
     if shipped_assets_complete():
         return f"building data: shipped {ASSETS_DIR / DEFAULT_SITE}"
-    return "building data: synthetic (torchrl_bldg.envs.synthetic); shipped assets absent/incomplete or TORCHRL_BLDG_TEST_SYNTHETIC set"
+    return "building data: synthetic (torchrl_bldg.generation.synthetic); shipped assets absent/incomplete or TORCHRL_BLDG_TEST_SYNTHETIC set"
 
 
 @pytest.fixture(scope="session")
@@ -36,7 +36,7 @@ def building_data(tmp_path_factory) -> tuple[BuildingDataset, ARXParams]:
     """``(dataset, rom)``: shipped default when complete, else the synthetic stand-in."""
     if shipped_assets_complete():
         return BuildingDataset.default(), ARXParams.load(ASSETS_DIR / DEFAULT_SITE / "rom.json")
-    from torchrl_bldg.envs.synthetic import write_synthetic_dataset
+    from torchrl_bldg.generation.synthetic import write_synthetic_dataset
 
     return write_synthetic_dataset(tmp_path_factory.mktemp("synthetic_building"))
 

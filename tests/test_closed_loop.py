@@ -151,7 +151,7 @@ def test_mpc_prediction_equals_env_outcome_with_exact_model(building_data, env_k
         name = "late-mpc"
 
         def __init__(self) -> None:
-            from torchrl_bldg.building.rule_based import RuleBasedController
+            from torchrl_bldg.control.rule_based import RuleBasedController
 
             self.rb = RuleBasedController()
 

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from torchrl_bldg.building import constants as C
-from torchrl_bldg.data import generate as gen
+from torchrl_bldg.generation import generate as gen
 from torchrl_bldg.data.dataset import BuildingDataset, DatasetError, ExogenousSeries, site_dir, write_dataset
 
 
@@ -148,7 +148,7 @@ def test_edited_values_are_refused(tmp_path):
     with pytest.raises(DatasetError, match=r"excitation\.csv\.gz: values SHA-256 \w+… differs from dataset\.json") as e:
         BuildingDataset.load(folder)
     assert "edited or is corrupt" in str(e.value)
-    assert f"python -m torchrl_bldg.data.generate --epw USA_FL_Tampa.Intl.AP.722110_TMY3.epw --out {folder}" in str(e.value)
+    assert f"python -m torchrl_bldg.generation.generate --epw USA_FL_Tampa.Intl.AP.722110_TMY3.epw --out {folder}" in str(e.value)
     from torchrl_bldg.data.dataset import _regenerate_hint
 
     assert "make data" in _regenerate_hint(site_dir(), {})  # the shipped assets' own command

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from torchrl_bldg.building import constants as C
-from torchrl_bldg.building.rule_based import RuleBasedController
+from torchrl_bldg.control.rule_based import RuleBasedController
 from torchrl_bldg.energyplus.cosim import CosimulationError, EPWError, run_cosimulation
 from torchrl_bldg.energyplus.model import build_actuated_model
 

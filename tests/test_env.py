@@ -13,7 +13,7 @@ from torchrl.envs.utils import check_env_specs
 from torchrl_bldg.building import constants as C
 from torchrl_bldg.building.actions import to_normalized
 from torchrl_bldg.building.rom import arx_step_numpy
-from torchrl_bldg.building.rule_based import RuleBasedController
+from torchrl_bldg.control.rule_based import RuleBasedController
 from torchrl_bldg.data.dataset import day_index
 from torchrl_bldg.data.dr import DREvent, EpisodeSpec, evaluation_cases, p_bar_series
 from torchrl_bldg.envs import (

@@ -46,13 +46,13 @@ def test_dataset_folder_without_rom_fails_with_the_fit_command(synthetic_folder,
     shutil.copytree(synthetic_folder, folder)
     (folder / "rom.json").unlink()
     ds = BuildingDataset.load(folder)
-    with pytest.raises(FileNotFoundError, match="python -m torchrl_bldg.data.generate") as err:
+    with pytest.raises(FileNotFoundError, match="python -m torchrl_bldg.generation.generate") as err:
         BuildingEnv(2, dataset=ds)
     assert str(folder / "rom.json") in str(err.value)
     with pytest.raises(FileNotFoundError, match="rom.json"):
         FiveZoneGymEnv(dataset=ds)
     # an explicit ROM is fine
-    from torchrl_bldg.envs.synthetic import synthetic_rom
+    from torchrl_bldg.generation.synthetic import synthetic_rom
 
     assert BuildingEnv(2, dataset=ds, rom=synthetic_rom()).rom_params is not None
 
@@ -73,7 +73,7 @@ def test_invalid_rom_json_names_the_path(synthetic_folder, tmp_path, damage):
 
 def test_the_dataset_folder_rom_is_used(synthetic_folder, tmp_path):
     from torchrl_bldg.building.rom import ARXParams
-    from torchrl_bldg.envs.synthetic import synthetic_rom
+    from torchrl_bldg.generation.synthetic import synthetic_rom
 
     folder = tmp_path / "own_rom"
     shutil.copytree(synthetic_folder, folder)

@@ -41,23 +41,11 @@ RANK: dict[str, int] = {name: i for i, names in enumerate(LAYERS) for name in na
 
 #: modules whose folder is not yet their layer: module → (the layer it belongs to, the move).
 #: Imports *of* these count as imports of that layer. Delete an entry after its move.
-MISPLACED: dict[str, tuple[str, str]] = {
-    # a controller that depends only on building physics and constants
-    "torchrl_bldg.building.rule_based": ("control", "move building/rule_based.py to control/rule_based.py"),
-}
+MISPLACED: dict[str, tuple[str, str]] = {}
 
 #: (importing module, imported layer) edges that break the order today, with the move that
 #: removes each. The integrator deletes an entry after its move (the test fails on a stale one).
-KNOWN_BACK_EDGES: dict[tuple[str, str], str] = {
-    # data generation runs controllers (the rule-based baseline; the EnergyPlus excitation
-    # controller already sits low, in energyplus/), so it sits above control/
-    ("torchrl_bldg.data.generate", "control"): "move data/generate.py to generation/generate.py",
-    # the synthetic stand-in dataset drives its ROM with the rule-based controller to make the
-    # baseline trace: a dataset *generator*, so it goes with data generation (not into data/,
-    # which would keep a data → control edge). Importers to update: tests/conftest.py,
-    # tests/test_env_config.py, benchmarks/env_throughput.py, benchmarks/mpc_solve_time.py.
-    ("torchrl_bldg.envs.synthetic", "control"): "move envs/synthetic.py to generation/synthetic.py",
-}
+KNOWN_BACK_EDGES: dict[tuple[str, str], str] = {}
 
 
 def module_name(path: Path) -> str:
@@ -224,8 +212,10 @@ def test_checker_accepts_forward_edges_and_resolves_packages():
     assert [(m, o, t) for m, o, _, t in back_edges(files)] == [("torchrl_bldg.building", "envs", "torchrl_bldg.envs")]
 
 
-def test_checker_counts_imports_of_misplaced_modules_at_their_layer():
-    files = _files(torchrl_bldg__data__gen="def f():\n    from ..building.rule_based import RuleBasedController\n")
+def test_checker_counts_imports_of_misplaced_modules_at_their_layer(monkeypatch):
+    # a module declared misplaced (it belongs to control/ while it still sits in building/)
+    monkeypatch.setitem(MISPLACED, "torchrl_bldg.building.some_controller", ("control", "move it to control/"))
+    files = _files(torchrl_bldg__data__gen="def f():\n    from ..building.some_controller import Controller\n")
     assert [(m, o) for m, o, _, _ in back_edges(files)] == [("torchrl_bldg.data.gen", "control")]
 
 

@@ -9,12 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-try:  # the rule-based controller moves from building/ to control/ (issue 8)
-    from .rule_based import RuleBasedController
-except ModuleNotFoundError as _e:  # pragma: no cover - until the move lands
-    if _e.name != f"{__name__}.rule_based":
-        raise
-    from ..building.rule_based import RuleBasedController
+from .rule_based import RuleBasedController
 
 _MPC_NAMES = (
     "EpisodeArrays",

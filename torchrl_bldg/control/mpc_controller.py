@@ -26,12 +26,7 @@ from .forecast import EpisodeArrays, check_zone_temperatures
 from .mpc_model import TAIL_P_BAR, TAIL_T_HIGH, TAIL_T_LOW, ModelHandles, ProblemData, build_mpc_model
 from .mpc_solver import PyomoSolver, describe_solver
 
-try:  # the rule-based controller moves from building/ to control/ (issue 8)
-    from .rule_based import RuleBasedController
-except ModuleNotFoundError as _e:  # pragma: no cover - until the move lands
-    if _e.name != f"{__package__}.rule_based":
-        raise
-    from ..building.rule_based import RuleBasedController
+from .rule_based import RuleBasedController
 
 logger = logging.getLogger(__name__)
 

@@ -108,7 +108,7 @@ def _regenerate_hint(folder: Path, meta: dict[str, Any]) -> str:
     if meta.get("generator"):
         return f"regenerate it with {meta['generator']}"
     epw = meta.get("weather_file", "<weather file>")
-    return f"regenerate it with `python -m torchrl_bldg.data.generate --epw {epw} --out {folder}`"
+    return f"regenerate it with `python -m torchrl_bldg.generation.generate --epw {epw} --out {folder}`"
 
 
 def verify_traces(folder: str | Path, traces: dict[str, pd.DataFrame], meta: dict[str, Any]) -> None:
@@ -284,6 +284,6 @@ def load_rom(site_or_folder: str | Path = DEFAULT_SITE):
     folder = p if p.is_dir() else site_dir(str(site_or_folder))
     path = folder / "rom.json"
     if not path.exists():
-        hint = "`make data`" if folder.resolve() == site_dir(DEFAULT_SITE).resolve() else f"`python -m torchrl_bldg.data.generate --fit-only --out {folder}`"
+        hint = "`make data`" if folder.resolve() == site_dir(DEFAULT_SITE).resolve() else f"`python -m torchrl_bldg.generation.generate --fit-only --out {folder}`"
         raise DatasetError(f"{path}: no fitted ROM; fit one from the dataset with {hint}")
     return ARXParams.load(path)

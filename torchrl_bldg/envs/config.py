@@ -39,7 +39,7 @@ def default_dataset() -> BuildingDataset:
 def _fit_hint(folder: Path, dataset: BuildingDataset | None) -> str:
     epw = (dataset.meta.get("weather_file") if dataset is not None else None) or "<the site's EPW>"
     return (
-        f"generate the site's dataset and ROM with `python -m torchrl_bldg.data.generate --epw {epw} --out {folder}` "
+        f"generate the site's dataset and ROM with `python -m torchrl_bldg.generation.generate --epw {epw} --out {folder}` "
         "(fits rom.json from the EnergyPlus runs), or pass rom=ARXParams(...) explicitly"
     )
 

@@ -113,7 +113,7 @@ class Validation:
         """Rule-based controller (SPEC §6) on the same cases, through the env (building only)."""
         if self.specs is None:
             return None
-        from ..building.rule_based import RuleBasedController
+        from ..control.rule_based import RuleBasedController
         from ..envs import BuildingEnv, ControllerPolicy
 
         env = BuildingEnv(len(self.specs), mode="eval", cases=self.specs, dataset=self.task.dataset, rom=self.task.rom_params)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from . import constants as C
+from ..building import constants as C
 
 
 @dataclass

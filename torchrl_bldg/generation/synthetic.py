@@ -28,7 +28,7 @@ import pandas as pd
 
 from ..building import constants as C
 from ..building.rom import N_INPUTS, ARXParams, arx_step_numpy
-from ..building.rule_based import RuleBasedController
+from ..control.rule_based import RuleBasedController
 from ..data.dataset import TRACE_COLUMNS, BuildingDataset, write_dataset
 
 #: (month, day) of the first and last day of the synthetic run period
@@ -52,7 +52,7 @@ def synthetic_rom() -> ARXParams:
         b=b,
         offset=np.zeros(nz),
         metrics={"note": "synthetic, hand-made"},
-        meta={"source": "torchrl_bldg.envs.synthetic"},
+        meta={"source": "torchrl_bldg.generation.synthetic"},
     )
 
 
@@ -152,7 +152,7 @@ def write_synthetic_dataset(folder: str | Path, seed: int = 0) -> tuple[Building
     write_dataset(
         folder,
         synthetic_traces(seed, params),
-        {"site": "synthetic", "generator": "torchrl_bldg.envs.synthetic", "seed": seed},
+        {"site": "synthetic", "generator": "torchrl_bldg.generation.synthetic", "seed": seed},
     )
     params.save(folder / "rom.json")
     return BuildingDataset.load(folder), ARXParams.load(folder / "rom.json")

@@ -1,9 +1,9 @@
 """Generate a site's dataset and fit its ROM: EnergyPlus excitation + baseline runs → ARX.
 
-    python -m torchrl_bldg.data.generate                      # Tampa TMY3 → ./data/usa_fl_tampa.intl.ap.722110_tmy3
-    python -m torchrl_bldg.data.generate --epw USA_AZ_Phoenix-Sky.Harbor.Intl.AP.722780_TMY3.epw
-    python -m torchrl_bldg.data.generate --shipped            # regenerate the package's shipped assets (make data)
-    python -m torchrl_bldg.data.generate --shipped --fit-only # refit the shipped ROM on the shipped traces
+    python -m torchrl_bldg.generation.generate                      # Tampa TMY3 → ./data/usa_fl_tampa.intl.ap.722110_tmy3
+    python -m torchrl_bldg.generation.generate --epw USA_AZ_Phoenix-Sky.Harbor.Intl.AP.722780_TMY3.epw
+    python -m torchrl_bldg.generation.generate --shipped            # regenerate the package's shipped assets (make data)
+    python -m torchrl_bldg.generation.generate --shipped --fit-only # refit the shipped ROM on the shipped traces
 
 Writes into the output folder: ``excitation.csv.gz``, ``baseline.csv.gz``, ``dataset.json``
 (metadata, written last), ``rom.json`` (ARX parameters + fit metrics), ``fit_report.md`` and
@@ -26,13 +26,13 @@ from typing import Any
 import numpy as np
 
 from ..building import constants as C
-from ..building.rule_based import RuleBasedController
+from ..control.rule_based import RuleBasedController
 from ..building.sysid import Signals, fit_arx, free_run_rmse, one_step_rmse
 from ..building.sysid_oe import fit_arx_oe, spectral_radius
 from ..energyplus.cosim import run_cosimulation
 from ..energyplus.excitation import ExcitationController
 from ..energyplus.model import DEFAULT_EPW, DEFAULT_ZONE_MULTIPLIER, weather_path
-from .dataset import DEFAULT_SITE, BuildingDataset, day_index, site_dir, write_dataset
+from ..data.dataset import DEFAULT_SITE, BuildingDataset, day_index, site_dir, write_dataset
 
 TRAIN_MONTH = 7
 VALIDATION_DAYS = [(8, d) for d in range(1, 11)]
@@ -358,7 +358,7 @@ def generate(
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="python -m torchrl_bldg.data.generate",
+        prog="python -m torchrl_bldg.generation.generate",
         description="Run EnergyPlus (excitation + rule-based baseline, June 30 – Aug 10, 5-min steps), write the "
         "versioned dataset, fit the ARX ROM (least squares and output error, compared in the report) and write the "
         "fit report. With no options it writes to ./data/<site> (the site folder is the full EPW station name); "
