@@ -110,15 +110,15 @@ class Validation:
         return self.metrics(self.task.evaluate_policy(fn, self.cases))
 
     def rule_based(self) -> dict[str, float] | None:
-        """Rule-based controller (SPEC §6) on the same cases, through the env (building only)."""
+        """Rule-based controller (SPEC §6) on the same cases, through the one controller/policy
+        loop of the evaluation (:func:`torchrl_bldg.evaluation.rollout.rollout`; building only)."""
         if self.specs is None:
             return None
         from ..control.rule_based import RuleBasedController
-        from ..envs import BuildingEnv, ControllerPolicy
+        from ..envs import BuildingEnv
+        from .rollout import ControllerActor, rollout
 
         env = BuildingEnv(len(self.specs), mode="eval", cases=self.specs, dataset=self.task.dataset, rom=self.task.rom_params)
-        td = env.rollout(288, ControllerPolicy(env, RuleBasedController()), break_when_any_done=False)
-        nxt = td.get("next")
-        out = {k: nxt.get(k).sum(1) for k in ("cost", "discomfort", "energy", "dr_violation")}
-        out["peak_power"] = nxt.get("power").amax(1)
-        return self.metrics(TensorDict(out, batch_size=[len(self.specs)]))
+        results = rollout(env, ControllerActor(RuleBasedController()), self.specs)
+        sums = {k: torch.tensor([float(r.totals[k]) for r in results], dtype=torch.float64) for k in METRIC_KEYS}
+        return self.metrics(TensorDict(sums, batch_size=[len(self.specs)]))
