@@ -24,7 +24,7 @@ ifneq ($(origin PY),file)
 PY_ORIGIN := PY=$(PY) as given
 endif
 
-.PHONY: venv install install-ipopt ipopt-prereq ipopt-or-ripopt test data reproduce
+.PHONY: venv install install-ipopt ipopt-prereq ipopt-or-ripopt test data reproduce reproduce-quick
 .NOTPARALLEL:
 
 # create .venv when it is the interpreter in use and does not exist yet; say which Python runs
@@ -89,6 +89,24 @@ test: install-ipopt
 data: install
 	$(PY) -m torchrl_bldg.generation.generate --shipped
 
-# main job: stage-1 ES on the embedded default building (shipped Tampa data + ROM), tracked in MLflow
+# main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow:
+# two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, the evaluation of every controller
+# on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README tables.
+RUN := reproduce-$(shell date +%Y%m%d-%H%M%S)
+CONTROLLERS ?= [models:/bldg-ppo@champion,models:/bldg-es@champion,'ES→DPC=models:/bldg-dpc@champion',mpc-rom,mpc-lin,rule-based,oracle]
 reproduce: install ipopt-or-ripopt
-	$(PY) recipes/es.py
+	$(PY) recipes/two_stage.py --no-progress run_name=$(RUN)
+	$(PY) recipes/dpc.py --no-progress run_name=$(RUN) init_policy=models:/bldg-es@champion train.max_wall_time_s=900
+	$(PY) recipes/evaluate.py run_name=$(RUN) plant=both "controllers=$(CONTROLLERS)"
+	$(PY) -m analysis.report --eval outputs/evaluate/$(RUN)
+	$(PY) -m analysis.readme_tables
+
+# the same pipeline and report layout on reduced sizes (a few minutes): tiny ES/PPO/DPC budgets,
+# one test day (with and without its DR event), MPC re-solved every 6 steps. Numbers are NOT results.
+QUICK_ES = es.generations=4 es.population_size=16 budget.es_wall_time_s=60
+QUICK_PPO = ppo.total_env_steps=6912 "ppo.overrides=['ppo.num_envs=8','ppo.minibatch_size=512','ppo.value_warmup_batches=1']" budget.ppo_wall_time_s=60
+reproduce-quick: install ipopt-or-ripopt
+	$(PY) recipes/two_stage.py --no-progress run_name=quick-$(RUN) $(QUICK_ES) $(QUICK_PPO)
+	$(PY) recipes/dpc.py --no-progress run_name=quick-$(RUN) init_policy=models:/bldg-es@champion dpc.steps=3 dpc.episodes_per_step=8 "validation.days=[[7,2]]"
+	$(PY) recipes/evaluate.py run_name=quick-$(RUN) plant=both "cases.days=[[8,2]]" mpc.resolve_every=6 energyplus.lead_days=1 "controllers=$(CONTROLLERS)"
+	$(PY) -m analysis.report --eval outputs/evaluate/quick-$(RUN) --out outputs/evaluate/quick-$(RUN)/analysis
