@@ -36,7 +36,7 @@ if str(Path(__file__).resolve().parent) not in sys.path:  # recipes/utils.py, as
 from utils import TASKS, make_env_factory, make_policy, make_validation, progress_postfix, validation_metrics  # noqa: E402
 
 from torchrl_bldg.es import ESConfig, OpenAIES  # noqa: E402
-from torchrl_bldg.tracking import ConfigError, RecipeRun, git_info, load_config, run_cli  # noqa: E402
+from torchrl_bldg.tracking import ConfigError, RecipeRun, load_config, run_cli  # noqa: E402
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "es.yaml"
 CKPT_FORMAT = "torchrl_bldg.es.recipe/1"
@@ -217,13 +217,7 @@ def train(
                 val = summary["validation"] = validate_centre(env_steps)
             if stopped == "max_wall_time":
                 checkpoint()
-            pdir = run.save_policy(es.policy, "policy", meta={"generation": es.generation, "env_steps": env_steps, "validation": val, "git": git_info()["git.commit"], "val_protocol": validation.protocol_id()})
-            summary.update(policy_dir=str(pdir), policy_best_dir=str(run.dir / "policy_best"))
-            summary["registered"] = run.register(
-                best={"artifact_path": "policy_best", "val_cost": best["val_cost"], "step": best["env_steps"]},
-                final={"artifact_path": "policy", "val_cost": val["cost"], "step": env_steps},
-                protocol=validation.protocol_id(),
-            )
+            summary.update(run.save_final_and_register(es.policy, val, best, env_steps, validation.protocol_id(), meta={"generation": es.generation}))
         return run.finish(summary, stopped=None if stopped == "completed" else stopped)
 
 

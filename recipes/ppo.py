@@ -43,7 +43,7 @@ from utils import make_env_factory, make_validation, progress_postfix, validatio
 
 from torchrl_bldg.modules import PPOActorCritic  # noqa: E402
 from torchrl_bldg.ppo import PPOConfig, episode_stats, make_ppo, ppo_update  # noqa: E402
-from torchrl_bldg.tracking import ConfigError, RecipeRun, git_info, load_config, run_cli  # noqa: E402
+from torchrl_bldg.tracking import ConfigError, RecipeRun, load_config, run_cli  # noqa: E402
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "ppo.yaml"
 CKPT_FORMAT = "torchrl_bldg.ppo.recipe/1"
@@ -200,13 +200,7 @@ def train(
                 val = summary["validation"] = validate_policy()
             if stopped == "max_wall_time":
                 checkpoint()
-            pdir = run.save_policy(ac, "policy", meta={"batches": trainer.batches, "env_steps": offset + trainer.env_steps, "validation": val, "git": git_info()["git.commit"], "val_protocol": validation.protocol_id(), "init": source})
-            summary.update(policy_dir=str(pdir), policy_best_dir=str(run.dir / "policy_best"))
-            summary["registered"] = run.register(
-                best={"artifact_path": "policy_best", "val_cost": best["val_cost"], "step": best["env_steps"]},
-                final={"artifact_path": "policy", "val_cost": val["cost"], "step": offset + trainer.env_steps},
-                protocol=validation.protocol_id(),
-            )
+            summary.update(run.save_final_and_register(ac, val, best, offset + trainer.env_steps, validation.protocol_id(), meta={"batches": trainer.batches, "init": source}))
         return run.finish(summary, stopped=None if stopped == "completed" else stopped)
 
 

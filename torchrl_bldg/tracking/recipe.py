@@ -246,6 +246,23 @@ class RecipeRun:
         except Exception as e:  # registry trouble never loses the run
             return {"error": f"{type(e).__name__}: {e}"}
 
+    def save_final_and_register(self, policy: torch.nn.Module, validation: Mapping[str, Any], best: Mapping[str, Any], step: int, protocol: str | None = None, meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """End of a completed run: save ``policy`` as ``policy/`` and register the run's best
+        (``policy_best/``, ``best["val_cost"]`` at ``best["env_steps"]``) and final policy.
+
+        Returns the summary entries ``policy_dir``, ``policy_best_dir`` and ``registered``.
+        """
+        from .run import git_info
+
+        m = {"env_steps": int(step), "validation": dict(validation), "git": git_info()["git.commit"], "val_protocol": protocol, **dict(meta or {})}
+        pdir = self.save_policy(policy, "policy", meta=m)
+        registered = self.register(
+            best={"artifact_path": "policy_best", "val_cost": best["val_cost"], "step": best["env_steps"]},
+            final={"artifact_path": "policy", "val_cost": validation["cost"], "step": int(step)},
+            protocol=protocol,
+        )
+        return {"policy_dir": str(pdir), "policy_best_dir": str(self.dir / "policy_best"), "registered": registered}
+
     # ------------------------------------------------------------------ end
     def finish(self, summary: Mapping[str, Any], stopped: str | None = None) -> dict[str, Any]:
         """Write ``summary.json`` (+ ``stopped``, ``signal``, ``exit_code``), log it, close MLflow.
