@@ -133,6 +133,16 @@ def gen_table_iii(res: dict, plant: str) -> str:
     return md_table_iii(res, plant) + _src("analysis/results.json", f"; MLflow evaluation run `{rid}`; full report: [analysis/report.md](analysis/report.md)")
 
 
+def gen_training(d: dict) -> str:
+    def f(x, fmt="{:,.1f}"):
+        return "–" if x is None else fmt.format(x)
+
+    rows = [[r["stage"], f(r.get("wall_time_s"), "{:,.0f}"), f(r.get("env_steps"), "{:,.0f}"), f(r["val_nodr"]), f(r["val_dr"]),
+             f(r.get("change_pct_nodr"), "{:+.1f} %"), f(r.get("change_pct_dr"), "{:+.1f} %"), f"`{r.get('mlflow_run_id')}`"] for r in d["rows"]]
+    hdr = ["stage", "wall time [s]", "env steps (joined axis)", "val. cost non-DR", "val. cost DR", "vs ES non-DR", "vs ES DR", "MLflow run"]
+    return _table(hdr, rows) + f"\n{d.get('note', '')}.\n" + _src("analysis/training.json", f"; two-stage parent run `{d.get('two_stage_run')}`")
+
+
 def _bench(name: str, fn: Callable[[dict], str] | None = None, command: str | None = None):
     rel = f"benchmarks/results/{name}.json"
     return {"source": rel, "command": command or f"python benchmarks/{name}.py", "render": fn or (lambda d: gen_generic(d, rel))}
@@ -144,6 +154,7 @@ GENERATORS: dict[str, dict[str, Any]] = {
     "es_generation": _bench("es_generation", gen_es_generation),
     "ppo_throughput": _bench("ppo_throughput", gen_ppo_throughput),
     "dpc_step": _bench("dpc_step"),
+    "training": {"source": "analysis/training.json", "command": "python -m analysis.training --two-stage outputs/two_stage/<run> --dpc outputs/dpc/<run>", "render": gen_training},
     "table_iii_rom": {"source": "analysis/results.json", "key": "rom", "command": "python -m analysis.report --eval outputs/evaluate/<run>", "render": lambda d: gen_table_iii(d, "rom")},
     "table_iii_energyplus": {"source": "analysis/results.json", "key": "energyplus", "command": "python -m analysis.report --eval outputs/evaluate/<run> (evaluation with plant=both)", "render": lambda d: gen_table_iii(d, "energyplus")},
 }
