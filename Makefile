@@ -44,8 +44,8 @@ venv:
 
 define pip_install
 EXTRA=""; if $(PY) -c 'import socket, sys; socket.getaddrinfo(sys.argv[1], 443)' $$(echo "$(TORCH_INDEX)" | sed -E 's#^[a-z]+://([^/:]+).*#\1#') >/dev/null 2>&1; then EXTRA="--extra-index-url $(TORCH_INDEX)"; fi; \
-echo "$(PY) -m pip install -q -e \".[test]\" -c $(LOCK) $$EXTRA"; \
-$(PY) -m pip install -q -e ".[test]" -c $(LOCK) $$EXTRA
+echo "$(PY) -m pip install -q -e \".[test,bench]\" -c $(LOCK) $$EXTRA"; \
+$(PY) -m pip install -q -e ".[test,bench]" -c $(LOCK) $$EXTRA
 endef
 
 # into .venv: once, again when pyproject.toml or the lock change (stamp); any other Python: every time

@@ -73,7 +73,7 @@ def test_lock_is_the_installed_dependency_closure():
     """Every package the declared dependencies pull in (as installed) is pinned at the version
     installed: CI and `make install` install with `-c constraints.txt`, so a drift means the
     lock is stale (regenerate: python .ci/update_lock.py). Extras that are not installed here
-    (`make install` installs `.[test]`; `bench` and the IPOPT step's cyipopt-wheels are
+    (`make install` installs `.[test,bench]`; the IPOPT step's cyipopt-wheels are
     optional) are left out of the comparison."""
     from importlib import metadata
 
@@ -161,7 +161,7 @@ def test_make_creates_and_uses_a_venv_on_an_externally_managed_python():
         r = _make(d, "venv", f"PYTHON={py}")
         assert r.returncode == 0 and "creating" not in r.stdout
         r = _make(d, "-n", "install", f"PYTHON={py}")
-        assert '.venv/bin/python -m pip install -q -e ".[test]" -c constraints.txt' in r.stdout
+        assert '.venv/bin/python -m pip install -q -e ".[test,bench]" -c constraints.txt' in r.stdout
         # an active virtualenv is used as it is, no .venv made
         other = _scratch()
         try:
