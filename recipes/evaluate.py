@@ -56,19 +56,9 @@ def policy_record(source: str, tracking_uri: str | None) -> dict[str, Any]:
         if source.startswith("runs:/"):
             rec["run_id"] = source[len("runs:/") :].split("/", 1)[0]
         return rec
-    from mlflow.tracking import MlflowClient
+    from torchrl_bldg.tracking.registry import model_version
 
-    from torchrl_bldg.tracking import resolve_tracking_uri
-
-    u = resolve_tracking_uri(tracking_uri)
-    client = MlflowClient(tracking_uri=u, registry_uri=u)
-    body = source[len("models:/") :].strip("/")
-    if "@" in body:
-        name, alias = body.split("@", 1)
-        mv = client.get_model_version_by_alias(name, alias)
-    else:
-        name, _, version = body.rpartition("/")
-        mv = client.get_model_version(name, version)
+    mv = model_version(source, tracking_uri=tracking_uri)
     rec.update({"model": mv.name, "version": str(mv.version), "run_id": mv.run_id, "source": mv.source})
     return rec
 

@@ -44,12 +44,10 @@ def sha256_bytes(data: bytes) -> str:
 
 
 def sha256_file(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    """Hex SHA-256 of a file's bytes (the dataset layer's :func:`~torchrl_bldg.data.dataset.file_sha256`)."""
+    from ..data.dataset import file_sha256
+
+    return file_sha256(path)
 
 
 def checksum_path(path: str | Path) -> Path:

@@ -369,6 +369,21 @@ def register_run(
     return out
 
 
+def model_version(uri: str, client=None, tracking_uri: str | None = None):
+    """The registered model version a ``models:/<name>@<alias>`` or ``models:/<name>/<version>``
+    URI names (an MLflow ``ModelVersion``), read from the project's store (never created)."""
+    if client is None:
+        _, client = _client(_reader_uri(tracking_uri))
+    body = uri[len("models:/") :].strip("/")
+    if "@" in body:
+        name, alias = body.split("@", 1)
+        return client.get_model_version_by_alias(name, alias)
+    name, _, version = body.rpartition("/")
+    if not name:
+        raise ValueError(f"{uri!r}: use models:/<name>@<alias> or models:/<name>/<version>")
+    return client.get_model_version(name, version)
+
+
 def load_policy(uri: str | Path, tracking_uri: str | None = None, obs_dim: int | None | str = "env") -> nn.Module:
     """Load a policy of any stage as a module with a deterministic ``act(obs) -> action``.
 
@@ -386,18 +401,7 @@ def load_policy(uri: str | Path, tracking_uri: str | None = None, obs_dim: int |
     if not s.startswith(("models:/", "runs:/")) and "://" not in s:
         raise FileNotFoundError(f"{s}: no such policy folder or checkpoint file (and not a models:/ or runs:/ URI)")
     u, client = _client(_reader_uri(tracking_uri))
-    source = s
-    if s.startswith("models:/"):
-        body = s[len("models:/") :].strip("/")
-        if "@" in body:
-            name, alias = body.split("@", 1)
-            mv = client.get_model_version_by_alias(name, alias)
-        else:
-            name, _, version = body.rpartition("/")
-            if not name:
-                raise ValueError(f"{s!r}: use models:/<name>@<alias> or models:/<name>/<version>")
-            mv = client.get_model_version(name, version)
-        source = mv.source
+    source = model_version(s, client).source if s.startswith("models:/") else s
     with tempfile.TemporaryDirectory() as tmp:
         if source.startswith("runs:/"):
             run_id, _, path = source[len("runs:/") :].partition("/")
