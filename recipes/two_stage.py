@@ -1,8 +1,13 @@
-"""Two-stage recipe: ES, then PPO fine-tuning from the ES champion (SPEC §4, paper §IV, Fig. 2).
+"""Two-stage recipe: ES global search, then a local search from the ES champion (SPEC §4, paper §IV, Fig. 2).
+
+The local stage is ``local=ppo`` (the paper's PPO fine-tuning) or ``local=dpc`` (gradient
+descent through the differentiable ROM, ``recipes/dpc.py``). The default, ``dpc``, is the one
+with the better validation cost within the same budget, as measured (README, "Two-stage").
 
 Usage (from the repository root)::
 
-    python recipes/two_stage.py                                   # default: <= 30 min on 2 cores
+    python recipes/two_stage.py                                   # default: ES -> DPC, <= 30 min on 2 cores
+    python recipes/two_stage.py local=ppo                         # the paper's ES -> PPO
     python recipes/two_stage.py budget.es_wall_time_s=600 budget.ppo_wall_time_s=600
     python recipes/two_stage.py "ppo.overrides=['ppo.actor_lr=5e-6','model.init_std=0.05']"   # any key of ppo.yaml / es.yaml
     python recipes/two_stage.py --resume outputs/two_stage/<run>  # continue: a finished stage is kept, a cut one resumes
@@ -33,6 +38,7 @@ from typing import Any
 if str(Path(__file__).resolve().parent) not in sys.path:  # recipes/utils.py, as in TorchRL's sota-implementations
     sys.path.insert(0, str(Path(__file__).resolve().parent))
 import es as es_recipe  # noqa: E402  (recipes/es.py: the ES training function, reused as it is)
+import dpc as dpc_recipe  # noqa: E402
 import ppo as ppo_recipe  # noqa: E402
 
 from torchrl_bldg.tracking import ConfigError, RecipeRun, load_config, run_cli  # noqa: E402
@@ -59,13 +65,22 @@ def stage_configs(cfg: dict[str, Any], run_dir: Path) -> tuple[dict[str, Any], d
         f"train.max_wall_time_s={float(cfg['budget']['es_wall_time_s'])}", f"tracking.register_name={tcfg['es_register_name']}",
         *cfg["es"]["overrides"],
     ]
+    es_cfg = es_recipe.load_config(es_recipe.DEFAULT_CONFIG, es_over)
+    if cfg["local"] == "dpc":
+        dpc_over = [
+            *common, *track, f"run_name={cfg['run_name']}-dpc", f"output_dir={run_dir}",
+            f"dpc.steps={int(cfg['dpc']['steps'])}", f"train.max_wall_time_s={float(cfg['budget']['dpc_wall_time_s'])}",
+            f"tracking.register_name={tcfg['dpc_register_name']}",
+            *cfg["dpc"]["overrides"],
+        ]
+        return es_cfg, dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, dpc_over)
     ppo_over = [
         *common, *track, f"run_name={cfg['run_name']}-ppo", f"output_dir={run_dir}",
         f"train.total_env_steps={int(cfg['ppo']['total_env_steps'])}", f"train.max_wall_time_s={float(cfg['budget']['ppo_wall_time_s'])}",
         f"tracking.register_name={tcfg['ppo_register_name']}",
         *cfg["ppo"]["overrides"],
     ]
-    return es_recipe.load_config(es_recipe.DEFAULT_CONFIG, es_over), ppo_recipe.load_config(ppo_recipe.DEFAULT_CONFIG, ppo_over)
+    return es_cfg, ppo_recipe.load_config(ppo_recipe.DEFAULT_CONFIG, ppo_over)
 
 
 def _yaml(x: Any) -> str:
@@ -77,20 +92,23 @@ def _yaml(x: Any) -> str:
 def validate(cfg: dict[str, Any]) -> None:
     """Checks of this config and of both stage configs (before anything is written)."""
     b = cfg["budget"]
-    for k in ("es_wall_time_s", "ppo_wall_time_s"):
+    if cfg["local"] not in ("ppo", "dpc"):
+        raise ConfigError(f"local={cfg['local']!r}: use 'ppo' (the paper's PPO fine-tuning) or 'dpc' (gradient through the ROM)")
+    for k in ("es_wall_time_s", "ppo_wall_time_s", "dpc_wall_time_s"):
         if b[k] is None or not float(b[k]) > 0:
             raise ConfigError(f"budget.{k}={b[k]}: must be > 0 seconds")
-    if cfg["ppo"]["init"] not in ("run_best", "champion"):
-        raise ConfigError(f"ppo.init={cfg['ppo']['init']!r}: use 'run_best' or 'champion'")
-    for k in ("es", "ppo"):
+    for k in ("ppo", "dpc"):
+        if cfg[k]["init"] not in ("run_best", "champion"):
+            raise ConfigError(f"{k}.init={cfg[k]['init']!r}: use 'run_best' or 'champion'")
+    for k in ("es", "ppo", "dpc"):
         if not isinstance(cfg[k]["overrides"], list):
             raise ConfigError(f"{k}.overrides={cfg[k]['overrides']!r}: expected a list of key=value strings")
     try:
-        es_cfg, ppo_cfg = stage_configs({**cfg, "run_name": cfg.get("run_name") or "check"}, Path("."))
+        es_cfg, local_cfg = stage_configs({**cfg, "run_name": cfg.get("run_name") or "check"}, Path("."))
     except (KeyError, ValueError) as e:
         raise ConfigError(f"stage config: {e}") from None
     es_recipe.validate(es_cfg)
-    ppo_recipe.validate(ppo_cfg)
+    (dpc_recipe if cfg["local"] == "dpc" else ppo_recipe).validate(local_cfg)
 
 
 # ============================================================================ the two stages
@@ -105,11 +123,11 @@ def _done(stage_dir: Path) -> dict[str, Any] | None:
     return s if s.get("stopped") in ("completed", "max_wall_time") else None
 
 
-def _ppo_init(cfg: dict[str, Any], es_summary: dict[str, Any], es_dir: Path) -> str:
-    """Where PPO reads the ES policy from: the registry (as a user would), else the ES run folder."""
+def _local_init(cfg: dict[str, Any], es_summary: dict[str, Any], es_dir: Path) -> str:
+    """Where the local stage reads the ES policy from: the registry (as a user would), else the ES run folder."""
     reg = es_summary.get("registered") or {}
     name = cfg["tracking"]["es_register_name"]
-    if cfg["ppo"]["init"] == "champion" and reg.get("champion"):
+    if cfg[cfg["local"]]["init"] == "champion" and reg.get("champion"):
         return f"models:/{name}@champion"
     if reg.get("best_version"):
         return f"models:/{name}/{reg['best_version']}"
@@ -136,12 +154,13 @@ def _stage_metrics(s: dict[str, Any] | None, key: str) -> dict[str, float]:
 
 
 def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """ES then PPO; returns the parent summary (also ``<run>/summary.json``)."""
+    """ES then the local stage (``cfg["local"]``: PPO or DPC); returns the parent summary (also ``<run>/summary.json``)."""
+    local = cfg["local"]
     with RecipeRun("two_stage", cfg, run_dir=run_dir, resume=False, validate=validate, handle_signals=False) as run:
         cfg = run.cfg  # run_name filled in
-        es_cfg, ppo_cfg = stage_configs(cfg, run.dir)
-        es_dir, ppo_dir = run.dir / "es", run.dir / "ppo"  # MLflow run names: <run>-es, <run>-ppo
-        tracker = run.start_tracking(experiment=cfg["tracking"]["experiment"], tags={"stage": "parent"})
+        es_cfg, local_cfg = stage_configs(cfg, run.dir)
+        es_dir, local_dir = run.dir / "es", run.dir / local  # MLflow run names: <run>-es, <run>-ppo | <run>-dpc
+        tracker = run.start_tracking(experiment=cfg["tracking"]["experiment"], tags={"stage": "parent", "local": local})
         parent = tracker.run_id if tracker.online else None
         uri = cfg["tracking"].get("tracking_uri")
         t_start = time.time()
@@ -157,34 +176,42 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
             return run.finish({"es": es_summary, "stopped_in": "es", "exit_code": es_summary.get("exit_code", 1)}, stopped=es_summary.get("stopped"))
         tracker.log_metrics({**_stage_metrics(es_summary, "es"), "es/wall_time_s": float(es_summary["wall_time_s"])}, step=int(es_summary["env_steps"]))
 
-        # ------------------------------------------------------------ stage 2: PPO from the registered ES policy
-        ppo_summary = _done(ppo_dir)
-        if ppo_summary is None:
-            resume_ppo = (ppo_dir / "checkpoints").is_dir()
-            if not resume_ppo:
-                ppo_cfg["init_policy"] = _ppo_init(cfg, es_summary, es_dir)
-                ppo_cfg["train"]["env_steps_offset"] = int(es_summary["env_steps"])
+        # ------------------------------------------------------------ stage 2: PPO or DPC from the registered ES policy
+        recipe = dpc_recipe if local == "dpc" else ppo_recipe
+        local_summary = _done(local_dir)
+        if local_summary is None:
+            resume_local = (local_dir / "checkpoints").is_dir()
+            if not resume_local:
+                local_cfg["init_policy"] = _local_init(cfg, es_summary, es_dir)
+                local_cfg["train"]["env_steps_offset"] = int(es_summary["env_steps"])
             else:  # the cut run's own config (init, offset) continues
                 import yaml
 
-                ppo_cfg = yaml.safe_load((ppo_dir / "config.yaml").read_text())
-            ppo_summary = ppo_recipe.train(ppo_cfg, run_dir=ppo_dir, resume=resume_ppo, progress=progress, parent_run_id=parent)
-        if ppo_summary.get("stopped") not in ("completed", "max_wall_time"):
-            return run.finish({"es": es_summary, "ppo": ppo_summary, "stopped_in": "ppo", "exit_code": ppo_summary.get("exit_code", 1)}, stopped=ppo_summary.get("stopped"))
+                local_cfg = yaml.safe_load((local_dir / "config.yaml").read_text())
+            kw = {"parent_run_id": parent} if "parent_run_id" in inspect.signature(recipe.train).parameters else {}
+            local_summary = recipe.train(local_cfg, run_dir=local_dir, resume=resume_local, progress=progress, **kw)
+            if not kw:
+                _set_parent(local_summary.get("mlflow_run_id"), parent, uri)
+        if local_summary.get("stopped") not in ("completed", "max_wall_time"):
+            return run.finish({"es": es_summary, local: local_summary, "stopped_in": local, "exit_code": local_summary.get("exit_code", 1)}, stopped=local_summary.get("stopped"))
 
         # ------------------------------------------------------------ the comparison
         es_v = es_summary["best"]["validation"]
-        ppo_v = ppo_summary["best"]["validation"]
-        improvement = {f"improvement_pct_{k}": 100.0 * (es_v[k] - ppo_v[k]) / es_v[k] for k in ("cost", "cost_dr", "cost_nodr")}
-        tracker.log_metrics({**_stage_metrics(ppo_summary, "ppo"), **{f"ppo/{k}": v for k, v in improvement.items()}, "ppo/wall_time_s": float(ppo_summary["wall_time_s"])}, step=int(ppo_summary["env_steps"]))
+        loc_v = local_summary["best"]["validation"]
+        improvement = {f"improvement_pct_{k}": 100.0 * (es_v[k] - loc_v[k]) / es_v[k] for k in ("cost", "cost_dr", "cost_nodr")}
+        tracker.log_metrics({**_stage_metrics(local_summary, local), **{f"{local}/{k}": v for k, v in improvement.items()}, f"{local}/wall_time_s": float(local_summary["wall_time_s"])}, step=int(local_summary["env_steps"]))
+        keys = ("run_dir", "stopped", "batches", "iteration", "env_steps", "ppo_env_steps", "wall_time_s", "best", "start_validation", "registered", "init", "init_policy", "mlflow_run_id")
         summary = {
+            "local": local,
             "es": {k: es_summary.get(k) for k in ("run_dir", "stopped", "generation", "env_steps", "wall_time_s", "best", "registered", "mlflow_run_id")},
-            "ppo": {k: ppo_summary.get(k) for k in ("run_dir", "stopped", "batches", "env_steps", "ppo_env_steps", "wall_time_s", "best", "start_validation", "registered", "init", "mlflow_run_id")},
+            local: {k: local_summary[k] for k in keys if k in local_summary},
             "es_validation": es_v,
-            "ppo_validation": ppo_v,
+            f"{local}_validation": loc_v,
+            "local_validation": loc_v,
             **improvement,
             "es_wall_time_s": float(es_summary["wall_time_s"]),
-            "ppo_wall_time_s": float(ppo_summary["wall_time_s"]),
+            f"{local}_wall_time_s": float(local_summary["wall_time_s"]),
+            "local_wall_time_s": float(local_summary["wall_time_s"]),
             "this_call_wall_time_s": time.time() - t_start,
         }
         return run.finish(summary)
@@ -196,7 +223,7 @@ def main(cfg: dict[str, Any], args) -> dict[str, Any]:
     s = train(cfg, run_dir=args.resume, resume=args.resume is not None, progress=args.progress)
     import json
 
-    keys = ("run_dir", "stopped", "exit_code", "es_wall_time_s", "ppo_wall_time_s", "improvement_pct_cost_dr", "improvement_pct_cost_nodr")
+    keys = ("run_dir", "stopped", "exit_code", "local", "es_wall_time_s", "local_wall_time_s", "improvement_pct_cost_dr", "improvement_pct_cost_nodr")
     print(json.dumps({k: s.get(k) for k in keys}, default=str))
     return s
 

@@ -59,8 +59,8 @@ def make_policy(cfg: Mapping[str, Any], seed: int, out_dim: int = 6):
     from torchrl_bldg.modules import PolicyMLP
     from torchrl_bldg.tracking import load_policy
 
-    if cfg.get("init_policy"):
-        policy = load_policy(cfg["init_policy"])
+    if cfg.get("init_policy"):  # models:/ URIs resolve in this run's tracking store
+        policy = load_policy(cfg["init_policy"], tracking_uri=(cfg.get("tracking") or {}).get("tracking_uri"))
         if not isinstance(policy, PolicyMLP) or policy.out_dim != out_dim:
             raise ValueError(f"init_policy={cfg['init_policy']}: a {type(policy).__name__} with out_dim {getattr(policy, 'out_dim', '?')}; this recipe needs a PolicyMLP with {out_dim} outputs")
         return policy

@@ -45,9 +45,12 @@ def test_persistent_nlp_closed_loop_matches_solverfactory(building_data, exo):
             runs[interface] = (np.array(plans), np.array(objs), ctl)
         (pp, op, cp), (pf, of, cf) = runs["persistent"], runs["factory"]
         np.testing.assert_allclose(op, of, rtol=1e-5, atol=1e-5)  # (IPOPT tol 1e-6, different iterates)
-        # the applied actions agree (later plan steps may differ where the DR-period cost is
-        # flat in T_da: w_energy = 0 there, so the objective, not the plan, is unique)
-        np.testing.assert_allclose(pp[:, 0], pf[:, 0], atol=1e-2)
+        # the applied actions agree before the DR event; inside it (t >= 147) the energy
+        # weight is 0 and the objective is flat along some flow/T_da directions, so only
+        # the objective (above) and the plans' exact-ROM costs are unique there
+        np.testing.assert_allclose(pp[:3, 0], pf[:3, 0], atol=1e-2)
+        T_chk = np.array([24.4, 24.8, 24.2, 24.9, 24.6])
+        np.testing.assert_allclose(cp.plan_cost(149, T_chk, pp[-1]), cf.plan_cost(149, T_chk, pf[-1]), rtol=1e-4)
         # one NLP for the whole run, and warm-started duals after the first step
         assert cp.solver._nlp is not None and cf.solver._nlp is None
         assert cp.stats()["interface"] == "persistent"

@@ -1,7 +1,7 @@
 """recipes/two_stage.py end to end at toy size with a real MLflow store: ES → registry → PPO
 (parent run with two child runs, bldg-es / bldg-ppo with champion and last), and
 ``load_policy("models:/bldg-ppo@champion")`` in a fresh process gives the same test-day costs
-as the in-process policy."""
+as the in-process policy; ``local=dpc``: ES → registry → DPC the same way."""
 
 from __future__ import annotations
 
@@ -36,6 +36,7 @@ def test_two_stage_registry_handover_and_fresh_process_load(tmp_path):
         [
             f"output_dir={tmp_path}",
             "run_name=toy",
+            "local=ppo",
             f"tracking.tracking_uri={uri}",
             "es.generations=2",
             "es.population_size=4",
@@ -80,3 +81,34 @@ def test_two_stage_registry_handover_and_fresh_process_load(tmp_path):
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["class"] == "PPOActorCritic"
     torch.testing.assert_close(torch.tensor(got["cost"]), ref, rtol=0, atol=0)
+
+
+def test_two_stage_local_dpc_starts_from_the_registered_es_policy(tmp_path):
+    """local=dpc: the DPC stage reads the ES policy from the registry, continues ES's env-step
+    axis, starts exactly at the ES champion's validation cost and registers bldg-dpc."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    cfg = two_stage.load_config(
+        two_stage.DEFAULT_CONFIG,
+        [
+            f"output_dir={tmp_path}", "run_name=toy", "local=dpc", f"tracking.tracking_uri={uri}",
+            "es.generations=2", "es.population_size=4",
+            "es.overrides=['policy.hidden=[16,8]','es.episodes_per_member=1','train.eval_every=1','train.checkpoint_every=1']",
+            "dpc.steps=2", "dpc.overrides=['dpc.episodes_per_step=4','dpc.warmup_steps=0','train.eval_every=1']",
+            "validation.days=[[7,2]]",
+        ],
+    )
+    s = two_stage.train(cfg, progress=False)
+    assert s["stopped"] == "completed" and s["exit_code"] == 0, s
+    assert s["local"] == "dpc" and "ppo" not in s
+    es_s, dpc_s = s["es"], s["dpc"]
+    assert dpc_s["init_policy"] == f"models:/bldg-es/{es_s['registered']['best_version']}"
+    assert dpc_s["env_steps"] == es_s["env_steps"] + 2 * 4 * 288
+    assert s["local_validation"] == dpc_s["best"]["validation"]
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(tracking_uri=uri)
+    assert c.get_run(dpc_s["mlflow_run_id"]).data.tags.get("mlflow.parentRunId") == s["mlflow_run_id"]
+    hist = sorted(c.get_metric_history(dpc_s["mlflow_run_id"], "val/cost"), key=lambda m: m.step)
+    assert hist[0].step == es_s["env_steps"]
+    assert abs(hist[0].value - es_s["best"]["validation"]["cost"]) < 1e-9  # the warm start is exact
+    assert c.get_model_version_by_alias("bldg-dpc", "champion") and c.get_model_version_by_alias("bldg-dpc", "last")

@@ -162,6 +162,7 @@ class MPCController:
         self._plan, self._plan_t0 = None, -1
         self._last_solve_t = -1
         self._warm_iter: tuple[int, np.ndarray] | None = None
+        self._sol_plan: tuple[int, np.ndarray] | None = None  # the latest solve's own plan
         self._fail_streak, self._next_try_t = 0, -1
         self.solver.reset_warm_start()
         self.last_plan: np.ndarray | None = None
@@ -281,7 +282,11 @@ class MPCController:
         for k in range(n):
             tk = t + k
             if k >= n_prev:
-                acts[k] = self._rule_action(tk, states[k])
+                # past the shifted plan: hold its last action (the plan's own tail choice);
+                # the rule-based controller only when there is no plan. Completing a plan
+                # with rule-based actions (full flow, P ≈ 130–160 kW > P̄) made a warm start
+                # 100× costlier than the optimum and doubled IPOPT's iterations.
+                acts[k] = acts[n_prev - 1] if n_prev > 0 else self._rule_action(tk, states[k])
             states[k + 1] = self.rom.step(states[k], acts[k, :5], acts[k, 5], ep.T_out[tk], ep.Q_solar[tk], ep.Q_int[tk])
         return acts, states
 
@@ -354,6 +359,11 @@ class MPCController:
             acts, states = base, base_states
             if self._warm_iter is not None and self._warm_iter[0] > self._plan_t0:
                 acts, states = self._candidate(t, T, n, self._warm_iter)  # continue a failed solve
+            elif self._sol_plan is not None and self._sol_plan[1] is not self._plan:
+                # the safeguard kept another plan: the primal warm start is still the solver's
+                # own previous solution, which the shifted multipliers belong to (a mixed
+                # primal-dual start cost up to ~100 iterations)
+                acts, states = self._candidate(t, T, n, self._sol_plan)
             data = self._problem_data(t, T, n, acts, states)
             self.n_solves += 1
             d = t - self._last_solve_t if self._last_solve_t >= 0 else 0
@@ -364,6 +374,7 @@ class MPCController:
             if not np.all(np.isfinite(plan)):
                 raise RuntimeError("solution contains NaN/inf")
             plan = np.clip(plan, _ACTION_LOW, _ACTION_HIGH)
+            self._sol_plan = (t, plan)
         except Exception as exc:  # a failed solve must never crash an evaluation
             warm = self._iterate_plan(n)
             self._warm_iter = None if warm is None else (t, warm)
