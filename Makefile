@@ -92,21 +92,32 @@ data: install
 # main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow:
 # two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, the evaluation of every controller
 # on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README tables.
+# MPC-LIN (~150 s per day) and the oracle (a whole-day NLP per solve) are evaluated in a second run on
+# $(SLOW_PLANT) (default: the ROM only; SLOW_PLANT=both adds them on EnergyPlus, ~25 min more on 2 cores);
+# analysis.merge_eval joins the two runs (same cases) for the report.
 RUN := reproduce-$(shell date +%Y%m%d-%H%M%S)
-CONTROLLERS ?= [models:/bldg-ppo@champion,models:/bldg-es@champion,'ES→DPC=models:/bldg-dpc@champion',mpc-rom,mpc-lin,rule-based,oracle]
+CONTROLLERS ?= [models:/bldg-ppo@champion,models:/bldg-es@champion,'ES→DPC=models:/bldg-dpc@champion',mpc-rom,rule-based]
+SLOW_CONTROLLERS ?= [mpc-lin,oracle]
+SLOW_PLANT ?= rom
+EVAL := outputs/evaluate
 reproduce: install ipopt-or-ripopt
-	$(PY) recipes/two_stage.py --no-progress run_name=$(RUN)
+	$(PY) recipes/two_stage.py --no-progress run_name=$(RUN) local=ppo
 	$(PY) recipes/dpc.py --no-progress run_name=$(RUN) init_policy=models:/bldg-es@champion train.max_wall_time_s=900
 	$(PY) recipes/evaluate.py run_name=$(RUN) plant=both "controllers=$(CONTROLLERS)"
-	$(PY) -m analysis.report --eval outputs/evaluate/$(RUN)
+	$(PY) recipes/evaluate.py run_name=$(RUN)-slow plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)"
+	$(PY) -m analysis.merge_eval $(EVAL)/$(RUN) $(EVAL)/$(RUN)-slow --out $(EVAL)/$(RUN)-all
+	$(PY) -m analysis.report --eval $(EVAL)/$(RUN)-all
 	$(PY) -m analysis.readme_tables
 
 # the same pipeline and report layout on reduced sizes (a few minutes): tiny ES/PPO/DPC budgets,
 # one test day (with and without its DR event), MPC re-solved every 6 steps. Numbers are NOT results.
 QUICK_ES = es.generations=4 es.population_size=16 budget.es_wall_time_s=60
 QUICK_PPO = ppo.total_env_steps=6912 "ppo.overrides=['ppo.num_envs=8','ppo.minibatch_size=512','ppo.value_warmup_batches=1']" budget.ppo_wall_time_s=60
+QUICK_EVAL = "cases.days=[[8,2]]" mpc.resolve_every=6 mpc.oracle_resolve_every=48 energyplus.lead_days=1
 reproduce-quick: install ipopt-or-ripopt
-	$(PY) recipes/two_stage.py --no-progress run_name=quick-$(RUN) $(QUICK_ES) $(QUICK_PPO)
+	$(PY) recipes/two_stage.py --no-progress run_name=quick-$(RUN) local=ppo $(QUICK_ES) $(QUICK_PPO)
 	$(PY) recipes/dpc.py --no-progress run_name=quick-$(RUN) init_policy=models:/bldg-es@champion dpc.steps=3 dpc.episodes_per_step=8 "validation.days=[[7,2]]"
-	$(PY) recipes/evaluate.py run_name=quick-$(RUN) plant=both "cases.days=[[8,2]]" mpc.resolve_every=6 energyplus.lead_days=1 "controllers=$(CONTROLLERS)"
-	$(PY) -m analysis.report --eval outputs/evaluate/quick-$(RUN) --out outputs/evaluate/quick-$(RUN)/analysis
+	$(PY) recipes/evaluate.py run_name=quick-$(RUN) plant=both $(QUICK_EVAL) "controllers=$(CONTROLLERS)"
+	$(PY) recipes/evaluate.py run_name=quick-$(RUN)-slow plant=$(SLOW_PLANT) $(QUICK_EVAL) "controllers=$(SLOW_CONTROLLERS)"
+	$(PY) -m analysis.merge_eval $(EVAL)/quick-$(RUN) $(EVAL)/quick-$(RUN)-slow --out $(EVAL)/quick-$(RUN)-all
+	$(PY) -m analysis.report --eval $(EVAL)/quick-$(RUN)-all --out $(EVAL)/quick-$(RUN)-all/analysis

@@ -130,7 +130,8 @@ def gen_table_iii(res: dict, plant: str) -> str:
     from .report import md_table_iii
 
     rid = (res.get("runs") or {}).get("evaluate")
-    return md_table_iii(res, plant) + _src("analysis/results.json", f"; MLflow evaluation run `{rid}`; full report: [analysis/report.md](analysis/report.md)")
+    rid = "`, `".join(map(str, rid)) if isinstance(rid, list) else rid  # merged evaluation folders (analysis.merge_eval)
+    return md_table_iii(res, plant) + _src("analysis/results.json", f"; MLflow evaluation run(s) `{rid}`; full report: [analysis/report.md](analysis/report.md)")
 
 
 def gen_training(d: dict) -> str:

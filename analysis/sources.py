@@ -82,7 +82,9 @@ class EvalRun:
 
     @property
     def eval_run_id(self) -> str | None:
-        return (self.results.get("runs") or {}).get("evaluate")
+        """The MLflow evaluation run id (``", "``-joined for a merged folder, :mod:`analysis.merge_eval`)."""
+        rid = (self.results.get("runs") or {}).get("evaluate")
+        return ", ".join(map(str, rid)) if isinstance(rid, list) else rid
 
 
 def daily_costs(traces: pd.DataFrame) -> pd.DataFrame:

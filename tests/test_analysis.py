@@ -206,3 +206,45 @@ def test_readme_tables_fill_markers_and_check_detects_staleness(eval_run, tmp_pa
     # unbalanced markers are an error
     readme.write_text(text.replace("<!-- END generated:ppo_throughput -->", ""))
     assert main(args + ["--check"]) == 2
+
+
+def _split_eval(src: Path, dst: Path, controllers: set[str], run_id: str) -> Path:
+    """A copy of evaluation folder ``src`` restricted to ``controllers`` (as if evaluated alone)."""
+    dst.mkdir(parents=True)
+    for name in ("table_iii.csv", "kpis.csv", "traces.csv.gz", "episodes.csv"):
+        df = pd.read_csv(src / name)
+        df[df["controller"].isin(controllers)].to_csv(dst / name, index=False)
+    shutil.copy(src / "cases.json", dst / "cases.json")
+    res = json.loads((src / "results.json").read_text())
+    res["rom"] = {k: v for k, v in res["rom"].items() if k in controllers}
+    res["runs"] = {**res["runs"], "evaluate": run_id}
+    (dst / "results.json").write_text(json.dumps(res))
+    ctl = json.loads((src / "controllers.json").read_text())
+    (dst / "controllers.json").write_text(json.dumps({k: v for k, v in ctl.items() if k in controllers}))
+    return dst
+
+
+def test_merged_evaluation_folders_report_as_one_run(eval_run, tmp_path):
+    """Controllers evaluated in two runs on the same cases merge into one folder whose report
+    equals the report of the single run holding them all; mismatched cases or a controller in
+    both inputs are refused."""
+    from analysis.merge_eval import merge
+    from analysis.report import build
+
+    a = _split_eval(eval_run[0], tmp_path / "a", {"RL-PPO", "RL-ES", "rule-based"}, "run-a")
+    b = _split_eval(eval_run[0], tmp_path / "b", {"MPC-ROM", "MPC-LIN"}, "run-b")
+    merged = merge([a, b], tmp_path / "merged")
+    res = build(merged, tmp_path / "rep_merged", figures=False)
+    ref = build(eval_run[0], tmp_path / "rep_ref", figures=False)
+    assert set(res["rom"]) == set(ref["rom"])
+    for ctl, v in ref["rom"].items():
+        assert res["rom"][ctl] == pytest.approx(v, rel=1e-12)
+    assert res["runs"]["evaluate"] == ["run-a", "run-b"]
+    assert "run-a, run-b" in (tmp_path / "rep_merged" / "report.md").read_text()
+    with pytest.raises(ValueError, match="in both"):
+        merge([a, _split_eval(eval_run[0], tmp_path / "c", {"RL-ES"}, "run-c")], tmp_path / "m2")
+    cases = json.loads((b / "cases.json").read_text())
+    cases[1]["dr"]["start_step"] += 1
+    (b / "cases.json").write_text(json.dumps(cases))
+    with pytest.raises(ValueError, match="cases differ"):
+        merge([a, b], tmp_path / "m3")

@@ -216,3 +216,14 @@ def test_protocol_rejects_bad_input():
         standard_controller("mpc-foo")
     with pytest.raises(ValueError, match="needs its policy"):
         ControllerSpec("RL-x", "policy")
+
+
+def test_oracle_has_its_own_replanning_interval():
+    """mpc.oracle_resolve_every sets only the oracle's resolve_every; mpc.horizon only the MPCs'."""
+    from torchrl_bldg.evaluation.protocol import standard_controller
+
+    opts = {"horizon": 48, "resolve_every": 1, "oracle_resolve_every": 12, "solver": "auto"}
+    o = standard_controller("oracle", opts).options
+    m = standard_controller("mpc-rom", opts).options
+    assert o["horizon"] is None and o["resolve_every"] == 12 and "oracle_resolve_every" not in o
+    assert m["horizon"] == 48 and m["resolve_every"] == 1 and "oracle_resolve_every" not in m

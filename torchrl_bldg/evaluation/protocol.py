@@ -115,7 +115,8 @@ def policy_name(uri: str) -> str:
 def standard_controller(key: str, mpc_options: dict[str, Any] | None = None, name: str | None = None) -> ControllerSpec:
     """``rule-based``, ``mpc-rom``, ``mpc-lin`` or ``oracle`` (case-insensitive) as a spec;
     ``mpc_options`` (e.g. ``solver``, ``horizon``) are added to the MPCs' options
-    (``horizon`` is ignored for the oracle, whose horizon is the rest of the day)."""
+    (``horizon`` is ignored for the oracle, whose horizon is the rest of the day;
+    ``oracle_resolve_every`` sets the oracle's ``resolve_every`` only)."""
     k = key.strip().lower()
     if k not in STANDARD_CONTROLLERS:
         raise KeyError(f"unknown controller {key!r}: use one of {sorted(STANDARD_CONTROLLERS)} or a policy URI (models:/…, runs:/…, a path)")
@@ -123,8 +124,11 @@ def standard_controller(key: str, mpc_options: dict[str, Any] | None = None, nam
     opts = dict(opts)
     if kind == "mpc" and mpc_options:
         extra = dict(mpc_options)
+        oracle_every = extra.pop("oracle_resolve_every", None)
         if k == "oracle":
             extra.pop("horizon", None)
+            if oracle_every is not None:  # the oracle's own re-planning interval (a whole-day NLP per solve)
+                extra["resolve_every"] = int(oracle_every)
         opts.update(extra)
     return ControllerSpec(name or table_name, kind, opts, source=k)
 
