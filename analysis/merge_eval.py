@@ -25,7 +25,7 @@ import pandas as pd
 
 from torchrl_bldg.evaluation.outputs import TRACES_FILE, markdown_table, write_results_json
 
-from .sources import EvalRun, order_controllers
+from .sources import PLANTS, EvalRun, order_controllers
 
 
 def merge(folders: list[str | Path], out: str | Path) -> Path:
@@ -55,7 +55,8 @@ def merge(folders: list[str | Path], out: str | Path) -> Path:
 
     t3, kpis = cat("table_iii.csv"), cat("kpis.csv")
     order = {c: i for i, c in enumerate(order_controllers(t3["controller"]))}
-    t3 = t3.sort_values(["plant", "controller"], key=lambda s: s.map(order) if s.name == "controller" else s, kind="stable")
+    porder = {p: i for i, p in enumerate(PLANTS)}
+    t3 = t3.sort_values(["plant", "controller"], key=lambda s: s.map(order if s.name == "controller" else porder), kind="stable")
     t3.to_csv(out / "table_iii.csv", index=False)
     kpis.to_csv(out / "kpis.csv", index=False)
     (out / "table_iii.md").write_text(markdown_table(t3) + "\n")

@@ -35,12 +35,13 @@ def _row(stage: str, s: dict[str, Any], val: dict[str, float], ref: dict[str, fl
 
 def collect(two_stage: Path, dpc: list[Path] = ()) -> dict[str, Any]:
     ts = _load(two_stage)
+    local = ts.get("local", "ppo")  # recipes/two_stage.py local=ppo|dpc (runs before the option: ppo)
     es = _load(Path(two_stage) / "es")
-    ppo = _load(Path(two_stage) / "ppo")
+    loc = _load(Path(two_stage) / local)
     es_val = es["best"]["validation"]
     rows = [
         _row("ES (stage 1)", es, es_val, None, es.get("env_steps"), ts.get("es_wall_time_s")),
-        _row("PPO after ES (stage 2)", ppo, ppo["best"]["validation"], es_val, ppo.get("env_steps"), ts.get("ppo_wall_time_s")),
+        _row(f"{local.upper()} after ES (stage 2)", loc, loc["best"]["validation"], es_val, loc.get("env_steps"), ts.get(f"{local}_wall_time_s")),
     ]
     for d in dpc:
         s = _load(d)

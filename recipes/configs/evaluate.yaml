@@ -24,7 +24,7 @@ mpc:                        # options of MPC-ROM / MPC-LIN / oracle (MPCControll
   solver: auto              # auto (IPOPT via cyipopt when installed) | cyipopt | ripopt | ipopt
   solver_options: null      # IPOPT option overrides, e.g. {tol: 1.0e-6}
   resolve_every: 1          # re-solve every this many steps (1 = receding horizon)
-  oracle_resolve_every: 12  # the oracle re-plans every this many steps (each solve is a whole-day NLP; 1 = every step)
+  oracle_resolve_every: 48  # the oracle re-plans every this many steps (each solve is a whole-day NLP, ~10 s; 1 = every step)
 
 energyplus:                 # closed loop on the plant
   lead_days: 4              # days under the rule-based controller before each test day (4: the test day starts
