@@ -35,7 +35,15 @@ PAPER_TABLE_III = {"RL-PPO": {"dr": 16.31, "non_dr": 16.50}, "RL-ES": {"dr": 18.
 #: the ratios to MPC-ROM the issue quotes (rounded from the paper's Table III)
 PAPER_RATIOS = {"RL-PPO": {"dr": 1.19, "non_dr": 1.08}, "RL-ES": {"dr": 1.37, "non_dr": 1.13}, "MPC-LIN": {"dr": 1.35, "non_dr": 1.16}}
 GOAL_GAP = 1.05  # RL-PPO / MPC-ROM <= 1.05
-RL_NAMES = ("RL-PPO", "RL-ES", "RL-DPC", "ES→DPC")
+CLASSICAL = ("MPC-ROM", "MPC-LIN", "oracle", "rule-based")
+
+
+def learners(res: dict) -> tuple[str, ...]:
+    """The learned policies evaluated (every controller that is not classical), in the report order."""
+    from .sources import order_controllers
+
+    names = {c for plant in ("rom", "energyplus") for c in res.get(plant, {})}
+    return tuple(c for c in order_controllers(names) if c not in CLASSICAL)
 
 
 def check_against_table(ev: EvalRun, recomputed: dict, rtol: float = 1e-6) -> None:
@@ -73,9 +81,9 @@ def comparisons(res: dict) -> dict[str, Any]:
         p: dict[str, Any] = {}
         for key, _ in DAY_TYPES:
             d = {}
-            for rl in RL_NAMES + ("MPC-LIN", "rule-based", "oracle"):
+            for rl in learners(res) + ("MPC-LIN", "rule-based", "oracle"):
                 d[f"{rl}/MPC-ROM"] = ratio(res, plant, rl, "MPC-ROM", key)
-            for rl in RL_NAMES:
+            for rl in learners(res):
                 d[f"{rl}/MPC-LIN"] = ratio(res, plant, rl, "MPC-LIN", key)
             d["RL-PPO/RL-ES"] = ratio(res, plant, "RL-PPO", "RL-ES", key)
             p[key] = {k: v for k, v in d.items() if v is not None}
@@ -99,6 +107,13 @@ def goal_sentences(res: dict, comp: dict) -> list[str]:
             else:
                 ok = g <= GOAL_GAP
                 lines.append(f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — **{'met' if ok else 'not met'}: {g:.3f}× vs ≤ {GOAL_GAP:.2f}×** (gap {100 * (g - 1):+.1f} %).")
+            dpc = {k: c[f"{k}/MPC-ROM"] for k in learners(res) if "DPC" in k and f"{k}/MPC-ROM" in c}
+            if dpc:  # the DPC goal (best DPC pipeline within 5 % of MPC-ROM)
+                best = min(dpc, key=dpc.get)
+                lines.append(f"- {P}, {label} days: best DPC pipeline ({best}) within 5 % of MPC-ROM — **{'met' if dpc[best] <= GOAL_GAP else 'not met'}: {dpc[best]:.3f}×** (gap {100 * (dpc[best] - 1):+.1f} %).")
+            o = c.get("oracle/MPC-ROM")
+            if o is not None:
+                lines.append(f"- {P}, {label} days: the shrinking-horizon oracle costs {o:.4f}× MPC-ROM (h = 48): MPC-ROM is {'at' if abs(o - 1) < 1e-3 else 'not at'} the oracle's bound.")
             l_ = c.get("RL-PPO/MPC-LIN")
             if l_ is None:
                 lines.append(f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **not measured** (needs both RL-PPO and MPC-LIN).")
@@ -131,7 +146,7 @@ def rl_sentences(res: dict, comp: dict) -> list[str]:
                 imp = 100 * (1 - r)
                 paper = 100 * (1 - PAPER_TABLE_III["RL-PPO"][key] / PAPER_TABLE_III["RL-ES"][key])
                 lines.append(f"- {P}, {label}: PPO fine-tuning {'reduces' if imp > 0 else 'does not reduce'} RL-ES's cost: {imp:+.1f} % (paper: {paper:.1f} %).")
-            for rl in RL_NAMES:
+            for rl in learners(res):
                 r = pc[key].get(f"{rl}/MPC-LIN")
                 if r is not None:
                     lines.append(f"- {P}, {label}: {rl} vs MPC-LIN {r:.3f}× — {'ahead of' if r < 1 else 'behind'} MPC-LIN by {abs(100 * (1 - r)):.1f} %.")
@@ -142,15 +157,15 @@ def rl_sentences(res: dict, comp: dict) -> list[str]:
     if "rom" in res and "energyplus" in res:
         for key, label in DAY_TYPES:
             growth = {}
-            for rl in RL_NAMES + ("MPC-ROM", "MPC-LIN"):
+            for rl in learners(res) + ("MPC-ROM", "MPC-LIN"):
                 if rl in res["rom"] and rl in res["energyplus"] and res["rom"][rl][key]:
                     growth[rl] = res["energyplus"][rl][key] / res["rom"][rl][key]
             if growth:
                 lines.append(f"- ROM → EnergyPlus, {label}: cost ratio EnergyPlus/ROM " + ", ".join(f"{k} {v:.3f}×" for k, v in growth.items()) + ".")
-            learners = {k: v for k, v in growth.items() if k in ("RL-PPO", "RL-DPC", "ES→DPC")}
-            if "RL-PPO" in learners and len(learners) > 1:
-                best = min(learners, key=learners.get)
-                lines.append(f"- {label}: **{best}** transfers best to EnergyPlus among the learners ({', '.join(f'{k} {v:.3f}×' for k, v in learners.items())}).")
+            lg = {k: v for k, v in growth.items() if k not in CLASSICAL and k != "RL-ES"}
+            if "RL-PPO" in lg and len(lg) > 1:
+                best = min(lg, key=lg.get)
+                lines.append(f"- {label}: **{best}** transfers best to EnergyPlus among the learners (smallest cost growth: {', '.join(f'{k} {v:.3f}×' for k, v in lg.items())}).")
     return lines
 
 

@@ -45,7 +45,8 @@ def collect(two_stage: Path, dpc: list[Path] = ()) -> dict[str, Any]:
     ]
     for d in dpc:
         s = _load(d)
-        label = "DPC after ES" if s.get("init_policy") else "DPC from scratch"
+        init = str(s.get("init_policy") or "")
+        label = "DPC after ES→DPC (continued)" if "dpc" in init.lower() else ("DPC after ES" if init else "DPC from scratch")
         rows.append(_row(label, s, s["best"]["validation"], es_val if s.get("init_policy") else None, s.get("env_steps"), s.get("wall_time_s")))
     return {"rows": rows, "two_stage_run": ts.get("mlflow_run_id"), "two_stage_wall_time_s": ts.get("wall_time_s"), "note": "validation = best policy of each run on the shared validation protocol (8 July days x {no DR, DR}); env steps on the joined axis (PPO/DPC continue ES's)"}
 
