@@ -110,10 +110,10 @@ reproduce: install ipopt-or-ripopt
 	$(PY) -m analysis.readme_tables
 
 # the same pipeline and report layout on reduced sizes (a few minutes): tiny ES/PPO/DPC budgets,
-# one test day (with and without its DR event), MPC re-solved every 6 steps. Numbers are NOT results.
+# one test day (with and without its DR event), MPC re-solved every 6 steps, the oracle every 96. Numbers are NOT results.
 QUICK_ES = es.generations=4 es.population_size=16 budget.es_wall_time_s=60
 QUICK_PPO = ppo.total_env_steps=6912 "ppo.overrides=['ppo.num_envs=8','ppo.minibatch_size=512','ppo.value_warmup_batches=1']" budget.ppo_wall_time_s=60
-QUICK_EVAL = "cases.days=[[8,2]]" mpc.resolve_every=6 mpc.oracle_resolve_every=48 energyplus.lead_days=1
+QUICK_EVAL = "cases.days=[[8,2]]" mpc.resolve_every=6 mpc.oracle_resolve_every=96 energyplus.lead_days=1
 reproduce-quick: install ipopt-or-ripopt
 	$(PY) recipes/two_stage.py --no-progress run_name=quick-$(RUN) local=ppo $(QUICK_ES) $(QUICK_PPO)
 	$(PY) recipes/dpc.py --no-progress run_name=quick-$(RUN) init_policy=models:/bldg-es@champion dpc.steps=3 dpc.episodes_per_step=8 "validation.days=[[7,2]]"
