@@ -5,7 +5,7 @@
 seed: 0
 local: dpc                  # dpc | ppo. dpc: measured better validation cost in the same budget (README, "Two-stage")
 run_name: null              # default: two_stage-<date>-<time>-s<seed>
-output_dir: outputs/two_stage   # parent folder; the stages run in <run>/es and <run>/ppo
+output_dir: outputs/two_stage   # parent folder; the stages run in <run>/es and <run>/<local> (ppo or dpc)
 threads: 1
 
 budget:                     # wall-clock caps of the stages (s); each stage also stops at its own step budget below
