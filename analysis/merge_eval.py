@@ -50,10 +50,8 @@ def merge(folders: list[str | Path], out: str | Path) -> Path:
         raise ValueError("--out must be a new folder, not one of the inputs")
     out.mkdir(parents=True, exist_ok=True)
 
-    def cat(name: str) -> pd.DataFrame:
-        return pd.concat([pd.read_csv(r.folder / name) for r in runs if (r.folder / name).is_file()], ignore_index=True)
-
-    t3, kpis = cat("table_iii.csv"), cat("kpis.csv")
+    t3 = pd.concat([r.table_iii for r in runs], ignore_index=True)  # as EvalRun.load read (and checked) them
+    kpis = pd.concat([r.kpis for r in runs], ignore_index=True)
     order = {c: i for i, c in enumerate(order_controllers(t3["controller"]))}
     porder = {p: i for i, p in enumerate(PLANTS)}
     t3 = t3.sort_values(["plant", "controller"], key=lambda s: s.map(order if s.name == "controller" else porder), kind="stable")
@@ -62,7 +60,7 @@ def merge(folders: list[str | Path], out: str | Path) -> Path:
     (out / "table_iii.md").write_text(markdown_table(t3) + "\n")
     (out / "kpis.md").write_text(markdown_table(kpis) + "\n")
     if all((r.folder / "episodes.csv").is_file() for r in runs):
-        cat("episodes.csv").to_csv(out / "episodes.csv", index=False)
+        pd.concat([pd.read_csv(r.folder / "episodes.csv") for r in runs], ignore_index=True).to_csv(out / "episodes.csv", index=False)
     pd.concat([r.traces for r in runs], ignore_index=True).to_csv(out / TRACES_FILE, index=False)
     (out / "cases.json").write_text(json.dumps(ref.cases, indent=1))
     controllers: dict[str, Any] = {}

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .sources import PLANT_LABEL, EvalRun, table_from_traces
+from .sources import PLANT_LABEL, EvalRun, order_controllers, table_from_traces
 
 DEFAULT_OUT = Path(__file__).resolve().parent
 DAY_TYPES = (("dr", "DR"), ("non_dr", "non-DR"))
@@ -40,8 +40,6 @@ CLASSICAL = ("MPC-ROM", "MPC-LIN", "oracle", "rule-based")
 
 def learners(res: dict) -> tuple[str, ...]:
     """The learned policies evaluated (every controller that is not classical), in the report order."""
-    from .sources import order_controllers
-
     names = {c for plant in ("rom", "energyplus") for c in res.get(plant, {})}
     return tuple(c for c in order_controllers(names) if c not in CLASSICAL)
 
@@ -75,15 +73,16 @@ def fmt_ratio(r: float | None) -> str:
 def comparisons(res: dict) -> dict[str, Any]:
     """Every ratio the report states, per plant and day type (None where a controller is absent)."""
     out: dict[str, Any] = {}
+    rls = learners(res)
     for plant in ("rom", "energyplus"):
         if plant not in res:
             continue
         p: dict[str, Any] = {}
         for key, _ in DAY_TYPES:
             d = {}
-            for rl in learners(res) + ("MPC-LIN", "rule-based", "oracle"):
+            for rl in rls + ("MPC-LIN", "rule-based", "oracle"):
                 d[f"{rl}/MPC-ROM"] = ratio(res, plant, rl, "MPC-ROM", key)
-            for rl in learners(res):
+            for rl in rls:
                 d[f"{rl}/MPC-LIN"] = ratio(res, plant, rl, "MPC-LIN", key)
             d["RL-PPO/RL-ES"] = ratio(res, plant, "RL-PPO", "RL-ES", key)
             p[key] = {k: v for k, v in d.items() if v is not None}

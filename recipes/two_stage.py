@@ -206,7 +206,6 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
             "es": {k: es_summary.get(k) for k in ("run_dir", "stopped", "generation", "env_steps", "wall_time_s", "best", "registered", "mlflow_run_id")},
             local: {k: local_summary[k] for k in keys if k in local_summary},
             "es_validation": es_v,
-            f"{local}_validation": loc_v,
             "local_validation": loc_v,
             **improvement,
             "es_wall_time_s": float(es_summary["wall_time_s"]),
