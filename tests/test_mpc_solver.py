@@ -31,7 +31,7 @@ def test_persistent_nlp_closed_loop_matches_solverfactory(building_data, exo):
     for linearized in (False, True):
         runs = {}
         for interface in ("persistent", "factory"):
-            ctl = MPCController(rom, exo, horizon=12, linearized=linearized, interface=interface, solver="cyipopt", time_limit=None)
+            ctl = MPCController(rom, exo, horizon=12, linearized=linearized, interface=interface, solver="cyipopt", solver_options=TIGHT, time_limit=None)
             ctl.reset(CASE_DR)
             T = np.array([24.4, 24.8, 24.2, 24.9, 24.6])
             rom_np = RomNumpy(rom)
@@ -44,7 +44,7 @@ def test_persistent_nlp_closed_loop_matches_solverfactory(building_data, exo):
             assert ctl.fallback_count == 0
             runs[interface] = (np.array(plans), np.array(objs), ctl)
         (pp, op, cp), (pf, of, cf) = runs["persistent"], runs["factory"]
-        np.testing.assert_allclose(op, of, rtol=1e-5, atol=1e-5)  # (IPOPT tol 1e-6, different iterates)
+        np.testing.assert_allclose(op, of, rtol=1e-6, atol=1e-7)  # (tight tolerances, different iterates)
         # the applied actions agree before the DR event; inside it (t >= 147) the energy
         # weight is 0 and the objective is flat along some flow/T_da directions, so only
         # the objective (above) and the plans' exact-ROM costs are unique there
@@ -100,3 +100,61 @@ def test_short_closed_loop_mpc_lin_beats_rule_based(building_data, exo):
     lin = rom_closed_loop(MPCController(rom, exo, horizon=12, linearized=True), rom, exo, CASE_DR, n_steps=48)
     rb = rom_closed_loop(RuleBasedController(), rom, exo, CASE_DR, n_steps=48)
     assert lin["cost"].sum() < rb["cost"].sum()
+
+
+def test_reduced_nlp_equals_full_nlp_on_decision_columns(building_data, exo):
+    """The problem IPOPT sees (ReducedNLP) is the full ASL problem with the data columns
+    dropped: objective, gradient, constraints, Jacobian and Hessian (lower triangle) at a
+    random point equal PyNumero's own evaluations of the full NLP restricted to the
+    decision variables; data written with set_data reaches the ASL."""
+    import gc
+
+    rom = building_data[1]
+    ctl = MPCController(rom, exo, horizon=6, solver="cyipopt", safeguard=False)
+    ctl.reset(CASE_DR)
+    ctl(obs_at(exo, CASE_DR, 150, np.full(5, 24.5)))
+    assert gc.isenabled()  # the solve turned the collector off and back on
+    r = ctl.solver._nlp
+    nlp, free = r.nlp, r.free
+    rng = np.random.default_rng(0)
+    full = r._full.copy()
+    other = np.setdiff1d(np.arange(full.size), free)
+    assert other.size > 0 and free.size == r.n
+    full[other] = rng.uniform(0.5, 2.0, other.size)  # new data values
+    r.set_data(other, full[other])
+    x = rng.uniform(0.5, 2.0, r.n)
+    y = rng.normal(size=r.m)
+    full[free] = x
+    nlp.set_primals(full)
+    f_ref, g_ref, c_ref = nlp.evaluate_objective(), nlp.evaluate_grad_objective()[free], nlp.evaluate_constraints().copy()
+    J_ref = nlp.evaluate_jacobian().toarray()[:, free]
+    nlp.set_duals(y)
+    nlp.set_obj_factor(0.7)
+    H_ref = np.tril(nlp.evaluate_hessian_lag().toarray()[np.ix_(free, free)])
+    nlp.set_obj_factor(1.0)
+    nlp.set_primals(np.zeros_like(full))  # the reduced problem must push its own vector
+    r._x[:] = np.nan
+    assert r.objective(x) == pytest.approx(f_ref, rel=1e-12)
+    np.testing.assert_allclose(r.gradient(x), g_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(r.constraints(x), c_ref, rtol=1e-12, atol=1e-12)
+    J = np.zeros((r.m, r.n))
+    rows, cols = r.jacobianstructure()
+    np.add.at(J, (rows, cols), r.jacobian(x))
+    np.testing.assert_allclose(J, J_ref, rtol=1e-12, atol=1e-12)
+    H = np.zeros((r.n, r.n))
+    rows, cols = r.hessianstructure()
+    assert np.all(rows >= cols)
+    np.add.at(H, (rows, cols), r.hessian(x, y, 0.7))
+    np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-12)
+
+
+def test_mpc_lin_gets_its_own_ipopt_options():
+    """MPC-LIN keeps the adaptive barrier update (its measured best), MPC-ROM the monotone
+    one with a small warm-start barrier; user options override both."""
+    from torchrl_bldg.control.mpc import PyomoSolver
+
+    rom_s, lin_s = PyomoSolver("cyipopt"), PyomoSolver("cyipopt", linearized=True)
+    assert rom_s.options["mu_strategy"] == "monotone" and rom_s.warm_options["mu_init"] == 1e-6
+    assert lin_s.options["mu_strategy"] == "adaptive" and lin_s.warm_options["mu_init"] == 1e-4
+    assert lin_s.options["mumps_pivot_order"] == rom_s.options["mumps_pivot_order"] == 0
+    assert PyomoSolver("cyipopt", {"mu_strategy": "monotone"}, linearized=True).options["mu_strategy"] == "monotone"

@@ -216,10 +216,23 @@ class RomNumpy:
         """States ``(n+1, 5)`` [°C] from ``T0 (5,)`` under ``actions (n, 6)`` (physical
         ``[ṁ1..ṁ5, T_da]``) with exogenous ``T_out (n,)``, ``Q_solar, Q_int (n, 5)``."""
         n = actions.shape[0]
+        p = self.p
+        actions = np.asarray(actions, dtype=np.float64)
+        # the terms that do not depend on the state, for all steps at once (same sum as step)
+        exo = (
+            p["b_out"] * np.asarray(T_out, dtype=np.float64)[:, None]
+            + p["b_solar"] * np.asarray(Q_solar, dtype=np.float64)
+            + p["b_int"] * np.asarray(Q_int, dtype=np.float64)
+            + p["offset"]
+        )
+        bm = self._bh * actions[:, :5]
+        T_da = actions[:, 5:6]
+        At = self.A.T
         T = np.empty((n + 1, np.shape(T0)[-1]))
         T[0] = T0
         for k in range(n):
-            T[k + 1] = self.step(T[k], actions[k, :5], actions[k, 5], T_out[k], Q_solar[k], Q_int[k])
+            Tk = T[k]
+            T[k + 1] = Tk @ At + bm[k] * (Tk - T_da[k]) + exo[k]
         return T
 
     def jacobian(self, T: np.ndarray, m_dot: np.ndarray, T_da: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

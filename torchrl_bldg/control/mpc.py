@@ -84,6 +84,8 @@ from .mpc_controller import FallbackEvent, MPCController
 from .mpc_model import DATA_VARS, ModelHandles, ProblemData, build_mpc_model
 from .mpc_solver import (
     DEFAULT_SOLVER_OPTIONS,
+    LIN_SOLVER_OPTIONS,
+    LIN_WARM_START_OPTIONS,
     SOLVERS,
     WARM_START_OPTIONS,
     PyomoSolver,
@@ -97,6 +99,8 @@ from .mpc_solver import (
 __all__ = [
     "DATA_VARS",
     "DEFAULT_SOLVER_OPTIONS",
+    "LIN_SOLVER_OPTIONS",
+    "LIN_WARM_START_OPTIONS",
     "PLAUSIBLE",
     "SOLVERS",
     "WARM_START_OPTIONS",

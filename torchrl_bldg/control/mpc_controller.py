@@ -124,7 +124,7 @@ class MPCController:
             time_limit = 5.0 + 0.05 * self.n_model
         elif isinstance(time_limit, str):
             raise ValueError(f"time_limit must be seconds, None or 'auto', got {time_limit!r}")
-        self.solver = PyomoSolver(solver, solver_options, interface=interface, time_limit=time_limit)
+        self.solver = PyomoSolver(solver, solver_options, interface=interface, time_limit=time_limit, linearized=self.linearized)
         desc = self.solver.describe()
         if desc not in _LOGGED_SOLVERS:
             _LOGGED_SOLVERS.add(desc)

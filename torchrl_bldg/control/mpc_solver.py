@@ -14,13 +14,15 @@ Interfaces (``interface=``):
 
 * ``"persistent"`` (default). For ``cyipopt``: one PyNumero :class:`PyomoNLP` is built from
   the Pyomo model **once per controller** (the ASL problem with exact sparse first and
-  second derivatives); each solve only writes numpy arrays — the data variables of
-  :mod:`.mpc_model` (state, forecasts, weights, expansion point) pinned through equal
-  lower and upper bounds (IPOPT ``fixed_variable_treatment = make_parameter``), the tail
-  freeze, the primal warm start — and passes the shifted multipliers of the previous solve
-  (``warm_start_init_point``). No NL file is written after the first solve and no value
-  goes through Pyomo components. For the executables: Pyomo's persistent APPSI NL writer
-  (refreshes only changed values) + the AMPL ``.sol`` reader.
+  second derivatives) and reduced to the decision variables
+  (:class:`~.mpc_ipopt.ReducedNLP`): each solve only writes numpy arrays — the data
+  variables of :mod:`.mpc_model` (state, forecasts, weights, expansion point) into the
+  ASL's primal vector, the tail freeze as equal bounds (IPOPT
+  ``fixed_variable_treatment = make_parameter``), the primal warm start — and passes the
+  shifted multipliers of the previous solve (``warm_start_init_point``). No NL file is
+  written after the first solve and no value goes through Pyomo components. For the
+  executables: Pyomo's persistent APPSI NL writer (refreshes only changed values) + the
+  AMPL ``.sol`` reader.
 * ``"factory"``: Pyomo's standard ``SolverFactory(name).solve`` (a fresh NL file every
   solve), to cross-check the persistent paths.
 
@@ -31,6 +33,7 @@ raises :class:`SolveError` otherwise (the controller then falls back).
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import re
@@ -52,15 +55,54 @@ logger = logging.getLogger(__name__)
 
 SOLVERS: tuple[str, ...] = ("cyipopt", "ripopt", "ipopt")
 #: default options per solver (IPOPT option names; ripopt accepts the same).
-#: IPOPT's adaptive barrier update halves its iteration count on these warm-started problems.
+#:
+#: IPOPT (``cyipopt``), measured on the benchmark day (``benchmarks/mpc_solve_time.py``,
+#: MPC-ROM h = 48, 288 warm-started solves; README "MPC solve time"):
+#:
+#: * ``mu_strategy = monotone`` with the warm-start ``mu_init = 1e-6`` of
+#:   :data:`WARM_START_OPTIONS` and ``tol = 1e-5``: 699 iterations per day against 1451
+#:   with the adaptive (quality-function) update at ``tol = 1e-6``, which also does extra
+#:   linear solves per iteration; the day's closed-loop cost moves by 2e-5 (relative).
+#:   Most warm-started solves then take one Newton step; a larger warm ``mu_init`` (1e-5)
+#:   doubled the iterations and a smaller one (1e-7) tripled the hardest solve's.
+#: * ``mumps_pivot_order = 0`` (AMD) and ``min_refinement_steps = 0``: the KKT system is
+#:   small (~2,400 rows) and block-banded; MUMPS's automatic choice (AMF) and the forced
+#:   refinement step cost ~15 % each without changing an iterate that matters.
+#: * ``nlp_scaling_method = none``: the model is scaled by construction (stage costs O(1),
+#:   temperatures O(10) °C); IPOPT's gradient-based scaling left every factor at 1 here
+#:   (identical iterates) and cost a gradient and Jacobian evaluation per solve.
 DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "ripopt": {"tol": 1e-6, "max_iter": 500, "print_level": 0},
-    "cyipopt": {"tol": 1e-6, "max_iter": 500, "print_level": 0, "mu_strategy": "adaptive", "fixed_variable_treatment": "make_parameter"},
+    "cyipopt": {
+        "tol": 1e-5,
+        "max_iter": 500,
+        "print_level": 0,
+        "mu_strategy": "monotone",
+        "fixed_variable_treatment": "make_parameter",
+        "nlp_scaling_method": "none",
+        "mumps_pivot_order": 0,
+        "min_refinement_steps": 0,
+    },
     "ipopt": {"tol": 1e-6, "max_iter": 500, "print_level": 0, "mu_strategy": "adaptive"},
 }
-#: IPOPT options added when a solve is warm-started with the shifted previous multipliers
+#: IPOPT options added when a solve is warm-started with the shifted previous multipliers:
+#: start the barrier near the previous solution's complementarity and leave its iterates
+#: (almost) where they are
 WARM_START_OPTIONS: dict[str, Any] = {
     "warm_start_init_point": "yes",
+    "mu_init": 1e-6,
+    "warm_start_bound_push": 1e-8,
+    "warm_start_bound_frac": 1e-8,
+    "warm_start_slack_bound_push": 1e-8,
+    "warm_start_slack_bound_frac": 1e-8,
+    "warm_start_mult_bound_push": 1e-8,
+}
+#: MPC-LIN with IPOPT: its expansion point moves with every plan, so a warm start is
+#: farther from the new optimum (30–100 iterations per occupied-hours solve); there the
+#: adaptive barrier update at ``tol = 1e-6`` from ``mu_init = 1e-4`` beat the monotone one
+#: (7.7k vs 28k iterations per day, benchmark case). Merged over the defaults.
+LIN_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"cyipopt": {"tol": 1e-6, "mu_strategy": "adaptive"}}
+LIN_WARM_START_OPTIONS: dict[str, Any] = {
     "mu_init": 1e-4,
     "warm_start_bound_push": 1e-6,
     "warm_start_bound_frac": 1e-6,
@@ -167,6 +209,8 @@ class PyomoSolver:
     Args:
         name: one of :data:`SOLVERS` or ``"auto"`` (:func:`default_solver`).
         options: overrides of :data:`DEFAULT_SOLVER_OPTIONS` (IPOPT option names).
+        linearized: the model is MPC-LIN's: :data:`LIN_SOLVER_OPTIONS` and
+            :data:`LIN_WARM_START_OPTIONS` apply (under ``options``).
         interface: ``"persistent"`` (default) or ``"factory"`` (module docstring).
         time_limit: time limit per solve [s]: IPOPT ``max_cpu_time`` for the in-process
             ``cyipopt`` (CPU seconds of this process, so a loaded machine does not turn slow
@@ -179,7 +223,14 @@ class PyomoSolver:
         warm_duals: pass the shifted multipliers of the previous solve (cyipopt).
     """
 
-    def __init__(self, name: str = "auto", options: dict[str, Any] | None = None, interface: str | None = None, time_limit: float | None = None) -> None:
+    def __init__(
+        self,
+        name: str = "auto",
+        options: dict[str, Any] | None = None,
+        interface: str | None = None,
+        time_limit: float | None = None,
+        linearized: bool = False,
+    ) -> None:
         if name == "auto":
             name = default_solver()
         if name not in SOLVERS:
@@ -192,7 +243,10 @@ class PyomoSolver:
             raise RuntimeError("the persistent interface of the executables needs Pyomo's compiled APPSI extension")
         self.name = name
         self.interface = interface
-        self.options = {**DEFAULT_SOLVER_OPTIONS[name], **(options or {})}
+        lin = linearized and name in LIN_SOLVER_OPTIONS
+        self.options = {**DEFAULT_SOLVER_OPTIONS[name], **(LIN_SOLVER_OPTIONS[name] if lin else {}), **(options or {})}
+        #: options of warm-started solves (cyipopt persistent), under ``options``
+        self.warm_options = {**WARM_START_OPTIONS, **(LIN_WARM_START_OPTIONS if lin else {})}
         self.time_limit = time_limit
         self.warm_duals = True
         self.last_info: SolveInfo | None = None
@@ -205,7 +259,7 @@ class PyomoSolver:
         self._idx: dict[str, np.ndarray] = {}
         self._data_idx: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._cidx: dict[str, np.ndarray] = {}
-        self._lb0 = self._ub0 = None
+        self._lb0 = self._ub0 = self._x_init = None
         self._duals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._shift_maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._writer = None
@@ -218,7 +272,7 @@ class PyomoSolver:
 
     def __getstate__(self) -> dict:  # picklable before use (parallel evaluation)
         st = dict(self.__dict__)
-        st.update(_h=None, _nlp=None, _idx={}, _data_idx={}, _cidx={}, _lb0=None, _ub0=None, _duals=None, _shift_maps={},
+        st.update(_h=None, _nlp=None, _idx={}, _data_idx={}, _cidx={}, _lb0=None, _ub0=None, _x_init=None, _duals=None, _shift_maps={},
                   _writer=None, _tmpdir=None, _factory=None, last_iterate=None)
         return st
 
@@ -250,8 +304,11 @@ class PyomoSolver:
             self._h = handles
 
     def _build_pynumero(self) -> None:
-        """Build the ASL problem once: data variables unfixed (pinned by bounds per solve)."""
+        """Build the ASL problem once (data variables unfixed) and its reduction to the
+        decision variables (:class:`~.mpc_ipopt.ReducedNLP`): IPOPT never sees the data."""
         from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
+
+        from .mpc_ipopt import ReducedNLP
 
         h = self._h
         assert h is not None
@@ -264,27 +321,37 @@ class PyomoSolver:
         finally:
             for v in data_vars + frozen:
                 v.fix()
-        self._nlp = nlp
         pos = {id(v): j for j, v in enumerate(nlp.get_pyomo_variables())}
+        nlp_idx: dict[str, np.ndarray] = {}
         for name in h.data_names() + STEP_VARS:
             shape = np.shape(np.asarray([[0.0] * len(r) if isinstance(r, list) else 0.0 for r in h.var[name]]))
             j = np.asarray([pos.get(id(v), -1) for v in h.flat(name)], dtype=np.int64).reshape(shape)
             if name in STEP_VARS and np.any(j < 0):
                 raise RuntimeError(f"MPC model: decision variable {name} missing from the NLP")
-            self._idx[name] = j
+            nlp_idx[name] = j
         # data variables that multiply a zero ROM coefficient vanish from the problem:
         # (flat positions in the data array, NLP indices) of those that remain
         self._data_idx = {}
         for name in h.data_names():
-            j = self._idx[name].reshape(-1)
+            j = nlp_idx[name].reshape(-1)
             keep = np.nonzero(j >= 0)[0]
             self._data_idx[name] = (keep, j[keep])
+        free = np.sort(np.concatenate([nlp_idx[name].reshape(-1) for name in STEP_VARS]))
+        n_data = sum(j.size for _, j in self._data_idx.values())
+        if free.size + n_data != nlp.n_primals() or np.any(np.diff(free) <= 0):
+            raise RuntimeError("MPC model: NLP variables are not exactly the decision plus the data variables")
+        rnlp = ReducedNLP(nlp, free)
+        red = np.full(nlp.n_primals(), -1, dtype=np.int64)
+        red[free] = np.arange(free.size)
+        self._idx = {name: red[nlp_idx[name]] for name in STEP_VARS}  # positions among the decision variables
         for name in STEP_CONS:
             c = h.con[name]
             flat = [x for row in c for x in row] if isinstance(c[0], list) else list(c)
             shape = (h.n_steps, len(c[0])) if isinstance(c[0], list) else (h.n_steps,)
             self._cidx[name] = np.asarray(nlp.get_constraint_indices(flat), dtype=np.int64).reshape(shape)
-        self._lb0, self._ub0 = nlp.primals_lb().copy(), nlp.primals_ub().copy()
+        self._nlp = rnlp
+        self._x_init = nlp.init_primals()[free].copy()
+        self._lb0, self._ub0 = nlp.primals_lb()[free].copy(), nlp.primals_ub()[free].copy()
         self._duals, self._shift_maps = None, {}
 
     def update_bounds_from_model(self) -> None:
@@ -303,32 +370,28 @@ class PyomoSolver:
         if d not in self._shift_maps:
             N = self._h.n_steps
             src_k = np.minimum(np.arange(N) + d, N - 1)
-            vmap = np.arange(self._nlp.n_primals())
-            cmap = np.arange(self._nlp.n_constraints())
+            vmap = np.arange(self._nlp.n)
+            cmap = np.arange(self._nlp.m)
             for name in STEP_VARS:
                 j = self._idx[name]
                 vmap[j] = j[src_k]
             for name in STEP_CONS:
                 j = self._cidx[name]
                 cmap[j] = j[src_k]
-            for keep, j in self._data_idx.values():  # data: no multipliers worth keeping
-                vmap[j] = j
             self._shift_maps[d] = (vmap, cmap)
         return self._shift_maps[d]
 
     # ------------------------------------------------------------------ persistent PyNumero
     def _solve_pynumero(self, data: ProblemData, shift: int) -> tuple[dict[str, np.ndarray], float, int, str, int, float, float]:
-        from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP
-
         t0 = time.perf_counter()
         if self._nlp is None:
             self._build_pynumero()
-        idx = self._idx
-        x0 = self._nlp.init_primals().copy()
-        lb, ub = self._lb0.copy(), self._ub0.copy()
+        rnlp, idx = self._nlp, self._idx
         for name, val in data.data_values().items():
             keep, j = self._data_idx[name]
-            x0[j] = lb[j] = ub[j] = np.asarray(val, dtype=np.float64).reshape(-1)[keep]
+            rnlp.set_data(j, np.asarray(val, dtype=np.float64).reshape(-1)[keep])
+        x0 = self._x_init.copy()
+        lb, ub = self._lb0.copy(), self._ub0.copy()
         for name, val in data.step_values().items():
             x0[idx[name]] = val
         if data.n < self._h.n_steps:  # freeze the tail
@@ -336,57 +399,39 @@ class PyomoSolver:
                 j = idx[name][data.n :]
                 lb[j] = ub[j] = x0[j]
         x0 = np.clip(x0, lb, ub)
-
-        class _Pinned(CyIpoptNLP):
-            def x_init(self_):
-                return x0
-
-            def x_lb(self_):
-                return lb
-
-            def x_ub(self_):
-                return ub
-
-        it = [0]
-
-        def count(nlp_, alg_mod, iter_count, *rest) -> bool:  # 12-argument PyNumero callback
-            it[0] = int(iter_count)
-            return True
-
-        # the wrapper below assumes obj_factor = 1 in the NLP; a previous solve (restoration
-        # phase) may have left another value in this reused NLP
-        self._nlp.set_obj_factor(1.0)
-        prob = _Pinned(self._nlp, intermediate_callback=count)
         opts = {"sb": "yes", **self._opts()}
         duals = None
         if self.warm_duals and self._duals is not None and shift >= 1:
             vmap, cmap = self._shift_map(int(shift))
             lam, zl, zu = self._duals
             duals = (lam[cmap], zl[vmap], zu[vmap])
-            opts = {**WARM_START_OPTIONS, **opts}
-        for k, v in opts.items():
-            prob.add_option(k, v)
+            opts = {**self.warm_options, **opts}
+        prob = rnlp.problem(lb, ub, opts)
         t1 = time.perf_counter()
+        gc_was_enabled = gc.isenabled()
+        gc.disable()  # the solve allocates no cycles; collections would rescan the Pyomo model
         try:
             if duals is None:
                 x, info = prob.solve(x0)
             else:
                 x, info = prob.solve(x0, lagrange=duals[0], zl=duals[1], zu=duals[2])
         finally:
+            if gc_was_enabled:
+                gc.enable()
             prob.close()
         t2 = time.perf_counter()
         status = int(info["status"])
         # IPOPT: 0 = Solve_Succeeded, 1 = Solved_To_Acceptable_Level; map to AMPL codes
         code = 0 if status in (0, 1) else (200 if status == 2 else (400 if status in (-1, -4, -5) else 500))
         msg = info["status_msg"]
-        msg = (msg.decode() if isinstance(msg, bytes) else str(msg)) + f" after {it[0]} iterations"
+        msg = (msg.decode() if isinstance(msg, bytes) else str(msg)) + f" after {rnlp.iterations} iterations"
         x = np.asarray(x, dtype=np.float64)
         sol = {name: x[idx[name]] for name in STEP_VARS}
         if 0 <= code <= 99 and np.all(np.isfinite(x)):
             self._duals = (np.asarray(info["mult_g"], float), np.asarray(info["mult_x_L"], float), np.asarray(info["mult_x_U"], float))
         else:
             self._duals = None
-        return sol, float(info["obj_val"]), code, msg, it[0], t1 - t0, t2 - t1
+        return sol, float(info["obj_val"]), code, msg, rnlp.iterations, t1 - t0, t2 - t1
 
     # ------------------------------------------------------------------ NL-file executables
     def _solve_executable(self, data: ProblemData) -> tuple[dict[str, np.ndarray] | None, int, str, float, float]:
