@@ -72,10 +72,12 @@ def fig2_two_stage(runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_id
         lr = r.data.params.get("es.lr", "?")
         info["runs"].setdefault("es_finetune", []).append(r.info.run_id)
         curves.append((f"ES fine-tuning lr {lr} {run_label(r)}", r.info.run_id, {"color": next(ft_colors, "tab:gray"), "lw": 1.2}))
+    dpc_colors = iter(["tab:purple", "tab:pink", "tab:olive", "tab:cyan", "indigo"])  # one per DPC run
     for r in runs.dpc(dpc_ids):
         info["runs"].setdefault("dpc", []).append(r.info.run_id)
         warm = r.data.params.get("init_policy") not in (None, "", "None", "null")
-        curves.append((f"{'ES→DPC' if warm else 'DPC'} {run_label(r)}", r.info.run_id, {"color": "tab:purple", "lw": 1.2, "ls": "-."}))
+        style = {"color": next(dpc_colors, "tab:gray"), "lw": 1.2, "ls": "-." if warm else ":"}
+        curves.append((f"{'ES→DPC' if warm else 'DPC'} {run_label(r)}", r.info.run_id, style))
     if not curves:
         info["skipped"] = f"no two-stage, ES fine-tuning or DPC runs in the MLflow store {runs.uri}"
         return None, info
