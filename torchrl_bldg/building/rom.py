@@ -192,6 +192,21 @@ class RomNumpy:
         self.A = np.diag(self.p["a"]) + self.p["coupling"]
         self._bh = self.p["b_hvac"] * self.c_p
 
+    def _exogenous(self, T_out, Q_solar, Q_int) -> np.ndarray:
+        """The state-independent part ``b_out T_out + b_solar Q_solar + b_int Q_int + offset``
+        ``(..., 5)`` of a step (any leading shape: one step or a whole rollout at once)."""
+        p = self.p
+        return (
+            p["b_out"] * np.asarray(T_out, dtype=np.float64)[..., None]
+            + p["b_solar"] * np.asarray(Q_solar, dtype=np.float64)
+            + p["b_int"] * np.asarray(Q_int, dtype=np.float64)
+            + p["offset"]
+        )
+
+    def _advance(self, T: np.ndarray, bm: np.ndarray, T_da: np.ndarray, exo: np.ndarray) -> np.ndarray:
+        """``A T + bm (T - T_da) + exo`` with ``bm = b_hvac c_p ṁ`` (the state-dependent part)."""
+        return T @ self.A.T + bm * (T - T_da) + exo
+
     def step(self, T, m_dot, T_da, T_out, Q_solar, Q_int) -> np.ndarray:
         """Zone temperatures ``(..., 5)`` [°C] at the end of the interval (batched).
 
@@ -201,38 +216,22 @@ class RomNumpy:
         """
         T = np.asarray(T, dtype=np.float64)
         T_da = np.asarray(T_da, dtype=np.float64)[..., None]
-        T_out = np.asarray(T_out, dtype=np.float64)[..., None]
-        p = self.p
-        return (
-            T @ self.A.T
-            + p["b_out"] * T_out
-            + self._bh * np.asarray(m_dot, dtype=np.float64) * (T - T_da)
-            + p["b_solar"] * np.asarray(Q_solar, dtype=np.float64)
-            + p["b_int"] * np.asarray(Q_int, dtype=np.float64)
-            + p["offset"]
-        )
+        return self._advance(T, self._bh * np.asarray(m_dot, dtype=np.float64), T_da, self._exogenous(T_out, Q_solar, Q_int))
 
     def rollout(self, T0: np.ndarray, actions: np.ndarray, T_out: np.ndarray, Q_solar: np.ndarray, Q_int: np.ndarray) -> np.ndarray:
         """States ``(n+1, 5)`` [°C] from ``T0 (5,)`` under ``actions (n, 6)`` (physical
-        ``[ṁ1..ṁ5, T_da]``) with exogenous ``T_out (n,)``, ``Q_solar, Q_int (n, 5)``."""
+        ``[ṁ1..ṁ5, T_da]``) with exogenous ``T_out (n,)``, ``Q_solar, Q_int (n, 5)``.
+        The same arithmetic as :meth:`step`, with the state-independent terms of all steps
+        computed at once (MPC warm starts and the plan safeguard call this every step)."""
         n = actions.shape[0]
-        p = self.p
         actions = np.asarray(actions, dtype=np.float64)
-        # the terms that do not depend on the state, for all steps at once (same sum as step)
-        exo = (
-            p["b_out"] * np.asarray(T_out, dtype=np.float64)[:, None]
-            + p["b_solar"] * np.asarray(Q_solar, dtype=np.float64)
-            + p["b_int"] * np.asarray(Q_int, dtype=np.float64)
-            + p["offset"]
-        )
+        exo = self._exogenous(T_out, Q_solar, Q_int)
         bm = self._bh * actions[:, :5]
         T_da = actions[:, 5:6]
-        At = self.A.T
         T = np.empty((n + 1, np.shape(T0)[-1]))
         T[0] = T0
         for k in range(n):
-            Tk = T[k]
-            T[k + 1] = Tk @ At + bm[k] * (Tk - T_da[k]) + exo[k]
+            T[k + 1] = self._advance(T[k], bm[k], T_da[k], exo[k])
         return T
 
     def jacobian(self, T: np.ndarray, m_dot: np.ndarray, T_da: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
