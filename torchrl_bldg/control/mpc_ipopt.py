@@ -21,6 +21,7 @@ from __future__ import annotations
 from typing import Any, Callable
 
 import numpy as np
+from pyomo.contrib.pynumero.exceptions import PyNumeroEvaluationError
 
 
 class ReducedNLP:
@@ -64,7 +65,6 @@ class ReducedNLP:
         self._y = np.full(self.m, np.nan)
         self._obj_factor = np.nan
         self.iterations = 0
-        self.on_iteration: Callable[[int], None] | None = None
 
     # ------------------------------------------------------------------ per solve
     def set_data(self, idx: np.ndarray, values: np.ndarray) -> None:
@@ -89,12 +89,11 @@ class ReducedNLP:
             self.nlp.set_primals(self._full)
             self._x[:] = x
 
-    def _eval(self, fn: Callable, what: str):
-        from pyomo.contrib.pynumero.exceptions import PyNumeroEvaluationError
-
+    def _eval(self, fn: Callable, what: str, **kw):
+        """``fn(**kw)``; an ASL evaluation error becomes cyipopt's, so IPOPT cuts the step."""
         try:
-            return fn()
-        except PyNumeroEvaluationError as exc:  # let IPOPT cut the step instead of crashing
+            return fn(**kw)
+        except PyNumeroEvaluationError as exc:
             import cyipopt
 
             raise cyipopt.CyIpoptEvaluationError(f"error in {what} evaluation: {exc}") from exc
@@ -116,7 +115,7 @@ class ReducedNLP:
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         self._primals(x)
-        self._eval(lambda: self.nlp.evaluate_jacobian(out=self._jac), "Jacobian")
+        self._eval(self.nlp.evaluate_jacobian, "Jacobian", out=self._jac)
         return self._jac.data[self._jmask]
 
     def hessianstructure(self) -> tuple[np.ndarray, np.ndarray]:
@@ -130,7 +129,7 @@ class ReducedNLP:
         if obj_factor != self._obj_factor:
             self.nlp.set_obj_factor(obj_factor)
             self._obj_factor = obj_factor
-        self._eval(lambda: self.nlp.evaluate_hessian_lag(out=self._hess), "Hessian")
+        self._eval(self.nlp.evaluate_hessian_lag, "Hessian", out=self._hess)
         return self._hess.data[self._hmask]
 
     def intermediate(self, alg_mod, iter_count, *rest) -> bool:
