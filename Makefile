@@ -90,34 +90,57 @@ data: install
 	$(PY) -m torchrl_bldg.generation.generate --shipped
 
 # main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow:
-# two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, the evaluation of every controller
+# two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, the PPO-from-scratch sweep of
+# Fig. 3 (SCRATCH_ENVS envs per batch, SCRATCH_BUDGET_S s each), the evaluation of every controller
 # on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README tables.
-# MPC-LIN (~150 s per day) and the oracle (a whole-day NLP per solve) are evaluated in a second run on
-# $(SLOW_PLANT) (default: the ROM only; SLOW_PLANT=both adds them on EnergyPlus, ~25 min more on 2 cores);
-# analysis.merge_eval joins the two runs (same cases) for the report.
+# MPC-LIN (~60 s per day, the largest single part) and the oracle need no training: their
+# evaluation on $(SLOW_PLANT) runs in the background from the start, on one worker, while training
+# uses one torch thread; the learned policies, MPC-ROM and rule-based follow training;
+# analysis.merge_eval joins the two evaluation runs (same cases). A failure of either stops the
+# job (the other is stopped too) with a non-zero exit status.
 RUN := reproduce-$(shell date +%Y%m%d-%H%M%S)
 CONTROLLERS ?= [models:/bldg-ppo@champion,models:/bldg-es@champion,'ES→DPC=models:/bldg-dpc@champion',mpc-rom,rule-based]
 SLOW_CONTROLLERS ?= [mpc-lin,oracle]
-SLOW_PLANT ?= rom
+SLOW_PLANT ?= both
+SCRATCH_ENVS ?= 1,8,64,512
+SCRATCH_BUDGET_S ?= 75
 EVAL := outputs/evaluate
+# the pipeline of both presets; P_RUN (run-name prefix), P_ES_PPO (two-stage args), P_DPC (DPC
+# args), P_SCRATCH (sweep args) and P_EVAL (evaluation args) are set per target
+define pipeline
+@mkdir -p $(EVAL)
+@set -e; log=$(EVAL)/$(P_RUN)-slow.log; \
+echo "make: evaluating $(SLOW_CONTROLLERS) on plant=$(SLOW_PLANT) in the background (one worker), log $$log"; \
+$(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-slow plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)" backend.num_workers=1 $(P_EVAL) > $$log 2>&1 & slow=$$!; \
+trap 'kill $$slow 2>/dev/null || true' EXIT; \
+set -x; \
+$(PY) recipes/two_stage.py --no-progress run_name=$(P_RUN) local=ppo $(P_ES_PPO); \
+$(PY) recipes/dpc.py --no-progress run_name=$(P_RUN) init_policy=models:/bldg-es@champion $(P_DPC); \
+$(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); \
+$(PY) recipes/evaluate.py run_name=$(P_RUN) plant=both "controllers=$(CONTROLLERS)" $(P_EVAL); \
+{ set +x; } 2>/dev/null; echo "make: waiting for the background evaluation ($$log)"; \
+wait $$slow || { rc=$$?; tail -n 30 $$log >&2; echo "make: the evaluation of $(SLOW_CONTROLLERS) failed (exit $$rc), log $$log" >&2; exit $$rc; }; \
+trap - EXIT; tail -n 2 $$log; set -x; \
+$(PY) -m analysis.merge_eval $(EVAL)/$(P_RUN) $(EVAL)/$(P_RUN)-slow --out $(EVAL)/$(P_RUN)-all
+endef
+
+reproduce: P_RUN = $(RUN)
+reproduce: P_DPC = train.max_wall_time_s=900
+reproduce: P_SCRATCH = ppo.actor_lr=3e-4 train.total_env_steps=100000000 train.max_wall_time_s=$(SCRATCH_BUDGET_S) train.eval_every_env_steps=4608
 reproduce: install ipopt-or-ripopt
-	$(PY) recipes/two_stage.py --no-progress run_name=$(RUN) local=ppo
-	$(PY) recipes/dpc.py --no-progress run_name=$(RUN) init_policy=models:/bldg-es@champion train.max_wall_time_s=900
-	$(PY) recipes/evaluate.py run_name=$(RUN) plant=both "controllers=$(CONTROLLERS)"
-	$(PY) recipes/evaluate.py run_name=$(RUN)-slow plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)"
-	$(PY) -m analysis.merge_eval $(EVAL)/$(RUN) $(EVAL)/$(RUN)-slow --out $(EVAL)/$(RUN)-all
+	$(pipeline)
 	$(PY) -m analysis.report --eval $(EVAL)/$(RUN)-all
 	$(PY) -m analysis.readme_tables
 
 # the same pipeline and report layout on reduced sizes (a few minutes): tiny ES/PPO/DPC budgets,
-# one test day (with and without its DR event), MPC re-solved every 6 steps, the oracle every 96. Numbers are NOT results.
-QUICK_ES = es.generations=4 es.population_size=16 budget.es_wall_time_s=60
-QUICK_PPO = ppo.total_env_steps=6912 "ppo.overrides=['ppo.num_envs=8','ppo.minibatch_size=512','ppo.value_warmup_batches=1']" budget.ppo_wall_time_s=60
-QUICK_EVAL = "cases.days=[[8,2]]" mpc.resolve_every=6 mpc.oracle_resolve_every=96 energyplus.lead_days=1
+# a 2-point scratch sweep, one test day (with and without its DR event), MPC re-solved every 6
+# steps, the oracle every 96. Numbers are NOT results; the report goes to the run folder.
+reproduce-quick: P_RUN = quick-$(RUN)
+reproduce-quick: P_ES_PPO = es.generations=4 es.population_size=16 budget.es_wall_time_s=60 ppo.total_env_steps=6912 "ppo.overrides=['ppo.num_envs=8','ppo.minibatch_size=512','ppo.value_warmup_batches=1']" budget.ppo_wall_time_s=60
+reproduce-quick: P_DPC = dpc.steps=3 dpc.episodes_per_step=8 "validation.days=[[7,2]]"
+reproduce-quick: P_SCRATCH = train.total_env_steps=2304 ppo.steps_per_env=288 ppo.minibatch_size=512 ppo.value_warmup_batches=1 "validation.days=[[7,2]]"
+reproduce-quick: P_EVAL = "cases.days=[[8,2]]" mpc.resolve_every=6 mpc.oracle_resolve_every=96 energyplus.lead_days=1
+reproduce-quick: SCRATCH_ENVS = 2,8
 reproduce-quick: install ipopt-or-ripopt
-	$(PY) recipes/two_stage.py --no-progress run_name=quick-$(RUN) local=ppo $(QUICK_ES) $(QUICK_PPO)
-	$(PY) recipes/dpc.py --no-progress run_name=quick-$(RUN) init_policy=models:/bldg-es@champion dpc.steps=3 dpc.episodes_per_step=8 "validation.days=[[7,2]]"
-	$(PY) recipes/evaluate.py run_name=quick-$(RUN) plant=both $(QUICK_EVAL) "controllers=$(CONTROLLERS)"
-	$(PY) recipes/evaluate.py run_name=quick-$(RUN)-slow plant=$(SLOW_PLANT) $(QUICK_EVAL) "controllers=$(SLOW_CONTROLLERS)"
-	$(PY) -m analysis.merge_eval $(EVAL)/quick-$(RUN) $(EVAL)/quick-$(RUN)-slow --out $(EVAL)/quick-$(RUN)-all
+	$(pipeline)
 	$(PY) -m analysis.report --eval $(EVAL)/quick-$(RUN)-all --out $(EVAL)/quick-$(RUN)-all/analysis

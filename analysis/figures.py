@@ -108,37 +108,61 @@ def fig2_two_stage(runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_id
 
 
 # ============================================================================ Fig. 3
-def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None) -> tuple[Path | None, dict[str, Any]]:
-    """PPO from scratch, one curve per degree of parallelism (``ppo.num_envs``)."""
+def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tuple[Path | None, dict[str, Any]]:
+    """PPO from scratch, one curve per degree of parallelism (``ppo.num_envs``), against env
+    steps and against wall time (the sweep's budget), with the two-stage result for reference."""
     rs = runs.ppo_scratch(run_ids)
     info: dict[str, Any] = {"runs": {"ppo_scratch": [r.info.run_id for r in rs]}}
     if not rs:
         info["skipped"] = "no PPO-from-scratch runs (bldg-ppo, tag init=scratch); run e.g. `python recipes/ppo.py -m ppo.num_envs=1,8,64,512 tracking.register_name=null`"
         return None, info
-    fig, ax = plt.subplots(figsize=(8, 4.8))
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
     cmap = plt.get_cmap("viridis")
-    nums = sorted({int(r.data.params.get("ppo.num_envs", "0") or 0) for r in rs})
-    vals = []
-    for r in sorted(rs, key=lambda r: int(r.data.params.get("ppo.num_envs", "0") or 0)):
-        n = int(r.data.params.get("ppo.num_envs", "0") or 0)
+
+    def num_envs(r) -> int:
+        return int(r.data.params.get("ppo.num_envs", "0") or 0)
+
+    nums = sorted({num_envs(r) for r in rs})
+    vals, best, budget = [], {}, {}
+    for r in sorted(rs, key=num_envs):
+        n = num_envs(r)
         h = runs.history(r.info.run_id, "val/cost")
         if h.empty:
             continue
         c = cmap(nums.index(n) / max(1, len(nums) - 1))
-        ax.plot(h["step"].clip(lower=1), h["value"], color=c, label=f"{n} envs per batch {run_label(r)}")
+        label = f"{n} env{'s' if n != 1 else ''} per batch {run_label(r)}"
+        ax_s.plot(h["step"].clip(lower=1), h["value"], color=c, label=label, marker=".", ms=3)
+        wall = runs.history(r.info.run_id, "time/wall_s").rename(columns={"value": "wall"})
+        hw = h.merge(wall, on="step", how="inner")
+        if not hw.empty:
+            ax_t.plot(hw["wall"].clip(lower=1), hw["value"], color=c, marker=".", ms=3)
         vals.extend(h["value"].tolist())
+        best[str(n)] = float(h["value"].min())
+        budget[str(n)] = {"env_steps": int(h["step"].max()), "max_wall_time_s": r.data.params.get("train.max_wall_time_s"), "actor_lr": r.data.params.get("ppo.actor_lr")}
     if not vals:
         plt.close(fig)
         info["skipped"] = "the PPO-from-scratch runs log no val/cost"
         return None, info
-    ax.set_xscale("log")
-    _log_if_wide(ax, vals)
-    ax.set_xlabel("env steps (log)")
-    ax.set_ylabel("mean daily validation cost [cost units / day]")
-    ax.set_title("Fig. 3 — PPO from scratch at several degrees of parallelism")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ts = runs.two_stage(parent_id)
+    if ts is not None and ts.get("ppo") is not None:  # the same validation protocol (val_protocol)
+        h = runs.history(ts["ppo"].info.run_id, "val/cost")
+        if not h.empty:
+            ref = float(h["value"].min())
+            for ax in (ax_s, ax_t):
+                ax.axhline(ref, color="tab:red", ls="--", lw=1.2, label=f"two-stage ES→PPO best {run_label(ts['ppo'])}" if ax is ax_s else None)
+            info["two_stage_ppo_best"] = ref
+            info["runs"]["two_stage_ppo"] = ts["ppo"].info.run_id
+            vals.append(ref)
+    _log_if_wide(ax_s, vals)
+    for ax, xl in ((ax_s, "PPO env steps (log)"), (ax_t, "wall time [s] (log)")):
+        ax.set_xscale("log")
+        ax.set_xlabel(xl)
+        ax.grid(alpha=0.3, which="both")
+    ax_s.set_ylabel("mean daily validation cost [cost units / day]")
+    ax_s.legend(fontsize=8)
+    fig.suptitle("Fig. 3 — PPO from scratch at several degrees of parallelism (same budget per run)")
     info["num_envs"] = nums
+    info["best_val_cost"], info["budget"] = best, budget
     return _save(fig, out / "fig3_ppo_scratch.png"), info
 
 
@@ -293,7 +317,7 @@ def make_figures(eval_dir, out=DEFAULT_OUT, tracking_uri=None, two_stage_run=Non
             done[k] = {"path": None, "skipped": f"MLflow store unusable ({type(e).__name__}: {e})"}
         return done
     rec("fig2_two_stage", fig2_two_stage(runs, out, two_stage_run, es_finetune_runs, dpc_runs))
-    rec("fig3_ppo_scratch", fig3_ppo_scratch(runs, out, ppo_scratch_runs))
+    rec("fig3_ppo_scratch", fig3_ppo_scratch(runs, out, ppo_scratch_runs, two_stage_run))
     return done
 
 

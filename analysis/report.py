@@ -260,12 +260,33 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
             if f.get("path"):
                 rel = os.path.relpath(f["path"], out)
                 srcs = ", ".join(f"{k}: {v}" for k, v in (f.get("runs") or {}).items() if v) or "evaluation traces"
-                L += [f"### {name}", "", f"![{name}]({rel})", "", f"Source: {srcs}.", ""]
+                L += [f"### {name}", "", f"![{name}]({rel})", "", f"Source: {srcs}.", ""] + figure_findings(name, f)
             else:
                 L += [f"### {name}", "", f"Not drawn: {f['skipped']}.", ""]
     L += ["## MLflow runs behind these numbers", ""] + [f"- `{k}`: {', '.join(v) if isinstance(v, list) else v}" for k, v in runs.items()] + [""]
     (out / "report.md").write_text("\n".join(L))
     return results
+
+
+def figure_findings(name: str, info: dict[str, Any]) -> list[str]:
+    """Measured sentences under a figure (from the numbers the figure was drawn from)."""
+    if name != "fig3_ppo_scratch" or not info.get("best_val_cost"):
+        return []
+    parts = []
+    for n, v in sorted(info["best_val_cost"].items(), key=lambda kv: int(kv[0])):
+        b = info.get("budget", {}).get(n, {})
+        parts.append(f"{n} env{'s' if n != '1' else ''} per batch {v:.1f} ({b.get('env_steps', '?'):,} env steps)" if isinstance(b.get("env_steps"), int) else f"{n} envs {v:.1f}")
+    wall = {b.get("max_wall_time_s") for b in info.get("budget", {}).values()}
+    lr = {b.get("actor_lr") for b in info.get("budget", {}).values()} - {None}
+    how = "wall-time budget " + "/".join(sorted(str(w) for w in wall)) + " s per run" if None not in wall else "env-step budget"
+    if lr:
+        how += ", actor lr " + "/".join(sorted(str(x) for x in lr))
+    line = f"Best validation cost of PPO from scratch ({how}): " + "; ".join(parts) + "."
+    ref = info.get("two_stage_ppo_best")
+    if ref is not None:
+        best = min(info["best_val_cost"].values())
+        line += f" The two-stage ES→PPO run reached {ref:.1f} on the same validation protocol: the best from-scratch run is {best / ref:.2f}× that."
+    return [line, ""]
 
 
 def main(argv=None) -> int:

@@ -160,10 +160,15 @@ class Runs:
         return [r for r in self.experiment_runs("bldg-dpc") if r.info.status == "FINISHED"][:limit]
 
     def ppo_scratch(self, run_ids: list[str] | None = None) -> list:
-        """PPO runs from scratch (tag ``init = scratch``), any number of envs."""
+        """PPO runs from scratch (tag ``init = scratch``, not a two-stage child): the newest
+        finished run of each ``ppo.num_envs`` (one sweep), or exactly ``run_ids``."""
         if run_ids:
             return [self.get(r) for r in run_ids]
-        return [r for r in self.experiment_runs("bldg-ppo", "tags.init = 'scratch'") if not r.data.tags.get("mlflow.parentRunId")]
+        newest: dict[str, Any] = {}
+        for r in self.experiment_runs("bldg-ppo", "tags.init = 'scratch'"):  # newest first
+            if r.info.status == "FINISHED" and not r.data.tags.get("mlflow.parentRunId"):
+                newest.setdefault(r.data.params.get("ppo.num_envs", "?"), r)
+        return list(newest.values())
 
 
 def run_label(run) -> str:

@@ -62,6 +62,8 @@ def validate(cfg: dict[str, Any]) -> None:
     for k in ("total_env_steps", "eval_every", "checkpoint_every", "keep_checkpoints"):
         if tr[k] is None or int(tr[k]) < 1:
             raise ConfigError(f"train.{k}={tr[k]}: must be a positive integer")
+    if tr.get("eval_every_env_steps") is not None and int(tr["eval_every_env_steps"]) < 1:
+        raise ConfigError(f"train.eval_every_env_steps={tr['eval_every_env_steps']}: must be a positive integer or null")
     if cfg["task"]["name"] != "building":
         raise ConfigError(f"task.name={cfg['task']['name']!r}: PPO trains on the building env only")
     days = cfg["validation"]["days"] or []
@@ -146,6 +148,18 @@ def train(
         total = int(tr["total_env_steps"])
         n_batches = -(-total // pcfg.frames_per_batch)
         val, val_batch = None, -1
+        every_steps = tr.get("eval_every_env_steps")
+
+        def due_for_validation(steps_before: int) -> bool:
+            """After a batch: every ``eval_every`` batches, or each time the PPO frames cross a
+            multiple of ``eval_every_env_steps`` (one validation cost per env-step budget,
+            whatever the batch size: the Fig. 3 sweep), and after the last batch."""
+            if trainer.batches == n_batches:
+                return True
+            if every_steps is not None:
+                return trainer.env_steps // int(every_steps) > steps_before // int(every_steps)
+            return trainer.batches % int(tr["eval_every"]) == 0
+
         if trainer.batches == 0:
             val, val_batch = validate_policy(), 0
             start_val = val
@@ -163,7 +177,7 @@ def train(
                 if stop_after_batches is not None and ran >= stop_after_batches:
                     stopped = "stop_after_batches"
                     break
-                t0 = time.time()
+                t0, steps_before = time.time(), trainer.env_steps
                 consistent = False  # never checkpoint a half-applied update
                 data = trainer.collect()  # one batch: num_envs days of the exploring policy
                 t_collect = time.time() - t0
@@ -175,7 +189,7 @@ def train(
                 dt = time.time() - t0
                 m.update({"train/batches": trainer.batches, "train/env_steps": offset + trainer.env_steps, "train/ppo_env_steps": trainer.env_steps, "time/batch_s": dt, "time/collect_s": t_collect, "time/wall_s": run.wall_time(), "time/env_steps_per_s": pcfg.frames_per_batch / max(dt, 1e-9)})
                 tracker.log_metrics(m, step=offset + trainer.env_steps)
-                if trainer.batches % int(tr["eval_every"]) == 0 or trainer.batches == n_batches:
+                if due_for_validation(steps_before):
                     val, val_batch = validate_policy(), trainer.batches
                 if trainer.batches % int(tr["checkpoint_every"]) == 0 or trainer.batches == n_batches:
                     checkpoint()

@@ -66,12 +66,22 @@ def training_runs(eval_run):
             s = step if rid == es else 50_000 + step
             c.log_metric(rid, "val/cost_dr", base / (1 + k), step=s)
             c.log_metric(rid, "val/cost_nodr", base / (2 + k), step=s)
+    c.log_metric(ppo, "val/cost", 150.0, step=90_000)
+    # an older sweep's 8-env run (superseded by the newer one below) and one unfinished run
+    t0 = 1_700_000_000_000
+    old = c.create_run(exp["bldg-ppo"], start_time=t0, tags={"stage": "ppo", "init": "scratch"}).info.run_id
+    c.log_param(old, "ppo.num_envs", "8")
+    c.log_metric(old, "val/cost", 5000.0, step=288)
+    c.set_terminated(old)
+    running = c.create_run(exp["bldg-ppo"], start_time=t0 + 3, tags={"stage": "ppo", "init": "scratch"}).info.run_id
+    c.log_param(running, "ppo.num_envs", "512")
     scratch = {}
-    for n in (8, 64):
-        rid = c.create_run(exp["bldg-ppo"], tags={"stage": "ppo", "init": "scratch"}).info.run_id
+    for j, n in enumerate((8, 64)):
+        rid = c.create_run(exp["bldg-ppo"], start_time=t0 + 1 + j, tags={"stage": "ppo", "init": "scratch"}).info.run_id
         c.log_param(rid, "ppo.num_envs", str(n))
         for k in range(4):
             c.log_metric(rid, "val/cost", 1000.0 / (1 + k) + n, step=(k + 1) * 288 * n)
+            c.log_metric(rid, "time/wall_s", 10.0 * (k + 1), step=(k + 1) * 288 * n)
         scratch[n] = rid
     for rid in (parent, es, ppo, *scratch.values()):
         c.set_terminated(rid)
@@ -110,7 +120,14 @@ def test_figures_written_from_eval_and_mlflow(eval_run, training_runs, tmp_path)
     runs2 = done["fig2_two_stage"]["runs"]
     assert (runs2["two_stage_parent"], runs2["two_stage_es"], runs2["two_stage_ppo"]) == (training_runs["parent"], training_runs["es"], training_runs["ppo"])
     assert sorted(done["fig3_ppo_scratch"]["runs"]["ppo_scratch"]) == sorted(training_runs["scratch"].values())
-    assert done["fig3_ppo_scratch"]["num_envs"] == [8, 64]
+    assert done["fig3_ppo_scratch"]["num_envs"] == [8, 64]  # newest finished run per num_envs
+    assert done["fig3_ppo_scratch"]["best_val_cost"] == {"8": pytest.approx(258.0), "64": pytest.approx(314.0)}
+    assert done["fig3_ppo_scratch"]["two_stage_ppo_best"] == pytest.approx(150.0)
+    from analysis.report import figure_findings
+
+    line = figure_findings("fig3_ppo_scratch", done["fig3_ppo_scratch"])[0]
+    assert "8 envs per batch 258.0 (9,216 env steps)" in line and "64 envs per batch 314.0 (73,728 env steps)" in line and "lr" not in line
+    assert "reached 150.0" in line and "1.72×" in line
     assert done["fig5_day_profile"]["controller"] == "RL-PPO" and done["fig5_day_profile"]["day"] == "8-2"
     assert done["rom_vs_energyplus"]["path"] is None and "plant=both" in done["rom_vs_energyplus"]["skipped"]
     # explicit run ids override the search (only the given PPO-from-scratch run)

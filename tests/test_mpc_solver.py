@@ -148,13 +148,13 @@ def test_reduced_nlp_equals_full_nlp_on_decision_columns(building_data, exo):
     np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-12)
 
 
-def test_mpc_lin_gets_its_own_ipopt_options():
-    """MPC-LIN keeps the adaptive barrier update (its measured best), MPC-ROM the monotone
-    one with a small warm-start barrier; user options override both."""
+def test_mpc_lin_solves_start_cold_and_mpc_rom_warm():
+    """MPC-ROM warm-starts IPOPT with the shifted multipliers and a small barrier; MPC-LIN,
+    whose expansion point moves with each plan, starts each solve cold (its measured best).
+    Both run the same IPOPT options; user options override them."""
     from torchrl_bldg.control.mpc import PyomoSolver
 
     rom_s, lin_s = PyomoSolver("cyipopt"), PyomoSolver("cyipopt", linearized=True)
-    assert rom_s.options["mu_strategy"] == "monotone" and rom_s.warm_options["mu_init"] == 1e-6
-    assert lin_s.options["mu_strategy"] == "adaptive" and lin_s.warm_options["mu_init"] == 1e-4
-    assert lin_s.options["mumps_pivot_order"] == rom_s.options["mumps_pivot_order"] == 0
-    assert PyomoSolver("cyipopt", {"mu_strategy": "monotone"}, linearized=True).options["mu_strategy"] == "monotone"
+    assert rom_s.warm_duals and rom_s.warm_options["mu_init"] == 1e-6 and rom_s.options["mu_strategy"] == "monotone"
+    assert not lin_s.warm_duals and lin_s.options == rom_s.options
+    assert PyomoSolver("cyipopt", {"mu_strategy": "adaptive"}, linearized=True).options["mu_strategy"] == "adaptive"

@@ -107,6 +107,22 @@ def test_warm_start_from_es_policy_folder_acts_like_it(tmp_path):
         assert k in keys, k
 
 
+def val_steps_logged(run_dir: Path) -> list[int]:
+    rows = [json.loads(line) for line in (run_dir / "tracking" / "metrics.jsonl").read_text().splitlines()]
+    return sorted(r["step"] for r in rows if "val/cost" in r["metrics"])
+
+
+def test_eval_every_env_steps_spaces_validations_by_frames(tmp_path):
+    # 6 batches of 384 frames: a validation at start, at each crossing of 1000 frames, at the end
+    s = ppo_recipe.train(tiny_cfg(tmp_path, "run_name=every", "train.eval_every_env_steps=1000"), progress=False)
+    assert s["stopped"] == "completed" and s["batches"] == 6
+    assert val_steps_logged(tmp_path / "every") == [0, 1152, 2304]
+    ppo_recipe.train(tiny_cfg(tmp_path, "run_name=batches", "train.total_env_steps=1152"), progress=False)
+    assert val_steps_logged(tmp_path / "batches") == [0, 768, 1152]  # eval_every=2 batches, then the end
+    with pytest.raises(ConfigError, match="eval_every_env_steps"):
+        ppo_recipe.train(tiny_cfg(tmp_path, "run_name=bad", "train.eval_every_env_steps=0"), progress=False)
+
+
 def test_config_errors_before_any_run_folder(tmp_path):
     with pytest.raises(ConfigError, match="num_workers"):
         ppo_recipe.train(tiny_cfg(tmp_path, "run_name=bad", "ppo.num_workers=3"), progress=False)

@@ -40,6 +40,7 @@ train:
   total_env_steps: 2800000  # PPO env frames (validation excluded); rounded up to whole batches
   max_wall_time_s: null     # stop (with a checkpoint and the final policy) after this much wall time
   eval_every: 2             # batches between validations
+  eval_every_env_steps: null  # instead: validate each time the PPO frames cross a multiple of this (same validation cost at any ppo.num_envs; Fig. 3)
   checkpoint_every: 5       # batches between checkpoints (actor-critic, optimizers, RNGs, counters)
   keep_checkpoints: 3
   log_checkpoints: false    # also log each checkpoint to MLflow (6 MB each)

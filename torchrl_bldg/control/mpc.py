@@ -84,8 +84,7 @@ from .mpc_controller import FallbackEvent, MPCController
 from .mpc_model import DATA_VARS, ModelHandles, ProblemData, build_mpc_model
 from .mpc_solver import (
     DEFAULT_SOLVER_OPTIONS,
-    LIN_SOLVER_OPTIONS,
-    LIN_WARM_START_OPTIONS,
+    LIN_WARM_DUALS,
     SOLVERS,
     WARM_START_OPTIONS,
     PyomoSolver,
@@ -99,8 +98,7 @@ from .mpc_solver import (
 __all__ = [
     "DATA_VARS",
     "DEFAULT_SOLVER_OPTIONS",
-    "LIN_SOLVER_OPTIONS",
-    "LIN_WARM_START_OPTIONS",
+    "LIN_WARM_DUALS",
     "PLAUSIBLE",
     "SOLVERS",
     "WARM_START_OPTIONS",

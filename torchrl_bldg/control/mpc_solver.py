@@ -97,19 +97,16 @@ WARM_START_OPTIONS: dict[str, Any] = {
     "warm_start_slack_bound_frac": 1e-8,
     "warm_start_mult_bound_push": 1e-8,
 }
-#: MPC-LIN with IPOPT: its expansion point moves with every plan, so a warm start is
-#: farther from the new optimum (30–100 iterations per occupied-hours solve); there the
-#: adaptive barrier update at ``tol = 1e-6`` from ``mu_init = 1e-4`` beat the monotone one
-#: (7.7k vs 28k iterations per day, benchmark case). Merged over the defaults.
-LIN_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"cyipopt": {"tol": 1e-6, "mu_strategy": "adaptive"}}
-LIN_WARM_START_OPTIONS: dict[str, Any] = {
-    "mu_init": 1e-4,
-    "warm_start_bound_push": 1e-6,
-    "warm_start_bound_frac": 1e-6,
-    "warm_start_slack_bound_push": 1e-6,
-    "warm_start_slack_bound_frac": 1e-6,
-    "warm_start_mult_bound_push": 1e-6,
-}
+#: MPC-LIN starts every IPOPT solve cold (no shifted multipliers, IPOPT's default ``mu_init``
+#: and bound pushes; the primal start is still the shifted plan) under the same options: its
+#: expansion point moves with every plan, so the previous solution's multipliers are far from
+#: the new optimum (20–60 iterations per occupied-hours solve either way). Measured on the
+#: benchmark day (MPC-LIN h = 48, CPU seconds of one quiet core): cold + monotone at ``tol`` 1e-5
+#: 49.7 s, 5,983 iterations, day cost 88.68; the previous warm start with the adaptive update at
+#: ``tol`` 1e-6 from ``mu_init`` 1e-4: 97.2 s, 7,747 iterations, 88.45; warm + monotone from
+#: ``mu_init`` 1e-3: 89.0 s, 8,786 iterations, 91.45; cold + adaptive: 61.7 s, 6,355, 89.40
+#: (the linearized problems have several local optima, so the day cost moves by ~1 %).
+LIN_WARM_DUALS = False
 _OK_TERMINATIONS = (TerminationCondition.optimal, TerminationCondition.locallyOptimal)
 
 
@@ -209,8 +206,7 @@ class PyomoSolver:
     Args:
         name: one of :data:`SOLVERS` or ``"auto"`` (:func:`default_solver`).
         options: overrides of :data:`DEFAULT_SOLVER_OPTIONS` (IPOPT option names).
-        linearized: the model is MPC-LIN's: :data:`LIN_SOLVER_OPTIONS` and
-            :data:`LIN_WARM_START_OPTIONS` apply (under ``options``).
+        linearized: the model is MPC-LIN's: solves start cold (:data:`LIN_WARM_DUALS`).
         interface: ``"persistent"`` (default) or ``"factory"`` (module docstring).
         time_limit: time limit per solve [s]: IPOPT ``max_cpu_time`` for the in-process
             ``cyipopt`` (CPU seconds of this process, so a loaded machine does not turn slow
@@ -243,12 +239,11 @@ class PyomoSolver:
             raise RuntimeError("the persistent interface of the executables needs Pyomo's compiled APPSI extension")
         self.name = name
         self.interface = interface
-        lin = linearized and name in LIN_SOLVER_OPTIONS
-        self.options = {**DEFAULT_SOLVER_OPTIONS[name], **(LIN_SOLVER_OPTIONS[name] if lin else {}), **(options or {})}
+        self.options = {**DEFAULT_SOLVER_OPTIONS[name], **(options or {})}
         #: options of warm-started solves (cyipopt persistent), under ``options``
-        self.warm_options = {**WARM_START_OPTIONS, **(LIN_WARM_START_OPTIONS if lin else {})}
+        self.warm_options = dict(WARM_START_OPTIONS)
         self.time_limit = time_limit
-        self.warm_duals = True
+        self.warm_duals = LIN_WARM_DUALS if linearized else True
         self.last_info: SolveInfo | None = None
         self.last_iterate: dict[str, np.ndarray] | None = None
         self._h: ModelHandles | None = None
