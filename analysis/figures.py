@@ -123,7 +123,7 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
         return int(r.data.params.get("ppo.num_envs", "0") or 0)
 
     nums = sorted({num_envs(r) for r in rs})
-    vals, best, budget = [], {}, {}
+    vals, best, budget, protocols = [], {}, {}, set()
     for r in sorted(rs, key=num_envs):
         n = num_envs(r)
         h = runs.history(r.info.run_id, "val/cost")
@@ -138,7 +138,9 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
             ax_t.plot(hw["wall"].clip(lower=1), hw["value"], color=c, marker=".", ms=3)
         vals.extend(h["value"].tolist())
         best[str(n)] = float(h["value"].min())
-        budget[str(n)] = {"env_steps": int(h["step"].max()), "max_wall_time_s": r.data.params.get("train.max_wall_time_s"), "actor_lr": r.data.params.get("ppo.actor_lr")}
+        wall_cap = r.data.params.get("train.max_wall_time_s")
+        budget[str(n)] = {"env_steps": int(h["step"].max()), "max_wall_time_s": None if wall_cap in (None, "None", "null", "") else wall_cap, "actor_lr": r.data.params.get("ppo.actor_lr")}
+        protocols.add(r.data.params.get("derived.val_protocol"))
     if not vals:
         plt.close(fig)
         info["skipped"] = "the PPO-from-scratch runs log no val/cost"
@@ -146,7 +148,7 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
     ts = runs.two_stage(parent_id)
     if ts is not None and ts.get("ppo") is not None:  # the same validation protocol (val_protocol)
         h = runs.history(ts["ppo"].info.run_id, "val/cost")
-        if not h.empty:
+        if not h.empty and protocols <= {ts["ppo"].data.params.get("derived.val_protocol")}:  # else not comparable
             ref = float(h["value"].min())
             for ax in (ax_s, ax_t):
                 ax.axhline(ref, color="tab:red", ls="--", lw=1.2, label=f"two-stage ES→PPO best {run_label(ts['ppo'])}" if ax is ax_s else None)

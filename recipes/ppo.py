@@ -7,8 +7,10 @@ Usage (from the repository root)::
     python recipes/ppo.py                                              # PPO from scratch
     python recipes/ppo.py --resume outputs/ppo/<run_name>              # exact resume after a kill
     python recipes/ppo.py --help                                       # every config key
-    # paper Fig. 3: PPO from scratch at several degrees of parallelism, one env-step budget
-    python recipes/ppo.py -m ppo.num_envs=1,8,64,512 train.total_env_steps=2000000 tracking.register_name=null
+    # paper Fig. 3: PPO from scratch at several degrees of parallelism under one budget (wall
+    # time here, as make reproduce runs it; or one env-step budget: train.total_env_steps=2000000)
+    python recipes/ppo.py -m ppo.num_envs=1,8,64,512 ppo.actor_lr=3e-4 train.total_env_steps=100000000 \
+        train.max_wall_time_s=75 train.eval_every_env_steps=4608 tracking.register_name=null
 
 Algorithm (``torchrl_bldg.ppo``): a TorchRL ``Collector`` over one batched ``BuildingEnv``
 (``ppo.num_envs`` days per batch; ``ppo.num_workers > 1``: ``MultiSyncCollector``), ``GAE``,
