@@ -19,6 +19,7 @@ name                    source                                         command t
 ``dpc_step``            ``benchmarks/results/dpc_step.json``           ``python benchmarks/dpc_step.py``
 ``table_iii_rom``       ``analysis/results.json`` (``rom``)            ``python -m analysis.report --eval <run>``
 ``table_iii_energyplus`` ``analysis/results.json`` (``energyplus``)    ``python -m analysis.report --eval <run>``
+``goals``               ``analysis/results.json``                      ``python -m analysis.report --eval <run>``
 ======================  =============================================  ===========================================
 
 A missing source leaves a one-line "not measured yet: run <command>" note in its block.
@@ -134,6 +135,17 @@ def gen_table_iii(res: dict, plant: str) -> str:
     return md_table_iii(res, plant) + _src("analysis/results.json", f"; MLflow evaluation run(s) `{rid}`; full report: [analysis/report.md](analysis/report.md)")
 
 
+def gen_goals(res: dict) -> str:
+    """The goal and the paper's ratios as the report states them (sentences from the numbers)."""
+    from .report import comparisons, goal_sentences, paper_sentences
+
+    plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
+    comp = comparisons(plants)
+    ids = (res.get("runs") or {}).get("evaluate") or []
+    rid = "`, `".join(ids if isinstance(ids, list) else [ids])
+    return "\n".join(goal_sentences(plants, comp) + [""] + paper_sentences(comp)) + "\n" + _src("analysis/results.json", f"; MLflow evaluation run(s) `{rid}`")
+
+
 def gen_training(d: dict) -> str:
     def f(x, fmt="{:,.1f}"):
         return "–" if x is None else fmt.format(x)
@@ -157,6 +169,7 @@ GENERATORS: dict[str, dict[str, Any]] = {
     "dpc_step": _bench("dpc_step"),
     "training": {"source": "analysis/training.json", "command": "python -m analysis.training --two-stage outputs/two_stage/<run> --dpc outputs/dpc/<run>", "render": gen_training},
     "table_iii_rom": {"source": "analysis/results.json", "key": "rom", "command": "python -m analysis.report --eval outputs/evaluate/<run>", "render": lambda d: gen_table_iii(d, "rom")},
+    "goals": {"source": "analysis/results.json", "key": "rom", "command": "python -m analysis.report --eval outputs/evaluate/<run>", "render": gen_goals},
     "table_iii_energyplus": {"source": "analysis/results.json", "key": "energyplus", "command": "python -m analysis.report --eval outputs/evaluate/<run> (evaluation with plant=both)", "render": lambda d: gen_table_iii(d, "energyplus")},
 }
 

@@ -111,8 +111,10 @@ def goal_sentences(res: dict, comp: dict) -> list[str]:
                 best = min(dpc, key=dpc.get)
                 lines.append(f"- {P}, {label} days: best DPC pipeline ({best}) within 5 % of MPC-ROM — **{'met' if dpc[best] <= GOAL_GAP else 'not met'}: {dpc[best]:.3f}×** (gap {100 * (dpc[best] - 1):+.1f} %).")
             o = c.get("oracle/MPC-ROM")
-            if o is not None:
+            if o is not None and plant == "rom":
                 lines.append(f"- {P}, {label} days: the shrinking-horizon oracle costs {o:.4f}× MPC-ROM (h = 48): MPC-ROM is {'at' if abs(o - 1) < 1e-3 else 'not at'} the oracle's bound.")
+            elif o is not None:  # its plan is exact only for the ROM: on the plant it is no bound
+                lines.append(f"- {P}, {label} days: the oracle is no bound on the plant: it re-plans on the ROM only every `mpc.oracle_resolve_every` steps and follows its plan open loop in between, so model mismatch accumulates: {o:.3f}× MPC-ROM.")
             l_ = c.get("RL-PPO/MPC-LIN")
             if l_ is None:
                 lines.append(f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **not measured** (needs both RL-PPO and MPC-LIN).")

@@ -204,17 +204,20 @@ def test_readme_tables_fill_markers_and_check_detects_staleness(eval_run, tmp_pa
     }  # fmt: skip
     (bench / "env_throughput.json").write_text(json.dumps(env_json))
     readme = tmp_path / "README.md"
-    names = ("env_throughput", "ppo_throughput", "table_iii_rom", "table_iii_energyplus")
+    names = ("env_throughput", "ppo_throughput", "table_iii_rom", "table_iii_energyplus", "goals")
     readme.write_text("# t\n\nkept text\n" + "".join(f"<!-- BEGIN generated:{n} -->\nold\n<!-- END generated:{n} -->\nbetween\n" for n in names))
     args = ["--readme", str(readme), "--results", str(bench), "--analysis", str(tmp_path / "an" / "results.json")]
     assert main(args + ["--check"]) == 1
     assert main(args) == 0
     text = readme.read_text()
-    assert "kept text" in text and text.count("between") == 4 and "\nold\n" not in text
+    assert "kept text" in text and text.count("between") == 5 and "\nold\n" not in text
     assert "| 64 | 260,818 | 270,000 | 81,644 | 3,273 | 79.7× |" in text
     assert "Not measured yet: run `python benchmarks/ppo_throughput.py`" in text
     assert "no `energyplus` results" in text
     assert f"| MPC-ROM | {res['rom']['MPC-ROM']['dr']:.2f} | {res['rom']['MPC-ROM']['non_dr']:.2f} | 1.000× | 1.000× |" in text
+    gap = res["rom"]["RL-PPO"]["dr"] / res["rom"]["MPC-ROM"]["dr"]  # the goal sentence, from the same numbers
+    assert f"- ROM, DR days: RL-PPO within 5 % of MPC-ROM — **{'met' if gap <= 1.05 else 'not met'}: {gap:.3f}× vs ≤ 1.05×**" in text
+    assert "EnergyPlus: not measured" in text
     assert main(args + ["--check"]) == 0
     # a new measurement makes the README stale; --check reports it and writes nothing
     env_json["results"][0]["lean_sps"] = 300000.0
