@@ -90,7 +90,8 @@ data: install
 	$(PY) -m torchrl_bldg.generation.generate --shipped
 
 # main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow:
-# two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, the PPO-from-scratch sweep of
+# two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, Fig. 2's ES fine-tuning ablation
+# (es.lr 5e-6, 1e-5, 1e-6 from the ES champion, ESFT_BUDGET_S s each), the PPO-from-scratch sweep of
 # Fig. 3 (SCRATCH_ENVS envs per batch, SCRATCH_BUDGET_S s each), the evaluation of every controller
 # on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README tables.
 # MPC-LIN (~60 s per day, the largest single part) and the oracle need no training: their
@@ -104,9 +105,10 @@ SLOW_CONTROLLERS ?= [mpc-lin,oracle]
 SLOW_PLANT ?= both
 SCRATCH_ENVS ?= 1,8,64,512
 SCRATCH_BUDGET_S ?= 75
+ESFT_BUDGET_S ?= 120
 EVAL := outputs/evaluate
 # the pipeline of both presets; P_RUN (run-name prefix), P_ES_PPO (two-stage args), P_DPC (DPC
-# args), P_SCRATCH (sweep args) and P_EVAL (evaluation args) are set per target
+# args), P_ESFT (ES fine-tuning args), P_SCRATCH (sweep args) and P_EVAL (evaluation args) are set per target
 define pipeline
 @mkdir -p $(EVAL)
 @set -e; log=$(EVAL)/$(P_RUN)-slow.log; \
@@ -116,6 +118,7 @@ trap 'kill $$slow 2>/dev/null || true' EXIT; \
 set -x; \
 $(PY) recipes/two_stage.py --no-progress run_name=$(P_RUN) local=ppo $(P_ES_PPO); \
 $(PY) recipes/dpc.py --no-progress run_name=$(P_RUN) init_policy=models:/bldg-es@champion $(P_DPC); \
+$(PY) recipes/es.py --no-progress -m es.lr=5e-6,1e-5,1e-6 init_policy=models:/bldg-es@champion 'run_name=$(P_RUN)-esft$${es.lr}' train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); \
 $(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); \
 $(PY) recipes/evaluate.py run_name=$(P_RUN) plant=both "controllers=$(CONTROLLERS)" $(P_EVAL); \
 { set +x; } 2>/dev/null; echo "make: waiting for the background evaluation ($$log)"; \
@@ -138,6 +141,7 @@ reproduce: install ipopt-or-ripopt
 reproduce-quick: P_RUN = quick-$(RUN)
 reproduce-quick: P_ES_PPO = es.generations=4 es.population_size=16 budget.es_wall_time_s=60 ppo.total_env_steps=6912 "ppo.overrides=['ppo.num_envs=8','ppo.minibatch_size=512','ppo.value_warmup_batches=1']" budget.ppo_wall_time_s=60
 reproduce-quick: P_DPC = dpc.steps=3 dpc.episodes_per_step=8 "validation.days=[[7,2]]"
+reproduce-quick: P_ESFT = train.generations=2 es.population_size=16
 reproduce-quick: P_SCRATCH = train.total_env_steps=2304 ppo.steps_per_env=288 ppo.minibatch_size=512 ppo.value_warmup_batches=1 "validation.days=[[7,2]]"
 reproduce-quick: P_EVAL = "cases.days=[[8,2]]" mpc.resolve_every=6 mpc.oracle_resolve_every=96 energyplus.lead_days=1
 reproduce-quick: SCRATCH_ENVS = 2,8

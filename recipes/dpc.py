@@ -8,7 +8,7 @@ and backpropagates through all 288 steps (or truncated BPTT).
 Usage (from the repository root)::
 
     python recipes/dpc.py                                             # from scratch
-    python recipes/dpc.py init_policy=models:/bldg-es@champion train.env_steps_offset=22118400   # ES -> DPC
+    python recipes/dpc.py init_policy=models:/bldg-es@champion     # ES -> DPC (env-step axis continues the ES policy's)
     python recipes/dpc.py dpc.lr=3e-4 dpc.episodes_per_step=64 dpc.bptt_truncation=48
     python recipes/dpc.py --resume outputs/dpc/<run_name>            # exact resume after a kill
     python recipes/dpc.py --help                                      # every config key
@@ -32,7 +32,7 @@ import torch
 
 if str(Path(__file__).resolve().parent) not in sys.path:  # recipes/utils.py, as in TorchRL's sota-implementations
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-from utils import make_env, make_policy, make_validation, progress_postfix, validation_metrics  # noqa: E402
+from utils import make_env, make_policy, make_validation, progress_postfix, resolve_env_steps_offset, validation_metrics  # noqa: E402
 
 from torchrl_bldg.dpc import DPC, DPCConfig  # noqa: E402
 from torchrl_bldg.tracking import ConfigError, RecipeRun, load_config, run_cli  # noqa: E402
@@ -87,6 +87,7 @@ def train(
         torch.set_num_threads(int(cfg["threads"]))
     torch.manual_seed(seed)
     tr = cfg["train"]
+    resolve_env_steps_offset(cfg)  # before the run folder saves the config (a resume reuses the number)
     with RecipeRun("dpc", cfg, run_dir=run_dir, resume=resume, validate=validate, ckpt_format=CKPT_FORMAT) as run:
         # ------------------------------------------------------------ state
         ckpt = run.state

@@ -33,7 +33,7 @@ import torch
 
 if str(Path(__file__).resolve().parent) not in sys.path:  # recipes/utils.py, as in TorchRL's sota-implementations
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-from utils import TASKS, make_env_factory, make_policy, make_validation, progress_postfix, validation_metrics  # noqa: E402
+from utils import TASKS, make_env_factory, make_policy, make_validation, progress_postfix, resolve_env_steps_offset, validation_metrics  # noqa: E402
 
 from torchrl_bldg.es import ESConfig, OpenAIES  # noqa: E402
 from torchrl_bldg.tracking import ConfigError, RecipeRun, load_config, run_cli  # noqa: E402
@@ -104,6 +104,7 @@ def train(
         torch.set_num_threads(int(cfg["threads"]))
     torch.manual_seed(seed)
     tr, tcfg = cfg["train"], cfg["tracking"]
+    resolve_env_steps_offset(cfg)  # before the run folder saves the config (a resume reuses the number)
     with RecipeRun("es", cfg, run_dir=run_dir, resume=resume, validate=validate, ckpt_format=CKPT_FORMAT) as run:
         # ------------------------------------------------------------ state
         ckpt = run.state

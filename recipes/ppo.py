@@ -3,7 +3,7 @@
 Usage (from the repository root)::
 
     python recipes/ppo.py init_policy=models:/bldg-es@champion        # fine-tune the ES champion
-    python recipes/ppo.py init_policy=outputs/es/<run>/policy_best train.env_steps_offset=<ES env steps>
+    python recipes/ppo.py init_policy=outputs/es/<run>/policy_best     # the env-step axis continues the ES policy's
     python recipes/ppo.py                                              # PPO from scratch
     python recipes/ppo.py --resume outputs/ppo/<run_name>              # exact resume after a kill
     python recipes/ppo.py --help                                       # every config key
@@ -41,7 +41,7 @@ import torch
 if str(Path(__file__).resolve().parent) not in sys.path:  # recipes/utils.py, as in TorchRL's sota-implementations
     sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ppo_utils import make_actor_critic, make_train_env_factories, ppo_metrics  # noqa: E402
-from utils import make_env_factory, make_validation, progress_postfix, validation_metrics  # noqa: E402
+from utils import make_env_factory, make_validation, progress_postfix, resolve_env_steps_offset, validation_metrics  # noqa: E402
 
 from torchrl_bldg.modules import PPOActorCritic  # noqa: E402
 from torchrl_bldg.ppo import PPOConfig, episode_stats, make_ppo, ppo_update  # noqa: E402
@@ -105,6 +105,7 @@ def train(
         torch.set_num_threads(int(cfg["threads"]))
     torch.manual_seed(seed)
     tr = cfg["train"]
+    resolve_env_steps_offset(cfg)  # before the run folder saves the config (a resume reuses the number)
     with RecipeRun("ppo", cfg, run_dir=run_dir, resume=resume, validate=validate, ckpt_format=CKPT_FORMAT) as run:
         pcfg = PPOConfig.from_dict(cfg["ppo"])  # checked by validate() above
         # ------------------------------------------------------------ state

@@ -10,6 +10,7 @@ and two-stage runs train and validate on the same building and the same cases:
   ``cfg["validation"]``;
 * :func:`make_policy` — a fresh :class:`~torchrl_bldg.modules.PolicyMLP` from
   ``cfg["policy"]``, or ``cfg["init_policy"]`` loaded from the registry / a folder / a checkpoint;
+* :func:`resolve_env_steps_offset` — where a warm-started run's env-step axis starts;
 * :func:`validation_metrics`, :func:`progress_postfix` — what the loops log and show.
 """
 
@@ -65,6 +66,19 @@ def make_policy(cfg: Mapping[str, Any], seed: int, out_dim: int = 6):
             raise ValueError(f"init_policy={cfg['init_policy']}: a {type(policy).__name__} with out_dim {getattr(policy, 'out_dim', '?')}; this recipe needs a PolicyMLP with {out_dim} outputs")
         return policy
     return PolicyMLP(out_dim=out_dim, seed=int(seed), **dict(cfg["policy"]))
+
+
+def resolve_env_steps_offset(cfg: dict[str, Any]) -> int:
+    """In place: ``train.env_steps_offset: null`` becomes the env steps ``init_policy`` was saved
+    at (its recipe's ``meta``), so a fine-tuning curve continues the run it starts from on one
+    env-step axis (paper Fig. 2), or 0 without an init policy. An explicit number is kept."""
+    from torchrl_bldg.tracking import load_policy_meta
+
+    tr = cfg["train"]
+    if tr.get("env_steps_offset") is None:
+        meta = load_policy_meta(cfg["init_policy"], tracking_uri=(cfg.get("tracking") or {}).get("tracking_uri")) if cfg.get("init_policy") else {}
+        tr["env_steps_offset"] = int(meta.get("env_steps") or 0)
+    return int(tr["env_steps_offset"])
 
 
 def validation_metrics(v: Mapping[str, float], baseline: Mapping[str, float] | None = None) -> dict[str, float]:

@@ -90,7 +90,7 @@ def test_warm_start_from_es_policy_folder_acts_like_it(tmp_path):
     es = PolicyMLP(out_dim=6, hidden=(16, 8), seed=5)
     save_policy(es, tmp_path / "es_policy", meta={"recipe": "es", "env_steps": 1234})
     s = ppo_recipe.train(
-        tiny_cfg(tmp_path, "run_name=ws", f"init_policy={tmp_path / 'es_policy'}", "train.total_env_steps=384", "train.env_steps_offset=1234"),
+        tiny_cfg(tmp_path, "run_name=ws", f"init_policy={tmp_path / 'es_policy'}", "train.total_env_steps=384"),  # offset: the policy's meta
         progress=False,
     )
     # batch 1 is value warm-up: the actor is still the ES policy, so validation costs agree exactly
@@ -102,6 +102,9 @@ def test_warm_start_from_es_policy_folder_acts_like_it(tmp_path):
     rows = [json.loads(line) for line in (tmp_path / "ws" / "tracking" / "metrics.jsonl").read_text().splitlines()]
     steps = sorted({r["step"] for r in rows})
     assert steps[0] == 1234, "the PPO curve starts where ES ended"
+    assert ppo_recipe.load_config(tmp_path / "ws" / "config.yaml")["train"]["env_steps_offset"] == 1234  # a resume keeps it
+    s0 = ppo_recipe.train(tiny_cfg(tmp_path, "run_name=ws0", f"init_policy={tmp_path / 'es_policy'}", "train.total_env_steps=384", "train.env_steps_offset=0"), progress=False)
+    assert s0["env_steps"] == 384, "an explicit offset wins over the policy's meta"
     keys = set().union(*(r["metrics"] for r in rows))
     for k in ("val/cost_dr", "val/cost_nodr", "ppo/kl", "ppo/clip_fraction", "ppo/entropy", "ppo/value_loss", "ppo/explained_variance"):
         assert k in keys, k

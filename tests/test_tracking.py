@@ -170,6 +170,10 @@ def test_recipe_logs_learning_curve_checkpoints_policy_and_registers(tmp_path, m
     final = load_policy_dir(Path(s["run_dir"]) / "policy")
     torch.testing.assert_close(load_policy("models:/toy-es@champion", tracking_uri=uri).act(x), best.act(x))
     torch.testing.assert_close(load_policy("models:/toy-es@last", tracking_uri=uri).act(x), final.act(x))
+    # the champion's saved meta: where a run warm-started from it continues the env-step axis
+    from torchrl_bldg.tracking import load_policy_meta
+
+    assert load_policy_meta("models:/toy-es@champion", tracking_uri=uri)["env_steps"] == s["best"]["env_steps"] > 0
     mv = c.get_model_version_by_alias("toy-es", "champion")
     assert float(mv.tags["val_cost"]) == pytest.approx(s["best"]["val_cost"]) and mv.tags["val_protocol"] == s["val_protocol"]
 

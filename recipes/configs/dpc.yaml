@@ -38,7 +38,7 @@ train:
   checkpoint_every: 20      # gradient steps between checkpoints (policy, Adam, schedule, env generator, RNG, counters)
   keep_checkpoints: 3
   log_checkpoints: true
-  env_steps_offset: 0       # start the env-step axis here (ES -> DPC: the ES run's env steps, so the curves join)
+  env_steps_offset: null    # start the env-step axis here; null: where init_policy was saved (its meta env_steps; 0 from scratch), so the curves join (paper Fig. 2)
 
 validation:                 # the same fixed training days as ES and PPO, each without DR and with one DR event
   days: [[7, 2], [7, 7], [7, 10], [7, 14], [7, 17], [7, 21], [7, 24], [7, 29]]

@@ -37,7 +37,7 @@ train:
   checkpoint_every: 10      # generations between checkpoints (center, Adam state, RNG, counters)
   keep_checkpoints: 3
   log_checkpoints: true     # also log each checkpoint to MLflow
-  env_steps_offset: 0       # start the env-step axis here (fine-tuning: the base run's env steps, as in paper Fig. 2)
+  env_steps_offset: null    # start the env-step axis here; null: where init_policy was saved (its meta env_steps; 0 from scratch), so the curves join (paper Fig. 2)
   sleep_per_generation_s: 0.0 # testing aid (makes a run slow enough to be killed mid-way)
 
 validation:                 # fixed training days, each without DR and with one DR event (dr_seed)

@@ -35,6 +35,7 @@ protocol (tag ``val_protocol``; untagged older versions count as comparable).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 import math
@@ -392,12 +393,26 @@ def load_policy(uri: str | Path, tracking_uri: str | None = None, obs_dim: int |
     ``policy.json`` + ``policy.pt``, or a checkpoint ``.pt`` file. Weights are verified
     (SHA-256) and read with ``weights_only=True``. ``obs_dim``: see :func:`load_policy_dir`.
     """
+    with _local_policy(uri, tracking_uri) as lp:
+        return policy_from_checkpoint(lp, obs_dim) if lp.is_file() else load_policy_dir(lp, obs_dim)
+
+
+def load_policy_meta(uri: str | Path, tracking_uri: str | None = None) -> dict[str, Any]:
+    """The ``meta`` a recipe saved with a policy (``env_steps``, ``validation``, …) for any URI
+    :func:`load_policy` accepts (``{}`` for a checkpoint file); weights are not read."""
+    with _local_policy(uri, tracking_uri) as lp:
+        return {} if lp.is_file() else dict(read_policy_record(lp).get("meta") or {})
+
+
+@contextlib.contextmanager
+def _local_policy(uri: str | Path, tracking_uri: str | None = None):
+    """A local policy folder or checkpoint file for ``uri`` (downloaded to a temporary folder
+    for ``models:/`` and ``runs:/`` URIs, removed afterwards)."""
     s = str(uri)
     p = Path(s)
-    if p.is_dir():
-        return load_policy_dir(p, obs_dim)
-    if p.is_file():
-        return policy_from_checkpoint(p, obs_dim)
+    if p.is_dir() or p.is_file():
+        yield p
+        return
     if not s.startswith(("models:/", "runs:/")) and "://" not in s:
         raise FileNotFoundError(f"{s}: no such policy folder or checkpoint file (and not a models:/ or runs:/ URI)")
     u, client = _client(_reader_uri(tracking_uri))
@@ -411,6 +426,4 @@ def load_policy(uri: str | Path, tracking_uri: str | None = None, obs_dim: int |
 
             local = mlflow.artifacts.download_artifacts(artifact_uri=source, dst_path=tmp, tracking_uri=u)
         lp = Path(local)
-        if lp.is_file():
-            lp = lp.parent
-        return load_policy_dir(lp, obs_dim)
+        yield lp.parent if lp.is_file() else lp
