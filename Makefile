@@ -98,7 +98,8 @@ data: install
 # evaluation on $(SLOW_PLANT) runs in the background from the start, on one worker, while training
 # uses one torch thread; the learned policies, MPC-ROM and rule-based follow training;
 # analysis.merge_eval joins the two evaluation runs (same cases). A failure of either stops the
-# job (the other is stopped too) with a non-zero exit status.
+# job (the other is stopped too) with a non-zero exit status; the background run's status is
+# checked after every training stage, so its failure stops the job early.
 RUN := reproduce-$(shell date +%Y%m%d-%H%M%S)
 CONTROLLERS ?= [models:/bldg-ppo@champion,models:/bldg-es@champion,'ES→DPC=models:/bldg-dpc@champion',mpc-rom,rule-based]
 SLOW_CONTROLLERS ?= [mpc-lin,oracle]
@@ -111,18 +112,21 @@ EVAL := outputs/evaluate
 # args), P_ESFT (ES fine-tuning args), P_SCRATCH (sweep args) and P_EVAL (evaluation args) are set per target
 define pipeline
 @mkdir -p $(EVAL)
-@set -e; log=$(EVAL)/$(P_RUN)-slow.log; \
+@set -e; log=$(EVAL)/$(P_RUN)-slow.log; slow_rc=; \
 echo "make: evaluating $(SLOW_CONTROLLERS) on plant=$(SLOW_PLANT) in the background (one worker), log $$log"; \
 $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-slow plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)" backend.num_workers=1 $(P_EVAL) > $$log 2>&1 & slow=$$!; \
 trap 'kill $$slow 2>/dev/null || true' EXIT; \
+slow_status() { \
+  if [ -z "$$slow_rc" ] && { [ "$$1" = wait ] || ! kill -0 $$slow 2>/dev/null; }; then wait $$slow && slow_rc=0 || slow_rc=$$?; fi; \
+  if [ -n "$$slow_rc" ] && [ "$$slow_rc" != 0 ]; then tail -n 30 $$log >&2; echo "make: the evaluation of $(SLOW_CONTROLLERS) failed (exit $$slow_rc), log $$log" >&2; exit $$slow_rc; fi; \
+}; \
 set -x; \
-$(PY) recipes/two_stage.py --no-progress run_name=$(P_RUN) local=ppo $(P_ES_PPO); \
-$(PY) recipes/dpc.py --no-progress run_name=$(P_RUN) init_policy=models:/bldg-es@champion $(P_DPC); \
-$(PY) recipes/es.py --no-progress -m es.lr=5e-6,1e-5,1e-6 init_policy=models:/bldg-es@champion 'run_name=$(P_RUN)-esft$${es.lr}' train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); \
-$(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); \
+$(PY) recipes/two_stage.py --no-progress run_name=$(P_RUN) local=ppo $(P_ES_PPO); slow_status; \
+$(PY) recipes/dpc.py --no-progress run_name=$(P_RUN) init_policy=models:/bldg-es@champion $(P_DPC); slow_status; \
+$(PY) recipes/es.py --no-progress -m es.lr=5e-6,1e-5,1e-6 init_policy=models:/bldg-es@champion 'run_name=$(P_RUN)-esft$${es.lr}' train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); slow_status; \
+$(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); slow_status; \
 $(PY) recipes/evaluate.py run_name=$(P_RUN) plant=both "controllers=$(CONTROLLERS)" $(P_EVAL); \
-{ set +x; } 2>/dev/null; echo "make: waiting for the background evaluation ($$log)"; \
-wait $$slow || { rc=$$?; tail -n 30 $$log >&2; echo "make: the evaluation of $(SLOW_CONTROLLERS) failed (exit $$rc), log $$log" >&2; exit $$rc; }; \
+{ set +x; } 2>/dev/null; echo "make: waiting for the background evaluation ($$log)"; slow_status wait; \
 trap - EXIT; tail -n 2 $$log; set -x; \
 $(PY) -m analysis.merge_eval $(EVAL)/$(P_RUN) $(EVAL)/$(P_RUN)-slow --out $(EVAL)/$(P_RUN)-all
 endef

@@ -1,0 +1,72 @@
+"""The `make reproduce` pipeline's control flow (Makefile `define pipeline`), run by `make` with
+a stand-in interpreter: a failed stage, in the foreground or in the background evaluation, stops
+the job with a non-zero exit status, and a foreground failure stops the background run too."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FAKE_PY = r"""#!/bin/bash
+echo "fake: $*" >> "$CALLS"
+if [[ "$*" == *"run_name=t-slow"* ]]; then
+  echo $$ > "$SLOW_PID"; sleep "$SLOW_S"; [ -n "$FAIL_SLOW" ] && exit 3; echo slow-done; exit 0
+fi
+if [[ -n "$FAIL_FG" && "$*" == *"$FAIL_FG"* ]]; then exit 4; fi
+sleep 0.2
+"""
+TARGET = "pipetest: P_RUN = t\npipetest:\n\t$(pipeline)\n\t@echo PIPELINE-OK\n"
+
+pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("bash") is None, reason="needs make and bash")
+
+
+def run_pipeline(tmp_path: Path, **env) -> tuple[subprocess.CompletedProcess, list[str]]:
+    py = tmp_path / "fakepy"
+    py.write_text(FAKE_PY)
+    py.chmod(0o755)
+    (tmp_path / "t.mk").write_text(TARGET)
+    calls = tmp_path / "calls.txt"
+    e = {**os.environ, "CALLS": str(calls), "SLOW_PID": str(tmp_path / "slow.pid"), "SLOW_S": "0.1", "FAIL_SLOW": "", "FAIL_FG": "", **env}
+    p = subprocess.run(["make", "-s", "-f", str(ROOT / "Makefile"), "-f", "t.mk", "pipetest", f"PY={py}"], cwd=tmp_path, env=e, capture_output=True, text=True, timeout=120)
+    return p, calls.read_text().splitlines() if calls.is_file() else []
+
+
+def stages(calls: list[str]) -> list[str]:
+    return [c.split()[1] for c in calls if "run_name=t-slow" not in c]
+
+
+def test_all_stages_run_in_order_and_the_runs_are_merged(tmp_path):
+    p, calls = run_pipeline(tmp_path)
+    assert p.returncode == 0 and "PIPELINE-OK" in p.stdout, p.stderr[-2000:]
+    assert stages(calls) == ["recipes/two_stage.py", "recipes/dpc.py", "recipes/es.py", "recipes/ppo.py", "recipes/evaluate.py", "-m"]
+    assert "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow --out outputs/evaluate/t-all" in calls[-1]
+    assert "slow-done" in p.stdout  # the background run's log tail
+
+
+def test_a_failed_background_evaluation_stops_the_job_early(tmp_path):
+    p, calls = run_pipeline(tmp_path, FAIL_SLOW="1")
+    assert p.returncode != 0 and "PIPELINE-OK" not in p.stdout
+    assert "the evaluation of [mpc-lin,oracle] failed (exit 3)" in p.stderr
+    assert "recipes/evaluate.py" not in stages(calls), "stopped after a training stage, not at the end"
+
+
+def test_a_failed_foreground_stage_stops_the_job_and_the_background_run(tmp_path):
+    p, calls = run_pipeline(tmp_path, FAIL_FG="recipes/dpc.py", SLOW_S="60")
+    assert p.returncode != 0 and "PIPELINE-OK" not in p.stdout
+    assert stages(calls) == ["recipes/two_stage.py", "recipes/dpc.py"]
+    pid = int((tmp_path / "slow.pid").read_text())
+    t0 = time.time()
+    while time.time() - t0 < 10:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("the background evaluation still runs after the job stopped")
