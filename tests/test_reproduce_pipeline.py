@@ -32,7 +32,8 @@ def run_pipeline(tmp_path: Path, **env) -> tuple[subprocess.CompletedProcess, li
     py.chmod(0o755)
     (tmp_path / "t.mk").write_text(TARGET)
     calls = tmp_path / "calls.txt"
-    e = {**os.environ, "CALLS": str(calls), "SLOW_PID": str(tmp_path / "slow.pid"), "SLOW_S": "0.1", "FAIL_SLOW": "", "FAIL_FG": "", **env}
+    parent = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}  # under `make test`
+    e = {**parent, "CALLS": str(calls), "SLOW_PID": str(tmp_path / "slow.pid"), "SLOW_S": "0.1", "FAIL_SLOW": "", "FAIL_FG": "", **env}
     p = subprocess.run(["make", "-s", "-f", str(ROOT / "Makefile"), "-f", "t.mk", "pipetest", f"PY={py}"], cwd=tmp_path, env=e, capture_output=True, text=True, timeout=120)
     return p, calls.read_text().splitlines() if calls.is_file() else []
 
