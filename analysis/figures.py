@@ -35,7 +35,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from .sources import PLANT_LABEL, EvalRun, Runs, daily_costs, order_controllers, run_label  # noqa: E402
+from .sources import PLANT_LABEL, EvalRun, Runs, daily_costs, order_controllers, param, run_label  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "figures"
 DPI = 120
@@ -75,7 +75,7 @@ def fig2_two_stage(runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_id
     dpc_colors = iter(["tab:purple", "tab:pink", "tab:olive", "tab:cyan", "indigo"])  # one per DPC run
     for r in runs.dpc(dpc_ids):
         info["runs"].setdefault("dpc", []).append(r.info.run_id)
-        warm = r.data.params.get("init_policy") not in (None, "", "None", "null")
+        warm = param(r, "init_policy") is not None
         style = {"color": next(dpc_colors, "tab:gray"), "lw": 1.2, "ls": "-." if warm else ":"}
         curves.append((f"{'ES→DPC' if warm else 'DPC'} {run_label(r)}", r.info.run_id, style))
     if not curves:
@@ -138,9 +138,8 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
             ax_t.plot(hw["wall"].clip(lower=1), hw["value"], color=c, marker=".", ms=3)
         vals.extend(h["value"].tolist())
         best[str(n)] = float(h["value"].min())
-        wall_cap = r.data.params.get("train.max_wall_time_s")
-        budget[str(n)] = {"env_steps": int(h["step"].max()), "max_wall_time_s": None if wall_cap in (None, "None", "null", "") else wall_cap, "actor_lr": r.data.params.get("ppo.actor_lr")}
-        protocols.add(r.data.params.get("derived.val_protocol"))
+        budget[str(n)] = {"env_steps": int(h["step"].max()), "max_wall_time_s": param(r, "train.max_wall_time_s"), "actor_lr": param(r, "ppo.actor_lr")}
+        protocols.add(param(r, "derived.val_protocol"))
     if not vals:
         plt.close(fig)
         info["skipped"] = "the PPO-from-scratch runs log no val/cost"
@@ -148,7 +147,7 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
     ts = runs.two_stage(parent_id)
     if ts is not None and ts.get("ppo") is not None:  # the same validation protocol (val_protocol)
         h = runs.history(ts["ppo"].info.run_id, "val/cost")
-        if not h.empty and protocols <= {ts["ppo"].data.params.get("derived.val_protocol")}:  # else not comparable
+        if not h.empty and protocols <= {param(ts["ppo"], "derived.val_protocol")}:  # else not comparable
             ref = float(h["value"].min())
             for ax in (ax_s, ax_t):
                 ax.axhline(ref, color="tab:red", ls="--", lw=1.2, label=f"two-stage ES→PPO best {run_label(ts['ppo'])}" if ax is ax_s else None)

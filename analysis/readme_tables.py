@@ -127,12 +127,17 @@ def gen_generic(d: dict, rel: str) -> str:
     return _table(["quantity", "value"], items) + _src(rel)
 
 
+def _eval_runs(res: dict) -> str:
+    """The MLflow evaluation run id(s) of ``analysis/results.json``, for a source line."""
+    rid = (res.get("runs") or {}).get("evaluate")
+    rid = "`, `".join(map(str, rid)) if isinstance(rid, list) else rid  # merged evaluation folders (analysis.merge_eval)
+    return f"; MLflow evaluation run(s) `{rid}`"
+
+
 def gen_table_iii(res: dict, plant: str) -> str:
     from .report import md_table_iii
 
-    rid = (res.get("runs") or {}).get("evaluate")
-    rid = "`, `".join(map(str, rid)) if isinstance(rid, list) else rid  # merged evaluation folders (analysis.merge_eval)
-    return md_table_iii(res, plant) + _src("analysis/results.json", f"; MLflow evaluation run(s) `{rid}`; full report: [analysis/report.md](analysis/report.md)")
+    return md_table_iii(res, plant) + _src("analysis/results.json", _eval_runs(res) + "; full report: [analysis/report.md](analysis/report.md)")
 
 
 def gen_goals(res: dict) -> str:
@@ -141,9 +146,7 @@ def gen_goals(res: dict) -> str:
 
     plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
     comp = comparisons(plants)
-    ids = (res.get("runs") or {}).get("evaluate") or []
-    rid = "`, `".join(ids if isinstance(ids, list) else [ids])
-    return "\n".join(goal_sentences(plants, comp) + [""] + paper_sentences(comp)) + "\n" + _src("analysis/results.json", f"; MLflow evaluation run(s) `{rid}`")
+    return "\n".join(goal_sentences(plants, comp) + [""] + paper_sentences(comp)) + "\n" + _src("analysis/results.json", _eval_runs(res))
 
 
 def gen_training(d: dict) -> str:

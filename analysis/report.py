@@ -274,12 +274,10 @@ def figure_findings(name: str, info: dict[str, Any]) -> list[str]:
     """Measured sentences under a figure (from the numbers the figure was drawn from)."""
     if name != "fig3_ppo_scratch" or not info.get("best_val_cost"):
         return []
-    parts = []
-    for n, v in sorted(info["best_val_cost"].items(), key=lambda kv: int(kv[0])):
-        b = info.get("budget", {}).get(n, {})
-        parts.append(f"{n} env{'s' if n != '1' else ''} per batch {v:.1f} ({b.get('env_steps', '?'):,} env steps)" if isinstance(b.get("env_steps"), int) else f"{n} envs {v:.1f}")
-    wall = {b.get("max_wall_time_s") for b in info.get("budget", {}).values()}
-    lr = {b.get("actor_lr") for b in info.get("budget", {}).values()} - {None}
+    budget = info["budget"]  # per num_envs, written with best_val_cost by figures.fig3_ppo_scratch
+    parts = [f"{n} env{'s' if n != '1' else ''} per batch {v:.1f} ({budget[n]['env_steps']:,} env steps)" for n, v in sorted(info["best_val_cost"].items(), key=lambda kv: int(kv[0]))]
+    wall = {b["max_wall_time_s"] for b in budget.values()}
+    lr = {b["actor_lr"] for b in budget.values()} - {None}
     how = "wall-time budget " + "/".join(sorted(str(w) for w in wall)) + " s per run" if None not in wall else "env-step budget"
     if lr:
         how += ", actor lr " + "/".join(sorted(str(x) for x in lr))

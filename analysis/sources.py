@@ -152,7 +152,7 @@ class Runs:
         """ES fine-tuning ablation runs (``bldg-es`` runs with an ``init_policy``)."""
         if run_ids:
             return [self.get(r) for r in run_ids]
-        return [r for r in self.experiment_runs("bldg-es") if r.data.params.get("init_policy") not in (None, "", "None", "null")][:limit]
+        return [r for r in self.experiment_runs("bldg-es") if param(r, "init_policy") is not None][:limit]
 
     def dpc(self, run_ids: list[str] | None = None, limit: int = 3) -> list:
         if run_ids:
@@ -169,6 +169,12 @@ class Runs:
             if r.info.status == "FINISHED" and not r.data.tags.get("mlflow.parentRunId"):
                 newest.setdefault(r.data.params.get("ppo.num_envs", "?"), r)
         return list(newest.values())
+
+
+def param(run, key: str) -> str | None:
+    """A run's param as logged (MLflow stores strings), None where absent or logged as null."""
+    v = run.data.params.get(key)
+    return None if v in (None, "", "None", "null") else v
 
 
 def run_label(run) -> str:
