@@ -81,8 +81,11 @@ ipopt-or-ripopt:
 	@if ( $(call ipopt_prereq,WARNING) ) && PYTHON=$(PY) PIP_CONSTRAINT=$(CURDIR)/$(LOCK) bash ci/install_ipopt.sh; then :; else \
 	  echo "make: WARNING: IPOPT is not installed; MPC uses the ripopt solver (pyomo-ripopt) instead" >&2; fi
 
+# ruff (format + lint, pyproject.toml [tool.ruff]) first: a few seconds; then the suite.
 # TORCHRL_BLDG_REQUIRE_IPOPT=1: the ripopt-vs-IPOPT agreement test fails instead of skipping
 test: install-ipopt
+	$(PY) -m ruff format --check .
+	$(PY) -m ruff check .
 	TORCHRL_BLDG_REQUIRE_IPOPT=1 $(PY) -m pytest -q
 
 # regenerate the package's shipped Tampa assets (dataset, ROM, fit report) from EnergyPlus

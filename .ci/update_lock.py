@@ -56,7 +56,9 @@ def closure(roots: list[Requirement]) -> dict[str, str]:
         except metadata.PackageNotFoundError:
             raise SystemExit(f"update_lock: {req.name} is required but not installed in {sys.executable}")
         if req.specifier and not req.specifier.contains(dist.version, prereleases=True):
-            raise SystemExit(f"update_lock: installed {req.name} {dist.version} is outside the declared range {req.specifier}")
+            raise SystemExit(
+                f"update_lock: installed {req.name} {dist.version} is outside the declared range {req.specifier}"
+            )
         seen[canonicalize_name(dist.metadata["Name"])] = dist.version
         for line in dist.requires or []:
             sub = Requirement(line)

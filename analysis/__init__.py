@@ -1,4 +1,4 @@
-"""Figures, report and README tables of the evaluation (issue 10 parts 4–6).
+"""Figures, report and README tables of the evaluation.
 
 Everything here is read from an evaluation run folder (``recipes/evaluate.py``; layout in
 :mod:`torchrl_bldg.evaluation.outputs`), from MLflow runs of the training recipes, and from

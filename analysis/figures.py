@@ -35,6 +35,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from torchrl_bldg.cli import run_main
+
 from .sources import PLANT_LABEL, EvalRun, Runs, daily_costs, order_controllers, param, run_label  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "figures"
@@ -56,7 +58,9 @@ def _log_if_wide(ax, values) -> None:
 
 
 # ============================================================================ Fig. 2
-def fig2_two_stage(runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_ids=None) -> tuple[Path | None, dict[str, Any]]:
+def fig2_two_stage(
+    runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_ids=None
+) -> tuple[Path | None, dict[str, Any]]:
     """Two-stage validation curves (ES then PPO on one env-step axis), DR and non-DR panels."""
     info: dict[str, Any] = {"runs": {}}
     ts = runs.two_stage(parent_id)
@@ -66,12 +70,20 @@ def fig2_two_stage(runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_id
         for key, color in (("es", "tab:red"), ("ppo", "tab:blue")):
             if ts[key] is not None:
                 info["runs"][f"two_stage_{key}"] = ts[key].info.run_id
-                curves.append((f"stage {1 if key == 'es' else 2}: {key.upper()} {run_label(ts[key])}", ts[key].info.run_id, {"color": color, "lw": 2}))
+                curves.append(
+                    (
+                        f"stage {1 if key == 'es' else 2}: {key.upper()} {run_label(ts[key])}",
+                        ts[key].info.run_id,
+                        {"color": color, "lw": 2},
+                    )
+                )
     ft_colors = iter(["tab:green", "goldenrod", "black", "tab:gray", "tab:brown"])
     for r in runs.es_finetune(es_ft_ids):
         lr = r.data.params.get("es.lr", "?")
         info["runs"].setdefault("es_finetune", []).append(r.info.run_id)
-        curves.append((f"ES fine-tuning lr {lr} {run_label(r)}", r.info.run_id, {"color": next(ft_colors, "tab:gray"), "lw": 1.2}))
+        curves.append(
+            (f"ES fine-tuning lr {lr} {run_label(r)}", r.info.run_id, {"color": next(ft_colors, "tab:gray"), "lw": 1.2})
+        )
     dpc_colors = iter(["tab:purple", "tab:pink", "tab:olive", "tab:cyan", "indigo"])  # one per DPC run
     for r in runs.dpc(dpc_ids):
         info["runs"].setdefault("dpc", []).append(r.info.run_id)
@@ -102,7 +114,9 @@ def fig2_two_stage(runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_id
         info["skipped"] = "the runs found log no val/cost_dr or val/cost_nodr"
         return None, info
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.12 - 0.03 * (len(labels) // 2)))
+    fig.legend(
+        handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.12 - 0.03 * (len(labels) // 2))
+    )
     fig.suptitle("Fig. 2 — two-stage learning curves (validation cost vs env steps)")
     return _save(fig, out / "fig2_two_stage.png"), info
 
@@ -114,7 +128,10 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
     rs = runs.ppo_scratch(run_ids)
     info: dict[str, Any] = {"runs": {"ppo_scratch": [r.info.run_id for r in rs]}}
     if not rs:
-        info["skipped"] = "no PPO-from-scratch runs (bldg-ppo, tag init=scratch); run e.g. `python recipes/ppo.py -m ppo.num_envs=1,8,64,512 tracking.register_name=null`"
+        info["skipped"] = (
+            "no PPO-from-scratch runs (bldg-ppo, tag init=scratch); run e.g. "
+            "`python recipes/ppo.py -m ppo.num_envs=1,8,64,512 tracking.register_name=null`"
+        )
         return None, info
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
     cmap = plt.get_cmap("viridis")
@@ -138,7 +155,11 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
             ax_t.plot(hw["wall"].clip(lower=1), hw["value"], color=c, marker=".", ms=3)
         vals.extend(h["value"].tolist())
         best[str(n)] = float(h["value"].min())
-        budget[str(n)] = {"env_steps": int(h["step"].max()), "max_wall_time_s": param(r, "train.max_wall_time_s"), "actor_lr": param(r, "ppo.actor_lr")}
+        budget[str(n)] = {
+            "env_steps": int(h["step"].max()),
+            "max_wall_time_s": param(r, "train.max_wall_time_s"),
+            "actor_lr": param(r, "ppo.actor_lr"),
+        }
         protocols.add(param(r, "derived.val_protocol"))
     if not vals:
         plt.close(fig)
@@ -150,7 +171,13 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
         if not h.empty and protocols <= {param(ts["ppo"], "derived.val_protocol")}:  # else not comparable
             ref = float(h["value"].min())
             for ax in (ax_s, ax_t):
-                ax.axhline(ref, color="tab:red", ls="--", lw=1.2, label=f"two-stage ES→PPO best {run_label(ts['ppo'])}" if ax is ax_s else None)
+                ax.axhline(
+                    ref,
+                    color="tab:red",
+                    ls="--",
+                    lw=1.2,
+                    label=f"two-stage ES→PPO best {run_label(ts['ppo'])}" if ax is ax_s else None,
+                )
             info["two_stage_ppo_best"] = ref
             info["runs"]["two_stage_ppo"] = ts["ppo"].info.run_id
             vals.append(ref)
@@ -189,7 +216,9 @@ def pick_day(traces: pd.DataFrame, wanted: str | None = None) -> tuple[int, int]
     return tuple(int(x) for x in (both.index[0] if len(both) else days.index[0]))
 
 
-def fig5_day_profile(ev: EvalRun, out: Path, controller=None, day=None, plant=None) -> tuple[Path | None, dict[str, Any]]:
+def fig5_day_profile(
+    ev: EvalRun, out: Path, controller=None, day=None, plant=None
+) -> tuple[Path | None, dict[str, Any]]:
     """Seven panels: five zones (temperature, comfort band, flow), T_da, power with P̄."""
     plant = plant or ev.plants[0]
     tr = ev.traces
@@ -207,7 +236,15 @@ def fig5_day_profile(ev: EvalRun, out: Path, controller=None, day=None, plant=No
         for i in range(5):
             ax = axes[i]
             if has_dr == g["has_dr"].min():
-                ax.fill_between(h, ep["comfort_low"], ep["comfort_high"], step="post", color="tab:green", alpha=0.15, label="comfort band")
+                ax.fill_between(
+                    h,
+                    ep["comfort_low"],
+                    ep["comfort_high"],
+                    step="post",
+                    color="tab:green",
+                    alpha=0.15,
+                    label="comfort band",
+                )
             ax.plot(h, ep[f"T_next_{i + 1}"], color="black", ls=ls, lw=1.3, label=f"zone temperature, {tag}")
             ax2 = ax.twinx() if not hasattr(ax, "_flow") else ax._flow
             ax._flow = ax2
@@ -236,7 +273,10 @@ def fig5_day_profile(ev: EvalRun, out: Path, controller=None, day=None, plant=No
     axes[0].legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left", ncol=2)
     axes[5].legend(fontsize=7, loc="upper left")
     axes[6].legend(fontsize=7, loc="upper left")
-    fig.suptitle(f"Fig. 5 — {ctl} on {PLANT_LABEL.get(plant, plant)}, {m}/{d}: DR (solid, event shaded) vs non-DR (dashed)", y=0.995)
+    fig.suptitle(
+        f"Fig. 5 — {ctl} on {PLANT_LABEL.get(plant, plant)}, {m}/{d}: DR (solid, event shaded) vs non-DR (dashed)",
+        y=0.995,
+    )
     fig.tight_layout()
     return _save(fig, out / "fig5_day_profile.png"), info
 
@@ -298,7 +338,18 @@ def fig_rom_vs_energyplus(ev: EvalRun, out: Path) -> tuple[Path | None, dict[str
 
 
 # ============================================================================ all
-def make_figures(eval_dir, out=DEFAULT_OUT, tracking_uri=None, two_stage_run=None, es_finetune_runs=None, dpc_runs=None, ppo_scratch_runs=None, controller=None, day=None, plant=None) -> dict[str, dict[str, Any]]:
+def make_figures(
+    eval_dir,
+    out=DEFAULT_OUT,
+    tracking_uri=None,
+    two_stage_run=None,
+    es_finetune_runs=None,
+    dpc_runs=None,
+    ppo_scratch_runs=None,
+    controller=None,
+    day=None,
+    plant=None,
+) -> dict[str, dict[str, Any]]:
     """Write every figure whose source exists; returns ``{name: {"path": …, "skipped": …, …}}``."""
     out = Path(out)
     ev = EvalRun.load(eval_dir)
@@ -323,24 +374,71 @@ def make_figures(eval_dir, out=DEFAULT_OUT, tracking_uri=None, two_stage_run=Non
 
 
 def add_common_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--eval", required=True, help="evaluation run folder written by recipes/evaluate.py (outputs/evaluate/<run>)")
-    ap.add_argument("--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db)")
-    ap.add_argument("--two-stage-run", default=None, help="run id of the two-stage parent run (default: newest in bldg-two-stage)")
-    ap.add_argument("--es-finetune-runs", nargs="*", default=None, help="run ids of ES fine-tuning runs (default: bldg-es runs with init_policy)")
-    ap.add_argument("--dpc-runs", nargs="*", default=None, help="run ids of DPC runs (default: the 3 newest finished bldg-dpc runs)")
-    ap.add_argument("--ppo-scratch-runs", nargs="*", default=None, help="run ids of PPO-from-scratch runs (default: bldg-ppo runs tagged init=scratch)")
-    ap.add_argument("--controller", default=None, help="controller of Fig. 5 (default: the first of RL-PPO, RL-ES, RL-DPC, MPC-ROM, … evaluated)")
-    ap.add_argument("--day", default=None, help="test day of Fig. 5 as M-D, e.g. 8-2 (default: the first day run with and without DR)")
-    ap.add_argument("--plant", default=None, choices=["rom", "energyplus"], help="plant of Fig. 5 / Fig. 6 (default: rom when evaluated)")
+    ap.add_argument(
+        "--eval", required=True, help="evaluation run folder written by recipes/evaluate.py (outputs/evaluate/<run>)"
+    )
+    ap.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db)",
+    )
+    ap.add_argument(
+        "--two-stage-run", default=None, help="run id of the two-stage parent run (default: newest in bldg-two-stage)"
+    )
+    ap.add_argument(
+        "--es-finetune-runs",
+        nargs="*",
+        default=None,
+        help="run ids of ES fine-tuning runs (default: bldg-es runs with init_policy)",
+    )
+    ap.add_argument(
+        "--dpc-runs", nargs="*", default=None, help="run ids of DPC runs (default: the 3 newest finished bldg-dpc runs)"
+    )
+    ap.add_argument(
+        "--ppo-scratch-runs",
+        nargs="*",
+        default=None,
+        help="run ids of PPO-from-scratch runs (default: bldg-ppo runs tagged init=scratch)",
+    )
+    ap.add_argument(
+        "--controller",
+        default=None,
+        help="controller of Fig. 5 (default: the first of RL-PPO, RL-ES, RL-DPC, MPC-ROM, … evaluated)",
+    )
+    ap.add_argument(
+        "--day",
+        default=None,
+        help="test day of Fig. 5 as M-D, e.g. 8-2 (default: the first day run with and without DR)",
+    )
+    ap.add_argument(
+        "--plant",
+        default=None,
+        choices=["rom", "energyplus"],
+        help="plant of Fig. 5 / Fig. 6 (default: rom when evaluated)",
+    )
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m analysis.figures", description=__doc__.split("\n\n")[0] + " Writes PNGs named in the module docstring.")
+    ap = argparse.ArgumentParser(
+        prog="python -m analysis.figures",
+        description=__doc__.split("\n\n")[0] + " Writes PNGs named in the module docstring.",
+    )
     add_common_args(ap)
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="figure folder (default: %(default)s)")
     a = ap.parse_args(argv)
     try:
-        done = make_figures(a.eval, a.out, a.tracking_uri, a.two_stage_run, a.es_finetune_runs, a.dpc_runs, a.ppo_scratch_runs, a.controller, a.day, a.plant)
+        done = make_figures(
+            a.eval,
+            a.out,
+            a.tracking_uri,
+            a.two_stage_run,
+            a.es_finetune_runs,
+            a.dpc_runs,
+            a.ppo_scratch_runs,
+            a.controller,
+            a.day,
+            a.plant,
+        )
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -350,4 +448,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

@@ -34,8 +34,12 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
+from torchrl_bldg.cli import run_main
+
 ROOT = Path(__file__).resolve().parents[1]
-MARKER = re.compile(r"(<!-- BEGIN generated:(?P<name>[A-Za-z0-9_]+) -->\n)(?P<body>.*?)(<!-- END generated:(?P=name) -->)", re.S)
+MARKER = re.compile(
+    r"(<!-- BEGIN generated:(?P<name>[A-Za-z0-9_]+) -->\n)(?P<body>.*?)(<!-- END generated:(?P=name) -->)", re.S
+)
 
 
 def _n(x: Any, fmt: str = "{:,.0f}") -> str:
@@ -43,7 +47,13 @@ def _n(x: Any, fmt: str = "{:,.0f}") -> str:
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
-    return "\n".join(["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"] + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+    return (
+        "\n".join(
+            ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+            + ["| " + " | ".join(r) + " |" for r in rows]
+        )
+        + "\n"
+    )
 
 
 def _src(rel: str, extra: str = "") -> str:
@@ -54,51 +64,138 @@ def _load_avg(d: dict) -> str:
     a = d.get("load_avg_1min_at_start", d.get("loadavg_start"))
     if isinstance(a, (list, tuple)):
         a = a[0]
-    return f"; load average at start {a:.1f} on {d.get('cpu_count') or (d.get('machine') or {}).get('cpus', '?')} cores" if isinstance(a, (int, float)) else ""
+    return (
+        f"; load average at start {a:.1f} on {d.get('cpu_count') or (d.get('machine') or {}).get('cpus', '?')} cores"
+        if isinstance(a, (int, float))
+        else ""
+    )
 
 
 # ============================================================================ generators (data → markdown)
 def gen_env_throughput(d: dict) -> str:
     rows = []
     for r in d["results"]:
-        rows.append([str(r["B"]), _n(r["lean_sps"]), _n(r.get("lean_sps_cpu_time")), _n(r["stored_sps"]), _n(r.get("gym_sps")), _n(r.get("lean_over_gym"), "{:.1f}×")])
+        rows.append(
+            [
+                str(r["B"]),
+                _n(r["lean_sps"]),
+                _n(r.get("lean_sps_cpu_time")),
+                _n(r["stored_sps"]),
+                _n(r.get("gym_sps")),
+                _n(r.get("lean_over_gym"), "{:.1f}×"),
+            ]
+        )
     t = d.get("targets") or {}
     note = ""
     if t:
-        note = (f"\nTargets: lean ≥ {t.get('lean_sps_target', 0):,} steps/s at the largest B — **{'met' if t.get('lean_target_met') else 'not met'}**; "
-                f"lean / gym ≥ {t.get('ratio_target', 0):.0f}× at B = 1024 — **{ {True: 'met', False: 'not met', None: 'not measured'}[t.get('ratio_target_met')] }**.\n")
-    hdr = ["B", "lean (`evaluate_policy`)", "lean per CPU-second", "stored (`env.rollout`)", "Gymnasium `SyncVectorEnv`", "lean / gym"]
-    return _table(hdr, rows) + note + _src("benchmarks/results/env_throughput.json", f"; {d.get('data', '?')} data, {d.get('dtype', '?')}, {d.get('torch_threads', '?')} torch thread(s){_load_avg(d)}")
+        note = (
+            f"\nTargets: lean ≥ {t.get('lean_sps_target', 0):,} steps/s at the "
+            f"largest B — **{'met' if t.get('lean_target_met') else 'not met'}**; "
+            f"lean / gym ≥ {t.get('ratio_target', 0):.0f}× at B = 1024 — "
+            f"**{ {True: 'met', False: 'not met', None: 'not measured'}[t.get('ratio_target_met')] }**.\n"
+        )
+    hdr = [
+        "B",
+        "lean (`evaluate_policy`)",
+        "lean per CPU-second",
+        "stored (`env.rollout`)",
+        "Gymnasium `SyncVectorEnv`",
+        "lean / gym",
+    ]
+    return (
+        _table(hdr, rows)
+        + note
+        + _src(
+            "benchmarks/results/env_throughput.json",
+            f"; {d.get('data', '?')} data, {d.get('dtype', '?')}, "
+            f"{d.get('torch_threads', '?')} torch thread(s){_load_avg(d)}",
+        )
+    )
 
 
 def gen_mpc_solve_time(d: dict) -> str:
     rows = []
     for r in d["mpc"]:
-        rows.append([str(r["controller"]), str(r["solver"]), f"{r['median_s'] * 1e3:.0f} ms", f"{r['p95_s'] * 1e3:.0f} ms", f"{r['s_per_day']:.1f}",
-                     _n(r.get("cpu_s_per_day"), "{:.1f}"), str(r["fallbacks"]), f"{r['cost']:.2f}", _n(r.get("ratio_median_to_rl"), "{:,.0f}")])
+        rows.append(
+            [
+                str(r["controller"]),
+                str(r["solver"]),
+                f"{r['median_s'] * 1e3:.0f} ms",
+                f"{r['p95_s'] * 1e3:.0f} ms",
+                f"{r['s_per_day']:.1f}",
+                _n(r.get("cpu_s_per_day"), "{:.1f}"),
+                str(r["fallbacks"]),
+                f"{r['cost']:.2f}",
+                _n(r.get("ratio_median_to_rl"), "{:,.0f}"),
+            ]
+        )
     extra = []
     if d.get("default_solver"):
-        extra.append(f"default solver (`solver=\"auto\"`): **{d['default_solver']}**")
+        extra.append(f'default solver (`solver="auto"`): **{d["default_solver"]}**')
     for solver, t in (d.get("target") or {}).items():
-        extra.append(f"MPC-ROM H48 with {solver}: {t['s_per_day']:.1f} s/day vs target {d.get('target_s_per_day', '?')} s — **{'met' if t['meets_target'] else 'not met'}**")
+        extra.append(
+            f"MPC-ROM H48 with {solver}: {t['s_per_day']:.1f} s/day vs target "
+            f"{d.get('target_s_per_day', '?')} s — **{'met' if t['meets_target'] else 'not met'}**"
+        )
     o = d.get("oracle")
     if o:
         mc = o["mean_cost"]
-        extra.append(f"oracle (shrinking horizon, {o['solver']}): never worse than rule-based on all {len(o['cases'])} cases: **{o['never_worse_than_rule_based']}**; mean cost DR {mc['mpc_dr']:.1f} vs {mc['rb_dr']:.1f}, non-DR {mc['mpc_nodr']:.1f} vs {mc['rb_nodr']:.1f}")
-    hdr = ["controller", "solver", "median / step", "p95 / step", "s per day", "CPU s per day", "fallbacks", "day cost", "× RL decision"]
+        extra.append(
+            f"oracle (shrinking horizon, {o['solver']}): never worse than rule-based on all "
+            f"{len(o['cases'])} cases: **{o['never_worse_than_rule_based']}**; mean cost DR "
+            f"{mc['mpc_dr']:.1f} vs {mc['rb_dr']:.1f}, non-DR {mc['mpc_nodr']:.1f} vs {mc['rb_nodr']:.1f}"
+        )
+    hdr = [
+        "controller",
+        "solver",
+        "median / step",
+        "p95 / step",
+        "s per day",
+        "CPU s per day",
+        "fallbacks",
+        "day cost",
+        "× RL decision",
+    ]
     rl = d.get("rl_decision") or {}
     tail = "".join(f"\n- {e}" for e in extra)
-    return _table(hdr, rows) + (f"\nRL decision: median {rl['median_s'] * 1e6:.0f} µs per step." if rl.get("median_s") else "") + tail + "\n" + _src("benchmarks/results/mpc_solve_time.json", f"; case {d.get('case', '?')}")
+    return (
+        _table(hdr, rows)
+        + (f"\nRL decision: median {rl['median_s'] * 1e6:.0f} µs per step." if rl.get("median_s") else "")
+        + tail
+        + "\n"
+        + _src("benchmarks/results/mpc_solve_time.json", f"; case {d.get('case', '?')}")
+    )
 
 
 def gen_es_generation(d: dict) -> str:
     rows = []
     for r in d["rows"]:
-        rows.append([f"{r['population']} × {r['episodes_per_member']}", f"{r['roofline_s']:.3f} s", f"{r['vmap_lowrank_s']:.3f} s ({r['vmap_lowrank_ratio']:.2f}×)", f"{r['vmap_dense_ratio']:.1f}×",
-                     f"{r['loop_ratio']:.0f}×", _n(r.get("hand_batched_ratio"), "{:.2f}×"), _n(r.get("generation_ratio"), "{:.2f}×")])
-    hdr = ["population × episodes", "roofline", "vmap, low-rank (default)", "vmap, dense", "Python loop", "same maths without vmap", "full generation vs shared-weight rollout"]
+        rows.append(
+            [
+                f"{r['population']} × {r['episodes_per_member']}",
+                f"{r['roofline_s']:.3f} s",
+                f"{r['vmap_lowrank_s']:.3f} s ({r['vmap_lowrank_ratio']:.2f}×)",
+                f"{r['vmap_dense_ratio']:.1f}×",
+                f"{r['loop_ratio']:.0f}×",
+                _n(r.get("hand_batched_ratio"), "{:.2f}×"),
+                _n(r.get("generation_ratio"), "{:.2f}×"),
+            ]
+        )
+    hdr = [
+        "population × episodes",
+        "roofline",
+        "vmap, low-rank (default)",
+        "vmap, dense",
+        "Python loop",
+        "same maths without vmap",
+        "full generation vs shared-weight rollout",
+    ]
     tm = d.get("target_met")
-    return _table(hdr, rows) + f"\nTarget ({d.get('target', '?')}): **{ {True: 'met', False: 'not met', None: 'not measured'}[tm] }**.\n" + _src("benchmarks/results/es_generation.json", f"; {d.get('threads', '?')} thread(s)")
+    return (
+        _table(hdr, rows)
+        + f"\nTarget ({d.get('target', '?')}): **{ {True: 'met', False: 'not met', None: 'not measured'}[tm] }**.\n"
+        + _src("benchmarks/results/es_generation.json", f"; {d.get('threads', '?')} thread(s)")
+    )
 
 
 def gen_ppo_throughput(d: dict) -> str:
@@ -106,14 +203,40 @@ def gen_ppo_throughput(d: dict) -> str:
     rows = []
     for name, s in (("torchrl_bldg (TorchRL)", a), ("Stable-Baselines3", b)):
         if s:
-            rows.append([name, _n(s.get("frames_per_s")), _n(s.get("frames_per_s_cpu")), _n(s.get("collect_frames_per_s")), _n(s.get("update_frames_per_s"))])
+            rows.append(
+                [
+                    name,
+                    _n(s.get("frames_per_s")),
+                    _n(s.get("frames_per_s_cpu")),
+                    _n(s.get("collect_frames_per_s")),
+                    _n(s.get("update_frames_per_s")),
+                ]
+            )
     if d.get("ratio_vs_sb3") is not None:
-        rows.append(["ratio", f"**{d['ratio_vs_sb3']:.2f}×**", _n(d.get("ratio_vs_sb3_cpu"), "{:.2f}×"), _n(d.get("collect_ratio_vs_sb3"), "{:.2f}×"), _n(d.get("update_ratio_vs_sb3"), "{:.2f}×")])
+        rows.append(
+            [
+                "ratio",
+                f"**{d['ratio_vs_sb3']:.2f}×**",
+                _n(d.get("ratio_vs_sb3_cpu"), "{:.2f}×"),
+                _n(d.get("collect_ratio_vs_sb3"), "{:.2f}×"),
+                _n(d.get("update_ratio_vs_sb3"), "{:.2f}×"),
+            ]
+        )
     c = d.get("config") or {}
     tm = d.get("target_met")
     hdr = ["PPO frames / s", "wall", "per CPU-second", "collection", "update"]
-    return (_table(hdr, rows) + f"\nTarget ≥ {d.get('target_ratio', '?')}× SB3: **{ {True: 'met', False: 'not met', None: 'not measured'}[tm] }**.\n"
-            + _src("benchmarks/results/ppo_throughput.json", f"; {c.get('num_envs', '?')} envs × {c.get('steps', '?')} steps per batch, {c.get('epochs', '?')} epochs, minibatch {c.get('minibatch', '?')}{_load_avg(d)}"))
+    return (
+        _table(hdr, rows)
+        + (
+            f"\nTarget ≥ {d.get('target_ratio', '?')}× SB3: "
+            f"**{ {True: 'met', False: 'not met', None: 'not measured'}[tm] }**.\n"
+        )
+        + _src(
+            "benchmarks/results/ppo_throughput.json",
+            f"; {c.get('num_envs', '?')} envs × {c.get('steps', '?')} steps per batch, "
+            f"{c.get('epochs', '?')} epochs, minibatch {c.get('minibatch', '?')}{_load_avg(d)}",
+        )
+    )
 
 
 def gen_generic(d: dict, rel: str) -> str:
@@ -123,21 +246,29 @@ def gen_generic(d: dict, rel: str) -> str:
         cols = [k for k, v in rows[0].items() if isinstance(v, (int, float, str, bool)) or v is None]
         body = [[_n(r.get(k), "{:.4g}") if isinstance(r.get(k), float) else str(r.get(k)) for k in cols] for r in rows]
         return _table(cols, body) + _src(rel)
-    items = [[k, (f"{v:.4g}" if isinstance(v, float) else str(v))] for k, v in d.items() if isinstance(v, (int, float, str, bool))]
+    items = [
+        [k, (f"{v:.4g}" if isinstance(v, float) else str(v))]
+        for k, v in d.items()
+        if isinstance(v, (int, float, str, bool))
+    ]
     return _table(["quantity", "value"], items) + _src(rel)
 
 
 def _eval_runs(res: dict) -> str:
     """The MLflow evaluation run id(s) of ``analysis/results.json``, for a source line."""
     rid = (res.get("runs") or {}).get("evaluate")
-    rid = "`, `".join(map(str, rid)) if isinstance(rid, list) else rid  # merged evaluation folders (analysis.merge_eval)
+    rid = (
+        "`, `".join(map(str, rid)) if isinstance(rid, list) else rid
+    )  # merged evaluation folders (analysis.merge_eval)
     return f"; MLflow evaluation run(s) `{rid}`"
 
 
 def gen_table_iii(res: dict, plant: str) -> str:
     from .report import md_table_iii
 
-    return md_table_iii(res, plant) + _src("analysis/results.json", _eval_runs(res) + "; full report: [analysis/report.md](analysis/report.md)")
+    return md_table_iii(res, plant) + _src(
+        "analysis/results.json", _eval_runs(res) + "; full report: [analysis/report.md](analysis/report.md)"
+    )
 
 
 def gen_goals(res: dict) -> str:
@@ -146,22 +277,54 @@ def gen_goals(res: dict) -> str:
 
     plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
     comp = comparisons(plants)
-    return "\n".join(goal_sentences(plants, comp) + [""] + paper_sentences(comp)) + "\n" + _src("analysis/results.json", _eval_runs(res))
+    return (
+        "\n".join(goal_sentences(plants, comp) + [""] + paper_sentences(comp))
+        + "\n"
+        + _src("analysis/results.json", _eval_runs(res))
+    )
 
 
 def gen_training(d: dict) -> str:
     def f(x, fmt="{:,.1f}"):
         return "–" if x is None else fmt.format(x)
 
-    rows = [[r["stage"], f(r.get("wall_time_s"), "{:,.0f}"), f(r.get("env_steps"), "{:,.0f}"), f(r["val_nodr"]), f(r["val_dr"]),
-             f(r.get("change_pct_nodr"), "{:+.1f} %"), f(r.get("change_pct_dr"), "{:+.1f} %"), f"`{r.get('mlflow_run_id')}`"] for r in d["rows"]]
-    hdr = ["stage", "wall time [s]", "env steps (joined axis)", "val. cost non-DR", "val. cost DR", "vs ES non-DR", "vs ES DR", "MLflow run"]
-    return _table(hdr, rows) + f"\n{d.get('note', '')}.\n" + _src("analysis/training.json", f"; two-stage parent run `{d.get('two_stage_run')}`")
+    rows = [
+        [
+            r["stage"],
+            f(r.get("wall_time_s"), "{:,.0f}"),
+            f(r.get("env_steps"), "{:,.0f}"),
+            f(r["val_nodr"]),
+            f(r["val_dr"]),
+            f(r.get("change_pct_nodr"), "{:+.1f} %"),
+            f(r.get("change_pct_dr"), "{:+.1f} %"),
+            f"`{r.get('mlflow_run_id')}`",
+        ]
+        for r in d["rows"]
+    ]
+    hdr = [
+        "stage",
+        "wall time [s]",
+        "env steps (joined axis)",
+        "val. cost non-DR",
+        "val. cost DR",
+        "vs ES non-DR",
+        "vs ES DR",
+        "MLflow run",
+    ]
+    return (
+        _table(hdr, rows)
+        + f"\n{d.get('note', '')}.\n"
+        + _src("analysis/training.json", f"; two-stage parent run `{d.get('two_stage_run')}`")
+    )
 
 
 def _bench(name: str, fn: Callable[[dict], str] | None = None, command: str | None = None):
     rel = f"benchmarks/results/{name}.json"
-    return {"source": rel, "command": command or f"python benchmarks/{name}.py", "render": fn or (lambda d: gen_generic(d, rel))}
+    return {
+        "source": rel,
+        "command": command or f"python benchmarks/{name}.py",
+        "render": fn or (lambda d: gen_generic(d, rel)),
+    }
 
 
 GENERATORS: dict[str, dict[str, Any]] = {
@@ -170,14 +333,35 @@ GENERATORS: dict[str, dict[str, Any]] = {
     "es_generation": _bench("es_generation", gen_es_generation),
     "ppo_throughput": _bench("ppo_throughput", gen_ppo_throughput),
     "dpc_step": _bench("dpc_step"),
-    "training": {"source": "analysis/training.json", "command": "python -m analysis.training --two-stage outputs/two_stage/<run> --dpc outputs/dpc/<run>", "render": gen_training},
-    "table_iii_rom": {"source": "analysis/results.json", "key": "rom", "command": "python -m analysis.report --eval outputs/evaluate/<run>", "render": lambda d: gen_table_iii(d, "rom")},
-    "goals": {"source": "analysis/results.json", "key": "rom", "command": "python -m analysis.report --eval outputs/evaluate/<run>", "render": gen_goals},
-    "table_iii_energyplus": {"source": "analysis/results.json", "key": "energyplus", "command": "python -m analysis.report --eval outputs/evaluate/<run> (evaluation with plant=both)", "render": lambda d: gen_table_iii(d, "energyplus")},
+    "training": {
+        "source": "analysis/training.json",
+        "command": "python -m analysis.training --two-stage outputs/two_stage/<run> --dpc outputs/dpc/<run>",
+        "render": gen_training,
+    },
+    "table_iii_rom": {
+        "source": "analysis/results.json",
+        "key": "rom",
+        "command": "python -m analysis.report --eval outputs/evaluate/<run>",
+        "render": lambda d: gen_table_iii(d, "rom"),
+    },
+    "goals": {
+        "source": "analysis/results.json",
+        "key": "rom",
+        "command": "python -m analysis.report --eval outputs/evaluate/<run>",
+        "render": gen_goals,
+    },
+    "table_iii_energyplus": {
+        "source": "analysis/results.json",
+        "key": "energyplus",
+        "command": "python -m analysis.report --eval outputs/evaluate/<run> (evaluation with plant=both)",
+        "render": lambda d: gen_table_iii(d, "energyplus"),
+    },
 }
 
 
-def render_block(name: str, root: Path = ROOT, results_dir: Path | None = None, analysis_json: Path | None = None) -> str:
+def render_block(
+    name: str, root: Path = ROOT, results_dir: Path | None = None, analysis_json: Path | None = None
+) -> str:
     """The markdown of one block (a "not measured yet" line when its source is absent)."""
     g = GENERATORS[name]
     src = Path(g["source"])
@@ -221,11 +405,16 @@ def regenerate(text: str, **kw) -> tuple[str, list[str], list[str]]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m analysis.readme_tables", description=__doc__.split("\n\n")[0] + " Blocks: " + ", ".join(GENERATORS) + ".")
+    ap = argparse.ArgumentParser(
+        prog="python -m analysis.readme_tables",
+        description=__doc__.split("\n\n")[0] + " Blocks: " + ", ".join(GENERATORS) + ".",
+    )
     ap.add_argument("--readme", default=str(ROOT / "README.md"), help="markdown file to update (default: %(default)s)")
     ap.add_argument("--results", default=None, help="benchmark JSON folder (default: benchmarks/results)")
     ap.add_argument("--analysis", default=None, help="evaluation results JSON (default: analysis/results.json)")
-    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 when a block differs from what the sources give")
+    ap.add_argument(
+        "--check", action="store_true", help="write nothing; exit 1 when a block differs from what the sources give"
+    )
     a = ap.parse_args(argv)
     readme = Path(a.readme)
     if not readme.is_file():
@@ -233,14 +422,21 @@ def main(argv=None) -> int:
         return 2
     text = readme.read_text()
     try:
-        new, found, unknown = regenerate(text, results_dir=Path(a.results) if a.results else None, analysis_json=Path(a.analysis) if a.analysis else None)
+        new, found, unknown = regenerate(
+            text,
+            results_dir=Path(a.results) if a.results else None,
+            analysis_json=Path(a.analysis) if a.analysis else None,
+        )
     except ValueError as e:
         print(f"error: {readme}: {e}", file=sys.stderr)
         return 2
     for u in unknown:
         print(f"warning: {readme}: no generator for block {u!r} (known: {', '.join(GENERATORS)})", file=sys.stderr)
     if not found:
-        print(f"warning: {readme}: no <!-- BEGIN generated:<name> --> blocks (known names: {', '.join(GENERATORS)})", file=sys.stderr)
+        print(
+            f"warning: {readme}: no <!-- BEGIN generated:<name> --> blocks (known names: {', '.join(GENERATORS)})",
+            file=sys.stderr,
+        )
     if a.check:
         old_blocks = {m.group("name"): m.group("body") for m in MARKER.finditer(text)}
         new_blocks = {m.group("name"): m.group("body") for m in MARKER.finditer(new)}
@@ -259,4 +455,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

@@ -26,14 +26,25 @@ from typing import Any
 
 import numpy as np
 
+from torchrl_bldg.cli import run_main
+
 from .sources import PLANT_LABEL, EvalRun, order_controllers, table_from_traces
 
 DEFAULT_OUT = Path(__file__).resolve().parent
 DAY_TYPES = (("dr", "DR"), ("non_dr", "non-DR"))
 #: the paper's Table III (RL-PPO, RL-ES, MPC-LIN, MPC-ROM; DR / non-DR mean daily cost)
-PAPER_TABLE_III = {"RL-PPO": {"dr": 16.31, "non_dr": 16.50}, "RL-ES": {"dr": 18.79, "non_dr": 17.28}, "MPC-LIN": {"dr": 18.50, "non_dr": 17.70}, "MPC-ROM": {"dr": 13.75, "non_dr": 15.26}}
+PAPER_TABLE_III = {
+    "RL-PPO": {"dr": 16.31, "non_dr": 16.50},
+    "RL-ES": {"dr": 18.79, "non_dr": 17.28},
+    "MPC-LIN": {"dr": 18.50, "non_dr": 17.70},
+    "MPC-ROM": {"dr": 13.75, "non_dr": 15.26},
+}
 #: the ratios to MPC-ROM the issue quotes (rounded from the paper's Table III)
-PAPER_RATIOS = {"RL-PPO": {"dr": 1.19, "non_dr": 1.08}, "RL-ES": {"dr": 1.37, "non_dr": 1.13}, "MPC-LIN": {"dr": 1.35, "non_dr": 1.16}}
+PAPER_RATIOS = {
+    "RL-PPO": {"dr": 1.19, "non_dr": 1.08},
+    "RL-ES": {"dr": 1.37, "non_dr": 1.13},
+    "MPC-LIN": {"dr": 1.35, "non_dr": 1.16},
+}
 GOAL_GAP = 1.05  # RL-PPO / MPC-ROM <= 1.05
 CLASSICAL = ("MPC-ROM", "MPC-LIN", "oracle", "rule-based")
 
@@ -49,11 +60,15 @@ def check_against_table(ev: EvalRun, recomputed: dict, rtol: float = 1e-6) -> No
     for _, r in ev.table_iii.iterrows():
         got = recomputed.get(r["plant"], {}).get(r["controller"])
         if got is None:
-            raise ValueError(f"{ev.folder}: table_iii.csv lists {r['plant']}/{r['controller']} but traces.csv.gz has no trace of it")
+            raise ValueError(
+                f"{ev.folder}: table_iii.csv lists {r['plant']}/{r['controller']} but traces.csv.gz has no trace of it"
+            )
         for k in ("non_dr", "dr"):
             a, b = float(r[k]), got[k]
             if not (math.isnan(a) and math.isnan(b)) and not math.isclose(a, b, rel_tol=rtol, abs_tol=1e-9):
-                raise ValueError(f"{ev.folder}: table_iii.csv {r['plant']}/{r['controller']}/{k} = {a} but the traces give {b}")
+                raise ValueError(
+                    f"{ev.folder}: table_iii.csv {r['plant']}/{r['controller']}/{k} = {a} but the traces give {b}"
+                )
 
 
 def ratio(res: dict, plant: str, a: str, b: str, key: str) -> float | None:
@@ -96,30 +111,55 @@ def goal_sentences(res: dict, comp: dict) -> list[str]:
     for plant in ("rom", "energyplus"):
         P = PLANT_LABEL[plant]
         if plant not in res:
-            lines.append(f"- **{P}: not measured** — the evaluation run has no {P} plant (run `python recipes/evaluate.py plant=both`).")
+            lines.append(
+                f"- **{P}: not measured** — the evaluation run has no "
+                f"{P} plant (run `python recipes/evaluate.py plant=both`)."
+            )
             continue
         for key, label in DAY_TYPES:
             c = comp[plant][key]
             g = c.get("RL-PPO/MPC-ROM")
             if g is None:
-                lines.append(f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — **not measured** (needs both RL-PPO and MPC-ROM in the evaluation).")
+                lines.append(
+                    f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — "
+                    "**not measured** (needs both RL-PPO and MPC-ROM in the evaluation)."
+                )
             else:
                 ok = g <= GOAL_GAP
-                lines.append(f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — **{'met' if ok else 'not met'}: {g:.3f}× vs ≤ {GOAL_GAP:.2f}×** (gap {100 * (g - 1):+.1f} %).")
+                lines.append(
+                    f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — **{'met' if ok else 'not met'}: "
+                    f"{g:.3f}× vs ≤ {GOAL_GAP:.2f}×** (gap {100 * (g - 1):+.1f} %)."
+                )
             dpc = {k: c[f"{k}/MPC-ROM"] for k in learners(res) if "DPC" in k and f"{k}/MPC-ROM" in c}
             if dpc:  # the DPC goal (best DPC pipeline within 5 % of MPC-ROM)
                 best = min(dpc, key=dpc.get)
-                lines.append(f"- {P}, {label} days: best DPC pipeline ({best}) within 5 % of MPC-ROM — **{'met' if dpc[best] <= GOAL_GAP else 'not met'}: {dpc[best]:.3f}×** (gap {100 * (dpc[best] - 1):+.1f} %).")
+                lines.append(
+                    f"- {P}, {label} days: best DPC pipeline ({best}) within 5 % of "
+                    f"MPC-ROM — **{'met' if dpc[best] <= GOAL_GAP else 'not met'}: "
+                    f"{dpc[best]:.3f}×** (gap {100 * (dpc[best] - 1):+.1f} %)."
+                )
             o = c.get("oracle/MPC-ROM")
             if o is not None and plant == "rom":
-                lines.append(f"- {P}, {label} days: the shrinking-horizon oracle costs {o:.4f}× MPC-ROM (h = 48): MPC-ROM is {'at' if abs(o - 1) < 1e-3 else 'not at'} the oracle's bound.")
+                lines.append(
+                    f"- {P}, {label} days: the shrinking-horizon oracle costs {o:.4f}× MPC-ROM "
+                    f"(h = 48): MPC-ROM is {'at' if abs(o - 1) < 1e-3 else 'not at'} the oracle's bound."
+                )
             elif o is not None:  # its plan is exact only for the ROM: on the plant it is no bound
-                lines.append(f"- {P}, {label} days: the oracle is no bound on the plant: it re-plans on the ROM only every `mpc.oracle_resolve_every` steps and follows its plan open loop in between, so model mismatch accumulates: {o:.3f}× MPC-ROM.")
+                lines.append(
+                    f"- {P}, {label} days: the oracle is no bound on the plant: it re-plans on "
+                    "the ROM only every `mpc.oracle_resolve_every` steps and follows its plan "
+                    f"open loop in between, so model mismatch accumulates: {o:.3f}× MPC-ROM."
+                )
             l_ = c.get("RL-PPO/MPC-LIN")
             if l_ is None:
-                lines.append(f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **not measured** (needs both RL-PPO and MPC-LIN).")
+                lines.append(
+                    f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **not measured** (needs both RL-PPO and MPC-LIN)."
+                )
             else:
-                lines.append(f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **{'met' if l_ < 1 else 'not met'}: {l_:.3f}× vs < 1×** ({100 * (l_ - 1):+.1f} %).")
+                lines.append(
+                    f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — "
+                    f"**{'met' if l_ < 1 else 'not met'}: {l_:.3f}× vs < 1×** ({100 * (l_ - 1):+.1f} %)."
+                )
     return lines
 
 
@@ -130,10 +170,15 @@ def paper_sentences(comp: dict) -> list[str]:
             for key, label in DAY_TYPES:
                 r = pc[key].get(f"{name}/MPC-ROM")
                 if r is None:
-                    lines.append(f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM not measured (paper {rr[key]:.2f}×).")
+                    lines.append(
+                        f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM not measured (paper {rr[key]:.2f}×)."
+                    )
                     continue
                 word = "better than" if r < rr[key] - 0.005 else ("worse than" if r > rr[key] + 0.005 else "equal to")
-                lines.append(f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM = {r:.3f}× vs the paper's {rr[key]:.2f}× — {word} the paper.")
+                lines.append(
+                    f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM = "
+                    f"{r:.3f}× vs the paper's {rr[key]:.2f}× — {word} the paper."
+                )
     return lines
 
 
@@ -146,11 +191,17 @@ def rl_sentences(res: dict, comp: dict) -> list[str]:
             if r is not None:
                 imp = 100 * (1 - r)
                 paper = 100 * (1 - PAPER_TABLE_III["RL-PPO"][key] / PAPER_TABLE_III["RL-ES"][key])
-                lines.append(f"- {P}, {label}: PPO fine-tuning {'reduces' if imp > 0 else 'does not reduce'} RL-ES's cost: {imp:+.1f} % (paper: {paper:.1f} %).")
+                lines.append(
+                    f"- {P}, {label}: PPO fine-tuning {'reduces' if imp > 0 else 'does not reduce'} "
+                    f"RL-ES's cost: {imp:+.1f} % (paper: {paper:.1f} %)."
+                )
             for rl in learners(res):
                 r = pc[key].get(f"{rl}/MPC-LIN")
                 if r is not None:
-                    lines.append(f"- {P}, {label}: {rl} vs MPC-LIN {r:.3f}× — {'ahead of' if r < 1 else 'behind'} MPC-LIN by {abs(100 * (1 - r)):.1f} %.")
+                    lines.append(
+                        f"- {P}, {label}: {rl} vs MPC-LIN {r:.3f}× — "
+                        f"{'ahead of' if r < 1 else 'behind'} MPC-LIN by {abs(100 * (1 - r)):.1f} %."
+                    )
                 r = pc[key].get(f"{rl}/MPC-ROM")
                 if r is not None:
                     lines.append(f"- {P}, {label}: {rl} vs MPC-ROM {r:.3f}× (gap {100 * (r - 1):+.1f} %).")
@@ -162,11 +213,18 @@ def rl_sentences(res: dict, comp: dict) -> list[str]:
                 if rl in res["rom"] and rl in res["energyplus"] and res["rom"][rl][key]:
                     growth[rl] = res["energyplus"][rl][key] / res["rom"][rl][key]
             if growth:
-                lines.append(f"- ROM → EnergyPlus, {label}: cost ratio EnergyPlus/ROM " + ", ".join(f"{k} {v:.3f}×" for k, v in growth.items()) + ".")
+                lines.append(
+                    f"- ROM → EnergyPlus, {label}: cost ratio EnergyPlus/ROM "
+                    + ", ".join(f"{k} {v:.3f}×" for k, v in growth.items())
+                    + "."
+                )
             lg = {k: v for k, v in growth.items() if k not in CLASSICAL and k != "RL-ES"}
             if "RL-PPO" in lg and len(lg) > 1:
                 best = min(lg, key=lg.get)
-                lines.append(f"- {label}: **{best}** transfers best to EnergyPlus among the learners (smallest cost growth: {', '.join(f'{k} {v:.3f}×' for k, v in lg.items())}).")
+                lines.append(
+                    f"- {label}: **{best}** transfers best to EnergyPlus among the learners "
+                    f"(smallest cost growth: {', '.join(f'{k} {v:.3f}×' for k, v in lg.items())})."
+                )
     return lines
 
 
@@ -175,7 +233,15 @@ def controller_lines(ev: EvalRun) -> list[str]:
     L = ["## Controllers evaluated", ""]
     for name, rec in (ev.controllers or {}).items():
         if rec.get("kind") == "policy":
-            where = f"policy `{rec.get('uri')}`" + (f", registered `{rec['model']}` version {rec['version']}" if rec.get("model") else "") + (f", MLflow run `{rec['run_id']}`" if rec.get("run_id") else ", no MLflow run (a local policy folder)")
+            where = (
+                f"policy `{rec.get('uri')}`"
+                + (f", registered `{rec['model']}` version {rec['version']}" if rec.get("model") else "")
+                + (
+                    f", MLflow run `{rec['run_id']}`"
+                    if rec.get("run_id")
+                    else ", no MLflow run (a local policy folder)"
+                )
+            )
         else:
             opts = rec.get("options") or {}
             where = f"`{rec.get('source')}`" + (f" ({', '.join(f'{k}={v}' for k, v in opts.items())})" if opts else "")
@@ -185,8 +251,14 @@ def controller_lines(ev: EvalRun) -> list[str]:
         import yaml
 
         h = ((yaml.safe_load(cfg_path.read_text()) or {}).get("mpc") or {}).get("horizon")
-        if h is not None and int(h) != 48 and any((r.get("source") or "").startswith("mpc") for r in ev.controllers.values()):
-            L.append(f"- Note: MPC ran at horizon {h}, **not the paper's 48** — its numbers are not the paper's baseline.")
+        if (
+            h is not None
+            and int(h) != 48
+            and any((r.get("source") or "").startswith("mpc") for r in ev.controllers.values())
+        ):
+            L.append(
+                f"- Note: MPC ran at horizon {h}, **not the paper's 48** — its numbers are not the paper's baseline."
+            )
     return L if len(L) > 2 else []
 
 
@@ -226,9 +298,20 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
         from .figures import make_figures
 
         fig_info = make_figures(eval_dir, out / "figures", tracking_uri, **(figure_kwargs or {}))
-    runs = {**(ev.results.get("runs") or {}), **{f"training.{k}": v for k, v in training_runs(tracking_uri, fig_info).items()}}
+    runs = {
+        **(ev.results.get("runs") or {}),
+        **{f"training.{k}": v for k, v in training_runs(tracking_uri, fig_info).items()},
+    }
     res = {p: rec[p] for p in ("rom", "energyplus") if p in rec}
-    results = {**res, "runs": runs, "source": {"eval_dir": str(Path(eval_dir).resolve()), "evaluate_run_id": ev.eval_run_id, "n_cases": len(ev.cases)}}
+    results = {
+        **res,
+        "runs": runs,
+        "source": {
+            "eval_dir": str(Path(eval_dir).resolve()),
+            "evaluate_run_id": ev.eval_run_id,
+            "n_cases": len(ev.cases),
+        },
+    }
     comp = comparisons(res)
     results["ratios"] = comp
     tmp = out / "results.json.tmp"
@@ -236,10 +319,13 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
     tmp.replace(out / "results.json")
 
     L: list[str] = ["# Evaluation report", ""]
-    L.append(f"Generated by `python -m analysis.report --eval {eval_dir}` from the evaluation run folder `{eval_dir}` "
-             f"(MLflow evaluation run `{ev.eval_run_id}`), {len(ev.cases)} cases ({sorted({(c['month'], c['day']) for c in ev.cases})} × with/without DR). "
-             "Every cost below is the mean daily cost recomputed from `traces.csv.gz` (equal to the run's `table_iii.csv`). "
-             "Absolute costs differ from the paper (different building data); the ratios are what compare.")
+    L.append(
+        f"Generated by `python -m analysis.report --eval {eval_dir}` from the evaluation run folder `{eval_dir}` "
+        f"(MLflow evaluation run `{ev.eval_run_id}`), {len(ev.cases)} cases "
+        f"({sorted({(c['month'], c['day']) for c in ev.cases})} × with/without DR). "
+        "Every cost below is the mean daily cost recomputed from `traces.csv.gz` (equal to the run's `table_iii.csv`). "
+        "Absolute costs differ from the paper (different building data); the ratios are what compare."
+    )
     L.append("")
     L += controller_lines(ev)
     L.append("")
@@ -250,9 +336,21 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
     for plant in ("rom", "energyplus"):
         if plant in res:
             L += [f"## Table III — {PLANT_LABEL[plant]} plant (mean daily cost)", "", md_table_iii(res, plant)]
-    rl = rl_sentences(res, comp) or ["- none computable: the evaluation needs RL-PPO / RL-ES with MPC-ROM or MPC-LIN (controllers evaluated: " + ", ".join(ev.controller_names()) + ")."]
+    rl = rl_sentences(res, comp) or [
+        "- none computable: the evaluation needs RL-PPO / RL-ES with MPC-ROM or MPC-LIN (controllers evaluated: "
+        + ", ".join(ev.controller_names())
+        + ")."
+    ]
     L += ["## Comparisons the paper makes", ""] + rl + [""]
-    L += ["## Against the paper's ratios (PPO/MPC-ROM 1.19 DR, 1.08 non-DR; ES/MPC-ROM 1.37 / 1.13; MPC-LIN/MPC-ROM 1.35 / 1.16)", ""] + paper_sentences(comp) + [""]
+    L += (
+        [
+            "## Against the paper's ratios (PPO/MPC-ROM 1.19 DR, 1.08 "
+            "non-DR; ES/MPC-ROM 1.37 / 1.13; MPC-LIN/MPC-ROM 1.35 / 1.16)",
+            "",
+        ]
+        + paper_sentences(comp)
+        + [""]
+    )
     kmd = ev.folder / "kpis.md"
     if kmd.is_file():
         L += ["## KPIs (mean per day; K·h, kWh, kW, s)", "", kmd.read_text(), ""]
@@ -265,7 +363,11 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
                 L += [f"### {name}", "", f"![{name}]({rel})", "", f"Source: {srcs}.", ""] + figure_findings(name, f)
             else:
                 L += [f"### {name}", "", f"Not drawn: {f['skipped']}.", ""]
-    L += ["## MLflow runs behind these numbers", ""] + [f"- `{k}`: {', '.join(v) if isinstance(v, list) else v}" for k, v in runs.items()] + [""]
+    L += (
+        ["## MLflow runs behind these numbers", ""]
+        + [f"- `{k}`: {', '.join(v) if isinstance(v, list) else v}" for k, v in runs.items()]
+        + [""]
+    )
     (out / "report.md").write_text("\n".join(L))
     return results
 
@@ -275,17 +377,27 @@ def figure_findings(name: str, info: dict[str, Any]) -> list[str]:
     if name != "fig3_ppo_scratch" or not info.get("best_val_cost"):
         return []
     budget = info["budget"]  # per num_envs, written with best_val_cost by figures.fig3_ppo_scratch
-    parts = [f"{n} env{'s' if n != '1' else ''} per batch {v:.1f} ({budget[n]['env_steps']:,} env steps)" for n, v in sorted(info["best_val_cost"].items(), key=lambda kv: int(kv[0]))]
+    parts = [
+        f"{n} env{'s' if n != '1' else ''} per batch {v:.1f} ({budget[n]['env_steps']:,} env steps)"
+        for n, v in sorted(info["best_val_cost"].items(), key=lambda kv: int(kv[0]))
+    ]
     wall = {b["max_wall_time_s"] for b in budget.values()}
     lr = {b["actor_lr"] for b in budget.values()} - {None}
-    how = "wall-time budget " + "/".join(sorted(str(w) for w in wall)) + " s per run" if None not in wall else "env-step budget"
+    how = (
+        "wall-time budget " + "/".join(sorted(str(w) for w in wall)) + " s per run"
+        if None not in wall
+        else "env-step budget"
+    )
     if lr:
         how += ", actor lr " + "/".join(sorted(str(x) for x in lr))
     line = f"Best validation cost of PPO from scratch ({how}): " + "; ".join(parts) + "."
     ref = info.get("two_stage_ppo_best")
     if ref is not None:
         best = min(info["best_val_cost"].values())
-        line += f" The two-stage ES→PPO run reached {ref:.1f} on the same validation protocol: the best from-scratch run is {best / ref:.2f}× that."
+        line += (
+            f" The two-stage ES→PPO run reached {ref:.1f} on the same validation "
+            f"protocol: the best from-scratch run is {best / ref:.2f}× that."
+        )
     return [line, ""]
 
 
@@ -294,10 +406,20 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m analysis.report", description=__doc__.split("\n\n")[0])
     add_common_args(ap)
-    ap.add_argument("--out", default=str(DEFAULT_OUT), help="folder of report.md, results.json and figures/ (default: %(default)s)")
+    ap.add_argument(
+        "--out", default=str(DEFAULT_OUT), help="folder of report.md, results.json and figures/ (default: %(default)s)"
+    )
     ap.add_argument("--no-figures", action="store_true", help="tables and comparisons only")
     a = ap.parse_args(argv)
-    fk = {"two_stage_run": a.two_stage_run, "es_finetune_runs": a.es_finetune_runs, "dpc_runs": a.dpc_runs, "ppo_scratch_runs": a.ppo_scratch_runs, "controller": a.controller, "day": a.day, "plant": a.plant}
+    fk = {
+        "two_stage_run": a.two_stage_run,
+        "es_finetune_runs": a.es_finetune_runs,
+        "dpc_runs": a.dpc_runs,
+        "ppo_scratch_runs": a.ppo_scratch_runs,
+        "controller": a.controller,
+        "day": a.day,
+        "plant": a.plant,
+    }
     try:
         build(a.eval, a.out, a.tracking_uri, figures=not a.no_figures, figure_kwargs=fk)
     except (FileNotFoundError, ValueError) as e:
@@ -308,4 +430,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

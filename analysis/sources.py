@@ -46,14 +46,21 @@ class EvalRun:
     def load(cls, folder: str | Path) -> "EvalRun":
         folder = Path(folder)
         if not folder.is_dir():
-            raise FileNotFoundError(f"--eval {folder}: not a folder (run `python recipes/evaluate.py` first; it prints run_dir)")
+            raise FileNotFoundError(
+                f"--eval {folder}: not a folder (run `python recipes/evaluate.py` first; it prints run_dir)"
+            )
         missing = [f for f in REQUIRED_FILES if not (folder / f).is_file()]
         if missing:
-            raise FileNotFoundError(f"{folder}: not an evaluation run folder, missing {missing} (layout: torchrl_bldg/evaluation/outputs.py)")
+            raise FileNotFoundError(
+                f"{folder}: not an evaluation run folder, missing "
+                f"{missing} (layout: torchrl_bldg/evaluation/outputs.py)"
+            )
         t3 = pd.read_csv(folder / "table_iii.csv")
         need = {"plant", "controller", "non_dr", "dr"}
         if not need <= set(t3.columns):
-            raise ValueError(f"{folder / 'table_iii.csv'}: columns {list(t3.columns)} lack {sorted(need - set(t3.columns))}")
+            raise ValueError(
+                f"{folder / 'table_iii.csv'}: columns {list(t3.columns)} lack {sorted(need - set(t3.columns))}"
+            )
         try:
             results = json.loads((folder / "results.json").read_text())
             cases = json.loads((folder / "cases.json").read_text())
@@ -99,7 +106,10 @@ def table_from_traces(traces: pd.DataFrame) -> dict[str, dict[str, dict[str, flo
     out: dict[str, dict[str, dict[str, float]]] = {}
     for (plant, ctl), g in d.groupby(["plant", "controller"], sort=False):
         nd, dr = g[g["has_dr"] == 0]["cost"], g[g["has_dr"] == 1]["cost"]
-        out.setdefault(plant, {})[ctl] = {"non_dr": float(nd.mean()) if len(nd) else float("nan"), "dr": float(dr.mean()) if len(dr) else float("nan")}
+        out.setdefault(plant, {})[ctl] = {
+            "non_dr": float(nd.mean()) if len(nd) else float("nan"),
+            "dr": float(dr.mean()) if len(dr) else float("nan"),
+        }
     return out
 
 
@@ -119,7 +129,14 @@ class Runs:
         exp = self.client.get_experiment_by_name(name)
         if exp is None:
             return []
-        return list(self.client.search_runs([exp.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"], max_results=500))
+        return list(
+            self.client.search_runs(
+                [exp.experiment_id],
+                filter_string=filter_string,
+                order_by=["attributes.start_time DESC"],
+                max_results=500,
+            )
+        )
 
     def get(self, run_id: str):
         return self.client.get_run(run_id)
@@ -127,7 +144,9 @@ class Runs:
     def children(self, parent_id: str) -> list:
         """Runs (any experiment) tagged ``mlflow.parentRunId = parent_id``."""
         exps = [e.experiment_id for e in self.client.search_experiments()]
-        return list(self.client.search_runs(exps, filter_string=f"tags.`mlflow.parentRunId` = '{parent_id}'", max_results=100))
+        return list(
+            self.client.search_runs(exps, filter_string=f"tags.`mlflow.parentRunId` = '{parent_id}'", max_results=100)
+        )
 
     def history(self, run_id: str, key: str) -> pd.DataFrame:
         """``step, value`` of a metric, sorted by step (empty when never logged)."""
@@ -139,7 +158,9 @@ class Runs:
     def two_stage(self, parent_id: str | None = None) -> dict[str, Any] | None:
         """``{"parent": run, "es": run, "ppo": run}`` of a two-stage run (newest finished one
         of experiment ``bldg-two-stage`` with both children unless ``parent_id`` is given)."""
-        parents = [self.get(parent_id)] if parent_id else self.experiment_runs("bldg-two-stage", "tags.stage = 'parent'")
+        parents = (
+            [self.get(parent_id)] if parent_id else self.experiment_runs("bldg-two-stage", "tags.stage = 'parent'")
+        )
         for p in parents:
             kids = self.children(p.info.run_id)
             es = [k for k in kids if k.data.tags.get("stage") == "es"]

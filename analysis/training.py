@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
+
+from torchrl_bldg.cli import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "analysis" / "training.json"
@@ -25,8 +28,23 @@ def _load(folder: Path) -> dict[str, Any]:
     return json.loads(p.read_text())
 
 
-def _row(stage: str, s: dict[str, Any], val: dict[str, float], ref: dict[str, float] | None, steps: int | None, wall: float | None) -> dict[str, Any]:
-    row = {"stage": stage, "wall_time_s": wall, "env_steps": steps, "val_nodr": val["cost_nodr"], "val_dr": val["cost_dr"], "mlflow_run_id": s.get("mlflow_run_id"), "run_dir": s.get("run_dir")}
+def _row(
+    stage: str,
+    s: dict[str, Any],
+    val: dict[str, float],
+    ref: dict[str, float] | None,
+    steps: int | None,
+    wall: float | None,
+) -> dict[str, Any]:
+    row = {
+        "stage": stage,
+        "wall_time_s": wall,
+        "env_steps": steps,
+        "val_nodr": val["cost_nodr"],
+        "val_dr": val["cost_dr"],
+        "mlflow_run_id": s.get("mlflow_run_id"),
+        "run_dir": s.get("run_dir"),
+    }
     if ref is not None:
         row["change_pct_nodr"] = 100.0 * (val["cost_nodr"] / ref["cost_nodr"] - 1.0)
         row["change_pct_dr"] = 100.0 * (val["cost_dr"] / ref["cost_dr"] - 1.0)
@@ -41,14 +59,42 @@ def collect(two_stage: Path, dpc: list[Path] = ()) -> dict[str, Any]:
     es_val = es["best"]["validation"]
     rows = [
         _row("ES (stage 1)", es, es_val, None, es.get("env_steps"), ts.get("es_wall_time_s")),
-        _row(f"{local.upper()} after ES (stage 2)", loc, loc["best"]["validation"], es_val, loc.get("env_steps"), ts.get(f"{local}_wall_time_s")),
+        _row(
+            f"{local.upper()} after ES (stage 2)",
+            loc,
+            loc["best"]["validation"],
+            es_val,
+            loc.get("env_steps"),
+            ts.get(f"{local}_wall_time_s"),
+        ),
     ]
     for d in dpc:
         s = _load(d)
         init = str(s.get("init_policy") or "")
-        label = "DPC after ES→DPC (continued)" if "dpc" in init.lower() else ("DPC after ES" if init else "DPC from scratch")
-        rows.append(_row(label, s, s["best"]["validation"], es_val if s.get("init_policy") else None, s.get("env_steps"), s.get("wall_time_s")))
-    return {"rows": rows, "two_stage_run": ts.get("mlflow_run_id"), "two_stage_wall_time_s": ts.get("wall_time_s"), "note": "validation = best policy of each run on the shared validation protocol (8 July days x {no DR, DR}); env steps on the joined axis (PPO/DPC continue ES's)"}
+        label = (
+            "DPC after ES→DPC (continued)"
+            if "dpc" in init.lower()
+            else ("DPC after ES" if init else "DPC from scratch")
+        )
+        rows.append(
+            _row(
+                label,
+                s,
+                s["best"]["validation"],
+                es_val if s.get("init_policy") else None,
+                s.get("env_steps"),
+                s.get("wall_time_s"),
+            )
+        )
+    return {
+        "rows": rows,
+        "two_stage_run": ts.get("mlflow_run_id"),
+        "two_stage_wall_time_s": ts.get("wall_time_s"),
+        "note": (
+            "validation = best policy of each run on the shared validation protocol "
+            "(8 July days x {no DR, DR}); env steps on the joined axis (PPO/DPC continue ES's)"
+        ),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -64,4 +110,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(main))

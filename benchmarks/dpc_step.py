@@ -26,10 +26,13 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
 import torch
+
+from torchrl_bldg.cli import run_main
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "dpc_step.json"
 
@@ -58,7 +61,12 @@ def bench(episodes: int, repeats: int, bptt: int) -> dict:
         out = env.evaluate_policy(policy.act, cases, differentiable=True)
         del out
 
-    runs = {"lean": lean, "forward": forward, "step": lambda: full.step(env), f"step_bptt{bptt}": lambda: trunc.step(env)}
+    runs = {
+        "lean": lean,
+        "forward": forward,
+        "step": lambda: full.step(env),
+        f"step_bptt{bptt}": lambda: trunc.step(env),
+    }
     for fn in runs.values():  # warm-up
         fn()
     times: dict[str, list[float]] = {k: [] for k in runs}
@@ -78,8 +86,12 @@ def bench(episodes: int, repeats: int, bptt: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, nargs="+", default=[16, 128], help="training days per gradient step (batch sizes)")
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--episodes", type=int, nargs="+", default=[16, 128], help="training days per gradient step (batch sizes)"
+    )
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (median)")
     ap.add_argument("--bptt", type=int, default=48, help="truncation length of the truncated-BPTT comparison")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1: robust on a shared machine)")
@@ -91,7 +103,10 @@ def main(argv: list[str] | None = None) -> dict:
     for n in args.episodes:
         r = bench(n, args.repeats, args.bptt)
         rows.append(r)
-        print(f"{n:>8} {r['lean_s']:>8.3f} {r['forward_s']:>8.3f} {r['step_s']:>8.3f} {r[f'step_bptt{args.bptt}_s']:>8.3f} {r['step_over_lean']:>8.1f}x {r['step_over_forward']:>8.1f}x")
+        print(
+            f"{n:>8} {r['lean_s']:>8.3f} {r['forward_s']:>8.3f} {r['step_s']:>8.3f} "
+            f"{r[f'step_bptt{args.bptt}_s']:>8.3f} {r['step_over_lean']:>8.1f}x {r['step_over_forward']:>8.1f}x"
+        )
     out = {
         "benchmark": "dpc_step",
         "rows": rows,
@@ -109,4 +124,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(main))

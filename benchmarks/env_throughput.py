@@ -34,12 +34,15 @@ import argparse
 import json
 import os
 import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from torchrl_bldg.cli import run_main
 
 TARGET_LEAN_SPS = 1_000_000
 TARGET_RATIO_AT_1024 = 100.0
@@ -191,10 +194,14 @@ def main(argv: list[str] | None = None) -> dict:
         return f"{x:>10.1f}x" if x is not None else f"{'-':>11}"
 
     print(f"env steps/s, random policy, {data_tag} data, torch threads = {torch.get_num_threads()}, dtype {args.dtype}")
-    print(f"{'B':>6} {'lean':>14} {'lean(cpu-t)':>14} {'stored':>14} {'gym-vector':>14} {'lean/gym':>11} {'stored/gym':>11} {'lean/stored':>11}")
+    print(
+        f"{'B':>6} {'lean':>14} {'lean(cpu-t)':>14} {'stored':>14} "
+        f"{'gym-vector':>14} {'lean/gym':>11} {'stored/gym':>11} {'lean/stored':>11}"
+    )
     for row in rows:
         print(
-            f"{row['B']:>6} {f(row['lean_sps'])} {f(row['lean_sps_cpu_time'])} {f(row['stored_sps'])} {f(row['gym_sps'])} "
+            f"{row['B']:>6} {f(row['lean_sps'])} {f(row['lean_sps_cpu_time'])} "
+            f"{f(row['stored_sps'])} {f(row['gym_sps'])} "
             f"{r(row['lean_over_gym'])} {r(row['stored_over_gym'])} {r(row['lean_over_stored'])}"
         )
     print(f"load average (1 min) {load_start:.1f} at start, {os.getloadavg()[0]:.1f} at end, {os.cpu_count()} cores")
@@ -240,4 +247,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(main))

@@ -30,11 +30,13 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
 import torch
 
+from torchrl_bldg.cli import run_main
 from torchrl_bldg.es import ESConfig, OpenAIES
 from torchrl_bldg.es.population import count_flops_per_obs, lowrank_factors, population_policy
 from torchrl_bldg.modules import PolicyMLP
@@ -71,7 +73,9 @@ def hand_batched(policy: PolicyMLP, factors, P: int, E: int):
 
 def bench_policy(P: int, E: int, steps: int, loop_steps: int, repeats: int, dense: bool) -> dict:
     es = OpenAIES(PolicyMLP(seed=0), ESConfig(population_size=P, episodes_per_member=E, seed=0, perturbation="lowrank"))
-    es_dense = OpenAIES(PolicyMLP(seed=0), ESConfig(population_size=P, episodes_per_member=E, seed=0, perturbation="dense"))
+    es_dense = OpenAIES(
+        PolicyMLP(seed=0), ESConfig(population_size=P, episodes_per_member=E, seed=0, perturbation="dense")
+    )
     noise = es.member_noise(0, 0, es.n_pairs)
     fns = {
         "roofline": lambda x: es.policy(x),
@@ -112,7 +116,11 @@ def bench_generation(P: int, E: int, repeats: int) -> dict:
         t0 = time.perf_counter()
         env.evaluate_policy(shared, cases)  # same rollout with the shared-weight network
         best_env_roof = min(best_env_roof, time.perf_counter() - t0)
-    return {"generation_s": best_gen, "rollout_shared_weights_s": best_env_roof, "generation_ratio": best_gen / best_env_roof}
+    return {
+        "generation_s": best_gen,
+        "rollout_shared_weights_s": best_env_roof,
+        "generation_ratio": best_gen / best_env_roof,
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -130,15 +138,27 @@ def main(argv: list[str] | None = None) -> dict:
     rows = []
     for E in args.episodes:
         for P in args.populations:
-            r = {"population": P, "episodes_per_member": E, **bench_policy(P, E, args.steps, args.loop_steps, args.repeats, dense=True)}
+            r = {
+                "population": P,
+                "episodes_per_member": E,
+                **bench_policy(P, E, args.steps, args.loop_steps, args.repeats, dense=True),
+            }
             if not args.no_env:
                 r.update(bench_generation(P, E, max(1, args.repeats - 1)))
             rows.append(r)
             print(
                 f"P={P:4d} E={E}: roofline {r['roofline_s']:.3f}s  vmap_lowrank {r['vmap_lowrank_s']:.3f}s "
-                f"({r['vmap_lowrank_ratio']:.2f}x)  vmap_dense {r['vmap_dense_s']:.2f}s ({r['vmap_dense_ratio']:.1f}x)  "
+                f"({r['vmap_lowrank_ratio']:.2f}x)  vmap_dense "
+                f"{r['vmap_dense_s']:.2f}s ({r['vmap_dense_ratio']:.1f}x)  "
                 f"loop {r['loop_s']:.2f}s ({r['loop_ratio']:.1f}x)  hand_batched {r['hand_batched_ratio']:.2f}x"
-                + (f"  | generation {r['generation_s']:.2f}s (shared-weight rollout {r['rollout_shared_weights_s']:.2f}s, {r['generation_ratio']:.2f}x)" if "generation_s" in r else ""),
+                + (
+                    (
+                        f"  | generation {r['generation_s']:.2f}s (shared-weight rollout "
+                        f"{r['rollout_shared_weights_s']:.2f}s, {r['generation_ratio']:.2f}x)"
+                    )
+                    if "generation_s" in r
+                    else ""
+                ),
                 flush=True,
             )
     target = next((r for r in rows if r["population"] == 683 and r["episodes_per_member"] == 1), None)
@@ -160,4 +180,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(main))

@@ -13,7 +13,7 @@
    thread, median over ``--rl-calls`` calls. Ratios MPC step / RL decision are printed.
 3. **Oracle check** (``--oracle``, default on): MPC-ROM with the shrinking horizon to the
    end of the day, re-planning every ``--oracle-resolve`` steps, against the rule-based
-   controller on all ten test days with and without DR (SPEC §7 cases), in parallel over
+   controller on all ten test days with and without DR (PROBLEM.md §7 cases), in parallel over
    ``--workers`` processes (tqdm bar). Passes if MPC is never worse on any case.
 
 Literature reference: MPC with a 48-step look-ahead at about 430–480 s per simulated day
@@ -52,7 +52,9 @@ def load_building(force_synthetic: bool = False):
     from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, BuildingDataset
 
     d = ASSETS_DIR / DEFAULT_SITE
-    if not force_synthetic and all((d / f).exists() for f in ("dataset.json", "excitation.csv.gz", "baseline.csv.gz", "rom.json")):
+    if not force_synthetic and all(
+        (d / f).exists() for f in ("dataset.json", "excitation.csv.gz", "baseline.csv.gz", "rom.json")
+    ):
         return BuildingDataset.default(), ARXParams.load(d / "rom.json"), f"shipped:{DEFAULT_SITE}"
     import tempfile
 
@@ -123,7 +125,11 @@ def time_config(spec, env_kwargs, horizon: int, linearized: bool, solver: str) -
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizons", default="12,24,48")
-    ap.add_argument("--solvers", default="all", help="comma list of cyipopt,ripopt,ipopt; auto = the default solver only; all = default solver + ripopt")
+    ap.add_argument(
+        "--solvers",
+        default="all",
+        help="comma list of cyipopt,ripopt,ipopt; auto = the default solver only; all = default solver + ripopt",
+    )
     ap.add_argument("--models", default="rom,lin", help="comma list of rom,lin")
     ap.add_argument("--case", default="8-2-dr", help="M-D[-dr]: day of the timing runs, with its protocol DR event")
     ap.add_argument("--rl-calls", type=int, default=2000)
@@ -138,7 +144,7 @@ def main() -> None:
     torch.set_num_threads(1)
 
     from torchrl_bldg.control.mpc import default_solver, describe_solver, solver_available
-    from torchrl_bldg.data.dr import EpisodeSpec, evaluation_cases
+    from torchrl_bldg.data.dr import evaluation_cases
     from torchrl_bldg.evaluation.closed_loop import MPCFactory, RuleBasedFactory
     from torchrl_bldg.evaluation.parallel import evaluate_parallel
 
@@ -171,9 +177,11 @@ def main() -> None:
                 r["ratio_median_to_rl"] = r["median_s"] / rl["median_s"]
                 rows.append(r)
                 print(
-                    f"{r['controller']:>14s} {solver:>8s}: median {r['median_s'] * 1e3:7.1f} ms  p95 {r['p95_s'] * 1e3:7.1f} ms  "
+                    f"{r['controller']:>14s} {solver:>8s}: median "
+                    f"{r['median_s'] * 1e3:7.1f} ms  p95 {r['p95_s'] * 1e3:7.1f} ms  "
                     f"{r['s_per_day']:6.1f} s/day (CPU {r['cpu_s_per_day']:6.1f} s)  fallbacks {r['fallbacks']}  "
-                    f"cost {r['cost']:8.3f}  iters {r['iterations']}  phases {', '.join(f'{k} {v:.1f} s' for k, v in r['phase_s'].items())}  "
+                    f"cost {r['cost']:8.3f}  iters {r['iterations']}  phases "
+                    f"{', '.join(f'{k} {v:.1f} s' for k, v in r['phase_s'].items())}  "
                     f"= {r['ratio_median_to_rl']:9.0f} × RL decision",
                     flush=True,
                 )
@@ -211,22 +219,39 @@ def main() -> None:
         wall = time.perf_counter() - t0
         per_case = []
         for a, b in zip(mpc, rb):
-            per_case.append({"case": a.spec.label, "mpc": a.totals["cost"], "rule_based": b.totals["cost"], "fallbacks": a.totals.get("ctl_fallbacks", 0)})
+            per_case.append(
+                {
+                    "case": a.spec.label,
+                    "mpc": a.totals["cost"],
+                    "rule_based": b.totals["cost"],
+                    "fallbacks": a.totals.get("ctl_fallbacks", 0),
+                }
+            )
             flag = "ok" if a.totals["cost"] <= b.totals["cost"] + 1e-9 else "WORSE"
-            print(f"oracle {a.spec.label:>24s}: MPC-ROM shrinking {a.totals['cost']:8.3f}  rule-based {b.totals['cost']:8.3f}  {flag}")
+            print(
+                f"oracle {a.spec.label:>24s}: MPC-ROM shrinking "
+                f"{a.totals['cost']:8.3f}  rule-based {b.totals['cost']:8.3f}  {flag}"
+            )
         never_worse = all(p["mpc"] <= p["rule_based"] + 1e-9 for p in per_case)
         mean = lambda key, dr: float(np.mean([p[key] for p, c in zip(per_case, cases) if (c.dr is not None) == dr]))  # noqa: E731
         oracle = {
             "solver": o_solver,
             "resolve_every": args.oracle_resolve,
             "never_worse_than_rule_based": never_worse,
-            "mean_cost": {"mpc_dr": mean("mpc", True), "mpc_nodr": mean("mpc", False), "rb_dr": mean("rule_based", True), "rb_nodr": mean("rule_based", False)},
+            "mean_cost": {
+                "mpc_dr": mean("mpc", True),
+                "mpc_nodr": mean("mpc", False),
+                "rb_dr": mean("rule_based", True),
+                "rb_nodr": mean("rule_based", False),
+            },
             "cases": per_case,
             "wall_s": wall,
         }
         print(
-            f"oracle: never worse than rule-based on all {len(cases)} cases: {never_worse}; mean cost DR {oracle['mean_cost']['mpc_dr']:.3f} "
-            f"vs {oracle['mean_cost']['rb_dr']:.3f}, non-DR {oracle['mean_cost']['mpc_nodr']:.3f} vs {oracle['mean_cost']['rb_nodr']:.3f} ({wall:.0f} s)"
+            f"oracle: never worse than rule-based on all {len(cases)} cases: "
+            f"{never_worse}; mean cost DR {oracle['mean_cost']['mpc_dr']:.3f} "
+            f"vs {oracle['mean_cost']['rb_dr']:.3f}, non-DR {oracle['mean_cost']['mpc_nodr']:.3f} "
+            f"vs {oracle['mean_cost']['rb_nodr']:.3f} ({wall:.0f} s)"
         )
 
     result = {
@@ -234,7 +259,12 @@ def main() -> None:
         "data": data_src,
         "default_solver": dflt,
         "case": spec.label,
-        "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg(), "python": platform.python_version()},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "loadavg_start": load0,
+            "loadavg_end": os.getloadavg(),
+            "python": platform.python_version(),
+        },
         "rl_decision": rl,
         "mpc": rows,
         "target_s_per_day": TARGET_S_PER_DAY,

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Install real IPOPT for Pyomo's `cyipopt` solver interface (SPEC §5). Idempotent.
+# Install real IPOPT for Pyomo's `cyipopt` solver interface (docs/PROBLEM.md §5). Idempotent.
 #
 #   1. Debian's AMPL solver library headers + shared lib (libamplsolver-dev), needed to
 #      build Pyomo's PyNumero ASL interface (libpynumero_ASL.so);

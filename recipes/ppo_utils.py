@@ -1,80 +1,111 @@
-"""Helpers of the PPO and two-stage recipes (TorchRL sota-implementations style ``make_*``).
+"""The pieces of the PPO recipe (TorchRL sota-implementations style ``make_*``):
 
-* :func:`make_train_env_factories` — one picklable factory per collector process of the
-  batched training env (``ppo.num_envs / ppo.num_workers`` episodes each, own seed, lean:
-  no physical piece keys);
-* :func:`make_actor_critic` — the :class:`~torchrl_bldg.modules.ppo.PPOActorCritic` from
-  ``cfg["init_policy"]`` (an ES policy → warm start; a PPO policy → continue it) or fresh
-  from ``cfg["model"]`` (PPO from scratch, paper Fig. 3);
-* :func:`ppo_metrics` — MLflow names of the trainer diagnostics.
+* :func:`make_collector` — a TorchRL ``Collector`` over one batched train-mode ``BuildingEnv``
+  (``ppo.num_envs`` days per batch, lean: no physical piece keys), or a ``MultiSyncCollector``
+  over ``ppo.num_workers`` processes; the reward of each batch is scaled by a ``RewardScaling`` transform;
+* :func:`make_actor_critic` — the :class:`~torchrl_bldg.modules.ppo.PPOActorCritic`: a warm
+  start from ``init_policy`` (an ES/DPC ``PolicyMLP``: exact copy; a PPO policy: continued), the
+  checkpoint's architecture on resume, or fresh from ``model`` (PPO from scratch, paper Fig. 3);
+* :func:`make_loss` — ``GAE``, ``ClipPPOLoss`` and one Adam with a parameter group per network.
 """
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable, Mapping
 from typing import Any
 
-from utils import make_env_factory  # recipes/utils.py (on sys.path like in the recipes)
+import torch
+from utils import load_init_policy, make_env_factory  # recipes/utils.py (on sys.path like in the recipes)
 
-
-def make_train_env_factories(task_cfg: Mapping[str, Any], seed: int, num_envs: int, num_workers: int = 1) -> list[Callable[[], Any]]:
-    """``num_workers`` factories of train-mode ``BuildingEnv(num_envs // num_workers)``; worker ``w`` gets seed ``seed + 1000 w``."""
-    if task_cfg.get("name", "building") != "building":
-        raise ValueError(f"task.name={task_cfg.get('name')!r}: PPO trains on the building env only")
-    per = int(num_envs) // int(num_workers)
-    return [functools.partial(make_env_factory(task_cfg, int(seed) + 1000 * w, batch_size=per), physical_pieces=False) for w in range(int(num_workers))]
-
-
-def make_actor_critic(cfg: Mapping[str, Any], seed: int):
-    """Warm start from ``cfg["init_policy"]`` (any URI ``load_policy`` accepts) or a fresh net.
-
-    * a ``PolicyMLP`` with 6 outputs (an ES or DPC policy): loc network = exact copy, critic =
-      its hidden layers + a fresh head, σ = ``model.init_std``;
-    * a ``PPOActorCritic``: used as it is (continue PPO, σ included);
-    * ``null``: both networks fresh (``model.hidden``; normc init).
-    Returns ``(actor_critic, source)`` with ``source`` a short description for the logs.
-    """
-    from torchrl_bldg.modules import PolicyMLP, PPOActorCritic, make_ppo_actor_critic
-    from torchrl_bldg.tracking import load_policy
-
-    m = cfg["model"]
-    if cfg.get("init_policy"):
-        pol = load_policy(cfg["init_policy"], tracking_uri=(cfg.get("tracking") or {}).get("tracking_uri"))
-        if isinstance(pol, PPOActorCritic):
-            return pol.train(), f"ppo:{cfg['init_policy']}"
-        if not isinstance(pol, PolicyMLP) or pol.out_dim != 6:
-            raise ValueError(f"init_policy={cfg['init_policy']}: a {type(pol).__name__}; PPO warm-starts from a 6-output PolicyMLP or a PPOActorCritic")
-        ac = make_ppo_actor_critic(pol, init_std=float(m["init_std"]), value_output_std=float(m["value_output_std"]), seed=seed)
-        return ac, f"es:{cfg['init_policy']}"
-    ac = make_ppo_actor_critic(None, init_std=float(m["init_std"]), hidden=tuple(int(h) for h in m["hidden"]), value_output_std=float(m["value_output_std"]), seed=seed)
-    return ac, "scratch"
-
-
-#: trainer diagnostics → MLflow metric names
-_NAMES = {
-    "loss_objective": "ppo/loss_objective",
-    "loss_critic": "ppo/value_loss",
-    "kl_approx": "ppo/kl",
-    "clip_fraction": "ppo/clip_fraction",
-    "explained_variance": "ppo/explained_variance",
-    "entropy": "ppo/entropy",
-    "std_mean": "ppo/std_mean",
-    "grad_norm_actor": "ppo/grad_norm_actor",
-    "grad_norm_critic": "ppo/grad_norm_critic",
-    "advantage_std": "ppo/advantage_std",
-    "value_target_mean": "ppo/value_target_mean",
-    "warmup": "ppo/value_warmup",
-    "episodes": "train/episodes",
-    "episode_cost": "train/episode_cost",
-    "episode_discomfort": "train/episode_discomfort",
-    "episode_energy": "train/episode_energy",
-    "episode_dr_violation": "train/episode_dr_violation",
-    **{f"batch_{k}": f"train/batch_{k}" for k in ("cost", "discomfort", "energy", "dr_violation")},
-    "minibatches": "ppo/minibatches",
+#: ClipPPOLoss outputs -> MLflow names (ppo/<name>)
+DIAGNOSTICS = {
+    "loss_objective": "loss_objective",
+    "loss_critic": "value_loss",
+    "kl_approx": "kl",
+    "clip_fraction": "clip_fraction",
 }
+DIAGNOSTICS |= {"explained_variance": "explained_variance"}
 
 
-def ppo_metrics(m: Mapping[str, float]) -> dict[str, float]:
-    """Trainer diagnostics (:func:`torchrl_bldg.ppo.ppo_update`) → ``ppo/…`` and ``train/…`` metrics (NaNs dropped)."""
-    return {_NAMES.get(k, f"ppo/{k}"): float(v) for k, v in m.items() if v == v}
+def make_collector(cfg: Any, ac):
+    """``(collector, base env or None)``: ``ppo.num_envs`` whole days per batch, reset every batch.
+    The collecting policy is the stochastic actor."""
+    from torchrl.collectors import Collector, MultiSyncCollector
+    from torchrl.envs import RewardScaling
+
+    p, per = cfg.ppo, cfg.ppo.num_envs // cfg.ppo.num_workers
+    factories = [
+        make_env_factory(cfg.task, cfg.seed + 1000 * w, per, stepping=True, physical_pieces=False)
+        for w in range(p.num_workers)
+    ]
+    # the PPO reward is -cost * reward_scale: TorchRL's transform, applied to each collected batch
+    kw = dict(frames_per_batch=p.frames_per_batch, total_frames=-1, reset_at_each_iter=True)
+    kw["postproc"] = RewardScaling(loc=0.0, scale=p.reward_scale, in_keys=[("next", "reward")])
+    if p.num_workers == 1:
+        env = factories[0]()
+        return Collector(env, ac.actor, auto_register_policy_transforms=False, **kw), env
+    return MultiSyncCollector(factories, ac.actor, cat_results="stack", **kw), None
+
+
+def make_actor_critic(cfg: Any, checkpoint: dict | None = None):
+    """``(actor_critic, source)`` — ``source`` says where it came from (for the logs)."""
+    from torchrl_bldg.modules import PolicyMLP, PPOActorCritic, make_ppo_actor_critic
+
+    m = cfg.model
+    if checkpoint is not None:  # the run's own architecture (a warm start took the ES one); the weights follow
+        return PPOActorCritic.from_config(checkpoint["actor_critic_config"]), checkpoint["source"]
+    if cfg.init_policy:
+        pol = load_init_policy(cfg)
+        if isinstance(pol, PPOActorCritic):
+            return pol.train(), f"ppo:{cfg.init_policy}"
+        if not isinstance(pol, PolicyMLP) or pol.out_dim != 6:
+            raise ValueError(
+                f"init_policy={cfg.init_policy}: a {type(pol).__name__}; PPO "
+                "warm-starts from a 6-output PolicyMLP or a PPOActorCritic"
+            )
+        return make_ppo_actor_critic(
+            pol, init_std=m.init_std, value_output_std=m.value_output_std, seed=cfg.seed
+        ), f"es:{cfg.init_policy}"
+    return make_ppo_actor_critic(
+        None, init_std=m.init_std, hidden=tuple(m.hidden), value_output_std=m.value_output_std, seed=cfg.seed
+    ), "scratch"
+
+
+def make_loss(ac, p):
+    """``(advantage, loss, optimizer)``: GAE(γ, λ) on the critic, ClipPPOLoss, and Adam with the
+    actor (loc network + log σ) and the critic as two parameter groups (``actor_lr``, ``critic_lr``)."""
+    from torchrl.objectives import ClipPPOLoss
+    from torchrl.objectives.value import GAE
+
+    # shifted: V(s_t) and V(s_t+1) of a batch in one critic call over its T+1 observations
+    advantage = GAE(gamma=p.gamma, lmbda=p.gae_lambda, value_network=ac.critic, average_gae=False, shifted=True)
+    loss = ClipPPOLoss(
+        ac.actor,
+        ac.critic,
+        clip_epsilon=p.clip_epsilon,
+        entropy_bonus=p.entropy_coeff > 0,
+        entropy_coeff=p.entropy_coeff or None,
+        critic_coeff=p.critic_coeff,
+        loss_critic_type=p.loss_critic_type,
+        normalize_advantage=p.normalize_advantage,
+        functional=False,  # the modules as they are: no per-call parameter swapping (nothing here needs it)
+    )
+    actor_params = [*ac.loc_net.parameters(), *ac.scale_module.parameters()]
+    groups = [
+        {"params": actor_params, "lr": p.actor_lr},
+        {"params": list(ac.value_net.parameters()), "lr": p.critic_lr},
+    ]
+    return advantage, loss, torch.optim.Adam(groups, eps=p.adam_eps, foreach=True)
+
+
+def clip_grad_norms(optimizer, max_norm: float) -> list[float]:
+    """Clip each parameter group's gradient norm to ``max_norm`` (0: no clipping); the norms before clipping."""
+    out = []
+    for g in optimizer.param_groups:
+        params = [q for q in g["params"] if q.grad is not None]
+        if not params:
+            out.append(float("nan"))
+        elif max_norm > 0:
+            out.append(float(torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)))
+        else:
+            out.append(float(torch.linalg.vector_norm(torch.stack([q.grad.norm() for q in params]))))
+    return out

@@ -1,100 +1,99 @@
-"""Helpers shared by the recipes (TorchRL sota-implementations style: ``make_env``, ``make_*``).
-
-Every recipe builds its env, validation protocol and policy through these, so ES, PPO, DPC
-and two-stage runs train and validate on the same building and the same cases:
-
-* :func:`make_env_factory` / :func:`make_env` — the training task from ``cfg["task"]``:
-  ``building`` (:class:`~torchrl_bldg.envs.BuildingEnv` on the shipped or a given dataset) or
-  ``tracking`` (:class:`~torchrl_bldg.es.tasks.TrackingTask`, a millisecond toy for tests);
-* :func:`make_validation` — :class:`~torchrl_bldg.evaluation.validation.Validation` from
-  ``cfg["validation"]``;
-* :func:`make_policy` — a fresh :class:`~torchrl_bldg.modules.PolicyMLP` from
-  ``cfg["policy"]``, or ``cfg["init_policy"]`` loaded from the registry / a folder / a checkpoint;
-* :func:`resolve_env_steps_offset` — where a warm-started run's env-step axis starts;
-* :func:`validation_metrics`, :func:`progress_postfix` — what the loops log and show.
+"""What the recipes share (TorchRL sota-implementations style): ``make_env_factory`` /
+``make_env``, ``make_validation``, ``make_policy`` and where a warm-started run's env-step axis
+starts. ES, PPO and DPC train and validate through these, so they use the same building and the
+same validation cases (their curves join, paper Fig. 2). The config sections: ``configs/schema.py``.
 """
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any
 
-TASKS = ("building", "tracking")
 
-
-def make_env_factory(task_cfg: Mapping[str, Any], seed: int, batch_size: int = 1) -> Callable[[], Any]:
-    """Picklable zero-argument factory of the training task (one per process / Ray actor)."""
-    name = task_cfg.get("name", "building")
-    if name == "building":
-        from torchrl_bldg.envs import BuildingEnv
-
-        kw: dict[str, Any] = {"mode": "train", "seed": int(seed), "init_noise_std": float(task_cfg.get("init_noise_std", 0.0) or 0.0)}
-        if task_cfg.get("dataset"):
-            from torchrl_bldg.data.dataset import BuildingDataset
-
-            kw["dataset"] = BuildingDataset.load(task_cfg["dataset"])
-        return functools.partial(BuildingEnv, int(batch_size), **kw)
-    if name == "tracking":
+def make_env_factory(
+    task: Any, seed: int, batch_size: int = 1, stepping: bool = False, **kwargs: Any
+) -> Callable[[], Any]:
+    """Picklable zero-argument factory of the training task ``task`` (``TaskConfig``), one per
+    process / Ray actor: the building simulation (``BuildingSim``: whole-day rollouts, what ES, DPC
+    and validation use), or with ``stepping`` the TorchRL env (``BuildingEnv``: PPO's collector);
+    ``kwargs`` go to it (e.g. ``physical_pieces=False``)."""
+    if task.name == "tracking":
         from torchrl_bldg.es.tasks import TrackingTask
 
-        return functools.partial(TrackingTask, episode_steps=int(task_cfg.get("episode_steps", 16)), seed=int(seed))
-    raise ValueError(f"task.name={name!r}: unknown task (use one of {list(TASKS)})")
+        return functools.partial(TrackingTask, episode_steps=task.episode_steps, seed=int(seed))
+    from torchrl_bldg.envs import BuildingEnv, BuildingSim
+
+    kw: dict[str, Any] = {"mode": "train", "seed": int(seed), "init_noise_std": task.init_noise_std, **kwargs}
+    if task.dataset:
+        from torchrl_bldg.data.dataset import BuildingDataset
+
+        kw["dataset"] = BuildingDataset.load(task.dataset)
+    return functools.partial(BuildingEnv if stepping else BuildingSim, int(batch_size), **kw)
 
 
-def make_env(task_cfg: Mapping[str, Any], seed: int, batch_size: int = 1):
+def make_env(task: Any, seed: int, batch_size: int = 1, **kwargs: Any):
     """The training task itself (see :func:`make_env_factory`)."""
-    return make_env_factory(task_cfg, seed, batch_size)()
+    return make_env_factory(task, seed, batch_size, **kwargs)()
 
 
-def make_validation(vcfg: Mapping[str, Any], env):
-    """The shared validation protocol on ``env`` (fixed days × {no DR, DR}, or toy cases)."""
+def make_backend(b: Any, es, task_factory):
+    """The ES population's backend (``backend:``): ``None`` for the local vmapped rollout, else a
+    :class:`~torchrl_bldg.es.ray_backend.RayBackend` over ``b.num_actors`` actors."""
+    if b.name != "ray":
+        return None
+    from torchrl_bldg.es.ray_backend import RayBackend
+
+    kw = {"runtime_env": b.runtime_env} if b.runtime_env else None
+    return RayBackend(
+        es,
+        task_factory,
+        num_actors=b.num_actors,
+        address=b.address,
+        num_cpus_per_actor=b.num_cpus_per_actor,
+        init_kwargs=kw,
+    )
+
+
+def make_validation(v: Any, env):
+    """The shared validation protocol on ``env``'s building (fixed days × {no DR, DR}) or toy task."""
     from torchrl_bldg.evaluation.validation import Validation
 
-    return Validation.from_config(vcfg, env)
+    return Validation(env, days=v.days, dr_seed=v.dr_seed, n_cases=v.n_cases)
 
 
-def make_policy(cfg: Mapping[str, Any], seed: int, out_dim: int = 6):
-    """``cfg["init_policy"]`` (any URI :func:`~torchrl_bldg.tracking.load_policy` accepts) when
-    set, else a fresh ``PolicyMLP(out_dim, **cfg["policy"])`` seeded with ``seed``."""
-    from torchrl_bldg.modules import PolicyMLP
+def load_init_policy(cfg: Any):
+    """``cfg.init_policy`` (any URI ``load_policy`` accepts; ``models:/`` in the run's store)."""
     from torchrl_bldg.tracking import load_policy
 
-    if cfg.get("init_policy"):  # models:/ URIs resolve in this run's tracking store
-        policy = load_policy(cfg["init_policy"], tracking_uri=(cfg.get("tracking") or {}).get("tracking_uri"))
-        if not isinstance(policy, PolicyMLP) or policy.out_dim != out_dim:
-            raise ValueError(f"init_policy={cfg['init_policy']}: a {type(policy).__name__} with out_dim {getattr(policy, 'out_dim', '?')}; this recipe needs a PolicyMLP with {out_dim} outputs")
+    return load_policy(cfg.init_policy, tracking_uri=cfg.tracking.tracking_uri)
+
+
+def make_policy(cfg: Any, fresh: bool = False):
+    """``cfg.init_policy`` when set (and not ``fresh``: a resume loads its checkpoint's weights),
+    else a new ``PolicyMLP(6, **cfg.policy)`` seeded with ``cfg.seed``."""
+    from torchrl_bldg.modules import PolicyMLP
+
+    if cfg.init_policy and not fresh:
+        policy = load_init_policy(cfg)
+        if not isinstance(policy, PolicyMLP) or policy.out_dim != 6:
+            raise ValueError(
+                f"init_policy={cfg.init_policy}: a {type(policy).__name__} with "
+                f"{getattr(policy, 'out_dim', '?')} outputs; this recipe needs a PolicyMLP with 6"
+            )
         return policy
-    return PolicyMLP(out_dim=out_dim, seed=int(seed), **dict(cfg["policy"]))
+    p = cfg.policy
+    return PolicyMLP(out_dim=6, seed=int(cfg.seed), hidden=tuple(p.hidden), init=p.init, output_std=p.output_std)
 
 
-def resolve_env_steps_offset(cfg: dict[str, Any]) -> int:
-    """In place: ``train.env_steps_offset: null`` becomes the env steps ``init_policy`` was saved
-    at (its recipe's ``meta``), so a fine-tuning curve continues the run it starts from on one
-    env-step axis (paper Fig. 2), or 0 without an init policy. An explicit number is kept."""
+def resolve_env_steps_offset(cfg: Any) -> int:
+    """In place: ``train.env_steps_offset: null`` becomes the env steps ``init_policy`` was saved at
+    (its recipe's ``meta``), so a fine-tuning curve continues the run it starts from (paper
+    Fig. 2); 0 without an init policy. An explicit number is kept. Called before the run folder
+    exists, so a bad ``init_policy`` is refused before anything is written."""
     from torchrl_bldg.tracking import load_policy_meta
 
-    tr = cfg["train"]
-    if tr.get("env_steps_offset") is None:
-        meta = load_policy_meta(cfg["init_policy"], tracking_uri=(cfg.get("tracking") or {}).get("tracking_uri")) if cfg.get("init_policy") else {}
-        tr["env_steps_offset"] = int(meta.get("env_steps") or 0)
-    return int(tr["env_steps_offset"])
-
-
-def validation_metrics(v: Mapping[str, float], baseline: Mapping[str, float] | None = None) -> dict[str, float]:
-    """``val/<metric>`` (+ ``baseline/rule_based_cost*``) for MLflow."""
-    m = {f"val/{k}": float(x) for k, x in v.items()}
-    if baseline:
-        m.update({f"baseline/rule_based_{k}": float(x) for k, x in baseline.items() if k.startswith("cost")})
-    return m
-
-
-def progress_postfix(val: Mapping[str, float] | None, **extra: float) -> dict[str, str]:
-    """Short tqdm postfix: extra scalars plus validation cost (overall / DR / non-DR)."""
-    d = {k: f"{v:.4g}" for k, v in extra.items()}
-    if val:
-        d["val"] = f"{val['cost']:.4g}"
-        if "cost_dr" in val:
-            d["dr"] = f"{val['cost_dr']:.4g}"
-            d["nodr"] = f"{val['cost_nodr']:.4g}"
-    return d
+    if cfg.train.env_steps_offset is None:
+        meta = load_policy_meta(cfg.init_policy, tracking_uri=cfg.tracking.tracking_uri) if cfg.init_policy else {}
+        cfg.train.env_steps_offset = int(meta.get("env_steps") or 0)
+    return int(cfg.train.env_steps_offset)

@@ -28,7 +28,10 @@ def shipped_assets_complete() -> bool:
 def pytest_report_header(config) -> str:
     if shipped_assets_complete():
         return f"building data: shipped {ASSETS_DIR / DEFAULT_SITE}"
-    return "building data: synthetic (torchrl_bldg.generation.synthetic); shipped assets absent/incomplete or TORCHRL_BLDG_TEST_SYNTHETIC set"
+    return (
+        "building data: synthetic (torchrl_bldg.generation.synthetic); "
+        "shipped assets absent/incomplete or TORCHRL_BLDG_TEST_SYNTHETIC set"
+    )
 
 
 @pytest.fixture(scope="session")

@@ -60,7 +60,9 @@ def training_runs(eval_run):
     exp = {n: c.create_experiment(n) for n in ("bldg-two-stage", "bldg-es", "bldg-ppo")}
     parent = c.create_run(exp["bldg-two-stage"], tags={"stage": "parent"}).info.run_id
     es = c.create_run(exp["bldg-es"], tags={"stage": "es", "mlflow.parentRunId": parent}).info.run_id
-    ppo = c.create_run(exp["bldg-ppo"], tags={"stage": "ppo", "init": "es:models:/bldg-es/1", "mlflow.parentRunId": parent}).info.run_id
+    ppo = c.create_run(
+        exp["bldg-ppo"], tags={"stage": "ppo", "init": "es:models:/bldg-es/1", "mlflow.parentRunId": parent}
+    ).info.run_id
     for k, step in enumerate(range(0, 50_000, 10_000)):
         for rid, base in ((es, 400.0), (ppo, 180.0)):
             s = step if rid == es else 50_000 + step
@@ -96,12 +98,17 @@ def recomputed_table(traces: pd.DataFrame) -> dict:
     P = hvac_power(m, t("T_da"), t("T_out"))
     lo, hi = comfort_band(t("hour"), torch.as_tensor(traces["weekday"].to_numpy().astype(bool)))
     D = discomfort(torch.stack([t(f"T_next_{i}") for i in ZN], -1), lo[:, None], hi[:, None]).sum(-1)
-    w = torch.as_tensor(np.where(traces["dr"].to_numpy().astype(bool)[:, None], np.asarray(C.W_DR), np.asarray(C.W_NORMAL)))
+    w = torch.as_tensor(
+        np.where(traces["dr"].to_numpy().astype(bool)[:, None], np.asarray(C.W_DR), np.asarray(C.W_NORMAL))
+    )
     tr = traces.assign(c=stage_cost(w, D, energy(P), dr_violation(P, t("p_bar"))).numpy())
     daily = tr.groupby(["plant", "controller", "case", "has_dr"], as_index=False)["c"].sum()
     out: dict = {}
     for (plant, ctl), g in daily.groupby(["plant", "controller"]):
-        out.setdefault(plant, {})[ctl] = {"non_dr": g[g["has_dr"] == 0]["c"].mean(), "dr": g[g["has_dr"] == 1]["c"].mean()}
+        out.setdefault(plant, {})[ctl] = {
+            "non_dr": g[g["has_dr"] == 0]["c"].mean(),
+            "dr": g[g["has_dr"] == 1]["c"].mean(),
+        }
     return out
 
 
@@ -118,7 +125,11 @@ def test_figures_written_from_eval_and_mlflow(eval_run, training_runs, tmp_path)
         assert img.shape[0] > 300 and img.shape[1] > 300 and img[..., :3].std() > 0.05, name  # not blank
     # the runs behind the MLflow figures were found by experiment / tags / parent id
     runs2 = done["fig2_two_stage"]["runs"]
-    assert (runs2["two_stage_parent"], runs2["two_stage_es"], runs2["two_stage_ppo"]) == (training_runs["parent"], training_runs["es"], training_runs["ppo"])
+    assert (runs2["two_stage_parent"], runs2["two_stage_es"], runs2["two_stage_ppo"]) == (
+        training_runs["parent"],
+        training_runs["es"],
+        training_runs["ppo"],
+    )
     assert sorted(done["fig3_ppo_scratch"]["runs"]["ppo_scratch"]) == sorted(training_runs["scratch"].values())
     assert done["fig3_ppo_scratch"]["num_envs"] == [8, 64]  # newest finished run per num_envs
     assert done["fig3_ppo_scratch"]["best_val_cost"] == {"8": pytest.approx(258.0), "64": pytest.approx(314.0)}
@@ -126,7 +137,11 @@ def test_figures_written_from_eval_and_mlflow(eval_run, training_runs, tmp_path)
     from analysis.report import figure_findings
 
     line = figure_findings("fig3_ppo_scratch", done["fig3_ppo_scratch"])[0]
-    assert "8 envs per batch 258.0 (9,216 env steps)" in line and "64 envs per batch 314.0 (73,728 env steps)" in line and "lr" not in line
+    assert (
+        "8 envs per batch 258.0 (9,216 env steps)" in line
+        and "64 envs per batch 314.0 (73,728 env steps)" in line
+        and "lr" not in line
+    )
     assert "reached 150.0" in line and "1.72×" in line
     assert done["fig5_day_profile"]["controller"] == "RL-PPO" and done["fig5_day_profile"]["day"] == "8-2"
     assert done["rom_vs_energyplus"]["path"] is None and "plant=both" in done["rom_vs_energyplus"]["skipped"]
@@ -144,7 +159,9 @@ def test_results_json_equals_recomputation_from_traces(eval_run, tmp_path):
     res = build(eval_run[0], tmp_path, tracking_uri=eval_run[1], figures=False)
     on_disk = json.loads((tmp_path / "results.json").read_text())
     ref = recomputed_table(pd.read_csv(eval_run[0] / "traces.csv.gz"))
-    assert set(on_disk["rom"]) == {"RL-PPO", "RL-ES", "MPC-ROM", "MPC-LIN", "rule-based"} and "energyplus" not in on_disk
+    assert (
+        set(on_disk["rom"]) == {"RL-PPO", "RL-ES", "MPC-ROM", "MPC-LIN", "rule-based"} and "energyplus" not in on_disk
+    )
     for ctl, v in ref["rom"].items():
         assert on_disk["rom"][ctl]["dr"] == pytest.approx(v["dr"], rel=1e-6)
         assert on_disk["rom"][ctl]["non_dr"] == pytest.approx(v["non_dr"], rel=1e-6)
@@ -173,12 +190,20 @@ def test_report_states_the_ratios_of_the_tables(eval_run, tmp_path):
         lin = r["RL-PPO"][key] / r["MPC-LIN"][key]
         assert f"RL-PPO ahead of MPC-LIN — **{'met' if lin < 1 else 'not met'}: {lin:.3f}× vs < 1×**" in md
         imp = 100 * (1 - r["RL-PPO"][key] / r["RL-ES"][key])
-        assert f"ROM, {label}: PPO fine-tuning {'reduces' if imp > 0 else 'does not reduce'} RL-ES's cost: {imp:+.1f} %" in md
+        assert (
+            f"ROM, {label}: PPO fine-tuning {'reduces' if imp > 0 else 'does not reduce'} RL-ES's cost: {imp:+.1f} %"
+            in md
+        )
         e = r["RL-ES"][key] / r["MPC-ROM"][key]
-        assert re.search(rf"ROM, {label}: RL-ES/MPC-ROM = {e:.3f}× vs the paper's {(1.37 if key == 'dr' else 1.13):.2f}×", md)
+        assert re.search(
+            rf"ROM, {label}: RL-ES/MPC-ROM = {e:.3f}× vs the paper's {(1.37 if key == 'dr' else 1.13):.2f}×", md
+        )
     assert "**EnergyPlus: not measured**" in md
     assert "- **MPC-LIN**: `mpc-lin` (horizon=6" in md and "MPC ran at horizon 6, **not the paper's 48**" in md
-    assert "![fig5_day_profile](figures/fig5_day_profile.png)" in md and (tmp_path / "figures" / "fig6_controllers.png").is_file()
+    assert (
+        "![fig5_day_profile](figures/fig5_day_profile.png)" in md
+        and (tmp_path / "figures" / "fig6_controllers.png").is_file()
+    )
     assert res["runs"]["evaluate"] in md
     # the report's Table III rows are the results.json numbers
     row = next(line for line in md.splitlines() if line.startswith("| MPC-LIN |"))
@@ -186,7 +211,21 @@ def test_report_states_the_ratios_of_the_tables(eval_run, tmp_path):
 
 
 def test_report_cli_bad_folder(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "analysis.report", "--eval", str(tmp_path), "--no-figures", "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "analysis.report",
+            "--eval",
+            str(tmp_path),
+            "--no-figures",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and "not an evaluation run folder" in proc.stderr and "table_iii.csv" in proc.stderr
 
 
@@ -199,13 +238,19 @@ def test_readme_tables_fill_markers_and_check_detects_staleness(eval_run, tmp_pa
     bench.mkdir()
     env_json = {  # the layout benchmarks/env_throughput.py writes
         "benchmark": "env_throughput", "data": "shipped:tampa", "dtype": "float32", "torch_threads": 1, "cpu_count": 2,
-        "load_avg_1min_at_start": 1.0, "results": [{"B": 64, "lean_sps": 260818.2, "lean_sps_cpu_time": 270000.0, "stored_sps": 81644.0, "gym_sps": 3273.0, "lean_over_gym": 79.69}],
-        "targets": {"lean_sps_target": 1_000_000, "lean_target_met": False, "ratio_target": 100, "ratio_target_met": None},
+        "load_avg_1min_at_start": 1.0,
+        "results": [{"B": 64, "lean_sps": 260818.2, "lean_sps_cpu_time": 270000.0, "stored_sps": 81644.0,
+                     "gym_sps": 3273.0, "lean_over_gym": 79.69}],
+        "targets": {"lean_sps_target": 1_000_000, "lean_target_met": False, "ratio_target": 100,
+                    "ratio_target_met": None},
     }  # fmt: skip
     (bench / "env_throughput.json").write_text(json.dumps(env_json))
     readme = tmp_path / "README.md"
     names = ("env_throughput", "ppo_throughput", "table_iii_rom", "table_iii_energyplus", "goals")
-    readme.write_text("# t\n\nkept text\n" + "".join(f"<!-- BEGIN generated:{n} -->\nold\n<!-- END generated:{n} -->\nbetween\n" for n in names))
+    readme.write_text(
+        "# t\n\nkept text\n"
+        + "".join(f"<!-- BEGIN generated:{n} -->\nold\n<!-- END generated:{n} -->\nbetween\n" for n in names)
+    )
     args = ["--readme", str(readme), "--results", str(bench), "--analysis", str(tmp_path / "an" / "results.json")]
     assert main(args + ["--check"]) == 1
     assert main(args) == 0
@@ -214,9 +259,15 @@ def test_readme_tables_fill_markers_and_check_detects_staleness(eval_run, tmp_pa
     assert "| 64 | 260,818 | 270,000 | 81,644 | 3,273 | 79.7× |" in text
     assert "Not measured yet: run `python benchmarks/ppo_throughput.py`" in text
     assert "no `energyplus` results" in text
-    assert f"| MPC-ROM | {res['rom']['MPC-ROM']['dr']:.2f} | {res['rom']['MPC-ROM']['non_dr']:.2f} | 1.000× | 1.000× |" in text
+    assert (
+        f"| MPC-ROM | {res['rom']['MPC-ROM']['dr']:.2f} | {res['rom']['MPC-ROM']['non_dr']:.2f} | 1.000× | 1.000× |"
+        in text
+    )
     gap = res["rom"]["RL-PPO"]["dr"] / res["rom"]["MPC-ROM"]["dr"]  # the goal sentence, from the same numbers
-    assert f"- ROM, DR days: RL-PPO within 5 % of MPC-ROM — **{'met' if gap <= 1.05 else 'not met'}: {gap:.3f}× vs ≤ 1.05×**" in text
+    assert (
+        "- ROM, DR days: RL-PPO within 5 % of MPC-ROM — "
+        f"**{'met' if gap <= 1.05 else 'not met'}: {gap:.3f}× vs ≤ 1.05×**"
+    ) in text
     assert "EnergyPlus: not measured" in text
     assert main(args + ["--check"]) == 0
     # a new measurement makes the README stale; --check reports it and writes nothing

@@ -1,4 +1,4 @@
-"""Closed-loop evaluation through BuildingEnv (torchrl_bldg.evaluation.closed_loop/parallel):
+"""Closed-loop evaluation through BuildingEnv (torchrl_bldg.evaluation.closed_loop/rollout/parallel):
 traces and costs are consistent with the ROM and cost functions, the MPC's forecasts are the
 env's, and the multi-process runner gives the serial results."""
 
@@ -20,11 +20,11 @@ from torchrl_bldg.evaluation.closed_loop import (
     RuleBasedFactory,
     env_exogenous,
     episode_kpis,
-    run_cases,
     run_episode,
     summarize,
 )
 from torchrl_bldg.evaluation.parallel import evaluate_parallel
+from torchrl_bldg.evaluation.rollout import ControllerActor, make_eval_env, run_cases
 
 #: the protocol's Aug 2 cases: without DR / with its DR event (steps 147..181, < 39.3 kW)
 CASES = [c for c in evaluation_cases() if (c.month, c.day) == (8, 2)]
@@ -34,6 +34,15 @@ CASES = [c for c in evaluation_cases() if (c.month, c.day) == (8, 2)]
 def env_kwargs(building_data):
     ds, rom = building_data
     return {"dataset": ds, "rom": rom, "dtype": torch.float64}
+
+
+def one_by_one(factory, cases, env_kwargs):
+    """Each case in its own B = 1 eval env, with the controller ``factory`` builds for that env."""
+    out = []
+    for spec in cases:
+        env = make_eval_env([spec], env_kwargs)
+        out.append(run_episode(factory(env), spec, env=env))
+    return out
 
 
 def recompute(trace: pd.DataFrame, spec: EpisodeSpec, rom, exo: ExogenousSeries) -> dict[str, np.ndarray]:
@@ -58,14 +67,29 @@ def recompute(trace: pd.DataFrame, spec: EpisodeSpec, rom, exo: ExogenousSeries)
     V = dr_violation(P, p_bar)
     w = t64(np.where(dr_mask_series(spec.dr)[:, None], np.asarray(C.W_DR), np.asarray(C.W_NORMAL)))
     cost = stage_cost(w, D, E, V)
-    return {"T_next": T_pred, "T_start_next": T[1:], "power": P.numpy(), "energy": E.numpy(), "discomfort": D.numpy(), "dr_violation": V.numpy(), "cost": cost.numpy(), "T_out": T_out, "low": lo.numpy(), "high": hi.numpy()}
+    return {
+        "T_next": T_pred,
+        "T_start_next": T[1:],
+        "power": P.numpy(),
+        "energy": E.numpy(),
+        "discomfort": D.numpy(),
+        "dr_violation": V.numpy(),
+        "cost": cost.numpy(),
+        "T_out": T_out,
+        "low": lo.numpy(),
+        "high": hi.numpy(),
+    }
 
 
 def check_trace(trace: pd.DataFrame, spec: EpisodeSpec, rom, exo: ExogenousSeries) -> None:
     assert len(trace) == C.STEPS_PER_DAY
     ref = recompute(trace, spec, rom, exo)
     np.testing.assert_allclose(trace[[f"T_next_{i}" for i in range(1, 6)]].to_numpy(), ref["T_next"], atol=1e-9)
-    np.testing.assert_allclose(trace[[f"T_{i}" for i in range(1, 6)]].to_numpy()[1:], trace[[f"T_next_{i}" for i in range(1, 6)]].to_numpy()[:-1], atol=0)
+    np.testing.assert_allclose(
+        trace[[f"T_{i}" for i in range(1, 6)]].to_numpy()[1:],
+        trace[[f"T_next_{i}" for i in range(1, 6)]].to_numpy()[:-1],
+        atol=0,
+    )
     np.testing.assert_allclose(trace["T_out"].to_numpy(), ref["T_out"], atol=1e-12)
     np.testing.assert_allclose(trace["comfort_low"].to_numpy(), ref["low"])
     np.testing.assert_allclose(trace["comfort_high"].to_numpy(), ref["high"])
@@ -79,8 +103,9 @@ def check_trace(trace: pd.DataFrame, spec: EpisodeSpec, rom, exo: ExogenousSerie
 def test_rule_based_closed_loop_batched_and_serial_agree(building_data, env_kwargs):
     ds, rom = building_data
     exo = ExogenousSeries.from_trace(ds.baseline, dtype=torch.float64)
-    batched = run_cases(RuleBasedFactory(), CASES, env_kwargs=env_kwargs, batched=True, is_factory=True)
-    serial = run_cases(RuleBasedFactory(), CASES, env_kwargs=env_kwargs, batched=False, is_factory=True)
+    env = make_eval_env(CASES, env_kwargs)  # all cases in one env, one shared (stateless) controller
+    batched = run_cases(ControllerActor(RuleBasedFactory()(env)), CASES, env=env)
+    serial = one_by_one(RuleBasedFactory(), CASES, env_kwargs)
     for rb, rs, spec in zip(batched, serial, CASES):
         assert rb.spec == rs.spec == spec
         check_trace(rb.trace, spec, rom, exo)
@@ -123,14 +148,14 @@ def test_mpc_closed_loop_on_env_costs_recompute_from_trajectory(building_data, e
     ds, rom = building_data
     exo = ExogenousSeries.from_trace(ds.baseline, dtype=torch.float64)
     spec = CASES[1]
-    res = run_cases(MPCFactory({"horizon": 12}), [spec], env_kwargs=env_kwargs, is_factory=True)[0]
+    (res,) = one_by_one(MPCFactory({"horizon": 12}), [spec], env_kwargs)
     check_trace(res.trace, spec, rom, exo)
     assert res.controller == "MPC-ROM-H12"
     assert res.totals["ctl_fallbacks"] == 0 and res.totals["ctl_solves"] == C.STEPS_PER_DAY
     assert res.totals["decision_time_median_s"] > 0
     actions = res.trace[[f"m_dot_{i}" for i in range(1, 6)] + ["T_da"]].to_numpy()
     assert np.all(actions >= np.asarray(C.ACTION_LOW) - 1e-12) and np.all(actions <= np.asarray(C.ACTION_HIGH) + 1e-12)
-    rb = run_cases(RuleBasedFactory(), [spec], env_kwargs=env_kwargs, is_factory=True)[0]
+    (rb,) = one_by_one(RuleBasedFactory(), [spec], env_kwargs)
     assert res.totals["cost"] < rb.totals["cost"]
     assert res.totals["dr_energy_above_limit_kwh"] <= rb.totals["dr_energy_above_limit_kwh"] + 1e-9
 
@@ -163,7 +188,7 @@ def test_mpc_prediction_equals_env_outcome_with_exact_model(building_data, env_k
 
     res = run_episode(LateStart(), spec, env=env)
     assert mpc.n_solves == 1 and mpc.fallback_count == 0
-    (t0, predicted), = mpc.prediction_log
+    ((t0, predicted),) = mpc.prediction_log
     assert t0 == 276
     realized = res.trace["cost"].to_numpy()[276:].sum()
     assert realized == pytest.approx(predicted, rel=1e-9)
@@ -205,7 +230,7 @@ def test_episode_kpis_by_hand():
 def test_parallel_matches_serial(env_kwargs):
     cases = [c for c in evaluation_cases() if (c.month, c.day) == (8, 5)]
     par = evaluate_parallel(RuleBasedFactory(), cases, n_workers=2, env_kwargs=env_kwargs, progress=False)
-    ser = run_cases(RuleBasedFactory(), cases, env_kwargs=env_kwargs, is_factory=True)
+    ser = one_by_one(RuleBasedFactory(), cases, env_kwargs)
     assert [r.spec for r in par] == cases
     for a, b in zip(par, ser):
         assert a.totals["cost"] == pytest.approx(b.totals["cost"], rel=1e-12)

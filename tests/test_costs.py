@@ -104,8 +104,22 @@ def test_numpy_costs_match_torch_on_random_inputs():
     # the trajectory helpers compose the same pieces
     a = np.concatenate([m, da[:, None]], axis=1)
     terms = cost_terms_np(T, a, Tout, lo, hi, w, pbar)
-    for k, ref in (("power", P_t), ("energy", energy(P_t)), ("discomfort", D_t.sum(-1)), ("dr_violation", V_t), ("cost", cost_t)):
+    for k, ref in (
+        ("power", P_t),
+        ("energy", energy(P_t)),
+        ("discomfort", D_t.sum(-1)),
+        ("dr_violation", V_t),
+        ("cost", cost_t),
+    ):
         np.testing.assert_allclose(terms[k], ref.numpy(), err_msg=k, **tol)
     np.testing.assert_allclose(stage_costs_np(T, a, Tout, lo, hi, w, pbar), cost_t.numpy(), **tol)
     # batched leading dims
-    assert stage_costs_np(T.reshape(5, 100, 5), a.reshape(5, 100, 6), Tout.reshape(5, 100), lo.reshape(5, 100), hi.reshape(5, 100), w.reshape(5, 100, 3), pbar.reshape(5, 100)).shape == (5, 100)
+    assert stage_costs_np(
+        T.reshape(5, 100, 5),
+        a.reshape(5, 100, 6),
+        Tout.reshape(5, 100),
+        lo.reshape(5, 100),
+        hi.reshape(5, 100),
+        w.reshape(5, 100, 3),
+        pbar.reshape(5, 100),
+    ).shape == (5, 100)

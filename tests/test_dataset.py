@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 
 from torchrl_bldg.building import constants as C
-from torchrl_bldg.generation import generate as gen
 from torchrl_bldg.data.dataset import BuildingDataset, DatasetError, ExogenousSeries, site_dir, write_dataset
+from torchrl_bldg.generation import generate as gen
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +111,9 @@ def test_fit_report_shipped():
     assert "free-run RMSE" in text and "Target ≤ 0.5 K" in text
     rom = json.loads((site_dir() / "rom.json").read_text())
     assert len(rom["metrics"]["free_run_24h_rmse_K"]) == 5
-    assert rom["meta"]["dataset_values_sha256"] == BuildingDataset.default().meta["traces"]["excitation"]["values_sha256"]
+    assert (
+        rom["meta"]["dataset_values_sha256"] == BuildingDataset.default().meta["traces"]["excitation"]["values_sha256"]
+    )
 
 
 # ---------------------------------------------------------------- integrity against dataset.json
@@ -148,7 +150,10 @@ def test_edited_values_are_refused(tmp_path):
     with pytest.raises(DatasetError, match=r"excitation\.csv\.gz: values SHA-256 \w+… differs from dataset\.json") as e:
         BuildingDataset.load(folder)
     assert "edited or is corrupt" in str(e.value)
-    assert f"python -m torchrl_bldg.generation.generate --epw USA_FL_Tampa.Intl.AP.722110_TMY3.epw --out {folder}" in str(e.value)
+    assert (
+        f"python -m torchrl_bldg.generation.generate --epw USA_FL_Tampa.Intl.AP.722110_TMY3.epw --out {folder}"
+        in str(e.value)
+    )
     from torchrl_bldg.data.dataset import _regenerate_hint
 
     assert "make data" in _regenerate_hint(site_dir(), {})  # the shipped assets' own command
@@ -175,7 +180,10 @@ def test_row_count_and_run_period_are_checked(tmp_path):
     meta = json.loads((folder / "dataset.json").read_text())
     meta["run_period"] = [7, 1, 8, 11]
     (folder / "dataset.json").write_text(json.dumps(meta))
-    with pytest.raises(DatasetError, match=r"run_period \[7, 1, 8, 11\] \(42 days\) differs from excitation\.csv\.gz, which runs 06-30 to 08-10"):
+    with pytest.raises(
+        DatasetError,
+        match=r"run_period \[7, 1, 8, 11\] \(42 days\) differs from excitation\.csv\.gz, which runs 06-30 to 08-10",
+    ):
         BuildingDataset.load(folder)
 
     meta["run_period"] = [6, 31, 8, 10]

@@ -13,7 +13,8 @@ import torch
 
 from torchrl_bldg.dpc import DPC, DPCConfig
 from torchrl_bldg.modules import PolicyMLP
-from torchrl_bldg.tracking import ConfigError, latest_valid_checkpoint, load_policy
+from torchrl_bldg.recipe import ConfigError
+from torchrl_bldg.tracking import latest_valid_checkpoint, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -35,8 +36,14 @@ def test_schedule_shapes():
     d = DPC(PolicyMLP(hidden=(8,), seed=0), DPCConfig(lr=1e-3, lr_final=1e-4, steps=11, warmup_steps=0))
     assert d.lr_at(0) == pytest.approx(1e-3) and d.lr_at(10) == pytest.approx(1e-4)
     assert d.lr_at(5) == pytest.approx(0.5 * (1e-3 + 1e-4))  # cosine midpoint
-    lin = DPC(PolicyMLP(hidden=(8,), seed=0), DPCConfig(lr=1e-3, lr_final=0.0, steps=5, schedule="linear", warmup_steps=2))
-    assert lin.lr_at(0) == pytest.approx(1e-4) and lin.lr_at(2) == pytest.approx(1e-3) and lin.lr_at(4) == pytest.approx(0.0)
+    lin = DPC(
+        PolicyMLP(hidden=(8,), seed=0), DPCConfig(lr=1e-3, lr_final=0.0, steps=5, schedule="linear", warmup_steps=2)
+    )
+    assert (
+        lin.lr_at(0) == pytest.approx(1e-4)
+        and lin.lr_at(2) == pytest.approx(1e-3)
+        and lin.lr_at(4) == pytest.approx(0.0)
+    )
     with pytest.raises(ValueError, match="schedule"):
         DPCConfig(schedule="step")
     with pytest.raises(ValueError, match="bptt_truncation"):
@@ -49,7 +56,9 @@ def test_gradient_steps_lower_the_cost_of_fixed_days(make_env):
     env = make_env(6, mode="train", seed=3)
     cases = env.sample_cases(6)
     policy = PolicyMLP(hidden=(32, 16), seed=1)
-    dpc = DPC(policy, DPCConfig(lr=3e-3, lr_final=3e-3, schedule="constant", steps=8, episodes_per_step=6, grad_clip=1.0))
+    dpc = DPC(
+        policy, DPCConfig(lr=3e-3, lr_final=3e-3, schedule="constant", steps=8, episodes_per_step=6, grad_clip=1.0)
+    )
     before = float(env.evaluate_policy(policy.act, cases).get("cost").mean())
     for _ in range(8):
         loss, _ = dpc.loss(env, cases)
@@ -70,10 +79,13 @@ def test_step_draws_training_days_and_reports(make_env):
 
 
 def test_resume_equals_uninterrupted_run(tmp_path):
-    full = dpc_recipe.train(dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*SMALL, f"output_dir={tmp_path}", "run_name=full"]), progress=False)
+    full = dpc_recipe.train(
+        dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*SMALL, f"output_dir={tmp_path}", "run_name=full"]),
+        progress=False,
+    )
     cfg = dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*SMALL, f"output_dir={tmp_path}", "run_name=cut"])
-    part = dpc_recipe.train(cfg, stop_after_steps=2, progress=False)
-    assert part["stopped"] == "stop_after_steps" and part["iteration"] == 2
+    part = dpc_recipe.train(cfg, stop_after=2, progress=False)
+    assert part["stopped"] == "stop_after" and part["iteration"] == 2
     rest = dpc_recipe.train(cfg, run_dir=tmp_path / "cut", resume=True, progress=False)
     assert rest["iteration"] == 4 and rest["env_steps"] == full["env_steps"]
     _, a, _ = latest_valid_checkpoint(tmp_path / "full" / "checkpoints")
@@ -89,5 +101,8 @@ def test_resume_equals_uninterrupted_run(tmp_path):
 def test_bad_config_is_refused_before_any_folder(tmp_path):
     for bad in ("dpc.lr=0", "dpc.schedule=step", "dpc.bptt_truncation=0", "task.name=tracking"):
         with pytest.raises((ConfigError, ValueError)):
-            dpc_recipe.train(dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*SMALL, f"output_dir={tmp_path}", bad]), progress=False)
+            dpc_recipe.train(
+                dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*SMALL, f"output_dir={tmp_path}", bad]),
+                progress=False,
+            )
     assert not any(tmp_path.iterdir())

@@ -19,19 +19,19 @@ from torchrl_bldg.data.dr import DREvent, EpisodeSpec, evaluation_cases, p_bar_s
 from torchrl_bldg.envs import (
     INFO_KEYS,
     OBS_SLICES,
-    ControllerPolicy,
     cases_to_td,
     controller_obs,
     normalize_observation,
     split_observation,
 )
+from torchrl_bldg.evaluation.rollout import ControllerActor
 
 DR_EVENT = DREvent(start=150, duration=40, p_limit=35.0)
 CASES = [
     EpisodeSpec(8, 3, None),
     EpisodeSpec(8, 3, DR_EVENT),
     EpisodeSpec(7, 17, DREvent(start=0, duration=30, p_limit=42.0)),  # DR from midnight
-    EpisodeSpec(8, 8, DREvent(start=250, duration=48, p_limit=50.0)),  # runs close to the end of the day
+    EpisodeSpec(8, 8, DREvent(start=240, duration=48, p_limit=50.0)),  # runs close to the end of the day
 ]
 
 
@@ -66,7 +66,7 @@ def test_rule_based_rollout_matches_plain_rom(make_env, building_data):
     ds, rom = building_data
     env = make_env(len(CASES), mode="eval", cases=CASES, dtype=torch.float64)
     ctrl = RuleBasedController()
-    ro = env.rollout(400, ControllerPolicy(env, ctrl), break_when_any_done=True)
+    ro = env.rollout(400, ControllerActor(ctrl), break_when_any_done=True)
     assert ro.shape == (len(CASES), C.STEPS_PER_DAY)
     assert bool(ro["next", "done"][:, -1].all()) and not bool(ro["next", "done"][:, :-1].any())
     for b, case in enumerate(CASES):
@@ -86,7 +86,7 @@ def test_float32_env_replays_plain_rom(make_env, building_data):
     """
     ds, rom = building_data
     env = make_env(len(CASES), mode="eval", cases=CASES, dtype=torch.float32)
-    ro = env.rollout(288, ControllerPolicy(env, RuleBasedController()))
+    ro = env.rollout(288, ControllerActor(RuleBasedController()))
     for b, case in enumerate(CASES):
         acts = ro["next", "action_physical"][b].double().numpy()
         ref_T, _, _ = plain_rom_day(ds, rom, case.month, case.day, lambda t, o: acts[t])
@@ -328,7 +328,12 @@ def test_evaluation_mode_determinism_and_tiling(make_env):
     ro1b = e1.rollout(288, td_policy)
     assert torch.equal(ro1["next", "reward"], ro1b["next", "reward"])
     got, want = e1.episode_spec(3), cases[3]
-    assert (got.month, got.day, got.dr.start, got.dr.duration) == (want.month, want.day, want.dr.start, want.dr.duration)
+    assert (got.month, got.day, got.dr.start, got.dr.duration) == (
+        want.month,
+        want.day,
+        want.dr.start,
+        want.dr.duration,
+    )
     assert got.dr.p_limit == pytest.approx(want.dr.p_limit, rel=1e-6)
     # lean path == stored path
     torch.testing.assert_close(ro1["next", "cost"].sum(1), r1["cost"], rtol=1e-5, atol=1e-3)
@@ -347,7 +352,9 @@ def test_lean_path_equals_stored_rollout_float64(make_env):
         return torch.tanh(obs @ pol_w) * 1.3  # also exercises clipping
 
     lean = env.evaluate_policy(policy, cases)
-    ro = env.rollout(288, lambda td: td.set("action", policy(td["observation"])), auto_reset=False, tensordict=env.reset(cases))
+    ro = env.rollout(
+        288, lambda td: td.set("action", policy(td["observation"])), auto_reset=False, tensordict=env.reset(cases)
+    )
     torch.testing.assert_close(ro["next", "cost"].sum(1), lean["cost"], rtol=1e-12, atol=1e-9)
     torch.testing.assert_close(ro["next", "reward"].sum((1, 2)), lean["return"], rtol=1e-12, atol=1e-9)
     # lean path does not touch the stepping state
@@ -452,12 +459,18 @@ def test_step_after_done_raises(make_env):
 def test_clipping_of_out_of_bound_actions(make_env):
     env = make_env(2, mode="eval", cases=CASES[:2], dtype=torch.float64)
     td = env.reset()
-    td["action"] = torch.tensor([[5.0, -5.0, 1.5, -1.2, 0.0, 9.0], [-3.0, 3.0, 1.0, -1.0, 0.5, -9.0]], dtype=torch.float64)
+    td["action"] = torch.tensor(
+        [[5.0, -5.0, 1.5, -1.2, 0.0, 9.0], [-3.0, 3.0, 1.0, -1.0, 0.5, -9.0]], dtype=torch.float64
+    )
     nxt = env.step(td)["next"]
     ap = nxt["action_physical"]
     lo, hi = torch.tensor(C.ACTION_LOW, dtype=torch.float64), torch.tensor(C.ACTION_HIGH, dtype=torch.float64)
-    torch.testing.assert_close(ap[0], torch.stack([hi[0], lo[1], hi[2], lo[3], (lo[4] + hi[4]) / 2, hi[5]]), rtol=0, atol=1e-12)
-    torch.testing.assert_close(ap[1], torch.stack([lo[0], hi[1], hi[2], lo[3], lo[4] + 0.75 * (hi[4] - lo[4]), lo[5]]), rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        ap[0], torch.stack([hi[0], lo[1], hi[2], lo[3], (lo[4] + hi[4]) / 2, hi[5]]), rtol=0, atol=1e-12
+    )
+    torch.testing.assert_close(
+        ap[1], torch.stack([lo[0], hi[1], hi[2], lo[3], lo[4] + 0.75 * (hi[4] - lo[4]), lo[5]]), rtol=0, atol=1e-12
+    )
     assert bool((ap >= lo).all() and (ap <= hi).all())
     env2 = make_env(2, mode="eval", cases=CASES[:2], dtype=torch.float64)
     td2 = env2.reset()
@@ -530,7 +543,9 @@ def test_controller_obs_and_exogenous_forecast(make_env, building_data):
     ex = env.episode_exogenous(1)
     assert ex["spec"] == CASES[1] and ex["row"] == r0
     np.testing.assert_allclose(ex["T_out"], b["T_out"].to_numpy()[r0 : r0 + 288])
-    np.testing.assert_allclose(ex["Q_solar"], b[[f"Q_solar_{i}" for i in range(1, 6)]].to_numpy()[r0 : r0 + 288], atol=1e-6)
+    np.testing.assert_allclose(
+        ex["Q_solar"], b[[f"Q_solar_{i}" for i in range(1, 6)]].to_numpy()[r0 : r0 + 288], atol=1e-6
+    )
     np.testing.assert_allclose(ex["Q_int"], b[[f"Q_int_{i}" for i in range(1, 6)]].to_numpy()[r0 : r0 + 288], atol=1e-6)
     np.testing.assert_allclose(ex["p_bar"], p_bar_series(DR_EVENT))
     assert ex["dr_mask"].sum() == DR_EVENT.duration and ex["weights"].shape == (288, 3)

@@ -13,7 +13,22 @@ def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
     spec = importlib.util.spec_from_file_location("env_throughput", SCRIPT)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    mod.main(["--sizes", "1,8", "--repeats", "1", "--stored-max-frames", "64", "--gym-max-frames", "40", "--gym-max-b", "4", "--out", str(tmp_path / "r.json")])
+    mod.main(
+        [
+            "--sizes",
+            "1,8",
+            "--repeats",
+            "1",
+            "--stored-max-frames",
+            "64",
+            "--gym-max-frames",
+            "40",
+            "--gym-max-b",
+            "4",
+            "--out",
+            str(tmp_path / "r.json"),
+        ]
+    )
     lines = capsys.readouterr().out.strip().splitlines()
     result = json.loads(lines[-1])
     assert [r["B"] for r in result["results"]] == [1, 8]

@@ -24,7 +24,9 @@ def flat(td) -> torch.Tensor:
 
 def small_es(mode="lowrank", population=8, episodes=1, seed=0, **kw) -> OpenAIES:
     policy = PolicyMLP(obs_dim=108, hidden=(16, 8), seed=seed)
-    return OpenAIES(policy, ESConfig(population_size=population, episodes_per_member=episodes, perturbation=mode, seed=seed, **kw))
+    return OpenAIES(
+        policy, ESConfig(population_size=population, episodes_per_member=episodes, perturbation=mode, seed=seed, **kw)
+    )
 
 
 # ------------------------------------------------------------------------ fitness shaping
@@ -41,6 +43,115 @@ def test_centered_ranks_values_and_invariance():
     assert centered_ranks(torch.tensor([[2.0, 1.0], [0.0, 3.0]])).shape == (2, 2)
     with pytest.raises(ValueError, match="non-finite"):
         centered_ranks(torch.tensor([1.0, float("nan")]))
+
+
+# ------------------------------------------------------------------------ known answer: shaping in the update
+# Distinct, unevenly spaced fitness whose ranks are not an affine function of the values; the
+# centered-rank weights w_i = rank_i / (P - 1) - 1/2 and the pair coefficients c_k = w_{2k} - w_{2k+1}
+# (w_{2k} alone for the singleton pair of an odd population) worked out by hand:
+KNOWN = {
+    # P = 8: ranks [4, 0, 3, 5, 6, 1, 2, 7] → c = [4 - 0, 3 - 5, 6 - 1, 2 - 7] / 7
+    8: ([3.0, -100.0, 0.5, 7.25, 42.0, -1.0, 0.0, 1000.0], [4 / 7, -2 / 7, 5 / 7, -5 / 7]),
+    # P = 7: ranks [3, 0, 2, 4, 5, 1, 6] → c = [3/6, (2 - 4)/6, (5 - 1)/6, 6/6 - 1/2 (singleton)]
+    7: ([3.0, -100.0, 0.5, 7.25, 42.0, -1.0, 1000.0], [1 / 2, -1 / 3, 2 / 3, 1 / 2]),
+}
+KNOWN_WEIGHTS = {8: [4 / 7 - 0.5, -0.5, 3 / 7 - 0.5, 5 / 7 - 0.5, 6 / 7 - 0.5, 1 / 7 - 0.5, 2 / 7 - 0.5, 0.5]}
+
+
+def _known_answer_mismatches(mode: str, population: int) -> list[str]:
+    """What the ES code computes from the KNOWN fitness, compared with the hand-computed
+    coefficients and ``ĝ = Σ_k c_k ε_k / P``: the coefficients, the noise sum, the search
+    gradient, the gradient handed to Adam in ``update`` (before Adam: ``-ĝ + λθ``) and one
+    update with Adam set up to be plain SGD with unit step (``Δθ = ĝ``). Returns the names of
+    the quantities that differ (empty = all agree)."""
+    fit_list, c_list = KNOWN[population]
+    fit = torch.tensor(fit_list)
+    c_hand = torch.tensor(c_list, dtype=torch.float64)
+    sigma, l2, eps_adam, beta2 = 0.1, 0.005, 1e4, 0.999
+    # Adam's first step is -a m / (√v + ε) with m = (1-β1) g, √v = √(1-β2)|g|, a = lr √(1-β2)/(1-β1):
+    # with ε ≫ |g| and lr = ε / √(1-β2) it is -g (1 - O(√(1-β2)|g|/ε)): SGD, unit step, scale kept
+    es = small_es(mode, population=population, sigma=sigma, l2_coeff=0.0, lr=eps_adam / (1 - beta2) ** 0.5,
+                  adam_eps=eps_adam, adam_beta2=beta2, seed=11)  # fmt: skip
+    assert es.config.fitness_shaping == "centered_rank"  # the default: shaping on unless asked off
+    eps = dense_noise_flat(es)  # (K, n) ε_k in parameter order
+    ghat = (c_hand[:, None] * eps).sum(0) / population  # ĝ by hand
+    bad = []
+    if not torch.allclose(es.pair_coefficients(fit).double(), c_hand, rtol=0, atol=1e-6):
+        bad.append("pair_coefficients")
+    if not torch.allclose(flat(es.noise_weighted_sum(fit)) / population, ghat, rtol=1e-5, atol=1e-6):
+        bad.append("noise_weighted_sum")
+    if not torch.allclose(flat(es.search_gradient(fit)) * sigma, ghat, rtol=1e-5, atol=1e-6):
+        bad.append("search_gradient")
+    # the gradient update() hands to Adam (read before Adam), without and with weight decay
+    for lam in (0.0, l2):
+        other = small_es(mode, population=population, sigma=sigma, l2_coeff=lam, seed=11)
+        theta0 = flat(other.center).clone()
+        seen: list[torch.Tensor] = []
+
+        def spy(params, grad, seen=seen, step=other.optimizer.step):
+            seen.append(flat(grad).clone())
+            return step(params, grad)
+
+        other.optimizer.step = spy
+        other.update(fit)
+        if len(seen) != 1 or not torch.allclose(seen[0], -ghat + lam * theta0, rtol=1e-5, atol=1e-6):
+            bad.append(f"grad_before_adam(l2={lam})")
+    # one update, Adam as unit-step SGD: the center moves by exactly ĝ (sign *and* scale)
+    theta0 = flat(es.center).clone()
+    stats = es.update(fit)
+    if not torch.allclose(flat(es.center) - theta0, ghat, rtol=1e-4, atol=1e-6):
+        bad.append("sgd_step")
+    if abs(stats["grad_norm"] - float(ghat.norm())) > 1e-5 * float(ghat.norm()):
+        bad.append("grad_norm")
+    return bad
+
+
+def dense_noise_flat(es) -> torch.Tensor:
+    from torchrl_bldg.es.population import dense_noise
+
+    eps = dense_noise(es.pair_noise(es.generation, 0, es.n_pairs), es.layout)
+    return torch.stack([flat(eps[k]) for k in range(es.n_pairs)])
+
+
+def test_centered_rank_weights_known_answer():
+    fit = torch.tensor(KNOWN[8][0])
+    torch.testing.assert_close(
+        centered_ranks(fit).double(), torch.tensor(KNOWN_WEIGHTS[8], dtype=torch.float64), rtol=0, atol=1e-7
+    )
+    # the raw values are far from an affine function of the ranks: shaping changes the answer
+    raw = fit.double()
+    c_raw = raw[0::2] - raw[1::2]
+    c_hand = torch.tensor(KNOWN[8][1], dtype=torch.float64)
+    assert torch.nn.functional.cosine_similarity(c_raw, c_hand, 0) < 0.9
+
+
+@pytest.mark.parametrize("population", [8, 7])
+@pytest.mark.parametrize("mode", MODES)
+def test_fitness_shaping_known_answer_through_the_update(mode, population):
+    assert _known_answer_mismatches(mode, population) == []
+
+
+@pytest.mark.parametrize(
+    "broken",
+    [
+        lambda f, method="centered_rank": f.clone(),  # shaping bypassed: raw fitness
+        lambda f, method="centered_rank": (
+            centered_ranks(f) * 2.0
+        ),  # right ranks, wrong scale (Adam's sign step hides it)
+        lambda f, method="centered_rank": -centered_ranks(f),  # reversed
+    ],
+    ids=["bypassed", "scaled", "reversed"],
+)
+def test_known_answer_detects_broken_shaping(monkeypatch, broken):
+    """The check above fails if update() stops applying the centered ranks (tried here by patching
+    what es/core.py calls; the patch is undone after the test)."""
+    from torchrl_bldg.es import core
+
+    monkeypatch.setattr(core, "shape_fitness", broken)
+    for mode in MODES:
+        bad = _known_answer_mismatches(mode, 8)
+        assert {"pair_coefficients", "noise_weighted_sum", "sgd_step"} <= set(bad), (mode, bad)
+        assert any(b.startswith("grad_before_adam") for b in bad), (mode, bad)
 
 
 # ------------------------------------------------------------------------ estimator
@@ -155,11 +266,15 @@ def test_vmap_population_equals_member_by_member(mode):
     params = perturbed_params(es.center, noise, es.layout, es.config.sigma)
     assert params.batch_size == torch.Size([9])  # the population is one TensorDict
     ref = loop_forward(es.policy, params, obs)
-    by_hand = torch.stack([torch.func.functional_call(es.policy, dict(params[m].flatten_keys(".").items()), (obs[m],)) for m in range(9)])
+    by_hand = torch.stack(
+        [torch.func.functional_call(es.policy, dict(params[m].flatten_keys(".").items()), (obs[m],)) for m in range(9)]
+    )
     torch.testing.assert_close(ref, by_hand)
     torch.testing.assert_close(dense_forward(es.policy, params, obs), ref, rtol=1e-5, atol=1e-6)
     if mode == "lowrank":
-        torch.testing.assert_close(lowrank_forward(es.policy, noise, obs, es.config.sigma, es.layout), ref, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(
+            lowrank_forward(es.policy, noise, obs, es.config.sigma, es.layout), ref, rtol=1e-4, atol=1e-5
+        )
     # whole evaluation through a task: all paths give the same fitness
     task = TrackingTask(episode_steps=6)
     paths = ["loop", "dense"] + (["lowrank"] if mode == "lowrank" else [])

@@ -17,6 +17,7 @@ from torchrl_bldg.building import constants as C
 from torchrl_bldg.building.actions import to_normalized
 from torchrl_bldg.building.costs import comfort_band, discomfort, dr_violation, energy, hvac_power, stage_cost
 from torchrl_bldg.control import RuleBasedController
+
 try:
     from torchrl_bldg.control import solver_available
 except ImportError:  # before the control package re-exports it
@@ -80,8 +81,12 @@ def test_policy_and_controller_share_trace_columns_and_kpis(env_kwargs):
         for r in (rp, rc):
             tr = r.trace
             np.testing.assert_allclose(tr["cost"], recompute_costs(tr), rtol=1e-5, atol=1e-6)
-            np.testing.assert_allclose(tr["cost_discomfort"] + tr["cost_energy"] + tr["cost_dr"], tr["cost"], rtol=1e-5, atol=1e-6)
-            np.testing.assert_array_equal(tr[[f"T_{i}" for i in ZN]].to_numpy()[1:], tr[[f"T_next_{i}" for i in ZN]].to_numpy()[:-1])
+            np.testing.assert_allclose(
+                tr["cost_discomfort"] + tr["cost_energy"] + tr["cost_dr"], tr["cost"], rtol=1e-5, atol=1e-6
+            )
+            np.testing.assert_array_equal(
+                tr[[f"T_{i}" for i in ZN]].to_numpy()[1:], tr[[f"T_next_{i}" for i in ZN]].to_numpy()[:-1]
+            )
             assert episode_kpis(tr) == {k: v for k, v in r.totals.items() if not k.startswith("ctl_")}
             assert tr["decision_time"].min() >= 0 and tr["decision_time"].sum() > 0
         assert rp.totals["cost"] != pytest.approx(rc.totals["cost"])  # different actors, same cases
@@ -89,6 +94,67 @@ def test_policy_and_controller_share_trace_columns_and_kpis(env_kwargs):
     for r in (res_p[1], res_c[1]):
         assert r.trace["dr"].sum() == CASES[1].dr.duration
         np.testing.assert_allclose(r.trace["p_bar"], p_bar_series(CASES[1].dr)[: C.STEPS_PER_DAY])
+
+
+class RecordingController:
+    """A stateful controller: records every reset (spec) and acts like the rule-based one."""
+
+    name = "recorder"
+
+    def __init__(self) -> None:
+        self.rb, self.specs, self.stats_resets = RuleBasedController(), [], 0
+
+    def reset(self, spec) -> None:
+        self.specs.append(spec)
+
+    def reset_stats(self) -> None:
+        self.stats_resets += 1
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        return self.rb(obs)
+
+
+def _event(spec):
+    return None if spec.dr is None else (spec.dr.start, spec.dr.duration, spec.dr.p_limit)
+
+
+def test_controller_actor_resets_stateful_controllers_from_the_tensordict(env_kwargs, monkeypatch):
+    """The one adapter hands each per-entry controller its case (day + DR event) built from
+    the env's TensorDict — in the evaluation loop and as a TorchRL policy — and never asks the env."""
+
+    def ask(*args, **kwargs):
+        raise AssertionError("the controller adapter asked the env for the episode spec")
+
+    env = make_eval_env(CASES, env_kwargs)
+    monkeypatch.setattr(env, "episode_spec", ask)
+    recs = [RecordingController() for _ in CASES]
+    res = rollout(env, ControllerActor(recs), CASES)
+    ref = run_cases(ControllerActor(RuleBasedController()), CASES, env_kwargs)
+    for r, rec, spec, rr in zip(res, recs, CASES, ref):
+        assert rec.stats_resets == 1 and len(rec.specs) == 1
+        got = rec.specs[0]
+        assert (got.month, got.day, _event(got)) == (spec.month, spec.day, _event(spec))  # the exact float64 limit
+        assert r.spec == spec and r.totals["cost"] == rr.totals["cost"]
+    # as a TensorDict policy (env.rollout): every entry reset at step 0 with its own case
+    ro = env.rollout(C.STEPS_PER_DAY, ControllerActor(recs))
+    assert ro.shape == (len(CASES), C.STEPS_PER_DAY)
+    for rec, spec in zip(recs, CASES):
+        assert len(rec.specs) == 2 and rec.specs[1] == rec.specs[0]
+    # train mode: random days and DR events; the spec from the TensorDict is the env's episode
+    monkeypatch.undo()
+    from torchrl_bldg.envs import BuildingEnv
+
+    env = BuildingEnv(4, seed=3, dataset=env_kwargs["dataset"], rom=env_kwargs["rom"])
+    recs = [RecordingController() for _ in range(4)]
+    monkeypatch.setattr(env, "episode_spec", ask)
+    env.rollout(5, ControllerActor(recs))
+    monkeypatch.undo()
+    assert [rec.specs for rec in recs] == [[env.episode_spec(b)] for b in range(4)]
+    assert any(rec.specs[0].dr is not None for rec in recs) and any(rec.specs[0].dr is None for rec in recs)
+    # a shared (stateless) controller is reset once with None
+    shared = RecordingController()
+    env.rollout(2, ControllerActor(shared))
+    assert shared.specs == [None] and shared.stats_resets == 0
 
 
 def test_plant_observation_is_the_env_observation(env_kwargs):
@@ -135,12 +201,12 @@ def test_evaluate_recipe_identical_cases_and_tables_from_traces(tmp_path, buildi
     ]
     import importlib.util
 
-    from torchrl_bldg.tracking import run_cli
+    from torchrl_bldg.recipe import run_cli
 
     spec = importlib.util.spec_from_file_location("evaluate_recipe", ROOT / "recipes" / "evaluate.py")
     recipe = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(recipe)
-    assert run_cli(recipe.main, recipe.DEFAULT_CONFIG, recipe.__doc__, recipe.validate, argv=argv) == 0
+    assert run_cli(recipe.main, recipe.DEFAULT_CONFIG, recipe.__doc__, argv=argv) == 0
     out = tmp_path / "out" / "t"
     from torchrl_bldg.evaluation.outputs import read_traces
 
@@ -149,7 +215,9 @@ def test_evaluate_recipe_identical_cases_and_tables_from_traces(tmp_path, buildi
     # identical cases: same labels, exogenous inputs, limits, DR flags and initial state
     ref = None
     for ctl, g in traces.groupby("controller"):
-        view = g.sort_values(["case", "step"])[["case", "step", "T_out", "p_bar", "dr", "weekday", "comfort_low", "comfort_high"]].reset_index(drop=True)
+        view = g.sort_values(["case", "step"])[
+            ["case", "step", "T_out", "p_bar", "dr", "weekday", "comfort_low", "comfort_high"]
+        ].reset_index(drop=True)
         T0 = g[g["step"] == 0].sort_values("case")[[f"T_{i}" for i in ZN]].to_numpy()
         if ref is None:
             ref = (view, T0)
@@ -170,7 +238,10 @@ def test_evaluate_recipe_identical_cases_and_tables_from_traces(tmp_path, buildi
         g = daily[daily["controller"] == row["controller"]]
         nd, d = g[g["has_dr"] == 0]["cost_re"].mean(), g[g["has_dr"] == 1]["cost_re"].mean()
         assert row["non_dr"] == pytest.approx(nd, rel=1e-7) and row["dr"] == pytest.approx(d, rel=1e-7)
-        assert results["rom"][row["controller"]] == {"non_dr": pytest.approx(nd, rel=1e-7), "dr": pytest.approx(d, rel=1e-7)}
+        assert results["rom"][row["controller"]] == {
+            "non_dr": pytest.approx(nd, rel=1e-7),
+            "dr": pytest.approx(d, rel=1e-7),
+        }
     kt = pd.read_csv(out / "kpis.csv")
     e = traces.groupby(["controller", "has_dr"])["energy"].sum()
     for _, row in kt.iterrows():
@@ -227,3 +298,78 @@ def test_oracle_has_its_own_replanning_interval():
     m = standard_controller("mpc-rom", opts).options
     assert o["horizon"] is None and o["resolve_every"] == 12 and "oracle_resolve_every" not in o
     assert m["horizon"] == 48 and m["resolve_every"] == 1 and "oracle_resolve_every" not in m
+
+
+def _evaluate_recipe():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("evaluate_recipe", ROOT / "recipes" / "evaluate.py")
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    return recipe
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("controllers=[mpc-romm]", "unknown controller 'mpc-romm' — did you mean 'mpc-rom'?"),
+        ("controllers=[rule-based,rule-based]", "'rule-based' appears twice"),
+        ("controllers=[models:/bldg-nope@champion]", "cannot load policy 'models:/bldg-nope@champion'"),
+        ("controllers=[/nonexistent/policy]", "cannot load policy '/nonexistent/policy'"),
+        ("controllers=[]", "controllers=[]: name at least one"),
+        ("cases.days=[[8,32]]", "cases.days: [8, 32] is not a calendar day"),
+        ("cases.days=[[12,24]]", "day"),  # a calendar day the dataset does not have
+        ("mpc.horizon=0", "mpc.horizon=0: must be >= 1 steps"),
+        ("plant=plant", "plant='plant': must be one of"),
+        ("energyplus.epw=USA_AZ_Phoenix-Sky.Harbor.Intl.AP.722780_TMY3.epw", "is not the weather file of dataset"),
+    ],
+)
+def test_evaluate_refuses_bad_input_before_any_folder_or_mlflow_run(tmp_path, capsys, override, message):
+    """Every input — controller names, policy URIs, days, MPC options, the plant's weather file —
+    is checked before the run folder or an MLflow run exists: one line, exit 2."""
+    from torchrl_bldg.recipe import run_cli
+
+    recipe = _evaluate_recipe()
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    argv = [
+        "plant=energyplus",
+        "controllers=[rule-based]",
+        f"output_dir={tmp_path / 'out'}",
+        "run_name=bad",
+        f"tracking.tracking_uri={uri}",
+        "--no-progress",
+        override,
+    ]
+    assert run_cli(recipe.main, recipe.DEFAULT_CONFIG, recipe.__doc__, argv=argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "mlflow.db").exists()
+
+
+def test_the_plant_runs_the_datasets_own_weather_file(tmp_path):
+    """PlantOptions.for_dataset: the weather file and zone multiplier that dataset.json records, its
+    SHA-256 verified; another site's file, or one that cannot be found, is refused in one line."""
+    from types import SimpleNamespace
+
+    from torchrl_bldg.data.dataset import BuildingDataset
+    from torchrl_bldg.evaluation.energyplus import PlantOptions
+
+    ds = BuildingDataset.default()
+    opt = PlantOptions.for_dataset(ds, lead_days=2)
+    assert (
+        Path(opt.epw).name == ds.meta["weather_file"]
+        and opt.zone_multiplier == ds.meta["zone_multiplier"]
+        and opt.lead_days == 2
+    )
+    other = SimpleNamespace(
+        meta={**ds.meta, "weather_file": "USA_AZ_Phoenix-Sky.Harbor.Intl.AP.722780_TMY3.epw", "zone_multiplier": 2},
+        folder=tmp_path,
+    )
+    with pytest.raises(ValueError, match=r"is not the weather file of dataset"):
+        PlantOptions.for_dataset(other)  # Phoenix by name, but the recorded SHA-256 is Tampa's
+    gone = SimpleNamespace(meta={**ds.meta, "weather_file": "Nowhere_TMY3.epw"}, folder=tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"weather file Nowhere_TMY3.epw cannot be found.*energyplus.epw="):
+        PlantOptions.for_dataset(gone)
+    copy = tmp_path / "Nowhere_TMY3.epw"
+    copy.write_bytes(Path(opt.epw).read_bytes())
+    assert PlantOptions.for_dataset(gone).epw == str(copy), "a dataset's own file beside it is found"

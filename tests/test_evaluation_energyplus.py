@@ -64,10 +64,21 @@ def test_rule_based_on_energyplus_reproduces_the_baseline_run_and_policy_runs_on
     np.testing.assert_allclose(tr["T_out"], ref["T_out"], atol=1e-6)
     # the start state of the test day is the baseline's midnight state
     prev = b[(b["month"] == 8) & (b["day"] == 1)]
-    np.testing.assert_allclose(tr.loc[0, [f"T_{i}" for i in ZN]].to_numpy(float), prev[[f"T_{i}" for i in ZN]].to_numpy()[-1], atol=0.02)
+    np.testing.assert_allclose(
+        tr.loc[0, [f"T_{i}" for i in ZN]].to_numpy(float), prev[[f"T_{i}" for i in ZN]].to_numpy()[-1], atol=0.02
+    )
     # scored with the env's cost functions: the baseline trace scored the same way agrees
     hour = (ref["hour"] + ref["minute"] / 60.0).to_numpy()
-    terms = stage_terms(T_ref, ref[[f"m_dot_{i}" for i in ZN]].to_numpy(), ref["T_da"].to_numpy(), ref["T_out"].to_numpy(), hour, ref["weekday"].to_numpy().astype(bool), np.zeros(C.STEPS_PER_DAY, bool), np.full(C.STEPS_PER_DAY, C.P_BAR_NORMAL))
+    terms = stage_terms(
+        T_ref,
+        ref[[f"m_dot_{i}" for i in ZN]].to_numpy(),
+        ref["T_da"].to_numpy(),
+        ref["T_out"].to_numpy(),
+        hour,
+        ref["weekday"].to_numpy().astype(bool),
+        np.zeros(C.STEPS_PER_DAY, bool),
+        np.full(C.STEPS_PER_DAY, C.P_BAR_NORMAL),
+    )
     assert rb.totals["cost"] == pytest.approx(terms["cost"].sum(), rel=2e-3)
     assert rb.totals["energy"] == pytest.approx(terms["energy"].sum(), rel=2e-3)
     # the policy on the plant: same trace columns and KPI keys; it acted (its own flows)
@@ -76,5 +87,9 @@ def test_rule_based_on_energyplus_reproduces_the_baseline_run_and_policy_runs_on
     assert np.abs(rl.trace["m_dot_1"].to_numpy() - tr["m_dot_1"].to_numpy()).max() > 0.01
     assert rl.trace["decision_time"].sum() > 0 and np.isfinite(rl.totals["cost"])
     # both days start from the same plant state (same lead days under the rule-based controller)
-    np.testing.assert_allclose(rl.trace.loc[0, [f"T_{i}" for i in ZN]].to_numpy(float), tr.loc[0, [f"T_{i}" for i in ZN]].to_numpy(float), atol=1e-9)
+    np.testing.assert_allclose(
+        rl.trace.loc[0, [f"T_{i}" for i in ZN]].to_numpy(float),
+        tr.loc[0, [f"T_{i}" for i in ZN]].to_numpy(float),
+        atol=1e-9,
+    )
     assert torch.isfinite(torch.tensor(rl.trace["cost"].to_numpy())).all()

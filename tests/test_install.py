@@ -15,7 +15,6 @@ import re
 import shutil
 import subprocess
 import sys
-import sysconfig
 import tempfile
 import tomllib
 from pathlib import Path
@@ -132,9 +131,14 @@ def _externally_managed_python311() -> str | None:
     if not Path(py).exists():
         return None
     out = subprocess.run(
-        [py, "-c", "import sys, sysconfig, os; print(sys.version_info[:2] == (3, 11) and "
-         "os.path.exists(os.path.join(sysconfig.get_path('stdlib'), 'EXTERNALLY-MANAGED')))"],
-        capture_output=True, text=True,
+        [
+            py,
+            "-c",
+            "import sys, sysconfig, os; print(sys.version_info[:2] == (3, 11) and "
+            "os.path.exists(os.path.join(sysconfig.get_path('stdlib'), 'EXTERNALLY-MANAGED')))",
+        ],
+        capture_output=True,
+        text=True,
     )
     return py if out.stdout.strip() == "True" else None
 
@@ -153,7 +157,9 @@ def test_make_creates_and_uses_a_venv_on_an_externally_managed_python():
         assert r.returncode == 0, r.stderr
         assert f"creating the project virtualenv .venv with {py}" in r.stdout
         venv_py = d / ".venv" / "bin" / "python"
-        assert re.search(rf"using Python {re.escape(str(venv_py))} \(3\.11\.\d+\) — the project virtualenv \.venv", r.stdout), r.stdout
+        assert re.search(
+            rf"using Python {re.escape(str(venv_py))} \(3\.11\.\d+\) — the project virtualenv \.venv", r.stdout
+        ), r.stdout
         assert (d / ".venv" / ".gitignore").read_text().strip() == "*"
         pip = subprocess.run([str(venv_py), "-m", "pip", "--version"], capture_output=True, text=True)
         assert pip.returncode == 0 and str(d / ".venv") in pip.stdout
@@ -182,19 +188,29 @@ def test_make_says_how_to_get_venv_and_which_python_it_needs(tmp_path):
         # simulated Debian python without python3-venv: `import ensurepip` fails
         shadow = tmp_path / "shadow"
         (shadow / "ensurepip").mkdir(parents=True)
-        (shadow / "ensurepip" / "__init__.py").write_text("raise ImportError('ensurepip is not installed (python3-venv)')\n")
+        (shadow / "ensurepip" / "__init__.py").write_text(
+            "raise ImportError('ensurepip is not installed (python3-venv)')\n"
+        )
         fake = tmp_path / "python3"
-        fake.write_text(f"#!/bin/sh\nPYTHONPATH={shadow} exec {sys.executable} \"$@\"\n")
+        fake.write_text(f'#!/bin/sh\nPYTHONPATH={shadow} exec {sys.executable} "$@"\n')
         fake.chmod(0o755)
         r = _make(d, "venv", f"PYTHON={fake}")
         assert r.returncode != 0 and not (d / ".venv").exists()
         assert "sudo apt-get install python3-venv" in r.stderr, r.stderr
         # another Python minor version: say so before pip would fail on requires-python
         others = [p for v in ("3.12", "3.13", "3.10") if (p := shutil.which(f"python{v}")) is not None]
-        others += [str(p) for p in Path("/root/.pyenv/versions").glob("3.1[023]*/bin/python3")] if os.access("/root", os.R_OK) else []
+        others += (
+            [str(p) for p in Path("/root/.pyenv/versions").glob("3.1[023]*/bin/python3")]
+            if os.access("/root", os.R_OK)
+            else []
+        )
         if others:
             r = _make(d, "venv", f"PYTHON={others[0]}")
-            assert r.returncode != 0 and "torchrl_bldg needs Python 3.11" in r.stderr and "make PYTHON=python3.11" in r.stderr
+            assert (
+                r.returncode != 0
+                and "torchrl_bldg needs Python 3.11" in r.stderr
+                and "make PYTHON=python3.11" in r.stderr
+            )
         r = _make(d, "venv", "PYTHON=no-such-python3")
         assert r.returncode != 0 and "no-such-python3 not found" in r.stderr
     finally:
@@ -235,7 +251,10 @@ def test_make_test_and_reproduce_install_ipopt_from_the_lock():
     assert "PIP_CONSTRAINT=" in dry.stdout and "bash ci/install_ipopt.sh" in dry.stdout
     assert "TORCHRL_BLDG_REQUIRE_IPOPT=1 python3 -m pytest" in dry.stdout
     assert re.search(r"^reproduce: install ipopt-or-ripopt$", text, re.M)
-    assert re.search(r"^python3 -m torchrl_bldg\.generation\.generate --shipped$", subprocess.run(
-        ["make", "-n", "-C", str(ROOT), "data", "PY=python3"], capture_output=True, text=True).stdout, re.M)
+    assert re.search(
+        r"^python3 -m torchrl_bldg\.generation\.generate --shipped$",
+        subprocess.run(["make", "-n", "-C", str(ROOT), "data", "PY=python3"], capture_output=True, text=True).stdout,
+        re.M,
+    )
     for target in ("install", "install-ipopt", "test", "data", "reproduce"):
         assert re.search(rf"^{target}:", text, re.M), target

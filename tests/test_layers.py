@@ -1,4 +1,5 @@
-"""The layer order of docs/DESIGN.md, enforced: no module of torchrl_bldg imports a later layer.
+"""The layer order of docs/DESIGN.md, enforced: no module of torchrl_bldg imports a later layer,
+and no two modules of the package import each other, directly or through others (no import cycle).
 
 Every ``.py`` file of the package is parsed (``ast``); every import counts — module level,
 inside functions, under ``TYPE_CHECKING``, absolute or relative (resolved against the
@@ -26,6 +27,7 @@ PACKAGE_DIR = ROOT / PACKAGE
 #: the layer order (docs/DESIGN.md "Layers"): a layer may import itself and earlier layers.
 #: Layers on one line share a rank (siblings may import each other).
 LAYERS: tuple[tuple[str, ...], ...] = (
+    ("cli",),  # torchrl_bldg/cli.py: the command-line error convention; imports no layer
     ("building",),  # constants, ROM, power, costs, sysid: physics only
     ("energyplus",),  # the real plant (co-simulation of any controller)
     ("data",),  # dataset files, DR events, evaluation cases, synthetic stand-in
@@ -35,7 +37,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("control",),  # classical controllers: rule-based, MPC (Pyomo)
     ("generation",),  # dataset generation: runs controllers on EnergyPlus, fits the ROM
     ("evaluation",),  # protocol, KPIs, closed loop on ROM / EnergyPlus
-    ("tracking",),  # MLflow runs, artifacts, registry, policy loading
+    ("tracking",),  # MLflow runs, store, registry, checkpoints, policy files
+    ("recipe",),  # the recipe library: configs on Hydra's schema, the RecipeRun skeleton
 )
 RANK: dict[str, int] = {name: i for i, names in enumerate(LAYERS) for name in names}
 
@@ -118,7 +121,11 @@ def back_edges(files: dict[str, tuple[str, bool]]) -> list[tuple[str, str, int, 
             if other not in RANK:
                 # ``from ..building import constants`` expands to torchrl_bldg.building.constants too;
                 # only top-level names that are not layers end up here (e.g. ENV_ID from the root)
-                if target.count(".") == 1 and not (PACKAGE_DIR / other).exists() and not (PACKAGE_DIR / f"{other}.py").exists():
+                if (
+                    target.count(".") == 1
+                    and not (PACKAGE_DIR / other).exists()
+                    and not (PACKAGE_DIR / f"{other}.py").exists()
+                ):
                     continue
                 raise AssertionError(f"{module} imports {target} (line {line}): layer {other!r} is not in LAYERS")
             if RANK[other] > RANK[own]:
@@ -167,10 +174,100 @@ def test_layers_match_design_doc():
     for line in block.splitlines():
         head = re.split(r"\s{2,}|/ ", line.strip() + "  ")[0]  # the folder column
         for token in head.split(","):
-            name = token.strip().removeprefix(f"{PACKAGE}/").strip("/")
+            name = token.strip().removeprefix(f"{PACKAGE}/").strip("/").removesuffix(".py")
             if name in RANK:
                 order.append(name)
     assert order == [n for names in LAYERS for n in names], order
+
+
+# ----------------------------------------------------------------------------- import cycles
+def module_imports(files: dict[str, tuple[str, bool]]) -> dict[str, set[str]]:
+    """Module → the modules of ``files`` it imports (every import counts, as above;
+    ``from pkg import sub`` counts ``pkg`` and, when it is a module, ``pkg.sub``)."""
+    graph: dict[str, set[str]] = {}
+    for module, (source, is_pkg) in files.items():
+        base = module.split(".") if is_pkg else module.split(".")[:-1]
+        found: set[str] = set()
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.Import):
+                found.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    anchor = base[: len(base) - (node.level - 1)] if node.level > 1 else base
+                    target = ".".join(anchor + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                found.add(target)
+                found.update(f"{target}.{alias.name}" for alias in node.names)
+        graph[module] = {m for m in found if m in files and m != module}
+    return graph
+
+
+def import_cycles(files: dict[str, tuple[str, bool]]) -> list[list[str]]:
+    """Every import cycle: the strongly connected components of more than one module
+    (Tarjan), each as one closed path ``[a, b, …, a]`` through it."""
+    graph = module_imports(files)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    components: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                components.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    cycles = []
+    for comp in components:  # a closed path: breadth-first from the first module back to it
+        members, start = set(comp), comp[0]
+        parent: dict[str, str] = {}
+        frontier, end = [start], None
+        while frontier and end is None:
+            nxt = []
+            for v in frontier:
+                for w in sorted(graph[v] & members):
+                    if w == start:
+                        end = v
+                        break
+                    if w not in parent:
+                        parent[w] = v
+                        nxt.append(w)
+                if end is not None:
+                    break
+            frontier = nxt
+        back = [end]
+        while back[-1] != start:
+            back.append(parent[back[-1]])
+        cycles.append(back[::-1] + [start])
+    return cycles
+
+
+def test_no_import_cycles_in_the_package():
+    cycles = import_cycles(package_files())
+    assert not cycles, (
+        "import cycles between modules of the package (every import counts, TYPE_CHECKING too):\n"
+        + "\n".join("  " + " -> ".join(c) for c in cycles)
+    )
 
 
 # ----------------------------------------------------------------------------- the checker itself
@@ -197,7 +294,11 @@ def _files(**sources: str) -> dict[str, tuple[str, bool]]:
 def test_checker_flags_a_synthetic_back_edge(src):
     files = _files(torchrl_bldg__envs__fake=src, torchrl_bldg__building__ok="from .constants import N_ZONES\n")
     edges = back_edges(files)
-    assert [(m, o) for m, o, _, _ in edges] in ([("torchrl_bldg.envs.fake", "control")], [("torchrl_bldg.envs.fake", "evaluation")], [("torchrl_bldg.envs.fake", "tracking")])
+    assert [(m, o) for m, o, _, _ in edges] in (
+        [("torchrl_bldg.envs.fake", "control")],
+        [("torchrl_bldg.envs.fake", "evaluation")],
+        [("torchrl_bldg.envs.fake", "tracking")],
+    )
 
 
 def test_checker_accepts_forward_edges_and_resolves_packages():
@@ -224,3 +325,64 @@ def test_checker_rejects_unknown_layers_and_a_heavy_root():
         back_edges(_files(torchrl_bldg__newthing__mod="import os\n"))
     with pytest.raises(AssertionError, match="import-free"):
         back_edges(_files(torchrl_bldg__init="from .envs import BuildingEnv\n"))
+
+
+@pytest.mark.parametrize(
+    "sources, cycle",
+    [
+        (  # the env <-> adapter cycle of old: one side only under TYPE_CHECKING
+            {
+                "torchrl_bldg__envs__building_env": "from .controllers import ControllerPolicy\n",
+                "torchrl_bldg__envs__controllers": (
+                    "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .building_env import BuildingEnv\n"
+                ),
+            },
+            ["torchrl_bldg.envs.building_env", "torchrl_bldg.envs.controllers", "torchrl_bldg.envs.building_env"],
+        ),
+        (  # three modules, a function-level import and a module named in ``from pkg import mod``
+            {
+                "torchrl_bldg__evaluation__a": "from . import b\n",
+                "torchrl_bldg__evaluation__b": "import torchrl_bldg.evaluation.c\n",
+                "torchrl_bldg__evaluation__c": "def f():\n    from .a import g\n    return g\n",
+            },
+            [
+                "torchrl_bldg.evaluation.a",
+                "torchrl_bldg.evaluation.b",
+                "torchrl_bldg.evaluation.c",
+                "torchrl_bldg.evaluation.a",
+            ],
+        ),
+        (  # a package whose __init__ imports a submodule that imports the package
+            {
+                "torchrl_bldg__envs__init": "from .sim import BuildingSim\n",
+                "torchrl_bldg__envs__sim": "from ..envs import core\n",
+                "torchrl_bldg__envs__core": "",
+            },
+            ["torchrl_bldg.envs", "torchrl_bldg.envs.sim", "torchrl_bldg.envs"],
+        ),
+    ],
+)
+def test_cycle_checker_finds_synthetic_cycles(sources, cycle):
+    assert import_cycles(_files(**sources)) == [cycle]
+
+
+def test_cycle_checker_accepts_a_package_importing_its_modules():
+    files = _files(
+        torchrl_bldg__envs__init=(
+            "from .building_env import BuildingEnv\nfrom .sim import BuildingSim\nfrom . import controllers\n"
+        ),
+        torchrl_bldg__envs__building_env=(
+            "from .sim import BuildingSim\nfrom .controllers import controller_obs\nfrom ..building import constants\n"
+        ),
+        torchrl_bldg__envs__sim="from .core import get_core\n",
+        torchrl_bldg__envs__core="from ..building.constants import N_ZONES\n",
+        torchrl_bldg__envs__controllers="from .layout import OBS_SLICES\n",
+        torchrl_bldg__building__constants="",
+        torchrl_bldg__evaluation__rollout="def f():\n    from ..envs import controller_obs\n",
+    )
+    assert import_cycles(files) == []
+    assert module_imports(files)["torchrl_bldg.envs.building_env"] == {
+        "torchrl_bldg.envs.sim",
+        "torchrl_bldg.envs.controllers",
+        "torchrl_bldg.building.constants",
+    }

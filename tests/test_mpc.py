@@ -114,7 +114,9 @@ def test_plan_objective_equals_rom_cost(rom, exo, state_fix, linearized):
         # objective = the same cost on the model's predicted (linearized) trajectory
         ep = ctl.ep
         sl = slice(T_FIX, T_FIX + 12)
-        lin_cost = stage_costs_np(T_pred, plan, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]).sum()
+        lin_cost = stage_costs_np(
+            T_pred, plan, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]
+        ).sum()
         assert obj == pytest.approx(lin_cost, rel=1e-6)
         # the linear prediction differs from the ROM (expansion around the rule-based
         # warm start here, far from the plan), but stays in the right range over 1 h
@@ -225,7 +227,9 @@ def test_ripopt_and_ipopt_agree_on_fixed_problem(rom, exo, state_fix):
     TORCHRL_BLDG_REQUIRE_IPOPT=1 so the test cannot be skipped there."""
     if not solver_available("cyipopt"):
         if REQUIRE_IPOPT:
-            pytest.fail("cyipopt/IPOPT required (TORCHRL_BLDG_REQUIRE_IPOPT) but not available: run ci/install_ipopt.sh")
+            pytest.fail(
+                "cyipopt/IPOPT required (TORCHRL_BLDG_REQUIRE_IPOPT) but not available: run ci/install_ipopt.sh"
+            )
         pytest.skip("cyipopt + PyNumero ASL not installed (ci/install_ipopt.sh)")
     kw = dict(horizon=24, solver_options=TIGHT, safeguard=False)
     rip = solve_once(rom, exo, state_fix, solver="ripopt", **kw)
@@ -260,7 +264,9 @@ def test_default_solver_is_ipopt_where_installed(rom, exo, caplog):
         MPCController(rom, exo, horizon=6)
     assert ctl.solver_name == expected and ctl.stats()["solver"] == expected
     lines = [r for r in caplog.records if "MPC solver" in r.getMessage()]
-    assert len(lines) == 1 and ("IPOPT" in lines[0].getMessage() if expected == "cyipopt" else "ripopt" in lines[0].getMessage())
+    assert len(lines) == 1 and (
+        "IPOPT" in lines[0].getMessage() if expected == "cyipopt" else "ripopt" in lines[0].getMessage()
+    )
 
 
 # ------------------------------------------------------------------ fallbacks
@@ -392,6 +398,9 @@ def test_energyplus_style_use_warmup_and_unknown_days(rom, exo):
     assert ctl.fallback_count == 0 and ctl.n_solves == 0
     a = ctl({**obs, "month": 12, "day": 24})  # not in the dataset
     assert ctl.fallback_count == 1 and "no forecast" in ctl.fallback_log[0].reason
-    assert ctl.fallback_log[0].source == "rule_based" and (ctl.fallback_log[0].month, ctl.fallback_log[0].day) == (12, 24)
+    assert ctl.fallback_log[0].source == "rule_based" and (ctl.fallback_log[0].month, ctl.fallback_log[0].day) == (
+        12,
+        24,
+    )
     ctl(obs)  # a known day again: planning resumes
     assert ctl.fallback_count == 1 and ctl.n_solves == 1 and ctl.spec == EpisodeSpec(8, 2, None)

@@ -48,7 +48,9 @@ def reference_stage_cost(exo: ExogenousSeries, spec: EpisodeSpec, t: int, a: np.
     return float(stage_cost(w, D, energy(P), dr_violation(P, t64(p_bar_series(spec.dr)[t]))))
 
 
-def rom_open_loop_cost(params: ARXParams, exo: ExogenousSeries, spec: EpisodeSpec, t0: int, T0: np.ndarray, actions: np.ndarray) -> tuple[float, np.ndarray]:
+def rom_open_loop_cost(
+    params: ARXParams, exo: ExogenousSeries, spec: EpisodeSpec, t0: int, T0: np.ndarray, actions: np.ndarray
+) -> tuple[float, np.ndarray]:
     """Cost of applying ``actions (n, 6)`` from ``T0`` at step ``t0`` on the ROM → (total, states (n+1, 5))."""
     r0 = exo.day_row(spec.month, spec.day)
     T = np.asarray(T0, dtype=np.float64)
@@ -61,7 +63,9 @@ def rom_open_loop_cost(params: ARXParams, exo: ExogenousSeries, spec: EpisodeSpe
     return total, np.array(states)
 
 
-def rom_closed_loop(controller, params: ARXParams, exo: ExogenousSeries, spec: EpisodeSpec, n_steps: int = C.STEPS_PER_DAY) -> dict:
+def rom_closed_loop(
+    controller, params: ARXParams, exo: ExogenousSeries, spec: EpisodeSpec, n_steps: int = C.STEPS_PER_DAY
+) -> dict:
     """Run ``controller`` on the ROM for ``n_steps`` of ``spec``'s day (the test reference loop).
 
     Returns dict with ``actions (n, 6)``, ``T (n+1, 5)``, ``cost (n,)``.
@@ -74,7 +78,9 @@ def rom_closed_loop(controller, params: ARXParams, exo: ExogenousSeries, spec: E
     for t in range(n_steps):
         r = r0 + t
         a = np.clip(np.asarray(controller(obs_at(exo, spec, t, T)), dtype=np.float64), C.ACTION_LOW, C.ACTION_HIGH)
-        T_next = arx_step_numpy(params, T, a[:5], a[5], exo.T_out[r].numpy(), exo.Q_solar[r].numpy(), exo.Q_int[r].numpy())
+        T_next = arx_step_numpy(
+            params, T, a[:5], a[5], exo.T_out[r].numpy(), exo.Q_solar[r].numpy(), exo.Q_int[r].numpy()
+        )
         costs.append(reference_stage_cost(exo, spec, t, a, T_next))
         acts.append(a)
         T = T_next

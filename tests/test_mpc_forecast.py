@@ -57,7 +57,9 @@ def test_nan_in_t_out_forecast_is_one_error_naming_series_and_steps(building_dat
 def test_implausible_t_out_is_rejected(building_data, exo):
     """A T_out of 1e6 °C used to "solve" with 0 fallbacks."""
     bad = corrupt(exo, "T_out", list(range(288)), 1.0e6)
-    with pytest.raises(ForecastError, match=r"T_out outside the plausible range \[-60, 60\] at step\(s\) 0–287 .*max 1e\+06"):
+    with pytest.raises(
+        ForecastError, match=r"T_out outside the plausible range \[-60, 60\] at step\(s\) 0–287 .*max 1e\+06"
+    ):
         MPCController(building_data[1], bad, horizon=12).reset(CASE)
 
 

@@ -15,7 +15,9 @@ from torchrl_bldg.data.dr import evaluation_cases
 CASE_DR = next(c for c in evaluation_cases() if (c.month, c.day) == (8, 2) and c.dr is not None)
 TIGHT = {"tol": 1e-10, "constr_viol_tol": 1e-10, "compl_inf_tol": 1e-10, "dual_inf_tol": 1e-8, "max_iter": 1000}
 
-pytestmark = pytest.mark.skipif(not solver_available("cyipopt"), reason="cyipopt + PyNumero ASL not installed (ci/install_ipopt.sh)")
+pytestmark = pytest.mark.skipif(
+    not solver_available("cyipopt"), reason="cyipopt + PyNumero ASL not installed (ci/install_ipopt.sh)"
+)
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +33,16 @@ def test_persistent_nlp_closed_loop_matches_solverfactory(building_data, exo):
     for linearized in (False, True):
         runs = {}
         for interface in ("persistent", "factory"):
-            ctl = MPCController(rom, exo, horizon=12, linearized=linearized, interface=interface, solver="cyipopt", solver_options=TIGHT, time_limit=None)
+            ctl = MPCController(
+                rom,
+                exo,
+                horizon=12,
+                linearized=linearized,
+                interface=interface,
+                solver="cyipopt",
+                solver_options=TIGHT,
+                time_limit=None,
+            )
             ctl.reset(CASE_DR)
             T = np.array([24.4, 24.8, 24.2, 24.9, 24.6])
             rom_np = RomNumpy(rom)
@@ -126,7 +137,11 @@ def test_reduced_nlp_equals_full_nlp_on_decision_columns(building_data, exo):
     y = rng.normal(size=r.m)
     full[free] = x
     nlp.set_primals(full)
-    f_ref, g_ref, c_ref = nlp.evaluate_objective(), nlp.evaluate_grad_objective()[free], nlp.evaluate_constraints().copy()
+    f_ref, g_ref, c_ref = (
+        nlp.evaluate_objective(),
+        nlp.evaluate_grad_objective()[free],
+        nlp.evaluate_constraints().copy(),
+    )
     J_ref = nlp.evaluate_jacobian().toarray()[:, free]
     nlp.set_duals(y)
     nlp.set_obj_factor(0.7)

@@ -1,10 +1,9 @@
-"""The shared policy module (SPEC §4): architecture, action mapping, ES→PPO weight transfer."""
+"""The shared policy module (PROBLEM.md §4): architecture, action mapping, ES→PPO weight transfer."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from torch import nn
 
 from torchrl_bldg.building import constants as C
 from torchrl_bldg.building.actions import to_physical

@@ -45,7 +45,9 @@ def test_quick_benchmark_trains_both_sides_on_equal_frames(capsys, tmp_path):
     assert a["frames_per_s"] > 0 and a["collect_frames_per_s"] > a["frames_per_s"] < a["update_frames_per_s"]
     if not have_sb3:
         assert result["sb3"] is None and result["ratio_vs_sb3"] is None
-        pytest.skip("stable_baselines3 is not importable (pip install -e '.[bench]'): only the project's side was checked")
+        pytest.skip(
+            "stable_baselines3 is not importable (pip install -e '.[bench]'): only the project's side was checked"
+        )
     b = result["sb3"]
     # both sides collected and trained on the same frames with the same number of gradient steps
     assert b["frames_trained"] == a["frames_trained"] and b["gradient_steps"] == a["gradient_steps"]

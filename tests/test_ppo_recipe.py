@@ -14,8 +14,10 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
-from torchrl_bldg.tracking import ConfigError, latest_valid_checkpoint, load_policy, save_policy, sweep_jobs
+from torchrl_bldg.recipe import ConfigError, sweep_jobs
+from torchrl_bldg.tracking import latest_valid_checkpoint, load_policy, save_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo.py"
@@ -43,10 +45,10 @@ def tiny_cfg(tmp_path, *extra):
     return ppo_recipe.load_config(ppo_recipe.DEFAULT_CONFIG, [*TINY, f"output_dir={tmp_path}", *extra])
 
 
-def final_trainer_state(run_dir: Path) -> dict:
+def final_state(run_dir: Path) -> dict:
     _, ckpt, skipped = latest_valid_checkpoint(run_dir / "checkpoints")
     assert not skipped
-    return ckpt["trainer"]
+    return ckpt
 
 
 def test_sigterm_checkpoint_and_resume_equal_uninterrupted_run(tmp_path):
@@ -56,7 +58,10 @@ def test_sigterm_checkpoint_and_resume_equal_uninterrupted_run(tmp_path):
     run_dir = tmp_path / "killed"
     proc = subprocess.Popen(
         [sys.executable, str(RECIPE), *TINY, f"output_dir={tmp_path}", "run_name=killed", "--no-progress"],
-        env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        env=ENV,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
     )
     t0 = time.time()
     while not list((run_dir / "checkpoints").glob("ckpt_*.pt")):
@@ -69,15 +74,17 @@ def test_sigterm_checkpoint_and_resume_equal_uninterrupted_run(tmp_path):
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["stopped"] == "interrupted" and s["signal"] == "SIGTERM" and s["batches"] < 6
 
-    resumed = ppo_recipe.train(ppo_recipe.load_config(run_dir / "config.yaml"), run_dir=run_dir, resume=True, progress=False)
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    resumed = ppo_recipe.train(ppo_recipe.load_config(saved=saved), run_dir=run_dir, resume=True, progress=False)
     assert resumed["stopped"] == "completed" and resumed["batches"] == 6
-    a, b = final_trainer_state(tmp_path / "ref"), final_trainer_state(run_dir)
-    assert (a["batches"], a["env_steps"], a["updates"]) == (b["batches"], b["env_steps"], b["updates"])
+    a, b = final_state(tmp_path / "ref"), final_state(run_dir)
+    assert a["run"]["iteration"] == b["run"]["iteration"] == 6 and a["run"]["env_steps"] == b["run"]["env_steps"]
     for k, v in a["actor_critic"].items():
         assert torch.equal(v, b["actor_critic"][k]), k
     for k in ("exp_avg", "exp_avg_sq"):
-        for i, st in a["actor_optim"]["state"].items():
-            assert torch.equal(st[k], b["actor_optim"]["state"][i][k])
+        for i, st in a["optimizer"]["state"].items():
+            assert torch.equal(st[k], b["optimizer"]["state"][i][k])
+        assert a["optimizer"]["state"][0]["step"] == b["optimizer"]["state"][0]["step"]
     assert resumed["validation"] == ref["validation"]
     # the saved policies are PPOActorCritic in the one registry format
     pol = load_policy(run_dir / "policy")
@@ -90,7 +97,9 @@ def test_warm_start_from_es_policy_folder_acts_like_it(tmp_path):
     es = PolicyMLP(out_dim=6, hidden=(16, 8), seed=5)
     save_policy(es, tmp_path / "es_policy", meta={"recipe": "es", "env_steps": 1234})
     s = ppo_recipe.train(
-        tiny_cfg(tmp_path, "run_name=ws", f"init_policy={tmp_path / 'es_policy'}", "train.total_env_steps=384"),  # offset: the policy's meta
+        tiny_cfg(
+            tmp_path, "run_name=ws", f"init_policy={tmp_path / 'es_policy'}", "train.total_env_steps=384"
+        ),  # offset: the policy's meta
         progress=False,
     )
     # batch 1 is value warm-up: the actor is still the ES policy, so validation costs agree exactly
@@ -102,11 +111,30 @@ def test_warm_start_from_es_policy_folder_acts_like_it(tmp_path):
     rows = [json.loads(line) for line in (tmp_path / "ws" / "tracking" / "metrics.jsonl").read_text().splitlines()]
     steps = sorted({r["step"] for r in rows})
     assert steps[0] == 1234, "the PPO curve starts where ES ended"
-    assert ppo_recipe.load_config(tmp_path / "ws" / "config.yaml")["train"]["env_steps_offset"] == 1234  # a resume keeps it
-    s0 = ppo_recipe.train(tiny_cfg(tmp_path, "run_name=ws0", f"init_policy={tmp_path / 'es_policy'}", "train.total_env_steps=384", "train.env_steps_offset=0"), progress=False)
+    assert (
+        yaml.safe_load((tmp_path / "ws" / "config.yaml").read_text())["train"]["env_steps_offset"] == 1234
+    )  # a resume keeps it
+    s0 = ppo_recipe.train(
+        tiny_cfg(
+            tmp_path,
+            "run_name=ws0",
+            f"init_policy={tmp_path / 'es_policy'}",
+            "train.total_env_steps=384",
+            "train.env_steps_offset=0",
+        ),
+        progress=False,
+    )
     assert s0["env_steps"] == 384, "an explicit offset wins over the policy's meta"
     keys = set().union(*(r["metrics"] for r in rows))
-    for k in ("val/cost_dr", "val/cost_nodr", "ppo/kl", "ppo/clip_fraction", "ppo/entropy", "ppo/value_loss", "ppo/explained_variance"):
+    for k in (
+        "val/cost_dr",
+        "val/cost_nodr",
+        "ppo/kl",
+        "ppo/clip_fraction",
+        "ppo/entropy",
+        "ppo/value_loss",
+        "ppo/explained_variance",
+    ):
         assert k in keys, k
 
 

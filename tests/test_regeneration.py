@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, BuildingDataset, file_sha256, load_rom
-from torchrl_bldg.generation.generate import main, output_folder, parse_args, site_name
 from torchrl_bldg.energyplus.model import DEFAULT_EPW
+from torchrl_bldg.generation.generate import main, output_folder, parse_args, site_name
 
 TEMPS = [f"T_{i}" for i in range(1, 6)]
 SHIPPED = ASSETS_DIR / DEFAULT_SITE

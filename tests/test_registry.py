@@ -5,7 +5,6 @@ with errors that name the file and what differs; champion / last aliases."""
 from __future__ import annotations
 
 import json
-import warnings
 from pathlib import Path
 
 import pytest
@@ -75,7 +74,9 @@ def test_architecture_mismatch_names_what_differs(tmp_path):
     rec = json.loads((pdir / "policy.json").read_text())
     rec["config"]["hidden"] = [16, 9]
     (pdir / "policy.json").write_text(json.dumps(rec))
-    with pytest.raises(IntegrityError, match=r"architecture mismatch.*layers\.1\.weight: weights \(8, 16\) vs config \(9, 16\)"):
+    with pytest.raises(
+        IntegrityError, match=r"architecture mismatch.*layers\.1\.weight: weights \(8, 16\) vs config \(9, 16\)"
+    ):
         load_policy(pdir)
     rec["config"]["hidden"] = [16]
     (pdir / "policy.json").write_text(json.dumps(rec))
@@ -121,7 +122,11 @@ def test_unpickling_code_is_refused_without_torchs_advice(tmp_path):
     checksum_path(path).write_text(f"{sha256_file(path)}  {path.name}\n")
     with pytest.raises(IntegrityError) as e:
         load_checkpoint(path)
-    assert "ckpt_000001.pt" in str(e.value) and "weights_only=False" not in str(e.value) and "will likely succeed" not in str(e.value)
+    assert (
+        "ckpt_000001.pt" in str(e.value)
+        and "weights_only=False" not in str(e.value)
+        and "will likely succeed" not in str(e.value)
+    )
     assert not (tmp_path / "pwned").exists()
 
 
@@ -130,17 +135,49 @@ def test_format_1_policy_loads_with_an_unverified_warning(tmp_path):
     pdir = tmp_path / "old"
     pdir.mkdir()
     torch.save(pol.state_dict(), pdir / "policy.pt")
-    (pdir / "policy.json").write_text(json.dumps({"format": 1, "class": "PolicyMLP", "config": pol.config(), "meta": {}}))
+    (pdir / "policy.json").write_text(
+        json.dumps({"format": 1, "class": "PolicyMLP", "config": pol.config(), "meta": {}})
+    )
     with pytest.warns(UserWarning, match="NOT verified"):
         loaded = load_policy(pdir)
     assert torch.equal(loaded.act(torch.ones(1, 108)), pol.act(torch.ones(1, 108)))
+
+
+def test_unknown_top_level_fields_are_refused(tmp_path):
+    pdir = save_policy(small_policy(), tmp_path / "pol")
+    rec = json.loads((pdir / "policy.json").read_text())
+    (pdir / "policy.json").write_text(json.dumps({**rec, "loader": "os.system", "extra": 1}))
+    with pytest.raises(IntegrityError, match=r"policy\.json: unknown fields \['extra', 'loader'\]") as e:
+        load_policy(pdir)
+    assert "\n" not in str(e.value)
+
+
+def test_action_size_is_checked_when_asked(tmp_path):
+    """``load_policy(uri, action_dim=6)`` refuses a policy acting with another size, naming both; None: no check."""
+    pdir = save_policy(small_policy(out_dim=3), tmp_path / "three")
+    with pytest.raises(IntegrityError, match=r"three: the policy's actions have size 3, but 6 are expected") as e:
+        load_policy(pdir, action_dim=6)
+    assert "\n" not in str(e.value)
+    assert load_policy(pdir).act(torch.zeros(1, 108)).shape == (1, 3)  # default: no check
+    ckpt = save_checkpoint(tmp_path / "ckpts", 1, {"policy_spec": policy_spec(small_policy(out_dim=3))})
+    with pytest.raises(IntegrityError, match="size 3, but 6"):
+        load_policy(ckpt, action_dim=6)
+    assert load_policy(save_policy(small_policy(), tmp_path / "six"), action_dim=6).act(torch.zeros(2, 108)).shape == (
+        2,
+        6,
+    )
 
 
 # ============================================================================ checkpoints
 def test_checkpoint_checksums_empty_truncated_and_fallback(tmp_path):
     for g in (2, 4, 6):
         save_checkpoint(tmp_path, g, {"generation": g, "t": torch.arange(100)}, keep=2)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt_000004.pt", "ckpt_000004.pt.sha256", "ckpt_000006.pt", "ckpt_000006.pt.sha256"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "ckpt_000004.pt",
+        "ckpt_000004.pt.sha256",
+        "ckpt_000006.pt",
+        "ckpt_000006.pt.sha256",
+    ]
     flip(tmp_path / "ckpt_000006.pt")
     with pytest.raises(IntegrityError, match=r"ckpt_000006\.pt: SHA-256 mismatch"):
         load_checkpoint(tmp_path / "ckpt_000006.pt")
@@ -152,7 +189,9 @@ def test_checkpoint_checksums_empty_truncated_and_fallback(tmp_path):
     # truncated with a checksum that matches the truncated bytes: still a clear error, not EOFError
     data = (tmp_path / "ckpt_000004.pt").read_bytes()[:300]
     (tmp_path / "ckpt_000004.pt").write_bytes(data)
-    checksum_path(tmp_path / "ckpt_000004.pt").write_text(f"{sha256_file(tmp_path / 'ckpt_000004.pt')}  ckpt_000004.pt\n")
+    checksum_path(tmp_path / "ckpt_000004.pt").write_text(
+        f"{sha256_file(tmp_path / 'ckpt_000004.pt')}  ckpt_000004.pt\n"
+    )
     with pytest.raises(IntegrityError, match=r"ckpt_000004\.pt: truncated or not a torch tensor file"):
         load_checkpoint(tmp_path / "ckpt_000004.pt")
     checksum_path(tmp_path / "ckpt_000004.pt").unlink()
@@ -192,7 +231,14 @@ def _run_with(tmp_path, uri, name: str, best_cost: float, final_cost: float, see
         run.log_artifact(save_policy(final, tmp_path / name / "policy"), "policy")
         assert run.flush()
         rid = run.run_id
-    reg = register_run(rid, "bldg-t", {"artifact_path": "policy_best", "val_cost": best_cost, "step": 10}, {"artifact_path": "policy", "val_cost": final_cost, "step": 20}, uri=uri, protocol="p1")
+    reg = register_run(
+        rid,
+        "bldg-t",
+        {"artifact_path": "policy_best", "val_cost": best_cost, "step": 10},
+        {"artifact_path": "policy", "val_cost": final_cost, "step": 20},
+        uri=uri,
+        protocol="p1",
+    )
     return reg, best, final
 
 
@@ -215,6 +261,7 @@ def test_load_policy_from_a_missing_store_fails_clearly(tmp_path):
     """A registry URI against a store that does not exist is refused (tracking.store's check),
     and no empty store is created on the way."""
     from torchrl_bldg.tracking import store
+
     missing = tmp_path / "elsewhere" / "mlflow.db"
     with pytest.raises(store.StoreError, match=r"no MLflow store at .*elsewhere/mlflow.db"):
         load_policy("models:/bldg-es@champion", tracking_uri=f"sqlite:///{missing}")

@@ -23,7 +23,9 @@ sleep 0.2
 """
 TARGET = "pipetest: P_RUN = t\npipetest:\n\t$(pipeline)\n\t@echo PIPELINE-OK\n"
 
-pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("bash") is None, reason="needs make and bash")
+pytestmark = pytest.mark.skipif(
+    shutil.which("make") is None or shutil.which("bash") is None, reason="needs make and bash"
+)
 
 
 def run_pipeline(tmp_path: Path, **env) -> tuple[subprocess.CompletedProcess, list[str]]:
@@ -33,8 +35,23 @@ def run_pipeline(tmp_path: Path, **env) -> tuple[subprocess.CompletedProcess, li
     (tmp_path / "t.mk").write_text(TARGET)
     calls = tmp_path / "calls.txt"
     parent = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}  # under `make test`
-    e = {**parent, "CALLS": str(calls), "SLOW_PID": str(tmp_path / "slow.pid"), "SLOW_S": "0.1", "FAIL_SLOW": "", "FAIL_FG": "", **env}
-    p = subprocess.run(["make", "-s", "-f", str(ROOT / "Makefile"), "-f", "t.mk", "pipetest", f"PY={py}"], cwd=tmp_path, env=e, capture_output=True, text=True, timeout=120)
+    e = {
+        **parent,
+        "CALLS": str(calls),
+        "SLOW_PID": str(tmp_path / "slow.pid"),
+        "SLOW_S": "0.1",
+        "FAIL_SLOW": "",
+        "FAIL_FG": "",
+        **env,
+    }
+    p = subprocess.run(
+        ["make", "-s", "-f", str(ROOT / "Makefile"), "-f", "t.mk", "pipetest", f"PY={py}"],
+        cwd=tmp_path,
+        env=e,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     return p, calls.read_text().splitlines() if calls.is_file() else []
 
 
@@ -45,7 +62,14 @@ def stages(calls: list[str]) -> list[str]:
 def test_all_stages_run_in_order_and_the_runs_are_merged(tmp_path):
     p, calls = run_pipeline(tmp_path)
     assert p.returncode == 0 and "PIPELINE-OK" in p.stdout, p.stderr[-2000:]
-    assert stages(calls) == ["recipes/two_stage.py", "recipes/dpc.py", "recipes/es.py", "recipes/ppo.py", "recipes/evaluate.py", "-m"]
+    assert stages(calls) == [
+        "recipes/two_stage.py",
+        "recipes/dpc.py",
+        "recipes/es.py",
+        "recipes/ppo.py",
+        "recipes/evaluate.py",
+        "-m",
+    ]
     assert "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow --out outputs/evaluate/t-all" in calls[-1]
     assert "slow-done" in p.stdout  # the background run's log tail
 

@@ -93,7 +93,12 @@ def test_rom_numpy_is_the_numpy_step_and_matches_torch(building_rom):
     states = rom.rollout(seq["T"][0], acts, seq["T_out"], seq["Q_solar"], seq["Q_int"])
     T = seq["T"][0]
     for k in range(n):
-        T = ARXModel(building_rom, dtype=torch.float64)(*(torch.as_tensor(v) for v in (T, acts[k, :5], acts[k, 5], seq["T_out"][k], seq["Q_solar"][k], seq["Q_int"][k]))).numpy()
+        T = ARXModel(building_rom, dtype=torch.float64)(
+            *(
+                torch.as_tensor(v)
+                for v in (T, acts[k, :5], acts[k, 5], seq["T_out"][k], seq["Q_solar"][k], seq["Q_int"][k])
+            )
+        ).numpy()
         np.testing.assert_allclose(states[k + 1], T, atol=1e-11)
     # analytic Jacobian vs autograd of the torch model
     T0 = torch.as_tensor(x["T"][0, 0]).requires_grad_()

@@ -115,7 +115,9 @@ def test_oe_recovers_parameters_where_ls_is_biased():
     # and it is the better simulator on fresh noise-free data
     clean = simulated_signals(true, n=600, seed=11)
     # (measured: 0.033 vs 0.045 K worst zone)
-    assert free_run_rmse(oe, clean, [100, 400], 150)[0].max() < 0.85 * free_run_rmse(ls, clean, [100, 400], 150)[0].max()
+    assert (
+        free_run_rmse(oe, clean, [100, 400], 150)[0].max() < 0.85 * free_run_rmse(ls, clean, [100, 400], 150)[0].max()
+    )
 
 
 def test_oe_keeps_every_zone_stable_on_integrating_data():

@@ -1,11 +1,10 @@
-"""Tracking layer (SPEC §8): MLflow runs vs env steps, offline fallback when the server is
+"""Tracking layer (PROBLEM.md §8): MLflow runs vs env steps, offline fallback when the server is
 unreachable, checkpoints, the registry and weights-only policy loading; the ES recipe's
 tracking end to end (registered best policy, aliases)."""
 
 from __future__ import annotations
 
 import json
-import pickle
 import socket
 from pathlib import Path
 
@@ -98,8 +97,8 @@ def test_unreachable_server_never_crashes_and_keeps_metrics(tmp_path):
     status = json.loads((tmp_path / "local" / "tracking_status.json").read_text())
     assert status["online"] is False and status["offline_reason"] and status["tracking_uri"] == uri
     assert status["pending_metric_points"] == 5
-    lines = [json.loads(l) for l in (tmp_path / "local" / "metrics.jsonl").read_text().splitlines()]
-    assert [l["metrics"]["val/cost"] for l in lines] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    lines = [json.loads(line) for line in (tmp_path / "local" / "metrics.jsonl").read_text().splitlines()]
+    assert [line["metrics"]["val/cost"] for line in lines] == [0.0, 1.0, 2.0, 3.0, 4.0]
 
 
 def test_offline_run_replays_when_the_store_comes_back(tmp_path):
@@ -123,20 +122,76 @@ def test_offline_run_replays_when_the_store_comes_back(tmp_path):
     assert c.get_run(run.run_id).data.params["x"] == "3"
 
 
+_KILLED_WRITER = """
+import os, signal, sys
+from torchrl_bldg.tracking import TrackingRun
+run = TrackingRun("t-exp", sys.argv[2], run_name="r", uri=sys.argv[1])
+for g in range(5):  # generations 0..4; the last checkpoint was after generation 2
+    run.log_metrics({"val/cost": 10.0 - g, "pop/n": 1.0}, step=100 * g)
+print(run.run_id, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_resumed_run_logs_each_point_once(tmp_path):
+    """SIGKILL after generation 4, resume from the generation-2 checkpoint: generations 3 and 4 run again, but
+    the continued run (``run_id=``) logs each (key, step) once, on the server and in the mirror."""
+    import os
+    import subprocess
+    import sys
+
+    from mlflow.tracking import MlflowClient
+
+    uri, local = sqlite_uri(tmp_path), tmp_path / "run" / "tracking"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run(
+        [sys.executable, "-c", _KILLED_WRITER, uri, str(local)], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert p.returncode == -9, p.stderr[-2000:]
+    run_id = p.stdout.split()[-1]
+    with TrackingRun("t-exp", local, run_name="r", uri=uri, run_id=run_id) as run:  # --resume
+        for g in range(3, 7):
+            run.log_metrics({"val/cost": 20.0 - g, "pop/n": 2.0}, step=100 * g)
+    c = MlflowClient(tracking_uri=uri)
+    assert [(m.step, m.value) for m in c.get_metric_history(run_id, "val/cost")] == [
+        (0, 10.0),
+        (100, 9.0),
+        (200, 8.0),
+        (300, 7.0),
+        (400, 6.0),
+        (500, 15.0),
+        (600, 14.0),
+    ]
+    assert [m.step for m in c.get_metric_history(run_id, "pop/n")] == [0, 100, 200, 300, 400, 500, 600]
+    rows = [json.loads(line) for line in (local / "metrics.jsonl").read_text().splitlines()]
+    points = [(k, r["step"]) for r in rows for k in r["metrics"]]
+    assert len(points) == len(set(points)) == 14 and c.get_run(run_id).info.status == "FINISHED"
+
+
 def test_recipe_completes_with_unreachable_tracking(tmp_path, monkeypatch):
     recipe = es_recipe()
     monkeypatch.setenv("MLFLOW_TRACKING_URI", dead_http_uri())
     cfg = recipe.load_config(
         recipe.DEFAULT_CONFIG,
-        [f"output_dir={tmp_path}", "run_name=offline", "task.name=tracking", "task.episode_steps=4", "policy.hidden=[8]",
-         "es.population_size=6", "train.generations=4", "train.eval_every=2", "train.checkpoint_every=2", "validation.n_cases=4"],
+        [
+            f"output_dir={tmp_path}",
+            "run_name=offline",
+            "task.name=tracking",
+            "task.episode_steps=4",
+            "policy.hidden=[8]",
+            "es.population_size=6",
+            "train.generations=4",
+            "train.eval_every=2",
+            "train.checkpoint_every=2",
+            "validation.n_cases=4",
+        ],
     )
     with pytest.warns(UserWarning, match="unavailable"):
         s = recipe.train(cfg, progress=False)
     assert s["generation"] == 4 and s["stopped"] == "completed"
     assert s["tracking_online"] is False and s["tracking_offline_reason"]
     run_dir = Path(s["run_dir"])
-    rows = [json.loads(l) for l in (run_dir / "tracking" / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (run_dir / "tracking" / "metrics.jsonl").read_text().splitlines()]
     assert sum("pop/fitness_mean" in r["metrics"] for r in rows) == 4
     assert (run_dir / "policy" / "policy.pt").exists() and latest_checkpoint(run_dir / "checkpoints") is not None
 
@@ -149,9 +204,19 @@ def test_recipe_logs_learning_curve_checkpoints_policy_and_registers(tmp_path, m
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     cfg = recipe.load_config(
         recipe.DEFAULT_CONFIG,
-        [f"output_dir={tmp_path}", "run_name=online", "task.name=tracking", "task.episode_steps=4", "policy.hidden=[8]",
-         "es.population_size=6", "train.generations=4", "train.eval_every=2", "train.checkpoint_every=2",
-         "validation.n_cases=4", "tracking.register_name=toy-es"],
+        [
+            f"output_dir={tmp_path}",
+            "run_name=online",
+            "task.name=tracking",
+            "task.episode_steps=4",
+            "policy.hidden=[8]",
+            "es.population_size=6",
+            "train.generations=4",
+            "train.eval_every=2",
+            "train.checkpoint_every=2",
+            "validation.n_cases=4",
+            "tracking.register_name=toy-es",
+        ],
     )
     s = recipe.train(cfg, progress=False)
     c = MlflowClient(tracking_uri=uri)
@@ -175,7 +240,10 @@ def test_recipe_logs_learning_curve_checkpoints_policy_and_registers(tmp_path, m
 
     assert load_policy_meta("models:/toy-es@champion", tracking_uri=uri)["env_steps"] == s["best"]["env_steps"] > 0
     mv = c.get_model_version_by_alias("toy-es", "champion")
-    assert float(mv.tags["val_cost"]) == pytest.approx(s["best"]["val_cost"]) and mv.tags["val_protocol"] == s["val_protocol"]
+    assert (
+        float(mv.tags["val_cost"]) == pytest.approx(s["best"]["val_cost"])
+        and mv.tags["val_protocol"] == s["val_protocol"]
+    )
 
 
 def test_register_and_load_by_alias_roundtrip(tmp_path):
@@ -190,7 +258,12 @@ def test_register_and_load_by_alias_roundtrip(tmp_path):
     v1 = register_policy(run_id, "bldg-test", alias="champion", uri=uri)
     v2 = register_policy(run_id, "bldg-test", alias=None, uri=uri)
     assert (v1, v2) == ("1", "2")
-    assert str(MlflowClient(tracking_uri=uri, registry_uri=uri).get_model_version_by_alias("bldg-test", "champion").version) == "1"
+    assert (
+        str(
+            MlflowClient(tracking_uri=uri, registry_uri=uri).get_model_version_by_alias("bldg-test", "champion").version
+        )
+        == "1"
+    )
     loaded = load_policy("models:/bldg-test@champion", tracking_uri=uri)
     for k, v in policy.state_dict().items():
         assert torch.equal(v, loaded.state_dict()[k])

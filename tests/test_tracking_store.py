@@ -1,4 +1,4 @@
-"""The MLflow store (SPEC §8, issue 11 items 7, 8, 16): created and migrated exactly once under
+"""The MLflow store (PROBLEM.md §8, issue 11 items 7, 8, 16): created and migrated exactly once under
 a file lock (concurrent first use), half-migrated stores detected and repaired, one rule for
 where the default store is (readers never create one), and the experiment-kind tag."""
 
@@ -56,7 +56,8 @@ _WORKER = textwrap.dedent(
             run.log_metrics({"val/cost": 10.0 * i + s}, step=100 * s)
         run.finish()
     print(json.dumps({"i": i, "online_at_start": online_at_start, "online": run.online, "run_id": run.run_id,
-                      "reason": run.offline_reason, "warnings": [str(x.message) for x in w if "MLflow tracking" in str(x.message)]}))
+                      "reason": run.offline_reason,
+                      "warnings": [str(x.message) for x in w if "MLflow tracking" in str(x.message)]}))
     """
 )
 
@@ -69,8 +70,16 @@ def test_concurrent_first_runs_on_a_fresh_store_all_stay_online(tmp_path):
     n, uri = 4, sqlite_uri(tmp_path)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     env.pop("MLFLOW_TRACKING_URI", None)
-    procs = [subprocess.Popen([sys.executable, "-c", _WORKER, uri, str(tmp_path / f"local{i}"), str(i)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) for i in range(n)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _WORKER, uri, str(tmp_path / f"local{i}"), str(i)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for i in range(n)
+    ]
     outs = []
     for p in procs:
         out, err = p.communicate(timeout=600)
@@ -126,14 +135,18 @@ def test_half_migrated_store_is_detected_and_repaired(tmp_path, template_store, 
     info = st.inspect_store(db)
     assert info["state"] == "half_migrated" and info["tmp_tables"] == ["_alembic_tmp_model_versions"]
     for fn in (st.ensure_store, st.check_store_exists):
-        with pytest.raises(st.StoreError, match=r"half-migrated.*_alembic_tmp_model_versions.*tracking\.store_cli repair"):
+        with pytest.raises(
+            st.StoreError, match=r"half-migrated.*_alembic_tmp_model_versions.*tracking\.store_cli repair"
+        ):
             fn(uri)
     # a run never raises: it goes offline and the warning says how to repair
     with pytest.warns(UserWarning, match=r"half-migrated.*python -m torchrl_bldg\.tracking\.store_cli repair"):
         run = TrackingRun("t-exp", tmp_path / "local", uri=uri, retry_interval_s=3600)
     assert not run.online
     run.finish()
-    assert json.loads((tmp_path / "local" / "tracking_status.json").read_text())["offline_reason"].startswith("StoreError")
+    assert json.loads((tmp_path / "local" / "tracking_status.json").read_text())["offline_reason"].startswith(
+        "StoreError"
+    )
 
     assert st.main(["repair", uri]) == 0
     rep = json.loads(capsys.readouterr().out)
@@ -288,7 +301,10 @@ def test_experiment_kind_value_is_the_installed_uis_model_training_kind():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("chromium") is None, reason="headless Chromium not installed (apt-get install chromium); see docs/MLFLOW_UI.md")
+@pytest.mark.skipif(
+    shutil.which("chromium") is None,
+    reason="headless Chromium not installed (apt-get install chromium); see docs/MLFLOW_UI.md",
+)
 def test_mlflow_ui_link_opens_the_runs_in_the_model_training_view(tmp_path, template_store):
     """What a user sees: a real `mlflow server` on loopback, the page rendered by headless
     Chromium. The run's ``ui_url`` (tracking_status.json) must show the runs table with the
@@ -307,8 +323,24 @@ def test_mlflow_ui_link_opens_the_runs_in_the_model_training_view(tmp_path, temp
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    server = subprocess.Popen([sys.executable, "-m", "mlflow", "server", "--backend-store-uri", uri, "--host", "127.0.0.1",
-                               "--port", str(port), "--workers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mlflow",
+            "server",
+            "--backend-store-uri",
+            uri,
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         base = f"http://127.0.0.1:{port}"
         deadline = time.time() + 300
@@ -321,8 +353,21 @@ def test_mlflow_ui_link_opens_the_runs_in_the_model_training_view(tmp_path, temp
             assert time.time() < deadline and server.poll() is None, "mlflow server did not come up"
             time.sleep(2)
         url = status["ui_url"].replace("http://127.0.0.1:5000", base)
-        dom = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=20000",
-                              "--window-size=1400,900", "--dump-dom", url], capture_output=True, text=True, timeout=300).stdout
+        dom = subprocess.run(
+            [
+                "chromium",
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--virtual-time-budget=20000",
+                "--window-size=1400,900",
+                "--dump-dom",
+                url,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        ).stdout
         assert "ui-run-7" in dom and "matching run" in dom, dom[-2000:]
         assert "Evaluation runs" not in dom and "Send your first trace" not in dom
     finally:

@@ -1,4 +1,4 @@
-"""Offline runs sync later (SPEC §8, issue 11 item 6): a run that trained with the tracking
+"""Offline runs sync later (PROBLEM.md §8, issue 11 item 6): a run that trained with the tracking
 server unreachable is uploaded afterwards — params, tags, every metric point (idempotently),
 artifacts — and registered as the run would have done (best policy, ``champion`` only when
 it beats the current one, ``last``)."""
@@ -15,9 +15,9 @@ import torch
 import yaml
 
 from torchrl_bldg.modules import PolicyMLP
-from torchrl_bldg.tracking import TrackingRun, load_policy, save_policy
+from torchrl_bldg.tracking import TrackingRun, load_policy, save_policy, sync
 from torchrl_bldg.tracking import store as st
-from torchrl_bldg.tracking import sync
+from torchrl_bldg.tracking.run import _remote_files
 
 
 def dead_http_uri() -> str:
@@ -46,10 +46,21 @@ def offline_run(run_dir: Path, costs: list[float], seed: int, register_name: str
     """A run folder as a recipe leaves it when the server is unreachable the whole time:
     validation cost ``costs[g]`` at env step ``1000 g``, best and final policy, summary."""
     run_dir.mkdir(parents=True)
-    cfg = {"seed": seed, "es": {"lr": 0.01}, "tracking": {"experiment": "bldg-sync", "register_name": register_name, "register_alias": "champion"}}
+    cfg = {
+        "seed": seed,
+        "es": {"lr": 0.01},
+        "tracking": {"experiment": "bldg-sync", "register_name": register_name, "register_alias": "champion"},
+    }
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg))
     with pytest.warns(UserWarning, match="unavailable"):
-        tr = TrackingRun("bldg-sync", run_dir / "tracking", run_name=run_dir.name, uri=dead_http_uri(), retry_interval_s=3600, tags={"recipe": "es"})
+        tr = TrackingRun(
+            "bldg-sync",
+            run_dir / "tracking",
+            run_name=run_dir.name,
+            uri=dead_http_uri(),
+            retry_interval_s=3600,
+            tags={"recipe": "es"},
+        )
     tr.log_params(cfg)
     tr.log_artifact(run_dir / "config.yaml")
     best = {}
@@ -65,8 +76,16 @@ def offline_run(run_dir: Path, costs: list[float], seed: int, register_name: str
     (run_dir / "checkpoints").mkdir()
     torch.save({"generation": last}, run_dir / "checkpoints" / f"ckpt_{last:06d}.pt")
     tr.log_artifact(run_dir / "checkpoints" / f"ckpt_{last:06d}.pt", "checkpoints")
-    summary = {"run_dir": str(run_dir), "stopped": "completed", "env_steps": 1000 * last, "validation": {"cost": costs[-1]},
-               "best": best, "val_protocol": "toy/1", "registered": None, "tracking_online": False}
+    summary = {
+        "run_dir": str(run_dir),
+        "stopped": "completed",
+        "env_steps": 1000 * last,
+        "validation": {"cost": costs[-1]},
+        "best": best,
+        "val_protocol": "toy/1",
+        "registered": None,
+        "tracking_online": False,
+    }
     (run_dir / "summary.json").write_text(json.dumps(summary))
     tr.log_artifact(run_dir / "summary.json")
     tr.finish()
@@ -95,8 +114,15 @@ def test_offline_run_syncs_metrics_artifacts_and_registration_once(tmp_path, sto
     assert run.data.tags["git.commit"]
     hist = c.get_metric_history(rep["run_id"], "val/cost")
     assert [(m.step, m.value) for m in hist] == [(0, 9.0), (1000, 7.0), (2000, 8.0)]
-    files = set(sync._remote_files(c, rep["run_id"]))
-    assert {"config.yaml", "summary.json", "policy/policy.pt", "policy/policy.json", "policy_best/policy.pt", "checkpoints/ckpt_000002.pt"} <= files
+    files = set(_remote_files(c, rep["run_id"]))
+    assert {
+        "config.yaml",
+        "summary.json",
+        "policy/policy.pt",
+        "policy/policy.json",
+        "policy_best/policy.pt",
+        "checkpoints/ckpt_000002.pt",
+    } <= files
 
     reg = rep["registered"]
     assert reg["best_version"] != reg["final_version"]  # best (step 1000) differs from final (step 2000)
@@ -129,7 +155,9 @@ def test_champion_moves_only_for_a_better_run(tmp_path, store_uri):
     rc = sync.sync_run(tmp_path / "c", store_uri)
     assert rc["registered"]["best_version"] == rc["registered"]["final_version"] and rc["registered"]["promoted"]
     assert same(load_policy("models:/toy-sync@champion", tracking_uri=store_uri), c3["best"])
-    assert len(MlflowClient(tracking_uri=store_uri, registry_uri=store_uri).search_model_versions("name='toy-sync'")) == 5
+    assert (
+        len(MlflowClient(tracking_uri=store_uri, registry_uri=store_uri).search_model_versions("name='toy-sync'")) == 5
+    )
 
 
 def test_partly_online_run_continues_its_run_without_duplicates(tmp_path, store_uri):
@@ -161,3 +189,26 @@ def test_sync_errors_are_clear(tmp_path, capsys):
     assert sync.main([str(run_dir), "--tracking-uri", f"sqlite:///{missing}", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert f"no MLflow store at {missing}" in err and "--create-store" in err and not missing.exists()
+
+
+def test_sync_to_an_unreachable_server_is_one_line(tmp_path):
+    """The real command against a dead server: one ``error:`` line naming the server and what to pass, exit 2,
+    no traceback (MLflow alone ends in a urllib3 traceback after its retries)."""
+    import os
+    import subprocess
+    import sys
+
+    run_dir = tmp_path / "x"
+    offline_run(run_dir, [1.0], seed=6)
+    dead = dead_http_uri()
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    p = subprocess.run(
+        [sys.executable, "-m", "torchrl_bldg.tracking.sync", str(run_dir), "--tracking-uri", dead, "--no-progress"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr[-2000:]
+    assert lines[0].startswith(f"error: tracking server {dead} unreachable (") and "pass --tracking-uri" in lines[0]

@@ -61,7 +61,9 @@ def test_two_stage_registry_handover_and_fresh_process_load(tmp_path):
 
     c = MlflowClient(tracking_uri=uri)
     parent = c.get_run(s["mlflow_run_id"])
-    children = {c.get_run(r).data.tags.get("mlflow.parentRunId") for r in (es_s["mlflow_run_id"], ppo_s["mlflow_run_id"])}
+    children = {
+        c.get_run(r).data.tags.get("mlflow.parentRunId") for r in (es_s["mlflow_run_id"], ppo_s["mlflow_run_id"])
+    }
     assert children == {parent.info.run_id}
     for name in ("bldg-es", "bldg-ppo"):
         assert c.get_model_version_by_alias(name, "champion") and c.get_model_version_by_alias(name, "last")
@@ -76,7 +78,14 @@ def test_two_stage_registry_handover_and_fresh_process_load(tmp_path):
     env = BuildingEnv(1, mode="train", seed=0)
     ref = env.evaluate_policy(local.act, env.cases_to_td(evaluation_cases(days=[(8, 1), (8, 2)])))["cost"]
     env_vars = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    out = subprocess.run([sys.executable, "-c", EVAL, "models:/bldg-ppo@champion", uri], env=env_vars, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", EVAL, "models:/bldg-ppo@champion", uri],
+        env=env_vars,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["class"] == "PPOActorCritic"
@@ -90,10 +99,15 @@ def test_two_stage_local_dpc_starts_from_the_registered_es_policy(tmp_path):
     cfg = two_stage.load_config(
         two_stage.DEFAULT_CONFIG,
         [
-            f"output_dir={tmp_path}", "run_name=toy", "local=dpc", f"tracking.tracking_uri={uri}",
-            "es.generations=2", "es.population_size=4",
+            f"output_dir={tmp_path}",
+            "run_name=toy",
+            "local=dpc",
+            f"tracking.tracking_uri={uri}",
+            "es.generations=2",
+            "es.population_size=4",
             "es.overrides=['policy.hidden=[16,8]','es.episodes_per_member=1','train.eval_every=1','train.checkpoint_every=1']",
-            "dpc.steps=2", "dpc.overrides=['dpc.episodes_per_step=4','dpc.warmup_steps=0','train.eval_every=1']",
+            "dpc.steps=2",
+            "dpc.overrides=['dpc.episodes_per_step=4','dpc.warmup_steps=0','train.eval_every=1']",
             "validation.days=[[7,2]]",
         ],
     )

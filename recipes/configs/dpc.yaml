@@ -1,6 +1,9 @@
 # DPC: the shared policy MLP trained by backpropagation through the differentiable ROM rollout
 # (recipes/dpc.py). From scratch by default; ES -> DPC (global then gradient local search):
-#   python recipes/dpc.py init_policy=models:/bldg-es@champion train.env_steps_offset=<ES env steps>
+#   python recipes/dpc.py init_policy=models:/bldg-es@champion
+defaults:
+  - dpc_schema              # the dataclass schema (recipes/dpc.py DPCRecipeConfig): key names, types, ranges
+  - _self_
 seed: 0
 run_name: null              # default: dpc-<date>-<time>-s<seed>
 output_dir: outputs/dpc     # run folder: <output_dir>/<run_name>
@@ -8,13 +11,13 @@ threads: 1                  # torch intra-op threads (1 is robust on a shared 2-
 init_policy: null           # warm start: models:/<name>@<alias>, runs:/<id>/policy, a policy dir or a checkpoint
 
 task:
-  name: building            # DPC needs the differentiable BuildingEnv
+  name: building            # DPC needs the differentiable building env (building)
   dataset: null             # building dataset folder (default: the shipped one)
   init_noise_std: 0.0       # K, noise on the initial zone temperatures of training episodes
 
 policy:                     # the shared MLP [108, 256, 128, 128, 64, 64, 32, 16, 6], tanh
   hidden: [256, 128, 128, 64, 64, 32, 16]
-  init: normc
+  init: normc               # normc | torch
   output_std: 0.01
 
 dpc:

@@ -1,5 +1,8 @@
 # Stage 1: OpenAI-ES on the default building (recipes/es.py). Override any key on the
 # command line: python recipes/es.py es.population_size=256 train.generations=300
+defaults:
+  - es_schema               # the dataclass schema (recipes/es.py ESRecipeConfig): key names, types, ranges
+  - _self_
 seed: 0
 run_name: null              # default: es-<date>-<time>-s<seed>
 output_dir: outputs/es      # run folder: <output_dir>/<run_name>
@@ -28,7 +31,8 @@ es:
   adam_eps: 1.0e-8
   perturbation: lowrank     # lowrank (rank-r factors per layer, fused vmap path) | dense (iid Gaussian)
   rank: 1
-  fitness_shaping: centered_rank
+  fitness_shaping: centered_rank  # centered_rank | none
+  seed: ${seed}             # noise and training cases derive from it (the run's seed)
 
 train:
   generations: 300
@@ -38,7 +42,6 @@ train:
   keep_checkpoints: 3
   log_checkpoints: true     # also log each checkpoint to MLflow
   env_steps_offset: null    # start the env-step axis here; null: where init_policy was saved (its meta env_steps; 0 from scratch), so the curves join (paper Fig. 2)
-  sleep_per_generation_s: 0.0 # testing aid (makes a run slow enough to be killed mid-way)
 
 validation:                 # fixed training days, each without DR and with one DR event (dr_seed)
   days: [[7, 2], [7, 7], [7, 10], [7, 14], [7, 17], [7, 21], [7, 24], [7, 29]]

@@ -1,5 +1,8 @@
 # Stage 2: PPO on the default building (recipes/ppo.py), fine-tuning an ES policy or from scratch.
 # python recipes/ppo.py init_policy=models:/bldg-es@champion ppo.actor_lr=5e-6
+defaults:
+  - ppo_schema              # the dataclass schema (recipes/ppo.py PPORecipeConfig): key names, types, ranges
+  - _self_
 seed: 0
 run_name: null              # default: ppo-<date>-<time>-s<seed>
 output_dir: outputs/ppo     # run folder: <output_dir>/<run_name>
@@ -16,13 +19,14 @@ model:                      # PPOActorCritic (torchrl_bldg/modules/ppo.py)
   init_std: 0.1             # initial exploration sigma in normalized action units (the box is [-1, 1]; paper IV-C)
   value_output_std: 1.0     # normc row norm of the fresh value head
 
-ppo:                        # torchrl_bldg.ppo.PPOConfig
+ppo:                        # torchrl_bldg.ppo.PPOConfig (the loop: recipes/ppo.py)
   num_envs: 64              # episodes per batch (degree of parallelism, paper Fig. 3)
   steps_per_env: 288        # steps per env per batch (288 = one whole day, every batch = num_envs days)
   epochs: 4                 # passes over each batch
-  minibatch_size: 2048      # samples per gradient step (SamplerWithoutReplacement)
+  minibatch_size: 2048      # samples per gradient step (a random permutation of the batch, without replacement)
   gamma: 0.99
   gae_lambda: 0.95
+  gae_every_epoch: false    # recompute GAE with the current critic before every epoch (default: once per batch, as SB3)
   clip_epsilon: 0.2
   actor_lr: 5.0e-5          # alpha_2 (paper: 5e-6). 5e-5 = the issue probe; measured here it improves non-DR days, 3e-4 diverged (KL 2.6)
   critic_lr: 1.0e-3
@@ -30,8 +34,8 @@ ppo:                        # torchrl_bldg.ppo.PPOConfig
   max_grad_norm: 0.5        # per network; 0 disables clipping
   entropy_coeff: 0.0
   critic_coeff: 1.0
-  loss_critic_type: l2
-  normalize_advantage: true
+  loss_critic_type: l2      # l2 | smooth_l1 | l1
+  normalize_advantage: true # per minibatch
   reward_scale: 0.01        # PPO reward = -cost * reward_scale (fixed and recorded; DR-day costs reach ~1.5e4/day)
   value_warmup_batches: 5   # critic-only batches before the actor is updated
   num_workers: 1            # > 1: MultiSyncCollector with num_envs/num_workers envs per process (not exactly resumable)

@@ -2,6 +2,9 @@
 # champion read back from the registry: DPC (recipes/dpc.py, the default) or PPO fine-tuning
 # (recipes/ppo.py, the paper's). Default: <= 30 min for both stages together on a 2-core machine
 # (one torch thread).
+defaults:
+  - two_stage_schema        # the dataclass schema (recipes/two_stage.py TwoStageConfig): key names, types, ranges
+  - _self_
 seed: 0
 local: dpc                  # dpc | ppo. dpc: measured better validation cost in the same budget (README, "Two-stage")
 run_name: null              # default: two_stage-<date>-<time>-s<seed>

@@ -1,4 +1,4 @@
-"""Affine map between the normalized action space [-1, 1]^6 and physical units (SPEC §3).
+"""Affine map between the normalized action space [-1, 1]^6 and physical units (PROBLEM.md §3).
 
 Physical action ``[ṁ1..ṁ5 (kg/s), T_da (°C)]``; ``-1`` maps to the lower bound, ``+1`` to the upper.
 """
@@ -10,7 +10,9 @@ import torch
 from . import constants as C
 
 
-def action_bounds(dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+def action_bounds(
+    dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``(low, high)`` physical bounds, each ``(6,)``."""
     return (
         torch.tensor(C.ACTION_LOW, dtype=dtype, device=device),

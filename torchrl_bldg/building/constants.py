@@ -1,4 +1,4 @@
-"""Physical constants and bounds of the five-zone control problem (SPEC §3, paper §V-A).
+"""Physical constants and bounds of the five-zone control problem (PROBLEM.md §3, paper §V-A).
 
 Zone numbering (1-based in the paper, 0-based in arrays):
 1 = Perimeter_ZN_1 (south), 2 = Perimeter_ZN_2 (east), 3 = Perimeter_ZN_3 (north),

@@ -141,7 +141,9 @@ def dr_violation_np(power, P_bar) -> np.ndarray:
     return excess * excess
 
 
-def stage_cost_np(weights, discomfort_sum, energy_kwh, violation, kappa: tuple[float, float, float] = C.KAPPA) -> np.ndarray:
+def stage_cost_np(
+    weights, discomfort_sum, energy_kwh, violation, kappa: tuple[float, float, float] = C.KAPPA
+) -> np.ndarray:
     """Numpy :func:`stage_cost`: ``w · [κ1 ΣD, κ2 E, κ3 V]``; ``weights (..., 3)``, others ``(...)``."""
     w = np.asarray(weights, dtype=np.float64)
     return w[..., 0] * kappa[0] * discomfort_sum + w[..., 1] * kappa[1] * energy_kwh + w[..., 2] * kappa[2] * violation
@@ -176,7 +178,9 @@ def cost_terms_np(T_next, actions, T_out, T_low, T_high, weights, P_bar) -> dict
     a = np.asarray(actions, dtype=np.float64)
     P = hvac_power_np(a[..., :5], a[..., 5], T_out)
     E = energy_np(P)
-    D = discomfort_np(T_next, np.asarray(T_low, dtype=np.float64)[..., None], np.asarray(T_high, dtype=np.float64)[..., None]).sum(-1)
+    D = discomfort_np(
+        T_next, np.asarray(T_low, dtype=np.float64)[..., None], np.asarray(T_high, dtype=np.float64)[..., None]
+    ).sum(-1)
     V = dr_violation_np(P, P_bar)
     return {"power": P, "energy": E, "discomfort": D, "dr_violation": V, "cost": stage_cost_np(weights, D, E, V)}
 

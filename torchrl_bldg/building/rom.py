@@ -1,4 +1,4 @@
-"""Reduced-order building model: per-zone ARX (paper eqs. 6–7, SPEC §2).
+"""Reduced-order building model: per-zone ARX (paper eqs. 6–7, PROBLEM.md §2).
 
 For zone ``i`` and control interval ``k`` (the interval that ends at the temperature
 stamp ``T[k]``)::
@@ -216,9 +216,13 @@ class RomNumpy:
         """
         T = np.asarray(T, dtype=np.float64)
         T_da = np.asarray(T_da, dtype=np.float64)[..., None]
-        return self._advance(T, self._bh * np.asarray(m_dot, dtype=np.float64), T_da, self._exogenous(T_out, Q_solar, Q_int))
+        return self._advance(
+            T, self._bh * np.asarray(m_dot, dtype=np.float64), T_da, self._exogenous(T_out, Q_solar, Q_int)
+        )
 
-    def rollout(self, T0: np.ndarray, actions: np.ndarray, T_out: np.ndarray, Q_solar: np.ndarray, Q_int: np.ndarray) -> np.ndarray:
+    def rollout(
+        self, T0: np.ndarray, actions: np.ndarray, T_out: np.ndarray, Q_solar: np.ndarray, Q_int: np.ndarray
+    ) -> np.ndarray:
         """States ``(n+1, 5)`` [°C] from ``T0 (5,)`` under ``actions (n, 6)`` (physical
         ``[ṁ1..ṁ5, T_da]``) with exogenous ``T_out (n,)``, ``Q_solar, Q_int (n, 5)``.
         The same arithmetic as :meth:`step`, with the state-independent terms of all steps

@@ -1,4 +1,4 @@
-"""System identification of the per-zone ARX ROM by least squares (SPEC §2, paper §II-B).
+"""System identification of the per-zone ARX ROM by least squares (PROBLEM.md §2, paper §II-B).
 
 Regression for zone ``i`` (see :mod:`torchrl_bldg.building.rom` for the alignment)::
 
@@ -40,7 +40,9 @@ class Signals:
     def from_trace(cls, df) -> "Signals":
         z = range(1, C.N_ZONES + 1)
         g = lambda p: df[[f"{p}_{i}" for i in z]].to_numpy(dtype=np.float64)  # noqa: E731
-        return cls(g("T"), df["T_out"].to_numpy(float), g("Q_solar"), g("Q_int"), g("m_dot"), df["T_da"].to_numpy(float))
+        return cls(
+            g("T"), df["T_out"].to_numpy(float), g("Q_solar"), g("Q_int"), g("m_dot"), df["T_da"].to_numpy(float)
+        )
 
     def __len__(self) -> int:
         return len(self.T_out)
@@ -131,7 +133,9 @@ def one_step_rmse(params: ARXParams, sig: Signals, rows: np.ndarray) -> np.ndarr
     return np.sqrt((err**2).mean(0))
 
 
-def free_run_rmse(params: ARXParams, sig: Signals, day_starts: list[int], n_steps: int = C.STEPS_PER_DAY) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+def free_run_rmse(
+    params: ARXParams, sig: Signals, day_starts: list[int], n_steps: int = C.STEPS_PER_DAY
+) -> tuple[np.ndarray, dict[int, np.ndarray]]:
     """Per-zone RMSE [K] of 24-hour free runs started at each row in ``day_starts``.
 
     Returns ``(rmse (5,), {start: predicted T (n_steps, 5)})``.

@@ -1,4 +1,4 @@
-"""Output-error (simulation-error) identification of the first-order ARX ROM (issue 8 §1).
+"""Output-error (simulation-error) identification of the first-order ARX ROM.
 
 The least-squares fit (:func:`torchrl_bldg.building.sysid.fit_arx`) minimizes the one-step
 error; the env and MPC roll the ROM forward for a whole day. This module keeps the model
@@ -72,13 +72,17 @@ def _pack(params: ARXParams) -> np.ndarray:
     if params.n_a != 1 or params.n_b != 1:
         raise ValueError(f"output-error fit needs n_a = n_b = 1, got n_a={params.n_a}, n_b={params.n_b}")
     a = np.clip(params.a[:, 0], -A_START_MAX, A_START_MAX)  # an unstable start is pulled inside |a| < 1
-    rows = [np.concatenate([[np.arctanh(a[i] / A_MAX)], params.b[i, 0], [params.offset[i]]]) for i in range(params.n_zones)]
+    rows = [
+        np.concatenate([[np.arctanh(a[i] / A_MAX)], params.b[i, 0], [params.offset[i]]]) for i in range(params.n_zones)
+    ]
     return np.concatenate(rows)
 
 
 def _unpack(theta: np.ndarray, c_p: float) -> ARXParams:
     th = np.asarray(theta, dtype=np.float64).reshape(-1, N_PER_ZONE)
-    return ARXParams(a=A_MAX * np.tanh(th[:, :1]), b=th[:, None, 1 : 1 + N_INPUTS].copy(), offset=th[:, -1].copy(), c_p=c_p)
+    return ARXParams(
+        a=A_MAX * np.tanh(th[:, :1]), b=th[:, None, 1 : 1 + N_INPUTS].copy(), offset=th[:, -1].copy(), c_p=c_p
+    )
 
 
 def _buffers(theta: torch.Tensor, nz: int) -> dict[str, torch.Tensor]:
@@ -86,10 +90,10 @@ def _buffers(theta: torch.Tensor, nz: int) -> dict[str, torch.Tensor]:
     th = theta.reshape(nz, N_PER_ZONE)
     b = th[:, 1 : 1 + N_INPUTS]
     rows = []
-    for i in range(nz):  # coupling[i, l] = coefficient of T^l in zone i (zero diagonal)
+    for i in range(nz):  # coupling[i, j] = coefficient of T^j in zone i (zero diagonal)
         cols, others = [], iter(range(4, N_INPUTS))
-        for l in range(nz):
-            cols.append(th.new_zeros(()) if l == i else b[i, next(others)])
+        for j in range(nz):
+            cols.append(th.new_zeros(()) if j == i else b[i, next(others)])
         rows.append(torch.stack(cols))
     return {
         "a": A_MAX * torch.tanh(th[:, 0]),
@@ -117,13 +121,17 @@ class FreeRun:
     """
 
     def __init__(self, runs: Runs, n_steps: int = C.STEPS_PER_DAY, c_p: float = C.C_P) -> None:
-        parts: dict[str, list[np.ndarray]] = {k: [] for k in ("T0", "target", "m_dot", "T_da", "T_out", "Q_solar", "Q_int")}
+        parts: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("T0", "target", "m_dot", "T_da", "T_out", "Q_solar", "Q_int")
+        }
         for sig, day_starts in runs:
             starts = np.asarray(day_starts, dtype=np.int64)
             if starts.size == 0:
                 continue
             if starts.min() < 1 or starts.max() + n_steps > len(sig):
-                raise ValueError(f"free runs of {n_steps} steps from rows {starts.tolist()} leave the {len(sig)}-row trace")
+                raise ValueError(
+                    f"free runs of {n_steps} steps from rows {starts.tolist()} leave the {len(sig)}-row trace"
+                )
             idx = starts[None, :] + np.arange(n_steps)[:, None]  # (S, D)
             parts["T0"].append(sig.T[starts - 1])
             parts["target"].append(sig.T[idx])
@@ -131,7 +139,10 @@ class FreeRun:
                 parts[k].append(getattr(sig, k)[idx])
         if not parts["T0"]:
             raise ValueError("free-run fit needs at least one day")
-        cat = lambda k, ax: torch.as_tensor(np.ascontiguousarray(np.concatenate(parts[k], axis=ax)), dtype=torch.float64)  # noqa: E731
+
+        def cat(k: str, ax: int) -> torch.Tensor:
+            return torch.as_tensor(np.ascontiguousarray(np.concatenate(parts[k], axis=ax)), dtype=torch.float64)
+
         self.T0 = cat("T0", 0)  # (D, 5)
         self.target = cat("target", 1)  # (S, D, 5)
         self.m_dot, self.T_da, self.T_out = cat("m_dot", 1), cat("T_da", 1), cat("T_out", 1)
@@ -143,7 +154,9 @@ class FreeRun:
         self.model = ARXModel(zeros, dtype=torch.float64)
 
     def _step(self, buf: dict[str, torch.Tensor], T: torch.Tensor, s: int) -> torch.Tensor:
-        return functional_call(self.model, buf, (T, self.m_dot[s], self.T_da[s], self.T_out[s], self.Q_solar[s], self.Q_int[s]))
+        return functional_call(
+            self.model, buf, (T, self.m_dot[s], self.T_da[s], self.T_out[s], self.Q_solar[s], self.Q_int[s])
+        )
 
     def predict(self, theta: torch.Tensor) -> torch.Tensor:
         """Predicted temperatures ``(S, D, 5)`` [°C] (differentiable in ``theta``)."""
@@ -239,7 +252,9 @@ def fit_arx_oe(
         torch.set_num_threads(threads)
 
 
-def _fit_arx_oe(runs: Runs, init: ARXParams, n_steps: int, max_iter: int, rtol: float, progress: bool) -> tuple[ARXParams, OEFitInfo]:
+def _fit_arx_oe(
+    runs: Runs, init: ARXParams, n_steps: int, max_iter: int, rtol: float, progress: bool
+) -> tuple[ARXParams, OEFitInfo]:
     t0, c0 = time.perf_counter(), time.process_time()
     fr = FreeRun(runs, n_steps, init.c_p)
     used = [(sig, (np.asarray(st)[None, :] + np.arange(n_steps)[:, None]).reshape(-1)) for sig, st in runs if len(st)]
@@ -294,7 +309,15 @@ def _fit_arx_oe(runs: Runs, init: ARXParams, n_steps: int, max_iter: int, rtol: 
     params = _unpack(full(x).numpy(), init.c_p)
     if np.any(np.abs(params.a) >= 1.0):  # cannot happen: |a| <= A_MAX by construction
         raise FloatingPointError(f"output-error fit left the stable region: a = {params.a[:, 0].tolist()}")
-    info = OEFitInfo(iterations=it, converged=converged, cost_initial=history[0], cost_final=cost, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, history=history)
+    info = OEFitInfo(
+        iterations=it,
+        converged=converged,
+        cost_initial=history[0],
+        cost_final=cost,
+        wall_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - c0,
+        history=history,
+    )
     return params, info
 
 

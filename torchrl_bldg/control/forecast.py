@@ -89,7 +89,9 @@ def check_forecast(ep: "EpisodeArrays", label: str = "") -> None:
     lo, hi = PLAUSIBLE["T0"]
     t0 = np.asarray(ep.T0, dtype=np.float64)
     if t0.shape != (C.N_ZONES,) or not np.all(np.isfinite(t0)) or np.any((t0 < lo) | (t0 > hi)):
-        msgs.append(f"initial zone temperatures T0 = {t0.tolist()} must be {C.N_ZONES} finite values in [{lo:g}, {hi:g}] °C")
+        msgs.append(
+            f"initial zone temperatures T0 = {t0.tolist()} must be {C.N_ZONES} finite values in [{lo:g}, {hi:g}] °C"
+        )
     if msgs:
         where = f" for {label}" if label else ""
         raise ForecastError(f"MPC forecast{where} (dataset rows from {ep.row0}) rejected: " + "; ".join(msgs))

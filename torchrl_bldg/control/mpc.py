@@ -1,4 +1,4 @@
-"""Model predictive controllers on the ARX ROM (SPEC §5, paper §III-B), in Pyomo.
+"""Model predictive controllers on the ARX ROM (PROBLEM.md §5, paper §III-B), in Pyomo.
 
 Modules: :mod:`.forecast` (the day's perfect forecast and its up-front checks),
 :mod:`.mpc_model` (the Pyomo model), :mod:`.mpc_solver` (IPOPT / ripopt runners),
@@ -28,7 +28,7 @@ steps ``k = 0..n-1`` (absolute step ``t + k``, exogenous row ``r0 + t + k``)::
     s.t. T_{k+1} = F(T_k, ṁ_k, T^da_k, T_out, Q_solar, Q_int of row r0+t+k)   (exact or linearized)
          T_0 = measured zone temperatures
          P_k = a (T_out - T^da_k) Σṁ_k + b (Σṁ_k)³ + c
-         action bounds (SPEC §3) as variable bounds
+         action bounds (PROBLEM.md §3) as variable bounds
 
 The episodic objective only counts steps of the current day, so the horizon is truncated
 at step 288 (``min(H, 288 - t)``): near the end of the day the receding horizon shrinks.

@@ -1,4 +1,4 @@
-"""The MPC-ROM / MPC-LIN controller (SPEC §5): receding horizon, warm starts, fallbacks.
+"""The MPC-ROM / MPC-LIN controller (PROBLEM.md §5): receding horizon, warm starts, fallbacks.
 
 See :mod:`torchrl_bldg.control.mpc` for the problem it solves; the Pyomo model lives in
 :mod:`.mpc_model`, the solvers in :mod:`.mpc_solver`, the forecast and its checks in
@@ -25,7 +25,6 @@ from ..data.dr import EpisodeSpec
 from .forecast import EpisodeArrays, check_zone_temperatures
 from .mpc_model import TAIL_P_BAR, TAIL_T_HIGH, TAIL_T_LOW, ModelHandles, ProblemData, build_mpc_model
 from .mpc_solver import PyomoSolver, describe_solver
-
 from .rule_based import RuleBasedController
 
 logger = logging.getLogger(__name__)
@@ -124,7 +123,9 @@ class MPCController:
             time_limit = 5.0 + 0.05 * self.n_model
         elif isinstance(time_limit, str):
             raise ValueError(f"time_limit must be seconds, None or 'auto', got {time_limit!r}")
-        self.solver = PyomoSolver(solver, solver_options, interface=interface, time_limit=time_limit, linearized=self.linearized)
+        self.solver = PyomoSolver(
+            solver, solver_options, interface=interface, time_limit=time_limit, linearized=self.linearized
+        )
         desc = self.solver.describe()
         if desc not in _LOGGED_SOLVERS:
             _LOGGED_SOLVERS.add(desc)
@@ -238,7 +239,9 @@ class MPCController:
         if not (0 <= t < C.STEPS_PER_DAY):
             raise ValueError(f"step_of_day {t} outside 0..{C.STEPS_PER_DAY - 1}")
         T = check_zone_temperatures(obs["T"], self.params.n_zones)
-        if self.spec is None or ("month" in obs and (int(obs["month"]), int(obs["day"])) != (self.spec.month, self.spec.day)):
+        if self.spec is None or (
+            "month" in obs and (int(obs["month"]), int(obs["day"])) != (self.spec.month, self.spec.day)
+        ):
             if "month" not in obs:
                 raise ValueError("MPCController needs reset(spec) or obs['month'/'day']")
             self.reset(EpisodeSpec(int(obs["month"]), int(obs["day"]), None))
@@ -261,7 +264,9 @@ class MPCController:
         a = np.asarray(self.fallback(self._fallback_obs(t, T)), dtype=np.float64)
         return np.clip(a, _ACTION_LOW, _ACTION_HIGH)
 
-    def _candidate(self, t: int, T: np.ndarray, n: int, source: tuple[int, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _candidate(
+        self, t: int, T: np.ndarray, n: int, source: tuple[int, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Actions ``(n, 6)`` and their ROM states ``(n+1, 5)`` from state ``T`` at step t: the
         shifted plan ``source = (t0, plan)`` (default: the previous accepted plan), completed
         by the fallback (rule-based) controller in closed loop on the ROM."""
@@ -287,7 +292,9 @@ class MPCController:
                 # with rule-based actions (full flow, P ≈ 130–160 kW > P̄) made a warm start
                 # 100× costlier than the optimum and doubled IPOPT's iterations.
                 acts[k] = acts[n_prev - 1] if n_prev > 0 else self._rule_action(tk, states[k])
-            states[k + 1] = self.rom.step(states[k], acts[k, :5], acts[k, 5], ep.T_out[tk], ep.Q_solar[tk], ep.Q_int[tk])
+            states[k + 1] = self.rom.step(
+                states[k], acts[k, :5], acts[k, 5], ep.T_out[tk], ep.Q_solar[tk], ep.Q_int[tk]
+            )
         return acts, states
 
     def _iterate_plan(self, n: int) -> np.ndarray | None:
@@ -307,7 +314,11 @@ class MPCController:
         n = actions.shape[0]
         sl = slice(t, t + n)
         states = self.rom.rollout(T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl])
-        return float(stage_costs_np(states[1:], actions, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]).sum())
+        return float(
+            stage_costs_np(
+                states[1:], actions, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]
+            ).sum()
+        )
 
     def _problem_data(self, t: int, T: np.ndarray, n: int, acts: np.ndarray, states: np.ndarray) -> ProblemData:
         """The numbers of the solve at step ``t``: forecasts, weights and band of steps
@@ -326,7 +337,12 @@ class MPCController:
         states_f = states
         if n < N:  # tail states: the ROM under the frozen actions
             states_f = np.concatenate([states, self.rom.rollout(states[-1], acts_f[n:], T_out[n:], Qs[n:], Qi[n:])[1:]])
-        T_low, T_high, w, P_bar = pad(ep.T_low[sl]).copy(), pad(ep.T_high[sl]).copy(), pad(ep.weights[sl]).copy(), pad(ep.P_bar[sl]).copy()
+        T_low, T_high, w, P_bar = (
+            pad(ep.T_low[sl]).copy(),
+            pad(ep.T_high[sl]).copy(),
+            pad(ep.weights[sl]).copy(),
+            pad(ep.P_bar[sl]).copy(),
+        )
         T_low[n:], T_high[n:], w[n:], P_bar[n:] = TAIL_T_LOW, TAIL_T_HIGH, 0.0, TAIL_P_BAR
         Tn = states_f[1:]
         dev = np.maximum(Tn - T_high[:, None], 0.0) + np.maximum(T_low[:, None] - Tn, 0.0)
@@ -345,7 +361,9 @@ class MPCController:
             t, T = self._obs_context(obs)
         except KeyError as exc:  # a day without forecasts (e.g. outside the dataset)
             self.spec, self.ep = None, None
-            return self._do_fallback(int(obs["step_of_day"]), np.asarray(obs["T"], dtype=np.float64), f"KeyError: {exc}", obs)
+            return self._do_fallback(
+                int(obs["step_of_day"]), np.asarray(obs["T"], dtype=np.float64), f"KeyError: {exc}", obs
+            )
         # follow the current plan between re-solves
         if self.resolve_every > 1 and self._plan is not None:
             off = t - self._plan_t0
@@ -415,5 +433,14 @@ class MPCController:
         day = int(obs["day"]) if obs is not None and "day" in obs else (self.spec.day if self.spec else 0)
         ev = FallbackEvent(month, day, t, reason, src)
         self.fallback_log.append(ev)
-        logger.warning("%s fallback #%d at %02d-%02d step %d (%s) -> %s", self.name, self.fallback_count, ev.month, ev.day, t, reason, src)
+        logger.warning(
+            "%s fallback #%d at %02d-%02d step %d (%s) -> %s",
+            self.name,
+            self.fallback_count,
+            ev.month,
+            ev.day,
+            t,
+            reason,
+            src,
+        )
         return action

@@ -1,4 +1,4 @@
-"""The MPC's Pyomo model (SPEC §5): the NLP over a fixed number of steps, built once.
+"""The MPC's Pyomo model (PROBLEM.md §5): the NLP over a fixed number of steps, built once.
 
 :func:`build_mpc_model` writes the problem of the module docstring of
 :mod:`torchrl_bldg.control.mpc` symbolically. Everything that changes between solves — the
@@ -101,7 +101,7 @@ def build_mpc_model(params: ARXParams, n_steps: int, linearized: bool = False) -
             return m.m_dot[k, i] * (T_start(k, i) - m.T_da[k])
 
     def rhs_rule(_, k, i):
-        coupled = sum(p["coupling"][i, l] * T_start(k, l) for l in range(nz) if l != i and p["coupling"][i, l] != 0.0)
+        coupled = sum(p["coupling"][i, j] * T_start(k, j) for j in range(nz) if j != i and p["coupling"][i, j] != 0.0)
         return (
             p["a"][i] * T_start(k, i)
             + p["b_out"][i] * m.T_out[k]
@@ -184,8 +184,18 @@ class ProblemData:
 
     def data_values(self) -> dict[str, np.ndarray]:
         """Values of every data variable, keyed as :data:`DATA_VARS` (+ LIN)."""
-        d = {"T0": self.T0, "T_out": self.T_out, "Q_solar": self.Q_solar, "Q_int": self.Q_int, "T_low": self.T_low,
-             "T_high": self.T_high, "w1": self.w[:, 0], "w2": self.w[:, 1], "w3": self.w[:, 2], "P_bar": self.P_bar}
+        d = {
+            "T0": self.T0,
+            "T_out": self.T_out,
+            "Q_solar": self.Q_solar,
+            "Q_int": self.Q_int,
+            "T_low": self.T_low,
+            "T_high": self.T_high,
+            "w1": self.w[:, 0],
+            "w2": self.w[:, 1],
+            "w3": self.w[:, 2],
+            "P_bar": self.P_bar,
+        }
         if self.m_bar is not None:
             d.update(m_bar=self.m_bar, T_da_bar=self.T_da_bar, T_bar=self.T_bar)
         return d
@@ -222,7 +232,9 @@ class ModelHandles:
         self.con: dict[str, list] = {}
         for name in STEP_CONS:
             comp = getattr(m, name)
-            self.con[name] = [[comp[k, i] for i in Z] for k in range(n)] if comp.dim() == 2 else [comp[k] for k in range(n)]
+            self.con[name] = (
+                [[comp[k, i] for i in Z] for k in range(n)] if comp.dim() == 2 else [comp[k] for k in range(n)]
+            )
         self._n_active = n
 
     def data_names(self) -> tuple[str, ...]:
@@ -259,6 +271,9 @@ class ModelHandles:
         out = {}
         for name in names:
             v = self.var[name]
-            arr = np.array([[x.value for x in row] for row in v] if isinstance(v[0], list) else [x.value for x in v], dtype=np.float64)
+            arr = np.array(
+                [[x.value for x in row] for row in v] if isinstance(v[0], list) else [x.value for x in v],
+                dtype=np.float64,
+            )
             out[name] = arr
         return out

@@ -1,4 +1,4 @@
-"""NLP solvers for the MPC model (SPEC §5): IPOPT by default, ripopt as the pip-only fallback.
+"""NLP solvers for the MPC model (PROBLEM.md §5): IPOPT by default, ripopt as the pip-only fallback.
 
 Solvers (:data:`SOLVERS`; ``"auto"`` = :func:`default_solver`):
 
@@ -123,9 +123,8 @@ def solver_available(name: str) -> bool:
             return _ripopt_executable() is not None
         if name == "ipopt":
             return shutil.which("ipopt") is not None
-        from pyomo.contrib.pynumero.asl import AmplInterface
-
         import cyipopt  # noqa: F401
+        from pyomo.contrib.pynumero.asl import AmplInterface
 
         return bool(AmplInterface.available())
     except Exception:
@@ -148,7 +147,9 @@ def describe_solver(name: str) -> str:
             ver = "?"
         return f"IPOPT {ver} in-process (cyipopt + PyNumero ASL)"
     if name == "ripopt":
-        return f"ripopt (pyomo-ripopt bundled binary {_ripopt_executable()}); IPOPT not installed: run ci/install_ipopt.sh"
+        return (
+            f"ripopt (pyomo-ripopt bundled binary {_ripopt_executable()}); IPOPT not installed: run ci/install_ipopt.sh"
+        )
     return f"ipopt executable {shutil.which('ipopt')}"
 
 
@@ -267,8 +268,22 @@ class PyomoSolver:
 
     def __getstate__(self) -> dict:  # picklable before use (parallel evaluation)
         st = dict(self.__dict__)
-        st.update(_h=None, _nlp=None, _idx={}, _data_idx={}, _cidx={}, _lb0=None, _ub0=None, _x_init=None, _duals=None, _shift_maps={},
-                  _writer=None, _tmpdir=None, _factory=None, last_iterate=None)
+        st.update(
+            _h=None,
+            _nlp=None,
+            _idx={},
+            _data_idx={},
+            _cidx={},
+            _lb0=None,
+            _ub0=None,
+            _x_init=None,
+            _duals=None,
+            _shift_maps={},
+            _writer=None,
+            _tmpdir=None,
+            _factory=None,
+            last_iterate=None,
+        )
         return st
 
     def available(self) -> bool:
@@ -377,7 +392,9 @@ class PyomoSolver:
         return self._shift_maps[d]
 
     # ------------------------------------------------------------------ persistent PyNumero
-    def _solve_pynumero(self, data: ProblemData, shift: int) -> tuple[dict[str, np.ndarray], float, int, str, int, float, float]:
+    def _solve_pynumero(
+        self, data: ProblemData, shift: int
+    ) -> tuple[dict[str, np.ndarray], float, int, str, int, float, float]:
         t0 = time.perf_counter()
         if self._nlp is None:
             self._build_pynumero()
@@ -423,7 +440,11 @@ class PyomoSolver:
         x = np.asarray(x, dtype=np.float64)
         sol = {name: x[idx[name]] for name in STEP_VARS}
         if 0 <= code <= 99 and np.all(np.isfinite(x)):
-            self._duals = (np.asarray(info["mult_g"], float), np.asarray(info["mult_x_L"], float), np.asarray(info["mult_x_U"], float))
+            self._duals = (
+                np.asarray(info["mult_g"], float),
+                np.asarray(info["mult_x_L"], float),
+                np.asarray(info["mult_x_U"], float),
+            )
         else:
             self._duals = None
         return sol, float(info["obj_val"]), code, msg, rnlp.iterations, t1 - t0, t2 - t1
@@ -453,7 +474,9 @@ class PyomoSolver:
         cmd = [exe, nl, "-AMPL"] + [f"{k}={v}" for k, v in self._opts().items()]
         timeout = None if self.time_limit is None else 2.0 * self.time_limit + 10.0
         try:
-            out = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, timeout=timeout, check=False, text=True).stdout
+            out = subprocess.run(
+                cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, timeout=timeout, check=False, text=True
+            ).stdout
         except (subprocess.TimeoutExpired, OSError) as e:
             raise SolveError(f"{self.name}: {type(e).__name__}: {e}") from e
         if not os.path.exists(sol_path):
@@ -470,7 +493,9 @@ class PyomoSolver:
         t2 = time.perf_counter()
         if len(x) != len(variables) or not np.all(np.isfinite(x)):
             if 0 <= code <= 99:
-                raise SolveError(f"{self.name}: {len(x)} primal values for {len(variables)} variables or non-finite values")
+                raise SolveError(
+                    f"{self.name}: {len(x)} primal values for {len(variables)} variables or non-finite values"
+                )
             return None, code, msg, t1 - t0, t2 - t1
         if 0 <= code <= 99:
             for v, val in zip(variables, x.tolist()):

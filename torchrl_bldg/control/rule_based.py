@@ -1,4 +1,4 @@
-"""Rule-based baseline controller (SPEC §6): what a building operator would configure.
+"""Rule-based baseline controller (PROBLEM.md §6): what a building operator would configure.
 
 Fixed discharge-air temperature and, per zone, a proportional (P-band) airflow on the
 zone's deviation from its cooling setpoint. No DR awareness, no forecasts. It drives the

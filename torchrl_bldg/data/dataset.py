@@ -37,6 +37,14 @@ Z = range(1, C.N_ZONES + 1)
 RUNS: tuple[str, ...] = ("excitation", "baseline")
 
 
+class DayError(KeyError, ValueError):
+    """A day that is not a usable day of the dataset (a ``KeyError`` for lookups, a ``ValueError``
+    for input checks: bad input, exit 2 on the command line); prints its message as written."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
 class DatasetError(ValueError):
     """A dataset file or folder is missing, incomplete or malformed."""
 
@@ -260,10 +268,10 @@ class ExogenousSeries:
         """Row of the 00:00 interval of ``(month, day)``; needs a previous day for history."""
         key = (int(month), int(day))
         if key not in self.days:
-            raise KeyError(f"day {month:02d}-{day:02d} is not in the dataset (have {min(self.days)}..{max(self.days)})")
+            raise DayError(f"day {month:02d}-{day:02d} is not in the dataset (have {min(self.days)}..{max(self.days)})")
         r = self.days[key]
         if r < C.DR_NOTICE_STEPS:
-            raise KeyError(f"day {month:02d}-{day:02d} has no previous-day history in the dataset")
+            raise DayError(f"day {month:02d}-{day:02d} has no previous-day history in the dataset")
         return r
 
     def month_days(self, month: int) -> list[tuple[int, int]]:

@@ -1,4 +1,4 @@
-"""Demand-response events, power-limit series and the evaluation case list (SPEC §3, §7).
+"""Demand-response events, power-limit series and the evaluation case list (PROBLEM.md §3, §7).
 
 A DR event is fixed by its start step (0..287, 5-minute grid), its duration in steps and
 its power limit ``P^DR`` [kW]. Training events follow the paper's distribution
@@ -8,6 +8,7 @@ its power limit ``P^DR`` [kW]. Training events follow the paper's distribution
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -18,15 +19,40 @@ from ..building import constants as C
 DR_START_MIN_STEP: int = 11 * C.STEPS_PER_HOUR  # 11:00
 DR_START_MAX_STEP: int = 18 * C.STEPS_PER_HOUR  # 18:00 (inclusive)
 DR_PROBABILITY: float = 0.5
+#: longest training/evaluation event: d = 120 (χ + 1) min with χ < 1 → at most 240 min = 48 steps;
+#: from the latest start (18:00) it ends by 22:00, inside the day (tests/test_dr_events.py)
+DR_MAX_DURATION_STEPS: int = 240 // 5
+
+
+def _whole_steps(name: str, x) -> int:
+    """``x`` as an int if it is a whole number (int, numpy integer or integral float), else ValueError."""
+    if isinstance(x, (bool, np.bool_)):
+        raise ValueError(f"DR event {name} must be a whole number of 5-minute steps, got {x!r}")
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        f = math.nan
+    if not (math.isfinite(f) and f.is_integer()):
+        raise ValueError(f"DR event {name} must be a whole number of 5-minute steps, got {x!r}")
+    return int(f)
+
+
+def _clock(step: int) -> str:
+    return f"{step // C.STEPS_PER_HOUR:02d}:{(step % C.STEPS_PER_HOUR) * 5:02d}"
 
 
 @dataclass(frozen=True)
 class DREvent:
     """One DR event: steps ``[start, start + duration)`` of the day have ``P̄ = p_limit``.
 
+    The event lies inside its day: ``0 <= start``, ``duration >= 1``, ``start + duration <= 288``
+    (a ValueError otherwise; the paper's distribution ends by 22:00, see :func:`sample_dr_event`).
+
     Attributes:
         start: first step of the event (0..287), 5-minute grid.
-        duration: length in steps (``round(d / 5 min)``).
+        duration: length in steps (``round(d / 5 min)``), 1..288 - start.
         p_limit: power limit during the event [kW].
         chi: the draw χ that produced it (NaN when specified by hand).
     """
@@ -37,12 +63,26 @@ class DREvent:
     chi: float = float("nan")
 
     def __post_init__(self) -> None:
-        if not (0 <= self.start < C.STEPS_PER_DAY):
-            raise ValueError(f"DR start step {self.start} outside 0..{C.STEPS_PER_DAY - 1}")
-        if self.duration <= 0:
-            raise ValueError(f"DR duration must be positive, got {self.duration}")
-        if not np.isfinite(self.p_limit) or self.p_limit <= 0:
-            raise ValueError(f"DR power limit must be a positive number of kW, got {self.p_limit}")
+        n = C.STEPS_PER_DAY
+        start, duration = _whole_steps("start", self.start), _whole_steps("duration", self.duration)
+        if not 0 <= start < n:
+            raise ValueError(f"DR event start step {start} is outside 0..{n - 1} (5-minute steps of one day)")
+        if duration < 1:
+            raise ValueError(f"DR event duration must be at least 1 step, got {duration}")
+        if start + duration > n:
+            raise ValueError(
+                f"DR event start={start} ({_clock(start)}) + duration={duration} ends at step {start + duration}, "
+                f"past the end of its day: an event must lie inside the day (start + duration <= {n}, "
+                f"i.e. duration <= {n - start} from {_clock(start)})"
+            )
+        try:
+            p_ok = math.isfinite(float(self.p_limit)) and float(self.p_limit) > 0
+        except (TypeError, ValueError):
+            p_ok = False
+        if not p_ok:
+            raise ValueError(f"DR power limit must be a finite positive number of kW, got {self.p_limit!r}")
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "duration", duration)
 
     @classmethod
     def from_chi(cls, start: int, chi: float) -> "DREvent":
@@ -116,7 +156,7 @@ class EpisodeSpec:
 def evaluation_cases(
     days: list[tuple[int, int]] | None = None, seed: int = 2026
 ) -> list[EpisodeSpec]:
-    """SPEC §7 protocol: each test day twice, without DR and with one DR event from ``seed``.
+    """PROBLEM.md §7 protocol: each test day twice, without DR and with one DR event from ``seed``.
 
     The DR events are always drawn (never None) from the training distribution of start,
     duration and limit, one per day in order, so every controller sees the same cases.

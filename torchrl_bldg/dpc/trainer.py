@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, fields
 from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
@@ -72,25 +72,20 @@ class DPCConfig:
 
     def __post_init__(self) -> None:
         if not self.lr > 0 or not self.lr_final >= 0:
-            raise ValueError(f"dpc.lr={self.lr}, dpc.lr_final={self.lr_final}: need lr > 0 and lr_final >= 0")
+            raise ValueError(f"lr={self.lr}, lr_final={self.lr_final}: need lr > 0 and lr_final >= 0")
         if self.schedule not in SCHEDULES:
-            raise ValueError(f"dpc.schedule={self.schedule!r}: use one of {list(SCHEDULES)}")
+            raise ValueError(f"schedule={self.schedule!r}: use one of {list(SCHEDULES)}")
         if int(self.steps) < 1 or int(self.episodes_per_step) < 1 or int(self.warmup_steps) < 0:
-            raise ValueError(f"dpc.steps={self.steps}, dpc.episodes_per_step={self.episodes_per_step}, dpc.warmup_steps={self.warmup_steps}: need steps >= 1, episodes >= 1, warmup >= 0")
+            raise ValueError(
+                f"steps={self.steps}, episodes_per_step={self.episodes_per_step}, "
+                f"warmup_steps={self.warmup_steps}: need steps >= 1, episodes >= 1, warmup >= 0"
+            )
         if self.bptt_truncation is not None and not 1 <= int(self.bptt_truncation) <= T_STEPS:
-            raise ValueError(f"dpc.bptt_truncation={self.bptt_truncation}: a number of steps in 1..{T_STEPS}, or null")
+            raise ValueError(f"bptt_truncation={self.bptt_truncation}: a number of steps in 1..{T_STEPS}, or null")
         if self.grad_clip is not None and self.grad_clip < 0:
-            raise ValueError(f"dpc.grad_clip={self.grad_clip}: must be >= 0 or null")
+            raise ValueError(f"grad_clip={self.grad_clip}: must be >= 0 or null")
         if not self.cost_scale > 0:
-            raise ValueError(f"dpc.cost_scale={self.cost_scale}: must be > 0")
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "DPCConfig":
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown DPC option(s) {unknown} (known: {sorted(names)})")
-        return cls(**dict(d))
+            raise ValueError(f"cost_scale={self.cost_scale}: must be > 0")
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -116,7 +111,11 @@ class DPC:
         self.cfg = cfg
         params = [p for p in policy.parameters() if p.requires_grad]
         kw = dict(lr=cfg.lr, betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps)
-        self.optimizer = torch.optim.AdamW(params, weight_decay=cfg.weight_decay, **kw) if cfg.weight_decay else torch.optim.Adam(params, **kw)
+        self.optimizer = (
+            torch.optim.AdamW(params, weight_decay=cfg.weight_decay, **kw)
+            if cfg.weight_decay
+            else torch.optim.Adam(params, **kw)
+        )
         self.iteration = 0
         self._set_lr()
 
@@ -145,41 +144,57 @@ class DPC:
         out = env.evaluate_policy(self.policy.act, cases, differentiable=True, bptt_truncation=self.cfg.bptt_truncation)
         return out.get("cost").mean() * self.cfg.cost_scale, out
 
-    def step(self, env) -> dict[str, float]:
-        """One gradient step on fresh training episodes drawn by ``env`` (train mode)."""
-        t0 = time.perf_counter()
-        self._set_lr()
-        cases = env.sample_cases(int(self.cfg.episodes_per_step))
-        loss, out = self.loss(env, cases)
-        t_fwd = time.perf_counter() - t0
+    def update(self, loss: torch.Tensor, out: Any = None) -> dict[str, float]:
+        """Backpropagate ``loss`` (from :meth:`loss`), clip the gradient norm, take the Adam step at
+        the schedule's lr; returns ``loss``, ``grad_norm``, ``lr`` and the episodes' mean terms."""
         if not bool(torch.isfinite(loss)):
-            raise FloatingPointError(f"DPC step {self.iteration}: the training cost is {float(loss)} (diverged); lower dpc.lr or set dpc.grad_clip")
+            raise FloatingPointError(
+                f"DPC step {self.iteration}: the training cost is "
+                f"{float(loss)} (diverged); lower dpc.lr or set dpc.grad_clip"
+            )
+        self._set_lr()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         params = [p for g in self.optimizer.param_groups for p in g["params"]]
         if self.cfg.grad_clip:
             gnorm = torch.nn.utils.clip_grad_norm_(params, float(self.cfg.grad_clip))
         else:
-            gnorm = torch.linalg.vector_norm(torch.stack([p.grad.detach().norm() for p in params if p.grad is not None]))
+            gnorm = torch.linalg.vector_norm(
+                torch.stack([p.grad.detach().norm() for p in params if p.grad is not None])
+            )
         if not bool(torch.isfinite(gnorm)):
             self.optimizer.zero_grad(set_to_none=True)
             raise FloatingPointError(f"DPC step {self.iteration}: non-finite gradient norm {float(gnorm)}")
         self.optimizer.step()
         self.iteration += 1
-        n = int(self.cfg.episodes_per_step)
-        with torch.no_grad():
-            stats = {f"{k}_mean": float(out.get(k).double().mean()) for k in ("cost", "discomfort", "energy", "dr_violation", "peak_power")}
-        stats.update(
-            {
-                "loss": float(loss.detach()),
-                "grad_norm": float(gnorm),
-                "lr": float(self.optimizer.param_groups[0]["lr"]),
-                "env_steps": n * T_STEPS,
-                "time_forward_s": t_fwd,
-                "time_step_s": time.perf_counter() - t0,
-            }
-        )
+        stats = {
+            "loss": float(loss.detach()),
+            "grad_norm": float(gnorm),
+            "lr": float(self.optimizer.param_groups[0]["lr"]),
+        }
+        if out is not None:
+            with torch.no_grad():
+                stats.update(
+                    {
+                        f"{k}_mean": float(out.get(k).double().mean())
+                        for k in ("cost", "discomfort", "energy", "dr_violation", "peak_power")
+                    }
+                )
         return stats
+
+    def step(self, env) -> dict[str, float]:
+        """One gradient step on ``cfg.episodes_per_step`` fresh training episodes drawn by ``env``
+        (train mode): :meth:`loss` then :meth:`update`, plus ``env_steps`` and timings."""
+        t0 = time.perf_counter()
+        loss, out = self.loss(env, env.sample_cases(int(self.cfg.episodes_per_step)))
+        t_fwd = time.perf_counter() - t0
+        stats = self.update(loss, out)
+        return {
+            **stats,
+            "env_steps": int(self.cfg.episodes_per_step) * T_STEPS,
+            "time_forward_s": t_fwd,
+            "time_step_s": time.perf_counter() - t0,
+        }
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:

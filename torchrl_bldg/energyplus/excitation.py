@@ -1,4 +1,4 @@
-"""Excitation controller for system identification (SPEC §2).
+"""Excitation controller for system identification (PROBLEM.md §2).
 
 A randomized feedback design: each zone runs a proportional airflow loop whose setpoint
 (uniform in ``setpoints``), proportional band (0.5–4 K) and an additive flow dither are

@@ -1,26 +1,29 @@
-"""Batched TorchRL env of the five-zone building and its Gymnasium face.
+"""The five-zone building simulation, its batched TorchRL env and its Gymnasium face.
 
-* :class:`BuildingEnv` — TorchRL ``EnvBase`` simulating ``B`` one-day episodes per step
-  (contract and keys: :mod:`.building_env`), with the lean and the differentiable
-  whole-day rollout ``evaluate_policy`` (:mod:`.rollout`).
+* :class:`BuildingSim` — the simulation without TorchRL: core, cases (train draws / eval
+  cases) and the lean and differentiable whole-day rollouts ``evaluate_policy``
+  (:mod:`.sim`, :mod:`.rollout`); all that ES, DPC and the validation protocol use.
+* :class:`BuildingEnv` — TorchRL ``EnvBase`` holding a :class:`BuildingSim` and adding the
+  stepping face: ``B`` one-day episodes per step (contract and keys: :mod:`.building_env`).
 * :class:`EnvConfig` — the building settings (dataset, ROM, dtype, device, months,
-  occupied hours) shared by every env face (:mod:`.config`).
+  occupied hours) shared by every face (:mod:`.config`).
 * the observation layout and its normalization (:mod:`.layout`; slots in
   :mod:`torchrl_bldg.building.constants`); the step and observation maths (:mod:`.core`).
-* :func:`controller_obs`, :class:`ControllerPolicy` — classical controllers inside the env
-  (:mod:`.controllers`).
+* :func:`controller_obs`, :func:`episode_specs` — what a classical controller reads from an
+  env TensorDict (:mod:`.controllers`); the adapter that runs controllers is
+  :class:`torchrl_bldg.evaluation.rollout.ControllerActor`.
 * :class:`FiveZoneGymEnv` — Gymnasium env (one episode), registered as
   ``"torchrl_bldg/FiveZone-v0"`` on ``import torchrl_bldg`` (:mod:`.gym_env`).
-* :mod:`.synthetic` — a synthetic stand-in dataset + ROM (tests, benchmarks).
 """
 
 from .building_env import BuildingEnv
 from .config import EnvConfig, default_rom
-from .controllers import ControllerPolicy, controller_obs
+from .controllers import controller_obs, episode_specs
 from .core import StepTerms, cases_to_td
 from .gym_env import ENV_ID, FiveZoneGymEnv, register_gym_env
 from .layout import (
     CASE_KEYS,
+    DR_KEYS,
     INFO_KEYS,
     OBS_DIM,
     OBS_HIGH,
@@ -32,17 +35,19 @@ from .layout import (
     normalize_observation,
     split_observation,
 )
+from .sim import BuildingSim
 
 register_gym_env()
 
 __all__ = [
     "BuildingEnv",
-    "ControllerPolicy",
+    "BuildingSim",
     "EnvConfig",
     "FiveZoneGymEnv",
     "StepTerms",
     "ENV_ID",
     "CASE_KEYS",
+    "DR_KEYS",
     "INFO_KEYS",
     "OBS_DIM",
     "OBS_HIGH",
@@ -53,6 +58,7 @@ __all__ = [
     "PIECE_KEYS",
     "cases_to_td",
     "controller_obs",
+    "episode_specs",
     "default_rom",
     "normalize_observation",
     "split_observation",

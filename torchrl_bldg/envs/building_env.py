@@ -1,35 +1,26 @@
-"""The batched grid-interactive five-zone building environment (SPEC §3, DESIGN.md).
+"""The batched grid-interactive five-zone building environment: the TorchRL face (PROBLEM.md §3, DESIGN.md).
 
 One :class:`BuildingEnv` object simulates ``B`` independent one-day episodes (288 steps of
 5 minutes, 00:00–24:00) of the ARX reduced-order model with one tensor program per step —
 there is no Python loop over episodes. ``B`` may be anything from 1 to tens of thousands.
 
+The simulation itself — core, cases, lean and differentiable whole-day rollouts — is a
+:class:`~.sim.BuildingSim` (``env.sim``); the env holds one and adds only the TorchRL
+stepping face: the specs, ``_reset`` and ``_step``, and the per-entry stepping state.
+Its case and rollout methods (``sample_cases``, ``cases_to_td``, ``evaluate_policy``,
+``generator``, ``eval_cases``, ``episode_steps``, ``rom_params``, ``dataset``,
+``occupied_hours``) delegate to the sim, so code that only needs those (ES, DPC, the
+validation protocol) may take either.
+
 Construction
 ------------
 ``BuildingEnv(batch_size, mode="train", cases=None, dataset=None, rom=None, seed=0,
 dtype=torch.float32, device="cpu", train_months=(7,), occupied_hours=(7.0, 19.0),
-init_noise_std=0.0, physical_pieces=True, *, config=None)``
-
-* The six building settings (``dataset``, ``rom``, ``dtype``, ``device``,
-  ``train_months``, ``occupied_hours``) may instead come as one
-  ``config=EnvConfig(...)`` (:mod:`.config`); giving both is an error.
-* ``dataset`` defaults to ``BuildingDataset.default()`` (the shipped Tampa data); the
-  exogenous series and the initial states are read from its *baseline* trace.
-* ``rom`` defaults to ``rom.json`` beside the dataset (``dataset.folder / "rom.json"``); a
-  dataset folder without one is an error that gives the command fitting it (never a
-  silent fallback to the shipped Tampa ROM); a truncated/invalid file names its path.
-* ``mode="train"``: every reset draws, per reset entry, a day uniformly from the days of
-  ``train_months`` present in the dataset (default July) and a DR event from the paper's
-  distribution (:func:`torchrl_bldg.data.dr.sample_dr_batch`: probability 0.5, start on the
-  5-minute grid in [11:00, 18:00], ``χ ~ U(0,1)``, ``d = 120(χ+1)`` min, ``P^DR = 30+20χ`` kW);
-  the initial zone temperatures are the baseline run's midnight values plus
-  ``N(0, init_noise_std²)`` °C. Draws come from the env's own ``torch.Generator``
-  (seeded by ``seed`` / :meth:`set_seed`): same seed, same sequence of episodes.
-* ``mode="eval"``: ``cases`` (a ``list[EpisodeSpec]`` or a cases TensorDict) fixes day and
-  DR event of every batch entry. ``batch_size`` must be a multiple of ``len(cases)``;
-  entry ``b`` gets ``cases[b % len(cases)]`` (so ``batch_size == len(cases)`` is one
-  controller pass over the protocol, and a ``(k, n)`` reshape of the batch gives ``k``
-  copies). Every reset of entry ``b`` restarts that same case, with no noise.
+init_noise_std=0.0, physical_pieces=True, *, config=None)`` — the arguments of
+:class:`~.sim.BuildingSim` (contract there: an ``int`` batch size, train/eval mode, cases,
+``EnvConfig`` or keywords, seed, noise) plus ``physical_pieces``. Train mode: every reset
+draws a fresh day and DR event per reset entry (the sim's generator, seeded by ``seed`` /
+:meth:`set_seed`). Eval mode: every reset of entry ``b`` restarts case ``b % len(cases)``.
 
 Time convention (DESIGN.md): the episode of the day starting at dataset row ``r0`` starts
 from ``T_0 = T_init[r0-1]``; at step ``t`` the action is applied with exogenous row
@@ -48,8 +39,12 @@ hour), ``p_bar`` (48, P̄_t … P̄_{t+47}), ``step_frac`` (t/288), ``weights`` 
 ``sin, cos = sin(2π h/24), cos(2π h/24)`` with ``h = t/12`` the hour at the start of
 step ``t``. Thus 18–30 °C zone temperatures, 10–40 °C outdoor temperatures and
 30–80 kW limits map to [-1, 1]. Other keys: ``"step_of_day"`` ``(B,)`` int64 (t, 0…288),
-``"month"``, ``"day"`` ``(B,)`` int64 (calendar day of the episode). With
-``physical_pieces=False`` the six physical piece keys are omitted (smaller rollouts).
+``"month"``, ``"day"`` ``(B,)`` int64 (calendar day of the episode) and the episode's DR
+event (:data:`~.layout.DR_KEYS`): ``"dr_start"``, ``"dr_duration"`` ``(B,)`` int64 steps
+(``0`` = no event) and ``"dr_limit"`` ``(B,)`` float kW (80 when no event) — with month
+and day, everything a classical controller's ``reset(spec)`` needs
+(:func:`~.controllers.episode_specs`). With ``physical_pieces=False`` the six physical
+piece keys are omitted (smaller rollouts).
 
 Step output (under ``"next"``): the observation keys of ``t+1`` and, describing step
 ``t`` (all ``(B,)`` unless noted, float): ``"discomfort"`` ΣD over the zones evaluated on
@@ -61,44 +56,22 @@ action in physical units [kg/s ×5, °C]; ``"reward"`` ``(B, 1)`` = −cost;
 the step index is observed, so the end of the day is a true termination);
 ``"truncated"`` always False. After a reset the info keys are zeros.
 
-Actions: ``"action"`` ``(B, 6)`` normalized in [-1, 1] (``actions.to_physical``);
-out-of-bound values are clipped to [-1, 1] (= the physical bounds); NaN/inf raise
+Actions: ``"action"`` ``(B, 6)`` normalized in [-1, 1] (``actions.to_physical``), a
+floating-point tensor (bool/integer actions raise ``ValueError`` naming the dtype, never
+cast); out-of-bound values are clipped to [-1, 1] (= the physical bounds); NaN/inf raise
 ``ValueError`` naming the batch entries and values; a missing ``"action"`` key or another
 shape raises an error saying what is expected (key ``"action"``, shape ``(B, 6)``).
 
-Explicit cases (common random numbers, the evaluation protocol)
-----------------------------------------------------------------
-A *cases TensorDict* (batch ``[n]``) has ``"day_row"`` int64 (dataset row of the day's
-00:00 interval), ``"dr_start"`` int64 step, ``"dr_duration"`` int64 steps (0 = no
-event), ``"dr_limit"`` float kW (80 when no event) and optionally ``"T_init"`` ``(n, 5)``
-°C (default: the baseline midnight value). ``env.sample_cases(n, generator=None)`` draws
-training cases (noise included in ``T_init``); :func:`cases_to_td` /
-:meth:`BuildingEnv.cases_to_td` convert ``list[EpisodeSpec]``. ``env.reset(cases_td)``
-(batch ``[B]``) pins the episodes of every entry — or of the ``"_reset"`` entries only.
-TorchRL's auto-reset path (rollout, collectors) strips these keys, so training resets are
-always fresh draws. For a manual partial reset pass the env's latest TensorDict with the
-``"_reset"`` mask ``(B, 1)`` (and optionally the case keys): TorchRL keeps the input's
-values for the entries not reset and pads keys missing from the input with zeros.
-
-Whole-day rollouts: lean (ES) and differentiable (DPC)
-------------------------------------------------------
-``env.evaluate_policy(policy, cases=None, *, check_finite=True, differentiable=False,
-bptt_truncation=None)`` runs ``policy: Tensor (n, 108) → Tensor (n, 6)`` (normalized obs →
-normalized action) for 288 steps on ``n`` episodes (``cases``, or ``batch_size`` fresh
-draws in train mode / the fixed cases in eval mode) without TensorDicts inside the loop and
-without storing the trajectory. Returns ``TensorDict(batch [n])`` with episode sums
-``"return"``, ``"cost"``, ``"discomfort"``, ``"energy"`` [kWh], ``"dr_violation"`` [kW²]
-and the episode maximum ``"peak_power"`` [kW]. It does not touch the env's stepping state.
-
-* lean (default): under ``torch.no_grad``; the observation tensor handed to the policy is
-  a buffer reused every step (a policy must not keep a reference to it). Throughput
-  (``benchmarks/env_throughput.py``): > 1e6 env steps/s from B ≈ 1024 on 2 CPU cores;
-  when the cores are shared with other jobs, ``torch.set_num_threads(1)`` is much faster
-  than two intra-op threads.
-* ``differentiable=True``: the same step and observation code (:mod:`.rollout`) with a
-  fresh observation tensor per step and out-of-place sums, so the returned sums carry the
-  autograd graph to the policy's parameters (and to a ``T_init`` that requires grad);
-  ``bptt_truncation=k`` detaches the zone-temperature state every ``k`` steps.
+Pinned resets (common random numbers, the evaluation protocol)
+--------------------------------------------------------------
+``env.reset(cases_td)`` (a cases TensorDict of batch ``[B]``, :mod:`.sim`) pins the episodes
+of every entry — or of the ``"_reset"`` entries only. A reset input pins when it has
+``"day_row"`` (then all of ``CASE_KEYS`` are required); the env's own outputs carry the DR
+keys but not ``day_row``, so handing them back is no pin. TorchRL's auto-reset path
+(rollout, collectors) strips these keys, so training resets are always fresh draws. For a
+manual partial reset pass the env's latest TensorDict with the ``"_reset"`` mask ``(B, 1)``
+(and optionally the case keys): TorchRL keeps the input's values for the entries not reset
+and pads keys missing from the input with zeros.
 
 State and stepping
 ------------------
@@ -107,21 +80,20 @@ per-episode exogenous windows (built once per reset) live in the env object; ``s
 reads only ``"action"`` from its input. Stepping an entry whose day is over raises
 ``RuntimeError`` (reset it first). All entries of a fresh reset share the step index, but
 after sub-batch resets they may differ — every entry has its own ``step_of_day``.
+``batch_locked`` is True (TorchRL's ``EnvBase.__new__(_batch_locked=True)``): inputs must
+have the env's batch size. ``env.episode_spec(i)`` and ``env.episode_exogenous(i)`` give
+the case and the perfect forecast of entry ``i``'s *current* episode.
 
 Module constants (:mod:`.layout`): :data:`OBS_DIM` (108), :data:`OBS_SLICES`,
 :data:`OBS_LOC` / :data:`OBS_SCALE` (the affine constants, numpy (108,)), :data:`OBS_LOW`
 / :data:`OBS_HIGH` (bounds of the Gymnasium Box: ±10 for temperatures, ±3 for P̄, ±1 for
-the rest), :data:`PIECE_KEYS`, :data:`INFO_KEYS`, :data:`CASE_KEYS`.
+the rest), :data:`PIECE_KEYS`, :data:`INFO_KEYS`, :data:`CASE_KEYS`, :data:`DR_KEYS`.
 
-Classical controllers (:mod:`.controllers`)
--------------------------------------------
-:func:`controller_obs` turns a TensorDict of the env into DESIGN.md obs dicts (one per
-batch entry); :class:`ControllerPolicy` wraps one controller per entry (or one stateless
-controller for all) into a TensorDict policy (calling ``reset(spec)`` at step 0), e.g.
-``env.rollout(288, ControllerPolicy(env, RuleBasedController()))``; ``env.episode_spec(i)`` and
-``env.episode_exogenous(i)`` give the case and the perfect forecast (T_out, Q_solar, Q_int
-of the day's 288 rows, P̄, weights, comfort band, initial state) of batch entry ``i``
-(MPC with perfect forecasts on exactly the env's cases).
+Classical controllers run through the one adapter of the evaluation loop
+(:class:`torchrl_bldg.evaluation.rollout.ControllerActor`, also a TensorDict policy:
+``env.rollout(288, ControllerActor(RuleBasedController()))``); it reads the controller
+observations (:func:`~.controllers.controller_obs`) and the episode specs
+(:func:`~.controllers.episode_specs`) from the env's TensorDicts, never from the env.
 
 The Gymnasium face (one episode per object, registered as ``"torchrl_bldg/FiveZone-v0"``)
 is :class:`torchrl_bldg.envs.gym_env.FiveZoneGymEnv`; it runs this module's tensor code.
@@ -141,11 +113,12 @@ from ..building import constants as C
 from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
-from .config import _UNSET, EnvConfig, default_rom, resolve_config
-from .controllers import ControllerPolicy, controller_obs
-from .core import StepTerms, _Episodes, cases_to_td, get_core
+from .config import _UNSET, EnvConfig, default_rom
+from .controllers import controller_obs
+from .core import StepTerms, _Core, _Episodes, cases_to_td
 from .layout import (
     CASE_KEYS,
+    DR_KEYS,
     INFO_KEYS,
     OBS_DIM,
     OBS_HIGH,
@@ -158,11 +131,11 @@ from .layout import (
     normalize_observation,
     split_observation,
 )
-from .rollout import rollout_sums
+from .sim import BuildingSim, check_batch_size
 
 __all__ = [
     "BuildingEnv",
-    "ControllerPolicy",
+    "BuildingSim",
     "EnvConfig",
     "StepTerms",
     "OBS_DIM",
@@ -174,6 +147,7 @@ __all__ = [
     "INFO_KEYS",
     "PIECE_KEYS",
     "CASE_KEYS",
+    "DR_KEYS",
     "cases_to_td",
     "controller_obs",
     "normalize_observation",
@@ -190,16 +164,16 @@ class _MessageKeyError(KeyError):
 
 
 class BuildingEnv(EnvBase):
-    """Batched five-zone ROM environment; see the module docstring for the full contract.
+    """Batched five-zone ROM environment (TorchRL face of a :class:`BuildingSim`); see the module docstring.
 
     Args:
-        batch_size: number ``B`` of parallel, independent episodes.
+        batch_size: number ``B`` of parallel, independent episodes (an ``int`` ≥ 1).
         mode: ``"train"`` (random July days and DR events) or ``"eval"`` (fixed ``cases``).
         cases: eval mode: ``list[EpisodeSpec]`` or cases TensorDict; ``B`` must be a
             multiple of its length (entry ``b`` runs case ``b % len(cases)``).
         dataset: building dataset (default: the shipped one).
-        rom: ARX parameters (default: ``rom.json`` beside the dataset, else the shipped ROM).
-        seed: seed of the env's ``torch.Generator`` (episode draws).
+        rom: ARX parameters (default: ``rom.json`` beside the dataset).
+        seed: seed of the sim's ``torch.Generator`` (episode draws).
         dtype: float dtype of all tensors (``torch.float32`` or ``torch.float64``).
         device: torch device.
         train_months: months whose days are drawn in train mode.
@@ -210,7 +184,11 @@ class BuildingEnv(EnvBase):
             :class:`EnvConfig`, instead of the keyword arguments.
     """
 
-    batch_locked = True
+    @classmethod
+    def __new__(cls, *args, **kwargs):
+        # TorchRL's supported way to fix batch_locked (as its GymLikeEnv does): the inputs
+        # of step/reset must have the env's batch size
+        return super().__new__(cls, *args, _batch_locked=True, **kwargs)
 
     def __init__(
         self,
@@ -229,49 +207,49 @@ class BuildingEnv(EnvBase):
         *,
         config: EnvConfig | None = None,
     ) -> None:
-        if int(batch_size) < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if mode not in ("train", "eval"):
-            raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
-        if init_noise_std < 0:
-            raise ValueError("init_noise_std must be >= 0")
-        cfg = resolve_config(
-            config,
-            dataset=dataset,
-            rom=rom,
-            dtype=dtype,
-            device=device,
-            train_months=train_months,
-            occupied_hours=occupied_hours,
+        check_batch_size(batch_size, "BuildingEnv")
+        sim = BuildingSim(
+            batch_size,
+            mode,
+            cases,
+            dataset,
+            rom,
+            seed,
+            dtype,
+            device,
+            train_months,
+            occupied_hours,
+            init_noise_std,
+            config=config,
         )
-        device = cfg.device
-        super().__init__(device=device, batch_size=torch.Size([int(batch_size)]))
-        self.config = cfg
-        self.mode = mode
-        self.dtype = cfg.dtype
-        self.init_noise_std = float(init_noise_std)
+        super().__init__(device=sim.device, batch_size=sim.batch_size)
+        self.sim = sim
         self.physical_pieces = bool(physical_pieces)
-        self._core = get_core(cfg)
-        self._gen = torch.Generator(device=device)
-        self._gen.manual_seed(int(seed))
-        B = int(batch_size)
-        self._eval_cases: TensorDict | None = None
-        if mode == "eval":
-            if cases is None:
-                raise ValueError("mode='eval' needs cases (list[EpisodeSpec] or a cases TensorDict)")
-            td = cases if isinstance(cases, TensorDictBase) else self._core.cases_to_td(list(cases))
-            n = td.batch_size[0]
-            if n == 0 or B % n != 0:
-                raise ValueError(f"eval mode: batch_size {B} must be a positive multiple of len(cases) = {n}")
-            idx = torch.arange(B, device=device) % n
-            self._eval_cases = td.to(device)[idx]
-            self._core.episodes(self._eval_cases)  # validate now
-        elif cases is not None:
-            raise ValueError("cases are only used with mode='eval' (pass them to reset()/evaluate_policy() in train mode)")
         self._ep: _Episodes | None = None
         self._T: torch.Tensor | None = None
         self._t: torch.Tensor | None = None
         self._make_specs()
+
+    # ------------------------------------------------------------------ the sim's settings
+    @property
+    def config(self) -> EnvConfig:
+        return self.sim.config
+
+    @property
+    def mode(self) -> str:
+        return self.sim.mode
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.sim.dtype
+
+    @property
+    def init_noise_std(self) -> float:
+        return self.sim.init_noise_std
+
+    @property
+    def _core(self) -> _Core:
+        return self.sim._core
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -288,6 +266,9 @@ class BuildingEnv(EnvBase):
             step_of_day=Bounded(low=0, high=T_STEPS, shape=B, dtype=torch.int64, device=dev),
             month=Unbounded(shape=B, dtype=torch.int64, device=dev),
             day=Unbounded(shape=B, dtype=torch.int64, device=dev),
+            dr_start=Bounded(low=0, high=T_STEPS - 1, shape=B, dtype=torch.int64, device=dev),
+            dr_duration=Unbounded(shape=B, dtype=torch.int64, device=dev),
+            dr_limit=box(),
         )
         for k in INFO_KEYS:
             obs[k] = box(C.ACTION_DIM) if k == "action_physical" else box()
@@ -302,42 +283,32 @@ class BuildingEnv(EnvBase):
             device=dev,
         )
 
-    # ------------------------------------------------------------------ seeding / cases
+    # ------------------------------------------------------------------ seeding / cases (the sim's)
     def _set_seed(self, seed: int | None) -> None:
-        if seed is None:
-            seed = int(torch.empty((), dtype=torch.int64).random_().item())
-        self._gen.manual_seed(int(seed))
+        self.sim.set_seed(seed)
 
     @property
     def generator(self) -> torch.Generator:
-        """The env's generator (episode draws in train mode)."""
-        return self._gen
+        """The sim's generator (episode draws in train mode)."""
+        return self.sim.generator
+
+    @property
+    def episode_steps(self) -> int:
+        """Steps of one episode (288)."""
+        return self.sim.episode_steps
 
     def sample_cases(self, n: int, generator: torch.Generator | None = None) -> TensorDict:
-        """Draw ``n`` training cases (July days, paper DR distribution, noisy ``T_init``).
-
-        Args:
-            n: number of cases.
-            generator: torch generator (default: the env's own, which advances).
-        Returns:
-            TensorDict(batch ``[n]``) with ``day_row``, ``dr_start``, ``dr_duration``,
-            ``dr_limit`` [kW] and ``T_init`` ``(n, 5)`` [°C].
-        """
-        return self._core.sample_cases(int(n), generator if generator is not None else self._gen, self.init_noise_std)
+        """Same as :meth:`BuildingSim.sample_cases` (default generator: the env's, which advances)."""
+        return self.sim.sample_cases(n, generator)
 
     def cases_to_td(self, cases: Sequence[EpisodeSpec]) -> TensorDict:
         """``list[EpisodeSpec]`` → cases TensorDict of this env's dataset/dtype/device."""
-        return self._core.cases_to_td(list(cases))
+        return self.sim.cases_to_td(cases)
 
     @property
     def eval_cases(self) -> TensorDict | None:
         """Eval mode: the cases TensorDict of the ``B`` entries (tiled), else None."""
-        return self._eval_cases
-
-    def _default_cases(self, n: int, mask: torch.Tensor | None = None) -> TensorDict:
-        if self.mode == "eval":
-            return self._eval_cases if mask is None else self._eval_cases[mask]
-        return self.sample_cases(n)
+        return self.sim.eval_cases
 
     # ------------------------------------------------------------------ TorchRL API
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -349,15 +320,16 @@ class BuildingEnv(EnvBase):
                 mask = None
         if self._ep is None and mask is not None:
             mask = None  # first reset: everything
-        pinned = tensordict is not None and any(k in tensordict.keys() for k in CASE_KEYS)
+        # a pin needs "day_row": the env's own outputs carry the DR keys (not day_row)
+        pinned = tensordict is not None and "day_row" in tensordict.keys()
         n = B if mask is None else int(mask.sum())
         if n > 0:
             if pinned:
                 cases = tensordict.select(*CASE_KEYS, "T_init", strict=False)
                 cases = cases if mask is None else cases[mask]
             else:
-                cases = self._default_cases(n, mask)
-            ep = self._core.episodes(cases)
+                cases = self.sim.default_cases(n, mask)
+            ep = self.sim.episodes(cases)
             if mask is None:
                 self._ep = ep
                 self._T = ep.T_init.clone()
@@ -369,7 +341,12 @@ class BuildingEnv(EnvBase):
         out = self._observation_td()
         zeros = torch.zeros(B, dtype=self.dtype, device=self.device)
         for k in INFO_KEYS:
-            out.set(k, torch.zeros(B, C.ACTION_DIM, dtype=self.dtype, device=self.device) if k == "action_physical" else zeros.clone())
+            out.set(
+                k,
+                torch.zeros(B, C.ACTION_DIM, dtype=self.dtype, device=self.device)
+                if k == "action_physical"
+                else zeros.clone(),
+            )
         done = (self._t >= T_STEPS).unsqueeze(-1)
         out.set("done", done)
         out.set("terminated", done.clone())
@@ -385,13 +362,18 @@ class BuildingEnv(EnvBase):
         data["step_of_day"] = t.clone()
         data["month"] = core.row_month[ep.row0]
         data["day"] = core.row_day[ep.row0]
+        # the episode's DR event (copies: sub-batch resets update the episode tensors in place)
+        data["dr_start"] = ep.dr_start.clone()
+        data["dr_duration"] = ep.dr_end - ep.dr_start
+        data["dr_limit"] = ep.dr_limit.clone()
         return TensorDict(data, batch_size=self.batch_size, device=self.device)
 
     def _action_of(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``tensordict["action"]``, checked: present, a tensor of shape ``(B, 6)``."""
         B = self.batch_size[0]
         want = (
-            f'key "action" holding a tensor of shape (…, {C.ACTION_DIM}) = (B, {C.ACTION_DIM}) = ({B}, {C.ACTION_DIM}): '
+            f'key "action" holding a tensor of shape (…, {C.ACTION_DIM}) '
+            f"= (B, {C.ACTION_DIM}) = ({B}, {C.ACTION_DIM}): "
             "[m_dot_1..m_dot_5, T_da] normalized in [-1, 1]"
         )
         a = tensordict.get("action", None)
@@ -409,7 +391,8 @@ class BuildingEnv(EnvBase):
         finished = self._t >= T_STEPS
         if bool(finished.any()):
             raise RuntimeError(
-                f"BuildingEnv: step() on finished episodes (batch entries {finished.nonzero().squeeze(-1)[:8].tolist()}); "
+                "BuildingEnv: step() on finished episodes (batch "
+                f"entries {finished.nonzero().squeeze(-1)[:8].tolist()}); "
                 "reset them first (a '_reset' mask resets a sub-batch)"
             )
         a_phys = self._core.physical_action(self._action_of(tensordict))
@@ -437,7 +420,7 @@ class BuildingEnv(EnvBase):
         out.set("truncated", torch.zeros_like(done))
         return out
 
-    # ------------------------------------------------------------------ lean / differentiable rollout
+    # ------------------------------------------------------------------ lean / differentiable rollout (the sim's)
     def evaluate_policy(
         self,
         policy: Callable[[torch.Tensor], torch.Tensor],
@@ -447,35 +430,13 @@ class BuildingEnv(EnvBase):
         differentiable: bool = False,
         bptt_truncation: int | None = None,
     ) -> TensorDict:
-        """Run ``policy`` for one full day on each case and return episode sums.
+        """:meth:`BuildingSim.evaluate_policy`: one full day of ``policy`` on each case, episode sums.
 
-        Args:
-            policy: ``obs (n, 108) normalized → action (n, 6) normalized``; in the lean
-                mode the obs tensor is a reused buffer (do not keep references to it).
-            cases: cases TensorDict or ``list[EpisodeSpec]`` (any ``n``); default: ``B``
-                fresh training draws (train mode, advancing the env generator) or the
-                fixed cases (eval mode).
-            check_finite: raise ``ValueError`` on NaN/inf actions (one reduction per step).
-            differentiable: keep the autograd graph (DPC); default: the lean no-grad path.
-            bptt_truncation: with ``differentiable``: detach the zone temperatures every
-                this many steps (truncated BPTT; values unchanged).
-        Returns:
-            TensorDict(batch ``[n]``): ``"return"`` (Σ reward), ``"cost"``, ``"discomfort"``,
-            ``"energy"`` [kWh], ``"dr_violation"`` [kW²], ``"peak_power"`` [kW] — with grad
-            when ``differentiable``.
+        Default cases: ``B`` fresh training draws (train mode, advancing the env's
+        generator) or the fixed cases (eval mode). It does not touch the stepping state.
         """
-        core = self._core
-        if cases is None:
-            cases = self._default_cases(self.batch_size[0])
-        elif not isinstance(cases, TensorDictBase):
-            cases = core.cases_to_td(list(cases))
-        return rollout_sums(
-            core,
-            policy,
-            core.episodes(cases),
-            check_finite=check_finite,
-            differentiable=differentiable,
-            bptt_truncation=bptt_truncation,
+        return self.sim.evaluate_policy(
+            policy, cases, check_finite=check_finite, differentiable=differentiable, bptt_truncation=bptt_truncation
         )
 
     # ------------------------------------------------------------------ introspection
@@ -489,35 +450,25 @@ class BuildingEnv(EnvBase):
         return self._core.spec(self._check_reset(), int(i))
 
     def episode_exogenous(self, i: int, cases: TensorDictBase | None = None) -> dict[str, Any]:
-        """Perfect forecast of batch entry ``i``'s current episode (or of ``cases[i]``).
-
-        Returns a dict of numpy float64 arrays / Python scalars: ``spec`` (EpisodeSpec),
-        ``month``, ``day``, ``weekday``, ``row`` (dataset row of 00:00), ``hour`` (288,) h,
-        ``T_out`` (288,) °C, ``Q_solar`` (288, 5) kW, ``Q_int`` (288, 5) kW for steps
-        0…287 (rows r0 … r0+287), ``T_out_hist`` (48,) °C (rows r0-48 … r0-1), ``p_bar``
-        (336,) kW (P̄ of steps 0…335), ``dr_mask`` (288,) bool, ``weights`` (288, 3),
-        ``comfort_low``/``comfort_high`` (288,) °C and ``T_init`` (5,) °C.
-        """
+        """Perfect forecast of batch entry ``i``'s current episode (or of ``cases[i]``);
+        keys as :meth:`BuildingSim.episode_exogenous`."""
         if cases is not None:
-            ep = self._core.episodes(cases[int(i) : int(i) + 1])
-            return self._core.exogenous(ep, 0)
+            return self.sim.episode_exogenous(i, cases)
         return self._core.exogenous(self._check_reset(), int(i))
 
     @property
     def rom_params(self) -> ARXParams:
         """The ARX parameters the env simulates."""
-        return self._core.rom_params
+        return self.sim.rom_params
 
     @property
     def dataset(self) -> BuildingDataset:
-        return self._core.dataset
+        return self.sim.dataset
 
     @property
     def occupied_hours(self) -> tuple[float, float]:
-        return self._core.occupied_hours
+        return self.sim.occupied_hours
 
     def controller_obs(self, td: TensorDictBase) -> list[dict[str, Any]]:
         """Same as :func:`controller_obs`."""
         return controller_obs(td)
-
-

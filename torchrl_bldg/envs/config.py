@@ -39,7 +39,8 @@ def default_dataset() -> BuildingDataset:
 def _fit_hint(folder: Path, dataset: BuildingDataset | None) -> str:
     epw = (dataset.meta.get("weather_file") if dataset is not None else None) or "<the site's EPW>"
     return (
-        f"generate the site's dataset and ROM with `python -m torchrl_bldg.generation.generate --epw {epw} --out {folder}` "
+        "generate the site's dataset and ROM with "
+        f"`python -m torchrl_bldg.generation.generate --epw {epw} --out {folder}` "
         "(fits rom.json from the EnergyPlus runs), or pass rom=ARXParams(...) explicitly"
     )
 
@@ -57,7 +58,9 @@ def load_rom_file(path: str | Path, dataset: BuildingDataset | None = None) -> A
             f"{_fit_hint(path.parent, dataset)}"
         ) from e
     except (KeyError, TypeError, ValueError, IndexError) as e:
-        raise ValueError(f"ROM file {path} is not a valid ARX model ({type(e).__name__}: {e}); {_fit_hint(path.parent, dataset)}") from e
+        raise ValueError(
+            f"ROM file {path} is not a valid ARX model ({type(e).__name__}: {e}); {_fit_hint(path.parent, dataset)}"
+        ) from e
 
 
 def default_rom(dataset: BuildingDataset | None = None) -> ARXParams:
@@ -107,7 +110,9 @@ class EnvConfig:
         object.__setattr__(self, "train_months", months)
         hours = tuple(float(h) for h in self.occupied_hours)
         if len(hours) != 2 or not 0.0 <= hours[0] < hours[1] <= 24.0:
-            raise ValueError(f"occupied_hours must be (start, end) with 0 <= start < end <= 24, got {self.occupied_hours}")
+            raise ValueError(
+                f"occupied_hours must be (start, end) with 0 <= start < end <= 24, got {self.occupied_hours}"
+            )
         object.__setattr__(self, "occupied_hours", hours)
 
     def resolved_dataset(self) -> BuildingDataset:

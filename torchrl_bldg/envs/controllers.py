@@ -1,30 +1,28 @@
-"""Classical controllers (DESIGN.md interface) inside the TorchRL env: the adapter.
+"""What a classical controller (DESIGN.md interface) reads from an env TensorDict.
 
-:func:`controller_obs` turns an env TensorDict into DESIGN.md obs dicts (one per batch
-entry); :class:`ControllerPolicy` wraps one controller per entry (or one stateless
-controller for all) into a TensorDict policy, e.g.
-``env.rollout(288, ControllerPolicy(env, RuleBasedController()))``.
+* :func:`controller_obs` — the DESIGN.md obs dicts (one per batch entry);
+* :func:`episode_specs` — the :class:`~torchrl_bldg.data.dr.EpisodeSpec` of every entry's
+  episode (day + DR event), from the TensorDict's ``month``, ``day`` and DR keys
+  (:data:`~.layout.DR_KEYS`) — what ``controller.reset(spec)`` gets.
+
+Both read only the TensorDict (never the env object). The one adapter that runs
+controllers on these is :class:`torchrl_bldg.evaluation.rollout.ControllerActor`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 
 from ..building import constants as C
-from ..building.actions import to_normalized
-from .layout import OBS_SLICES, OBS_WEEKDAY, split_observation
+from ..data.dr import DREvent, EpisodeSpec
+from .layout import DR_KEYS, OBS_SLICES, OBS_WEEKDAY, split_observation
 
 _WEEKDAY_IN_TIME_FEATURES = OBS_WEEKDAY - OBS_SLICES["time_features"].start
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .building_env import BuildingEnv
-
-__all__ = ["controller_obs", "ControllerPolicy"]
+__all__ = ["controller_obs", "episode_specs"]
 
 
 def controller_obs(td: TensorDictBase) -> list[dict[str, Any]]:
@@ -61,39 +59,24 @@ def controller_obs(td: TensorDictBase) -> list[dict[str, Any]]:
     ]
 
 
-class ControllerPolicy:
-    """TensorDict policy running classical controllers (DESIGN.md interface) in a BuildingEnv.
+def episode_specs(td: TensorDictBase) -> list[EpisodeSpec]:
+    """The episode of every batch entry of an env TensorDict as ``EpisodeSpec`` (day + DR event).
 
-    Args:
-        env: the env (used for batch size, dtype and ``episode_spec`` at step 0).
-        controllers: one controller for all entries (it must then be stateless) or a
-            sequence of ``B`` controllers, one per batch entry.
-
-    ``policy(td)`` writes ``td["action"]`` (normalized ``(B, 6)``) from the physical
-    actions; at ``step_of_day == 0`` it calls ``controller.reset(env.episode_spec(b))``
-    where the controller has a ``reset``.
+    Reads ``month``, ``day``, ``dr_start``, ``dr_duration`` (steps, 0 = no event) and
+    ``dr_limit`` [kW] (the env writes them after every reset and step). The event's ``chi``
+    is not known (NaN); its limit is the env's (in the env's dtype).
     """
-
-    def __init__(self, env: BuildingEnv, controllers: Callable | Sequence[Callable]) -> None:
-        B = env.batch_size[0]
-        if isinstance(controllers, Sequence):
-            if len(controllers) != B:
-                raise ValueError(f"need {B} controllers (one per batch entry), got {len(controllers)}")
-            self.controllers = list(controllers)
-            self._shared = False
-        else:
-            self.controllers = [controllers] * B
-            self._shared = True
-        self.env = env
-
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        obs = controller_obs(td)
-        acts = np.empty((len(obs), C.ACTION_DIM))
-        for b, o in enumerate(obs):
-            ctrl = self.controllers[b]
-            if o["step_of_day"] == 0 and hasattr(ctrl, "reset") and not (self._shared and b > 0):
-                ctrl.reset(None if self._shared else self.env.episode_spec(b))
-            acts[b] = np.asarray(ctrl(o), dtype=np.float64)
-        a = torch.as_tensor(acts, dtype=torch.float64)
-        td.set("action", to_normalized(a).to(device=self.env.device, dtype=self.env.dtype))
-        return td
+    missing = [k for k in ("month", "day", *DR_KEYS) if k not in td.keys()]
+    if missing:
+        raise KeyError(
+            f"episode_specs: the TensorDict lacks {missing} (an env TensorDict has month, day and {list(DR_KEYS)})"
+        )
+    month = td.get("month").cpu().reshape(-1).tolist()
+    day = td.get("day").cpu().reshape(-1).tolist()
+    start = td.get("dr_start").cpu().reshape(-1).tolist()
+    dur = td.get("dr_duration").cpu().reshape(-1).tolist()
+    limit = td.get("dr_limit").detach().to("cpu", torch.float64).reshape(-1).tolist()
+    return [
+        EpisodeSpec(int(m), int(d), DREvent(int(s), int(n), float(p)) if n > 0 else None)
+        for m, d, s, n, p in zip(month, day, start, dur, limit)
+    ]

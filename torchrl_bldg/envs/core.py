@@ -25,12 +25,11 @@ from ..building import constants as C
 from ..building.actions import to_physical
 from ..building.costs import comfort_band, discomfort, dr_violation, energy, hvac_power, stage_cost
 from ..building.rom import ARXModel, ARXParams
-from ..data.dataset import BuildingDataset, ExogenousSeries
+from ..data.dataset import BuildingDataset, DayError, ExogenousSeries
 from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
 from .config import EnvConfig, default_dataset
 from .layout import (
     CASE_KEYS,
-    K,
     OBS_COS_HOUR,
     OBS_DIM,
     OBS_SIN_HOUR,
@@ -47,9 +46,10 @@ from .layout import (
     UNIT_LOC,
     UNIT_SCALE,
     WIN,
+    K,
 )
 
-__all__ = ["StepTerms", "cases_to_td", "get_core"]
+__all__ = ["StepTerms", "cases_to_td", "check_action_dtype", "get_core"]
 
 _S_T_ZONE = OBS_SLICES["T_zone"]
 _S_T_OUT = OBS_SLICES["T_out_hist"]
@@ -131,8 +131,7 @@ class _Core:
         train = sorted(r for (m, d), r in self.valid_days.items() if m in self.train_months)
         if not train:
             raise ValueError(
-                f"no usable days of months {self.train_months} in the dataset "
-                f"(has {min(s.days)}..{max(s.days)})"
+                f"no usable days of months {self.train_months} in the dataset (has {min(s.days)}..{max(s.days)})"
             )
         self.train_rows = torch.tensor(train, dtype=torch.long, device=dev)
         self.rom = ARXModel(rom, dtype=dtype).to(dev)
@@ -197,6 +196,12 @@ class _Core:
             raise ValueError(f"day_row values {bad[:8].tolist()} are not 00:00 rows of usable days")
         if ((start < 0) | (start >= T_STEPS) | (dur < 0)).any():
             raise ValueError("dr_start must be in 0..287 and dr_duration >= 0")
+        if ((dur > 0) & (start + dur > T_STEPS)).any():
+            i = int(((dur > 0) & (start + dur > T_STEPS)).nonzero()[0])
+            raise ValueError(
+                f"case {i}: a DR event from step {int(start[i])} for {int(dur[i])} "
+                f"steps ends past midnight (step {T_STEPS}); an event lies inside its day"
+            )
         has = dur > 0
         if (has & ~(torch.isfinite(limit) & (limit > 0))).any():
             raise ValueError("dr_limit must be a positive finite number of kW where dr_duration > 0")
@@ -231,16 +236,21 @@ class _Core:
 
     # ------------------------------------------------------------------ dynamics
     def physical_action(self, a_norm: torch.Tensor) -> torch.Tensor:
-        """Check, clip to [-1, 1] and map a normalized ``(n, 6)`` action to physical units."""
+        """Check, clip to [-1, 1] and map a normalized ``(n, 6)`` action to physical units.
+
+        Raises ``TypeError`` for a non-tensor, ``ValueError`` for another shape, a bool or
+        integer dtype (never cast) and NaN/inf entries (naming them)."""
         if not isinstance(a_norm, torch.Tensor):
             raise TypeError(
-                f"the action must be a tensor of shape (…, {C.ACTION_DIM}) normalized in [-1, 1], got {type(a_norm).__name__}"
+                f"the action must be a tensor of shape (…, {C.ACTION_DIM}) "
+                f"normalized in [-1, 1], got {type(a_norm).__name__}"
             )
         if a_norm.ndim < 1 or a_norm.shape[-1] != C.ACTION_DIM:
             raise ValueError(
                 f"the action must have shape (…, {C.ACTION_DIM}) = [m_dot_1..m_dot_5, T_da] normalized in [-1, 1], "
                 f"got shape {tuple(a_norm.shape)}"
             )
+        check_action_dtype(a_norm, "BuildingEnv: the action")
         finite = torch.isfinite(a_norm).all(-1)
         if not bool(finite.all()):
             bad = (~finite).nonzero().squeeze(-1)
@@ -366,6 +376,15 @@ class _Core:
         return EpisodeSpec(int(self.row_month[r0]), int(self.row_day[r0]), ev)
 
 
+def check_action_dtype(a: torch.Tensor, what: str) -> None:
+    """Refuse a bool/integer (or complex) action tensor with a ValueError naming its dtype (no silent cast)."""
+    if not a.dtype.is_floating_point:
+        raise ValueError(
+            f"{what} must be a floating-point tensor normalized in [-1, 1] (bool/integer actions are not cast), "
+            f"got dtype {a.dtype}"
+        )
+
+
 _CORES: dict[tuple, tuple[_Core, Any, Any]] = {}
 
 
@@ -401,7 +420,7 @@ def _cases_td(
     for c in cases:
         key = (int(c.month), int(c.day))
         if key not in valid_days:
-            raise KeyError(
+            raise DayError(
                 f"day {key[0]:02d}-{key[1]:02d} is not a usable day of the dataset (it needs the previous "
                 f"day for history and a full day of rows; usable: {min(valid_days)}..{max(valid_days)})"
             )
@@ -435,5 +454,3 @@ def cases_to_td(
     dataset = dataset if dataset is not None else default_dataset()
     s = ExogenousSeries.from_trace(dataset.baseline, dtype=dtype)
     return _cases_td(cases, _usable_days(s), s.T_init, dtype, device)
-
-

@@ -137,7 +137,9 @@ class FiveZoneGymEnv(gym.Env):
         self._T = s.T_next
         self._t += 1
         info = self._info()
-        vals = torch.cat([s.discomfort, s.energy, s.dr_violation, s.power, s.cost, s.comfort_low, s.comfort_high, s.p_bar_now]).tolist()
+        vals = torch.cat(
+            [s.discomfort, s.energy, s.dr_violation, s.power, s.cost, s.comfort_low, s.comfort_high, s.p_bar_now]
+        ).tolist()
         info.update(zip(_STEP_INFO, vals))
         info["action_physical"] = a_phys[0].numpy().astype(np.float64)
         terminated = self._t >= T_STEPS

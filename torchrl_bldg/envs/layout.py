@@ -49,6 +49,7 @@ __all__ = [
     "OBS_HIGH",
     "INFO_KEYS",
     "CASE_KEYS",
+    "DR_KEYS",
     "normalize_observation",
     "split_observation",
 ]
@@ -104,6 +105,8 @@ INFO_KEYS: tuple[str, ...] = (
 )
 #: keys of a cases TensorDict ("T_init" optional on input)
 CASE_KEYS: tuple[str, ...] = ("day_row", "dr_start", "dr_duration", "dr_limit")
+#: the episode's DR event in every env TensorDict (B,): start step, duration in steps (0 = no event), limit kW
+DR_KEYS: tuple[str, ...] = ("dr_start", "dr_duration", "dr_limit")
 
 
 def normalize_observation(pieces: Mapping[str, torch.Tensor]) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""The whole-day rollout behind ``BuildingEnv.evaluate_policy``: lean (ES) or differentiable (DPC).
+"""The whole-day rollout behind ``BuildingSim.evaluate_policy`` (and the env's): lean (ES) or differentiable (DPC).
 
 Both modes run the same step (:meth:`~.core._Core.advance`) and the same observation
 writer (:meth:`~.core._Core.write_observation`); they differ only in how tensors are held:
@@ -17,7 +17,8 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict
 
-from .core import _Core, _Episodes
+from ..building import constants as C
+from .core import _Core, _Episodes, check_action_dtype
 from .layout import OBS_DIM, T_STEPS
 
 __all__ = ["rollout_sums"]
@@ -33,6 +34,9 @@ def rollout_sums(
     bptt_truncation: int | None = None,
 ) -> TensorDict:
     """Run ``policy`` (normalized ``(n, 108) → (n, 6)``) for 288 steps on the episodes ``ep``.
+
+    The policy must return a floating-point tensor: a bool/integer action is a ``ValueError``
+    naming its dtype (never cast), a non-tensor a ``TypeError`` — also with ``check_finite=False``.
 
     Returns:
         TensorDict(batch ``[n]``): ``"return"`` (Σ reward), ``"cost"``, ``"discomfort"``,
@@ -56,6 +60,11 @@ def rollout_sums(
                 obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)  # fresh: the graph keeps the old one
             core.write_observation(obs, T, t, ep)
             a = policy(obs)
+            if not isinstance(a, torch.Tensor):
+                raise TypeError(
+                    f"evaluate_policy: the policy must return a tensor (n, {C.ACTION_DIM}), got {type(a).__name__}"
+                )
+            check_action_dtype(a, "evaluate_policy: the policy's action")
             a_phys = core.physical_action(a) if check_finite else core.to_physical_clipped(a)
             s = core.advance(T, a_phys, t, ep)
             T = s.T_next

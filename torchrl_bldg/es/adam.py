@@ -28,7 +28,9 @@ class TensorDictAdam:
         beta1, beta2, eps: Adam constants.
     """
 
-    def __init__(self, params: TensorDictBase, lr: float, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8) -> None:
+    def __init__(
+        self, params: TensorDictBase, lr: float, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8
+    ) -> None:
         if lr <= 0:
             raise ValueError(f"learning rate must be positive, got {lr}")
         self.lr = float(lr)
@@ -74,7 +76,9 @@ class TensorDictAdam:
             flat = store.flatten_keys(".")
             src = state[name]
             if set(src) != set(flat.keys()):
-                raise KeyError(f"Adam state '{name}' keys differ from the parameters: {sorted(set(src) ^ set(flat.keys()))}")
+                raise KeyError(
+                    f"Adam state '{name}' keys differ from the parameters: {sorted(set(src) ^ set(flat.keys()))}"
+                )
             for k, t in src.items():
                 store.get(tuple(k.split("."))).copy_(t)
         self.t = int(state["t"])

@@ -1,4 +1,4 @@
-"""OpenAI-ES (Salimans et al. 2017) as RLlib ran it, on a population TensorDict (SPEC §4).
+"""OpenAI-ES (Salimans et al. 2017) as RLlib ran it, on a population TensorDict (PROBLEM.md §4).
 
 One generation ``g``:
 
@@ -22,8 +22,9 @@ run exactly, and any process can evaluate any slice of pairs (the Ray backend).
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import torch
@@ -57,7 +58,9 @@ class EpisodicTask(Protocol):
 
     def sample_cases(self, n: int, generator: torch.Generator | None = None) -> TensorDictBase: ...
 
-    def evaluate_policy(self, policy: Callable[[torch.Tensor], torch.Tensor], cases: TensorDictBase | None = None) -> TensorDictBase: ...
+    def evaluate_policy(
+        self, policy: Callable[[torch.Tensor], torch.Tensor], cases: TensorDictBase | None = None
+    ) -> TensorDictBase: ...
 
 
 @dataclass
@@ -91,27 +94,25 @@ class ESConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for f in fields(self):  # coerce numbers given as strings (e.g. YAML 1.1 reads "5e-6" as text)
-            if f.type in ("int", "float", int, float):
-                setattr(self, f.name, (int if f.type in ("int", int) else float)(getattr(self, f.name)))
+        """Range checks; messages name the field as ``field=value: why``."""
         if self.population_size < 2:
-            raise ValueError(f"population_size must be >= 2, got {self.population_size}")
+            raise ValueError(f"population_size={self.population_size}: must be >= 2 (antithetic pairs)")
         if self.episodes_per_member < 1:
-            raise ValueError(f"episodes_per_member must be >= 1, got {self.episodes_per_member}")
-        if not self.sigma > 0:
-            raise ValueError(f"sigma must be positive, got {self.sigma}")
-        if self.l2_coeff < 0:
-            raise ValueError(f"l2_coeff must be >= 0, got {self.l2_coeff}")
+            raise ValueError(f"episodes_per_member={self.episodes_per_member}: must be >= 1")
+        for k in ("sigma", "lr", "adam_eps"):
+            if not 0 < getattr(self, k) < math.inf:
+                raise ValueError(f"{k}={getattr(self, k)}: must be a finite number > 0")
+        if not 0 <= self.l2_coeff < math.inf:
+            raise ValueError(f"l2_coeff={self.l2_coeff}: must be a finite number >= 0")
+        for k in ("adam_beta1", "adam_beta2"):
+            if not 0 <= getattr(self, k) < 1:
+                raise ValueError(f"{k}={getattr(self, k)}: must be in [0, 1)")
+        if self.perturbation not in ("lowrank", "dense"):
+            raise ValueError(f"perturbation={self.perturbation!r}: use 'lowrank' or 'dense'")
+        if self.rank < 1:
+            raise ValueError(f"rank={self.rank}: must be >= 1")
         if self.fitness_shaping not in ("centered_rank", "none"):
-            raise ValueError(f"fitness_shaping must be 'centered_rank' or 'none', got {self.fitness_shaping!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "ESConfig":
-        names = {f.name for f in fields(cls)}
-        extra = set(d) - names
-        if extra:
-            raise ValueError(f"unknown ES config keys {sorted(extra)}")
-        return cls(**d)
+            raise ValueError(f"fitness_shaping={self.fitness_shaping!r}: use 'centered_rank' or 'none'")
 
 
 @dataclass

@@ -157,7 +157,9 @@ def lowrank_factors(noise: TensorDictBase, layout: NoiseLayout, sigma: float) ->
     return tuple(out)
 
 
-def lowrank_forward(policy: PolicyMLP, noise: TensorDictBase, obs: torch.Tensor, sigma: float, layout: NoiseLayout) -> torch.Tensor:
+def lowrank_forward(
+    policy: PolicyMLP, noise: TensorDictBase, obs: torch.Tensor, sigma: float, layout: NoiseLayout
+) -> torch.Tensor:
     """Fused low-rank population forward (vmap over members, shared center matmul).
 
     Args:
@@ -246,4 +248,3 @@ def population_policy(
 def count_flops_per_obs(policy: PolicyMLP) -> int:
     """Multiply-adds ×2 of one shared-weight forward pass per observation (for rooflines)."""
     return sum(2 * o * i for o, i in policy.layer_shapes())
-

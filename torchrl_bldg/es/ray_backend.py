@@ -1,4 +1,4 @@
-"""The ES population split over Ray actors (SPEC §4; Salimans et al. 2017, Algorithm 2).
+"""The ES population split over Ray actors (PROBLEM.md §4; Salimans et al. 2017, Algorithm 2).
 
 Protocol
 --------
@@ -83,7 +83,7 @@ class ESWorker:
         torch.set_num_threads(max(1, int(num_threads)))
         self.worker_id = int(worker_id)
         self.task = task_factory()
-        self.es = OpenAIES(PolicyMLP.from_config(policy_config), ESConfig.from_dict(es_config))
+        self.es = OpenAIES(PolicyMLP.from_config(policy_config), ESConfig(**es_config))
         self.synced = False
         self.fault = fault
         self.updates_applied = 0
@@ -121,7 +121,12 @@ class ESWorker:
         if not self.synced or es.generation != generation or es.fingerprint() != fingerprint:
             return {"status": "sync", "generation": es.generation}
         f = self.fault
-        if f is not None and f.worker == self.worker_id and f.generation == generation and not os.path.exists(f.flag_file):
+        if (
+            f is not None
+            and f.worker == self.worker_id
+            and f.generation == generation
+            and not os.path.exists(f.flag_file)
+        ):
             with open(f.flag_file, "w") as fh:
                 fh.write(f"worker {self.worker_id} pid {os.getpid()} crashed at generation {generation}\n")
             os._exit(1)
@@ -258,7 +263,9 @@ class RayBackend:
                 out = ray.get(ref)
             except ray.exceptions.RayActorError as e:
                 self.stats.actor_failures += 1
-                self.stats.events.append(f"gen {g}: actor {i} failed ({type(e).__name__}); re-evaluating pairs {self.slices[i]}")
+                self.stats.events.append(
+                    f"gen {g}: actor {i} failed ({type(e).__name__}); re-evaluating pairs {self.slices[i]}"
+                )
                 if attempt >= self.max_attempts:
                     raise RuntimeError(f"ES generation {g}: slice {self.slices[i]} failed {attempt} times") from e
                 self.stats.reevaluated_slices += 1

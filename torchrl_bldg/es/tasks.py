@@ -32,7 +32,9 @@ class TrackingTask:
         seed: fixes ``K*`` and the action-coupling matrix.
     """
 
-    def __init__(self, obs_dim: int = C.OBS_DIM, act_dim: int = C.ACTION_DIM, episode_steps: int = 16, seed: int = 0) -> None:
+    def __init__(
+        self, obs_dim: int = C.OBS_DIM, act_dim: int = C.ACTION_DIM, episode_steps: int = 16, seed: int = 0
+    ) -> None:
         g = torch.Generator().manual_seed(int(seed))
         self.obs_dim, self.act_dim, self.episode_steps = int(obs_dim), int(act_dim), int(episode_steps)
         self.K = torch.randn(act_dim, obs_dim, generator=g) * (1.5 / obs_dim**0.5)
@@ -45,7 +47,9 @@ class TrackingTask:
         return TensorDict({"x0": x0}, batch_size=[int(n)])
 
     @torch.no_grad()
-    def evaluate_policy(self, policy: Callable[[torch.Tensor], torch.Tensor], cases: TensorDictBase | None = None) -> TensorDict:
+    def evaluate_policy(
+        self, policy: Callable[[torch.Tensor], torch.Tensor], cases: TensorDictBase | None = None
+    ) -> TensorDict:
         """Run ``policy: (n, obs_dim) → (n, act_dim)`` on the cases; episode sums ``return``/``cost``."""
         if cases is None:
             raise ValueError("TrackingTask.evaluate_policy needs cases")

@@ -1,18 +1,21 @@
-"""Closed-loop evaluation of classical controllers in :class:`~torchrl_bldg.envs.BuildingEnv`.
+"""Closed-loop evaluation of classical controllers in :class:`~torchrl_bldg.envs.BuildingEnv`: one case at a time,
+and the controller factories.
 
 Any DESIGN.md controller (callable ``obs dict -> (6,)`` physical action, optional
 ``reset(spec)``) runs through the env in eval mode:
 
 * :func:`run_episode` — one case, ``B = 1`` (stateful controllers such as the MPCs);
-* :func:`run_cases` — many cases, one after the other (``B = 1`` each), or batched over
-  all cases in one env (``batched=True``; only for stateless controllers such as the
-  rule-based one: one controller object serves every entry).
+* many cases: :func:`.rollout.run_cases` (all cases in one env: a shared stateless
+  controller such as the rule-based one, or one controller per case) or
+  :func:`.parallel.evaluate_parallel` (one ``B = 1`` env per case, a controller built for
+  each by a picklable ``factory(env)``: :class:`RuleBasedFactory`, :class:`MPCFactory`).
 
-The episodes run through the one loop of :mod:`.rollout` (shared with neural policies);
-every step is recorded in a per-step trace (:data:`.kpis.TRACE_COLUMNS`) built from the
-env's own step outputs, and :func:`.kpis.episode_kpis` turns a trace into the daily totals
-and the SPEC §7 KPIs in physical units. :mod:`.protocol` runs the full evaluation protocol
-(any mix of controllers and policies, ROM and EnergyPlus plants).
+The episodes run through the one loop and the one controller adapter of :mod:`.rollout`
+(:func:`.rollout.rollout`, :class:`.rollout.ControllerActor`, shared with neural
+policies); every step is recorded in a per-step trace (:data:`.kpis.TRACE_COLUMNS`) built
+from the env's own step outputs, and :func:`.kpis.episode_kpis` turns a trace into the
+daily totals and the PROBLEM.md §7 KPIs in physical units. :mod:`.protocol` runs the full
+evaluation protocol (any mix of controllers and policies, ROM and EnergyPlus plants).
 
 Actions are handed to the env in its normalized space (``building.actions.to_normalized``);
 use ``dtype=torch.float64`` (the default here) so the round trip is exact to ~1e-15.
@@ -39,15 +42,13 @@ ControllerFactory = Callable[[Any], Controller]
 
 
 def _make_env(cases: Sequence[EpisodeSpec], env_kwargs: dict[str, Any] | None):
+    """:func:`.rollout.make_eval_env` (the name the workers and benchmarks use)."""
     return make_eval_env(cases, env_kwargs)
 
 
-def _rollout(env, controllers: Sequence[Controller], specs: Sequence[EpisodeSpec]) -> list[EpisodeResult]:
-    """``controllers[b]`` on entry ``b`` of ``env`` through :func:`.rollout.rollout`."""
-    return rollout(env, ControllerActor(list(controllers)), specs)
-
-
-def run_episode(controller: Controller, spec: EpisodeSpec, env_kwargs: dict[str, Any] | None = None, env=None) -> EpisodeResult:
+def run_episode(
+    controller: Controller, spec: EpisodeSpec, env_kwargs: dict[str, Any] | None = None, env=None
+) -> EpisodeResult:
     """Run ``controller`` for one day (``spec``) in a ``B = 1`` eval-mode env.
 
     Args:
@@ -59,42 +60,7 @@ def run_episode(controller: Controller, spec: EpisodeSpec, env_kwargs: dict[str,
     """
     if env is None:
         env = _make_env([spec], env_kwargs)
-    return _rollout(env, [controller], [spec])[0]
-
-
-def run_cases(
-    controller: Controller | ControllerFactory,
-    cases: Sequence[EpisodeSpec],
-    env_kwargs: dict[str, Any] | None = None,
-    batched: bool = False,
-    is_factory: bool | None = None,
-    progress: bool = False,
-) -> list[EpisodeResult]:
-    """Run one controller (or a ``factory(env) -> controller``) over ``cases``.
-
-    ``batched=True`` runs all cases in one env of ``B = len(cases)`` with the same
-    (stateless) controller object for every entry (``reset(None)`` is called once).
-    Otherwise each case is its own ``B = 1`` episode; a factory is called once per case
-    with that case's env.
-    """
-    cases = list(cases)
-    if is_factory is None:
-        is_factory = isinstance(controller, ControllerFactoryWrapper)
-    if batched:
-        env = _make_env(cases, env_kwargs)
-        ctl = controller(env) if is_factory else controller
-        return _rollout(env, [ctl] * len(cases), cases)
-    out = []
-    it = cases
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(cases, desc="closed loop", unit="day")
-    for spec in it:
-        env = _make_env([spec], env_kwargs)
-        ctl = controller(env) if is_factory else controller
-        out.append(run_episode(ctl, spec, env=env))
-    return out
+    return rollout(env, ControllerActor([controller]), [spec])[0]
 
 
 # ----------------------------------------------------------------------------- factories
@@ -163,5 +129,14 @@ def summarize(results: Sequence[EpisodeResult]) -> pd.DataFrame:
     """One row per episode: controller, case label, has-DR flag and all totals."""
     rows = []
     for r in results:
-        rows.append({"controller": r.controller, "case": r.spec.label, "month": r.spec.month, "day": r.spec.day, "has_dr": r.spec.dr is not None, **r.totals})
+        rows.append(
+            {
+                "controller": r.controller,
+                "case": r.spec.label,
+                "month": r.spec.month,
+                "day": r.spec.day,
+                "has_dr": r.spec.dr is not None,
+                **r.totals,
+            }
+        )
     return pd.DataFrame(rows)

@@ -1,4 +1,4 @@
-"""Per-step trace format, the stage terms of a trace, and daily KPIs (SPEC §7).
+"""Per-step trace format, the stage terms of a trace, and daily KPIs (PROBLEM.md §7).
 
 One trace format serves every controller (neural policy or classical controller) and
 every plant (the ROM env or EnergyPlus): a pandas DataFrame with one row per 5-minute
@@ -84,7 +84,9 @@ KPI_KEYS: tuple[str, ...] = (
 )
 
 
-def occupied(hour: np.ndarray, weekday: np.ndarray, occupied_hours: tuple[float, float] = C.OCCUPIED_HOURS) -> np.ndarray:
+def occupied(
+    hour: np.ndarray, weekday: np.ndarray, occupied_hours: tuple[float, float] = C.OCCUPIED_HOURS
+) -> np.ndarray:
     """Occupied steps (bool): weekday and ``occupied_hours[0] <= hour < occupied_hours[1]``
     (the condition :func:`~torchrl_bldg.building.costs.comfort_band` applies)."""
     h = np.asarray(hour, dtype=np.float64)
@@ -166,7 +168,7 @@ def make_trace(columns: dict[str, np.ndarray], occupied_hours: tuple[float, floa
 
 
 def episode_kpis(trace: pd.DataFrame) -> dict[str, float]:
-    """Daily totals and SPEC §7 KPIs of a :data:`TRACE_COLUMNS` trace.
+    """Daily totals and PROBLEM.md §7 KPIs of a :data:`TRACE_COLUMNS` trace.
 
     Returns:
         ``cost`` (Σ stage cost) and its terms ``cost_discomfort`` / ``cost_energy`` /

@@ -59,7 +59,14 @@ def case_record(spec: EpisodeSpec) -> dict[str, Any]:
         "case": spec.label,
         "month": spec.month,
         "day": spec.day,
-        "dr": None if ev is None else {"start_step": ev.start, "duration_steps": ev.duration, "p_limit_kw": ev.p_limit, "chi": None if math.isnan(ev.chi) else ev.chi},
+        "dr": None
+        if ev is None
+        else {
+            "start_step": ev.start,
+            "duration_steps": ev.duration,
+            "p_limit_kw": ev.p_limit,
+            "chi": None if math.isnan(ev.chi) else ev.chi,
+        },
     }
 
 

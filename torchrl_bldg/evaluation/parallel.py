@@ -97,7 +97,9 @@ def evaluate_parallel(
                 bar.update(1)
         else:
             ctx = get_context("spawn")
-            with ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(factory, env_kwargs)) as pool:
+            with ProcessPoolExecutor(
+                n_workers, mp_context=ctx, initializer=_init_worker, initargs=(factory, env_kwargs)
+            ) as pool:
                 pending = {pool.submit(_run_case, i, s) for i, s in enumerate(cases)}
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)

@@ -1,4 +1,4 @@
-"""The evaluation protocol (SPEC §7, paper §V): any mix of controllers on identical cases.
+"""The evaluation protocol (PROBLEM.md §7, paper §V): any mix of controllers on identical cases.
 
 Controllers are described by picklable :class:`ControllerSpec` objects (built in the
 worker that runs them, so Pyomo models and solver state never cross processes):
@@ -23,7 +23,7 @@ tables are computed from the traces (:func:`kpi_rows`, :func:`table_iii`, :func:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -119,7 +119,10 @@ def standard_controller(key: str, mpc_options: dict[str, Any] | None = None, nam
     ``oracle_resolve_every`` sets the oracle's ``resolve_every`` only)."""
     k = key.strip().lower()
     if k not in STANDARD_CONTROLLERS:
-        raise KeyError(f"unknown controller {key!r}: use one of {sorted(STANDARD_CONTROLLERS)} or a policy URI (models:/…, runs:/…, a path)")
+        raise KeyError(
+            f"unknown controller {key!r}: use one of {sorted(STANDARD_CONTROLLERS)} "
+            "or a policy URI (models:/…, runs:/…, a path)"
+        )
     table_name, kind, opts = STANDARD_CONTROLLERS[k]
     opts = dict(opts)
     if kind == "mpc" and mpc_options:
@@ -131,6 +134,59 @@ def standard_controller(key: str, mpc_options: dict[str, Any] | None = None, nam
                 extra["resolve_every"] = int(oracle_every)
         opts.update(extra)
     return ControllerSpec(name or table_name, kind, opts, source=k)
+
+
+def parse_controller_entry(entry: str) -> tuple[str | None, str]:
+    """``"NAME=source"`` → ``(NAME, source)``; ``"source"`` → ``(None, source)``."""
+    s = str(entry).strip()
+    head, sep, tail = s.partition("=")
+    if sep and ":" not in head and "/" not in head:
+        return head.strip(), tail.strip()
+    return None, s
+
+
+def build_controllers(
+    entries: Sequence[str], mpc_options: dict[str, Any], load: Callable[[str], tuple[Any, dict[str, Any]]]
+) -> tuple[list[ControllerSpec], dict[str, dict[str, Any]]]:
+    """Controller entries (``rule-based``, ``mpc-rom``, ``mpc-lin``, ``oracle``, a policy URI or
+    path, ``NAME=<entry>``) → specs and the record of where each came from; ``load(source)`` →
+    ``(policy, record)`` loads a policy (the recipe's registry access). Every entry is checked here,
+    before anything runs: a misspelled controller gets a "did you mean", a name may appear once."""
+    import difflib
+    from pathlib import Path
+
+    if not entries:
+        raise ValueError("controllers=[]: name at least one controller or policy")
+    specs, records = [], {}
+    for entry in entries:
+        name, source = parse_controller_entry(entry)
+        if source.lower() in STANDARD_CONTROLLERS:
+            spec = standard_controller(source, mpc_options, name)
+            rec = {"kind": spec.kind, "source": source, "options": spec.options}
+        elif "/" in source or ":" in source or Path(source).exists():
+            try:
+                policy, rec = load(source)
+            except Exception as e:
+                raise ValueError(
+                    f"controllers: cannot load policy {source!r} "
+                    f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
+                ) from None
+            spec, rec = (
+                ControllerSpec(name or policy_name(source), "policy", policy=policy.eval(), source=source),
+                {"kind": "policy", **rec},
+            )
+        else:
+            hint = difflib.get_close_matches(source.lower(), list(STANDARD_CONTROLLERS), n=1, cutoff=0.6)
+            raise ValueError(
+                f"controllers: unknown controller {source!r}"
+                + (f" — did you mean '{hint[0]}'?" if hint else "")
+                + f" (use one of {sorted(STANDARD_CONTROLLERS)}, a policy URI models:/…, runs:/… or a policy folder)"
+            )
+        if spec.name in records:
+            raise ValueError(f"controllers: {spec.name!r} appears twice; give each entry its own name (NAME=<entry>)")
+        specs.append(spec)
+        records[spec.name] = rec
+    return specs, records
 
 
 # ----------------------------------------------------------------------------- work items
@@ -177,11 +233,7 @@ class ProtocolResult:
         """Long-format traces: :data:`~.kpis.ID_COLUMNS` + :data:`~.kpis.TRACE_COLUMNS`."""
         frames = []
         for r in self.results:
-            ids = pd.DataFrame(
-                {"plant": r.plant, "controller": r.controller, "case": r.spec.label, "month": r.spec.month, "day": r.spec.day, "has_dr": int(r.spec.dr is not None)},
-                index=r.trace.index,
-            )
-            frames.append(pd.concat([ids, r.trace], axis=1))
+            frames.append(pd.concat([pd.DataFrame(episode_ids(r), index=r.trace.index), r.trace], axis=1))
         return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(ID_COLUMNS))
 
     def kpis(self) -> pd.DataFrame:
@@ -194,9 +246,43 @@ class ProtocolResult:
     def kpi_table(self) -> pd.DataFrame:
         return kpi_table(self.kpis())
 
+    def metrics(self) -> dict[str, float]:
+        """Table III and the KPI table as flat MLflow metrics: ``<plant>/<controller>/cost_dr``,
+        ``…/cost_non_dr`` and ``<plant>/<controller>/<day type>/<KPI>`` (NaNs left out)."""
+        m: dict[str, float] = {}
+        for _, r in self.table_iii().iterrows():
+            m |= {
+                f"{r['plant']}/{r['controller']}/cost_non_dr": float(r["non_dr"]),
+                f"{r['plant']}/{r['controller']}/cost_dr": float(r["dr"]),
+            }
+        kpis = (
+            "occupied_discomfort_Kh",
+            "energy",
+            "peak_power",
+            "dr_energy_above_limit_kwh",
+            "dr_max_exceedance_kw",
+            "decision_time_mean_s",
+        )
+        for _, r in self.kpi_table().iterrows():
+            m |= {f"{r['plant']}/{r['controller']}/{r['day_type']}/{k}": float(r[k]) for k in kpis}
+        return {k.replace("@", "_"): v for k, v in m.items() if v == v}
+
     def results_json(self) -> dict[str, Any]:
         """``{"rom": {"<controller>": {"non_dr": mean daily cost, "dr": …}}, "energyplus": {…}}``."""
         return results_dict(self.table_iii())
+
+
+def episode_ids(r: EpisodeResult) -> dict[str, Any]:
+    """The :data:`~.kpis.ID_COLUMNS` of one episode: plant, controller, case label, month, day, has_dr."""
+    s = r.spec
+    return {
+        "plant": r.plant,
+        "controller": r.controller,
+        "case": s.label,
+        "month": s.month,
+        "day": s.day,
+        "has_dr": int(s.dr is not None),
+    }
 
 
 def kpi_rows(results: Sequence[EpisodeResult]) -> pd.DataFrame:
@@ -205,8 +291,7 @@ def kpi_rows(results: Sequence[EpisodeResult]) -> pd.DataFrame:
     rows = []
     for r in results:
         extra = {k: v for k, v in r.totals.items() if k.startswith(("ctl_", "plant_"))}
-        ids = {"plant": r.plant, "controller": r.controller, "case": r.spec.label, "month": r.spec.month, "day": r.spec.day, "has_dr": int(r.spec.dr is not None)}
-        rows.append({**ids, **episode_kpis(r.trace), **extra})
+        rows.append({**episode_ids(r), **episode_kpis(r.trace), **extra})
     return pd.DataFrame(rows)
 
 
@@ -230,12 +315,17 @@ def table_iii(kpis: pd.DataFrame) -> pd.DataFrame:
 
 
 def kpi_table(kpis: pd.DataFrame) -> pd.DataFrame:
-    """Mean daily KPIs per (plant, controller, DR / non-DR day) — SPEC §7 units
+    """Mean daily KPIs per (plant, controller, DR / non-DR day) — PROBLEM.md §7 units
     (K·h, kWh, kW, s), plus the mean daily cost terms; ``dr_max_exceedance_kw`` is the
     maximum over the days, ``decision_time_p95_s`` the maximum of the daily p95."""
     rows = []
     for (plant, ctl, has_dr), g in kpis.groupby(["plant", "controller", "has_dr"], sort=False):
-        row: dict[str, Any] = {"plant": plant, "controller": ctl, "day_type": "dr" if has_dr else "non_dr", "n_days": len(g)}
+        row: dict[str, Any] = {
+            "plant": plant,
+            "controller": ctl,
+            "day_type": "dr" if has_dr else "non_dr",
+            "n_days": len(g),
+        }
         for k in KPI_KEYS:
             if k in ("dr_max_exceedance_kw", "decision_time_p95_s"):
                 row[k] = float(g[k].max())
@@ -317,7 +407,16 @@ def run_protocol(
     for pos, item in light:  # seconds: batched in the driver
         slots[pos] = run_item(item)
     if heavy:
-        outs = map_tasks(run_item, [it for _, it in heavy], backend=backend, n_workers=n_workers, address=address, progress=progress, desc="evaluation", postfix=_postfix)
+        outs = map_tasks(
+            run_item,
+            [it for _, it in heavy],
+            backend=backend,
+            n_workers=n_workers,
+            address=address,
+            progress=progress,
+            desc="evaluation",
+            postfix=_postfix,
+        )
         for (pos, _), res in zip(heavy, outs):
             slots[pos] = res
     results = [r for pos in sorted(slots) for r in slots[pos]]
@@ -333,5 +432,12 @@ def summary_ratios(table: pd.DataFrame, reference: str = "MPC-ROM") -> pd.DataFr
         for _, r in g.iterrows():
             rn = float(ref["non_dr"].iloc[0]) if len(ref) else np.nan
             rd = float(ref["dr"].iloc[0]) if len(ref) else np.nan
-            rows.append({"plant": plant, "controller": r["controller"], f"non_dr_vs_{reference}": r["non_dr"] / rn, f"dr_vs_{reference}": r["dr"] / rd})
+            rows.append(
+                {
+                    "plant": plant,
+                    "controller": r["controller"],
+                    f"non_dr_vs_{reference}": r["non_dr"] / rn,
+                    f"dr_vs_{reference}": r["dr"] / rd,
+                }
+            )
     return pd.DataFrame(rows)

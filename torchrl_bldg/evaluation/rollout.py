@@ -9,13 +9,18 @@ Two kinds of *actors* run through the same loop and give traces with identical c
 * :class:`ControllerActor` — DESIGN.md classical controllers (``obs dict → (6,)``
   physical action, optional ``reset(spec)``): either one object *shared* by every batch
   entry (it must be stateless across entries, e.g. the rule-based controller) or one
-  object *per entry* (stateful, e.g. an MPC).
+  object *per entry* (stateful, e.g. an MPC). It is the package's one controller
+  adapter: this loop, the EnergyPlus plant (:mod:`.energyplus`) and TorchRL (it is also a
+  TensorDict policy, ``env.rollout(288, ControllerActor(ctrl))``) run controllers through it.
 
-Reset rule (the same for every caller): after ``env.reset()``, a per-entry controller gets
-``reset(spec_b)`` with its entry's case (day + DR event) and ``reset_stats()`` when it has
-one; a shared controller gets ``reset(None)`` once. Policies have no reset. Then 288 steps
-are taken; each step's decision time is measured around the controller calls (a policy's
-batched call time is divided by the batch size).
+Reset rule (the same for every caller, :meth:`ControllerActor.reset`): after
+``env.reset()``, a per-entry controller gets ``reset(spec_b)`` with its entry's case (day +
+DR event) and ``reset_stats()`` when it has one; a shared controller gets ``reset(None)``
+once. The specs are read from the env's reset TensorDict (``month``, ``day``,
+``dr_start``, ``dr_duration``, ``dr_limit``: :func:`torchrl_bldg.envs.episode_specs`),
+never asked of the env. Policies have no reset. Then 288 steps are taken; each step's
+decision time is measured around the controller calls (a policy's batched call time is
+divided by the batch size).
 
 Use: ``results = rollout(env, actor)`` on an eval-mode env (one :class:`EpisodeResult` per
 batch entry), or ``run_cases(actor, cases, env_kwargs)`` which builds the env
@@ -32,6 +37,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
+from tensordict import TensorDictBase
 
 from ..building import constants as C
 from ..building.actions import to_normalized
@@ -97,13 +103,28 @@ class PolicyActor:
         with torch.no_grad():
             a = self.fn()(obs.to(self.obs_dtype()))
         if not isinstance(a, torch.Tensor) or a.shape[-1] != C.ACTION_DIM:
-            raise ValueError(f"policy {self.name!r} must return a tensor (..., {C.ACTION_DIM}); got {getattr(a, 'shape', type(a))}")
+            raise ValueError(
+                f"policy {self.name!r} must return a tensor (..., {C.ACTION_DIM}); got {getattr(a, 'shape', type(a))}"
+            )
         return a
 
 
 @dataclass
 class ControllerActor:
-    """Classical controllers: one shared object (stateless) or a list with one per batch entry."""
+    """The one adapter that runs classical controllers (DESIGN.md interface) in the env.
+
+    ``controllers``: one object *shared* by every batch entry (it must be stateless across
+    entries, e.g. the rule-based controller) or a list with one object *per entry*
+    (stateful, e.g. an MPC). The evaluation loop (:func:`rollout`), the EnergyPlus plant
+    (:mod:`.energyplus`) and TorchRL (the actor is a TensorDict policy:
+    ``env.rollout(288, ControllerActor(ctrl))``) all run controllers through it.
+
+    Reset rule (:meth:`reset`): a per-entry controller gets ``reset_stats()`` (when it has
+    one) and ``reset(spec_b)`` with its entry's case; a shared controller gets
+    ``reset(None)`` once. The specs come from the env's TensorDict
+    (:func:`torchrl_bldg.envs.episode_specs`: ``month``, ``day`` and the DR keys) — a
+    controller never asks the env.
+    """
 
     controllers: Controller | Sequence[Controller]
     name: str | None = None
@@ -124,6 +145,55 @@ class ControllerActor:
             return self.name
         c = self.controllers[0] if isinstance(self.controllers, (list, tuple)) else self.controllers
         return controller_name(c)
+
+    def reset(self, specs: Sequence[EpisodeSpec], entries: Sequence[int] | None = None) -> list[Controller]:
+        """Start new episodes: apply the reset rule to ``entries`` (default all) of ``len(specs)`` entries.
+
+        Args:
+            specs: the case of every batch entry (e.g. ``episode_specs(td)`` of the reset TensorDict).
+            entries: the entries whose episodes start (their per-entry controllers are reset).
+        Returns:
+            the controllers of the entries (for :meth:`decide`).
+        """
+        ctls, shared = self.per_entry(len(specs))
+        if shared:
+            if hasattr(ctls[0], "reset"):
+                ctls[0].reset(None)
+            return ctls
+        for b in range(len(specs)) if entries is None else entries:
+            c = ctls[b]
+            if hasattr(c, "reset_stats"):
+                c.reset_stats()
+            if hasattr(c, "reset"):
+                c.reset(specs[b])
+        return ctls
+
+    @staticmethod
+    def decide(ctls: Sequence[Controller], obs: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
+        """``ctls[b](obs[b])`` for every entry: physical actions ``(B, 6)`` and each call's wall time ``(B,)`` [s]."""
+        phys = np.empty((len(obs), C.ACTION_DIM))
+        dts = np.empty(len(obs))
+        for b, o in enumerate(obs):
+            t0 = time.perf_counter()
+            phys[b] = ctls[b](o)
+            dts[b] = time.perf_counter() - t0
+        return phys, dts
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        """TensorDict policy: reset the entries at ``step_of_day == 0`` (specs from ``td``),
+        then write ``td["action"]`` (normalized, the observation's dtype and device)."""
+        from ..envs import controller_obs, episode_specs
+
+        obs = controller_obs(td)
+        starts = [b for b, o in enumerate(obs) if o["step_of_day"] == 0]
+        if starts:
+            ctls = self.reset(episode_specs(td), starts)
+        else:
+            ctls, _ = self.per_entry(len(obs))
+        phys, _ = self.decide(ctls, obs)
+        x = td.get("observation")
+        td.set("action", controller_action_to_env(phys, x.dtype).to(x.device))
+        return td
 
 
 Actor = PolicyActor | ControllerActor
@@ -152,41 +222,30 @@ def rollout(env, actor: Actor, specs: Sequence[EpisodeSpec] | None = None) -> li
     Args:
         env: :class:`~torchrl_bldg.envs.BuildingEnv` (``mode="eval"``; its cases are the episodes).
         actor: :class:`PolicyActor` or :class:`ControllerActor`.
-        specs: the env's cases as ``EpisodeSpec`` (handed to ``reset(spec)`` and kept in
-            the results); default: rebuilt from the env (``env.episode_spec``, where a DR
-            event's ``chi`` is not known).
+        specs: the env's cases as ``EpisodeSpec`` (kept in the results; checked against the
+            episodes the env's reset TensorDict describes); default: those episodes
+            (:func:`~torchrl_bldg.envs.episode_specs`, where a DR event's ``chi`` is not known).
     Returns:
         one :class:`EpisodeResult` per batch entry, in batch order.
     """
-    from ..envs import controller_obs, split_observation
+    from ..envs import controller_obs, episode_specs, split_observation
 
     B = env.batch_size[0]
     td = env.reset()
-    if specs is None:
-        specs = [env.episode_spec(b) for b in range(B)]
-    specs = list(specs)
+    running = episode_specs(td)  # what the env runs, read from its TensorDict
+    specs = list(running if specs is None else specs)
     if len(specs) != B:
         raise ValueError(f"{len(specs)} specs for an env of batch size {B}")
-    for b, s in enumerate(specs):
-        e = env.episode_spec(b)
-        if (e.month, e.day) != (s.month, s.day) or (e.dr is None) != (s.dr is None) or (
-            s.dr is not None and (e.dr.start, e.dr.duration) != (s.dr.start, s.dr.duration)
+    for b, (s, e) in enumerate(zip(specs, running)):
+        if (
+            (e.month, e.day) != (s.month, s.day)
+            or (e.dr is None) != (s.dr is None)
+            or (s.dr is not None and (e.dr.start, e.dr.duration) != (s.dr.start, s.dr.duration))
         ):
             raise ValueError(f"batch entry {b} of the env runs {e.label}, not {s.label}")
     exo = [env.episode_exogenous(b) for b in range(B)]
     is_policy = isinstance(actor, PolicyActor)
-    ctls: list[Controller] = []
-    if not is_policy:
-        ctls, shared = actor.per_entry(B)
-        if shared:
-            if hasattr(ctls[0], "reset"):
-                ctls[0].reset(None)
-        else:
-            for b, c in enumerate(ctls):
-                if hasattr(c, "reset_stats"):
-                    c.reset_stats()
-                if hasattr(c, "reset"):
-                    c.reset(specs[b])
+    ctls: list[Controller] = [] if is_policy else actor.reset(running)
     n = C.STEPS_PER_DAY
     T0 = np.empty((n, B, C.N_ZONES))
     T1 = np.empty((n, B, C.N_ZONES))
@@ -204,12 +263,7 @@ def rollout(env, actor: Actor, specs: Sequence[EpisodeSpec] | None = None) -> li
             dts[t] = (time.perf_counter() - t0) / B
             action = a.to(env.dtype)
         else:
-            obs = controller_obs(td)
-            phys = np.empty((B, C.ACTION_DIM))
-            for b in range(B):
-                t0 = time.perf_counter()
-                phys[b] = ctls[b](obs[b])
-                dts[t, b] = time.perf_counter() - t0
+            phys, dts[t] = actor.decide(ctls, controller_obs(td))
             action = controller_action_to_env(phys, env.dtype)
         td.set("action", action)
         nxt = env.step(td).get("next")
@@ -256,10 +310,14 @@ def make_eval_env(cases: Sequence[EpisodeSpec], env_kwargs: dict[str, Any] | Non
     return BuildingEnv(len(cases), mode="eval", cases=list(cases), **kw)
 
 
-def run_cases(actor: Actor, cases: Sequence[EpisodeSpec], env_kwargs: dict[str, Any] | None = None, env=None) -> list[EpisodeResult]:
+def run_cases(
+    actor: Actor, cases: Sequence[EpisodeSpec], env_kwargs: dict[str, Any] | None = None, env=None
+) -> list[EpisodeResult]:
     """Run ``actor`` on ``cases`` in one env (``B = len(cases)``; or the given eval ``env``).
 
-    A :class:`ControllerActor` with a list must have one controller per case.
+    A :class:`ControllerActor` with a list must have one controller per case. (Cases one by
+    one, each in its own ``B = 1`` env with a controller built for it by a
+    ``factory(env)``: :func:`.parallel.evaluate_parallel`, ``n_workers=1`` in-process.)
     """
     if env is None:
         env = make_eval_env(cases, env_kwargs)

@@ -1,11 +1,11 @@
-"""The validation protocol every learner logs its learning curve with (SPEC §4, paper Fig. 2).
+"""The validation protocol every learner logs its learning curve with (PROBLEM.md §4, paper Fig. 2).
 
 :class:`Validation` holds fixed cases and scores any policy on them:
 
-* building (:class:`~torchrl_bldg.envs.BuildingEnv`): each of ``days`` (training days) once
-  without DR and once with one DR event drawn from ``dr_seed``
-  (:func:`torchrl_bldg.data.dr.evaluation_cases`) — the same cases for ES, PPO and DPC, so
-  their curves join;
+* building (:class:`~torchrl_bldg.envs.BuildingSim` or :class:`~torchrl_bldg.envs.BuildingEnv`):
+  each of ``days`` (training days) once without DR and once with one DR event drawn from
+  ``dr_seed`` (:func:`torchrl_bldg.data.dr.evaluation_cases`) — the same cases for ES, PPO
+  and DPC, so their curves join;
 * toy tasks (e.g. :class:`torchrl_bldg.es.tasks.TrackingTask`): ``n_cases`` initial states
   from ``dr_seed``.
 
@@ -14,7 +14,7 @@ Tensor (n, 6)``), or a module with a deterministic ``act`` method (a loaded poli
 stage), and runs it through the env's lean ``evaluate_policy``; it returns mean episode
 metrics overall, on DR cases (``_dr``) and on non-DR cases (``_nodr``): ``cost``,
 ``discomfort`` [K·h], ``energy`` [kWh], ``dr_violation`` [kW²], ``peak_power`` [kW].
-``rule_based()`` scores the rule-based controller (SPEC §6) on the same cases.
+``rule_based()`` scores the rule-based controller (PROBLEM.md §6) on the same cases.
 
 Usage::
 
@@ -39,20 +39,22 @@ class Validation:
     """Fixed validation cases and the metrics of a policy on them.
 
     Args:
-        task: a ``BuildingEnv`` (any batch size; its dataset and ROM are used) or a toy
-            task with ``sample_cases`` / ``evaluate_policy``.
+        task: a ``BuildingSim`` or ``BuildingEnv`` (any batch size; its dataset and ROM
+            are used) or a toy task with ``sample_cases`` / ``evaluate_policy``.
         days: building only: ``[(month, day), …]`` training days.
         dr_seed: seed of the DR events (building) or of the initial states (toy task).
         n_cases: toy task only: number of fixed cases.
     """
 
-    def __init__(self, task: Any, days: Sequence[Sequence[int]] | None = None, dr_seed: int = 7, n_cases: int = 16) -> None:
-        from ..envs import BuildingEnv
+    def __init__(
+        self, task: Any, days: Sequence[Sequence[int]] | None = None, dr_seed: int = 7, n_cases: int = 16
+    ) -> None:
+        from ..envs import BuildingEnv, BuildingSim
 
         self.task = task
         self.dr_seed = int(dr_seed)
         self.episode_steps = int(getattr(task, "episode_steps", 288))
-        if isinstance(task, BuildingEnv):
+        if isinstance(task, (BuildingEnv, BuildingSim)):
             from ..data.dr import evaluation_cases
 
             if not days:
@@ -72,7 +74,9 @@ class Validation:
     @classmethod
     def from_config(cls, vcfg: Mapping[str, Any], task: Any) -> "Validation":
         """From a recipe's ``validation`` config section (``days``, ``dr_seed``, ``n_cases``)."""
-        return cls(task, days=vcfg.get("days"), dr_seed=int(vcfg.get("dr_seed", 7)), n_cases=int(vcfg.get("n_cases", 16)))
+        return cls(
+            task, days=vcfg.get("days"), dr_seed=int(vcfg.get("dr_seed", 7)), n_cases=int(vcfg.get("n_cases", 16))
+        )
 
     @property
     def n_cases(self) -> int:
@@ -85,7 +89,13 @@ class Validation:
 
     def protocol_id(self) -> str:
         """Short stable id of the cases (registry tag ``val_protocol``: costs compare only within one)."""
-        key = {"kind": self.kind, "days": self.days, "dr_seed": self.dr_seed, "n": self.n_cases, "steps": self.episode_steps}
+        key = {
+            "kind": self.kind,
+            "days": self.days,
+            "dr_seed": self.dr_seed,
+            "n": self.n_cases,
+            "steps": self.episode_steps,
+        }
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
 
     def metrics(self, out: TensorDictBase) -> dict[str, float]:
@@ -110,7 +120,7 @@ class Validation:
         return self.metrics(self.task.evaluate_policy(fn, self.cases))
 
     def rule_based(self) -> dict[str, float] | None:
-        """Rule-based controller (SPEC §6) on the same cases, through the one controller/policy
+        """Rule-based controller (PROBLEM.md §6) on the same cases, through the one controller/policy
         loop of the evaluation (:func:`torchrl_bldg.evaluation.rollout.rollout`; building only)."""
         if self.specs is None:
             return None
@@ -118,7 +128,9 @@ class Validation:
         from ..envs import BuildingEnv
         from .rollout import ControllerActor, rollout
 
-        env = BuildingEnv(len(self.specs), mode="eval", cases=self.specs, dataset=self.task.dataset, rom=self.task.rom_params)
+        env = BuildingEnv(
+            len(self.specs), mode="eval", cases=self.specs, dataset=self.task.dataset, rom=self.task.rom_params
+        )
         results = rollout(env, ControllerActor(RuleBasedController()), self.specs)
         sums = {k: torch.tensor([float(r.totals[k]) for r in results], dtype=torch.float64) for k in METRIC_KEYS}
         return self.metrics(TensorDict(sums, batch_size=[len(self.specs)]))

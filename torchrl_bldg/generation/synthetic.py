@@ -91,7 +91,9 @@ def _exogenous(cal: pd.DataFrame, rng: np.random.Generator) -> dict[str, np.ndar
     return {"T_out": T_out, "Q_solar": Q_solar, "Q_int": Q_int}
 
 
-def _simulate(params: ARXParams, cal: pd.DataFrame, exo: dict[str, np.ndarray], actions) -> tuple[np.ndarray, np.ndarray]:
+def _simulate(
+    params: ARXParams, cal: pd.DataFrame, exo: dict[str, np.ndarray], actions
+) -> tuple[np.ndarray, np.ndarray]:
     n = len(cal)
     T = np.full(C.N_ZONES, 26.0)
     Ts = np.zeros((n, C.N_ZONES))

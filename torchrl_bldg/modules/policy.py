@@ -1,4 +1,4 @@
-"""The shared policy network of both learning stages (SPEC §4, paper §V-A).
+"""The shared policy network of both learning stages (PROBLEM.md §4, paper §V-A).
 
 :class:`PolicyMLP` is the paper's MLP ``[108, 256, 128, 128, 64, 64, 32, 16, out]`` with
 ``tanh`` after the input layer and every hidden layer and no output activation:
@@ -22,20 +22,41 @@ cheap per-member terms (see :mod:`torchrl_bldg.es.population`).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from ..building import constants as C
 from ..building.actions import to_physical
 
 #: paper's hidden layer widths
 HIDDEN_SIZES: tuple[int, ...] = (256, 128, 128, 64, 64, 32, 16)
-#: observation size (SPEC §3)
+#: observation size (PROBLEM.md §3)
 OBS_DIM: int = 108
 #: normalized action size
 ACTION_DIM: int = C.ACTION_DIM
+
+
+@dataclass
+class PolicyConfig:
+    """The ``policy:`` section of a recipe: the shared MLP (``PolicyMLP(out_dim=6, **fields)``)."""
+
+    hidden: list[int] = field(
+        default_factory=lambda: list(HIDDEN_SIZES)
+    )  # hidden widths (paper: 256,128,128,64,64,32,16)
+    init: str = "normc"  # normc (RLlib ES: unit-norm rows, output rows of norm output_std, zero biases) | torch
+    output_std: float = 0.01  # row norm of the output layer (small: start near the middle of the action box)
+
+    def __post_init__(self) -> None:
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"hidden={list(self.hidden)}: expected a non-empty list of positive widths")
+        if self.init not in ("normc", "torch"):
+            raise ValueError(f"init={self.init!r}: use 'normc' or 'torch'")
+        if not self.output_std > 0:
+            raise ValueError(f"output_std={self.output_std}: must be > 0")
 
 
 def normc_(weight: torch.Tensor, std: float, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -106,13 +127,17 @@ class PolicyMLP(nn.Module):
     # ------------------------------------------------------------------ plain forward
     def hidden_features(self, x: torch.Tensor) -> torch.Tensor:
         """Output of the last hidden layer (after tanh): ``(..., obs_dim) → (..., hidden[-1])``."""
-        for lin in self.layers[:-1]:
-            x = torch.tanh(lin(x))
+        last = len(self.layers) - 1  # iterated, not sliced: a slice of a ModuleList builds a new module per call
+        for k, lin in enumerate(self.layers):
+            if k == last:
+                break
+            x = torch.tanh(F.linear(x, lin.weight, lin.bias))
         return x
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Raw network output ``(..., obs_dim) → (..., out_dim)`` (no output activation)."""
-        return self.layers[-1](self.hidden_features(x))
+        last = self.layers[-1]
+        return F.linear(self.hidden_features(x), last.weight, last.bias)
 
     # ------------------------------------------------------------------ action helpers
     def act(self, obs: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,5 @@
-"""PPO actor and critic on the shared :class:`~torchrl_bldg.modules.policy.PolicyMLP` (SPEC §4, paper §IV-C, Fig. 4).
+"""PPO actor and critic on the shared :class:`~torchrl_bldg.modules.policy.PolicyMLP`
+(PROBLEM.md §4, paper §IV-C, Fig. 4).
 
 :class:`PPOActorCritic` holds
 
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -39,9 +41,28 @@ from torch import nn
 
 from .policy import ACTION_DIM, HIDDEN_SIZES, OBS_DIM, PolicyMLP, copy_es_weights
 
-__all__ = ["PPOActorCritic", "make_ppo_actor_critic"]
+__all__ = ["ModelConfig", "PPOActorCritic", "make_ppo_actor_critic"]
 
 _CONFIG_KEYS = {"obs_dim", "hidden", "init_std", "value_output_std", "scale_lb"}
+
+
+@dataclass
+class ModelConfig:
+    """The ``model:`` section of the PPO recipe (:func:`make_ppo_actor_critic`)."""
+
+    hidden: list[int] = field(
+        default_factory=lambda: list(HIDDEN_SIZES)
+    )  # from scratch only (a warm start takes the ES architecture)
+    init_std: float = 0.1  # initial exploration sigma in normalized action units (the box is [-1, 1]; paper IV-C)
+    value_output_std: float = 1.0  # normc row norm of the fresh value head
+
+    def __post_init__(self) -> None:
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"hidden={list(self.hidden)}: expected a non-empty list of positive widths")
+        if not 1e-4 < self.init_std < math.inf:
+            raise ValueError(f"init_std={self.init_std}: must be > 1e-4")
+        if not self.value_output_std > 0:
+            raise ValueError(f"value_output_std={self.value_output_std}: must be > 0")
 
 
 class PPOActorCritic(nn.Module):
@@ -84,23 +105,31 @@ class PPOActorCritic(nn.Module):
         s0 = None if seed is None else int(seed)
         self.loc_net = PolicyMLP(out_dim=ACTION_DIM, obs_dim=self.obs_dim, hidden=self.hidden, seed=s0)
         self.value_net = PolicyMLP(
-            out_dim=1, obs_dim=self.obs_dim, hidden=self.hidden, output_std=self.value_output_std, seed=None if s0 is None else s0 + 1
+            out_dim=1,
+            obs_dim=self.obs_dim,
+            hidden=self.hidden,
+            output_std=self.value_output_std,
+            seed=None if s0 is None else s0 + 1,
         )
         self.scale_module = AddStateIndependentNormalScale(
             ACTION_DIM, scale_mapping="exp", scale_lb=self.scale_lb, init_value=math.log(self.init_std)
         )
-        module = TensorDictModule(nn.Sequential(self.loc_net, self.scale_module), in_keys=["observation"], out_keys=["loc", "scale"])
+        module = TensorDictModule(
+            nn.Sequential(self.loc_net, self.scale_module), in_keys=["observation"], out_keys=["loc", "scale"]
+        )
         # actor/critic wrap the registered submodules above; they are kept out of the module
         # tree so that state_dict() names every parameter once (loc_net.*, value_net.*, scale_module.*)
         actor = ProbabilisticActor(
             module,
             in_keys=["loc", "scale"],
             distribution_class=IndependentNormal,
-            distribution_kwargs={"tanh_loc": False},
+            distribution_kwargs={"tanh_loc": False, "validate_args": False},  # no argument checks in the hot loops
             return_log_prob=True,
         )
         object.__setattr__(self, "actor", actor)
-        object.__setattr__(self, "critic", ValueOperator(self.value_net, in_keys=["observation"], out_keys=["state_value"]))
+        object.__setattr__(
+            self, "critic", ValueOperator(self.value_net, in_keys=["observation"], out_keys=["state_value"])
+        )
 
     # ------------------------------------------------------------------ evaluation policy
     @torch.no_grad()
@@ -189,7 +218,13 @@ def make_ppo_actor_critic(
         if hidden is not None and tuple(hidden) != es_policy.hidden:
             raise ValueError(f"hidden {tuple(hidden)} differs from the ES policy's {es_policy.hidden}")
         hidden, obs_dim = es_policy.hidden, es_policy.obs_dim
-    ac = PPOActorCritic(obs_dim=obs_dim, hidden=tuple(hidden or HIDDEN_SIZES), init_std=init_std, value_output_std=value_output_std, seed=seed)
+    ac = PPOActorCritic(
+        obs_dim=obs_dim,
+        hidden=tuple(hidden or HIDDEN_SIZES),
+        init_std=init_std,
+        value_output_std=value_output_std,
+        seed=seed,
+    )
     if es_policy is not None:
         ac.load_es_policy(es_policy)
     return ac

@@ -1,36 +1,12 @@
-"""One policy file format for every stage, the MLflow model registry, champion promotion (SPEC §8).
+"""One policy format for every stage, the MLflow model registry, champion promotion (PROBLEM.md §8).
 
-Policy folder (format 2), written by :func:`save_policy` whatever recipe produced the module:
-
-* ``policy.pt`` — the ``state_dict`` (tensors only), read with ``torch.load(weights_only=True)``;
-* ``policy.json`` — ``{"format": 2, "class": "PolicyMLP", "config": {...}, "obs_dim": 108,
-  "action_dim": 6, "weights": {"file": "policy.pt", "sha256": "…", "shapes": {...}},
-  "meta": {...}}``.
-
-The class name must be in :data:`POLICY_CLASSES`, a whitelist of ``name → "module:attr"``
-inside this package, imported lazily (nothing is ever imported or unpickled from a file).
-A whitelisted class has ``config() -> dict``, ``from_config(cfg)`` (classmethod) and a
-deterministic ``act(obs: Tensor (n, 108)) -> Tensor (n, 6)`` in ``[-1, 1]``:
-``PolicyMLP`` (ES / DPC) and ``PPOActorCritic`` (PPO actor with its distribution settings
-plus critic; ``act`` = clamp(loc)).
-
-Loading (:func:`load_policy`) verifies the SHA-256 of ``policy.pt``, rebuilds the module from
-the JSON config, and refuses with an :class:`~.checkpoint.IntegrityError` naming what differs
-when the weights do not fit the config (missing / unexpected keys, shapes) or the policy's
-observation size is not the env's (:data:`torchrl_bldg.envs.OBS_DIM`). Format-1 folders
-(written before checksums) load with a warning that they are unverified.
-
-Accepted URIs: ``models:/<name>@<alias>``, ``models:/<name>/<version>``,
-``runs:/<run_id>/<path>``, any MLflow artifact URI, a local policy folder, or a checkpoint
-file (any recipe's checkpoint holding a ``"policy_spec"``, see :func:`policy_spec`; older ES
-checkpoints too).
-
-Registry: :func:`register_policy` creates one model version from a run artifact;
-:func:`register_run` is what recipes call at the end of a run: it registers the run's BEST
-policy (``policy_best/``, tag ``val_cost``) and, when it differs, the FINAL one
-(``policy/``); alias ``last`` → the latest run's final policy; alias ``champion`` → the
-version with the lowest ``val_cost`` over all versions of the model validated on the same
-protocol (tag ``val_protocol``; untagged older versions count as comparable).
+A policy folder (:func:`save_policy`) is ``policy.pt`` (a ``state_dict``) and ``policy.json`` (:data:`POLICY_FIELDS`
+only; its class from the :data:`POLICY_CLASSES` whitelist, never imported or unpickled from the file).
+:func:`load_policy` takes ``models:/name@alias``, ``models:/name/version``, ``runs:/id/path``, an artifact URI, a
+folder or a checkpoint; it checks the SHA-256, reads ``weights_only`` and names what differs (keys, shapes,
+observation or action size); format-1 folders load unverified, with a warning. :func:`register_run` registers a
+run's best and final policy; alias ``last`` → final, ``champion`` → the lowest ``val_cost`` among versions with the
+same ``val_protocol`` (or none).
 """
 
 from __future__ import annotations
@@ -45,385 +21,256 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import torch
 from torch import nn
 
-from .checkpoint import IntegrityError, load_checkpoint, safe_torch_load, save_tensor_file
+from .checkpoint import IntegrityError, load_checkpoint, safe_torch_load, save_tensor_file, sha256_file, write_json
+from .store import check_store_exists, resolve_store_uri
 
-POLICY_FORMAT = 2
-POLICY_WEIGHTS = "policy.pt"
-POLICY_CONFIG = "policy.json"
+POLICY_FORMAT, POLICY_WEIGHTS, POLICY_CONFIG = 2, "policy.pt", "policy.json"
+POLICY_FIELDS = ("format", "class", "config", "obs_dim", "action_dim", "weights", "meta")
 #: classes a policy file may name → where they live in this package (imported lazily, never from the file)
-POLICY_CLASSES: dict[str, str] = {
+POLICY_CLASSES = {
     "PolicyMLP": "torchrl_bldg.modules.policy:PolicyMLP",
     "PPOActorCritic": "torchrl_bldg.modules.ppo:PPOActorCritic",
 }
 
 
-# ============================================================================ module specs
 def policy_class(name: str, source: str | Path = "policy") -> type[nn.Module]:
-    """The whitelisted class ``name`` (lazy import of its package module)."""
-    target = POLICY_CLASSES.get(str(name))
-    if target is None:
+    """The whitelisted class ``name``."""
+    if (target := POLICY_CLASSES.get(str(name))) is None:
         raise IntegrityError(f"{source}: unknown policy class {name!r} (allowed: {sorted(POLICY_CLASSES)})")
-    mod, _, attr = target.partition(":")
     try:
-        return getattr(importlib.import_module(mod), attr)
+        return getattr(importlib.import_module(target.partition(":")[0]), target.partition(":")[2])
     except (ImportError, AttributeError) as e:
-        raise IntegrityError(f"{source}: policy class {name!r} ({target}) is not available in this installation: {e}") from None
-
-
-def _class_name(module: nn.Module) -> str:
-    name = type(module).__name__
-    if name not in POLICY_CLASSES or policy_class(name) is not type(module):
-        raise TypeError(f"cannot save a {type(module).__module__}.{name}: policy classes are {sorted(POLICY_CLASSES)} (torchrl_bldg.tracking.registry.POLICY_CLASSES)")
-    return name
-
-
-def _obs_dim(module: nn.Module, config: Mapping[str, Any]) -> int | None:
-    v = getattr(module, "obs_dim", None)
-    if v is None:
-        v = config.get("obs_dim")
-    return None if v is None else int(v)
-
-
-def _action_dim(module: nn.Module) -> int | None:
-    v = getattr(module, "action_dim", None)
-    if v is None and hasattr(module, "out_dim"):
-        v = min(int(module.out_dim), 6)
-    return None if v is None else int(v)
+        raise IntegrityError(f"{source}: policy class {name!r} ({target}) is not available here: {e}") from None
 
 
 def policy_spec(module: nn.Module) -> dict[str, Any]:
-    """``{"class", "config", "state_dict"}`` of a whitelisted module: what a checkpoint
-    stores so that :func:`load_policy` can read its policy back (plain data + tensors)."""
-    return {
-        "class": _class_name(module),
-        "config": json.loads(json.dumps(module.config())),
-        "state_dict": {k: v.detach().cpu().clone() for k, v in module.state_dict().items()},
-    }
+    """``{"class", "config", "state_dict"}`` of a whitelisted module (a checkpoint holds it for :func:`load_policy`)."""
+    if (name := type(module).__name__) not in POLICY_CLASSES or policy_class(name) is not type(module):
+        raise TypeError(f"cannot save a {type(module).__module__}.{name}: policy classes are {sorted(POLICY_CLASSES)}")
+    state = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
+    return {"class": name, "config": json.loads(json.dumps(module.config())), "state_dict": state}
 
 
-def build_policy(
-    class_name: str,
-    config: Mapping[str, Any],
-    state_dict: Mapping[str, torch.Tensor],
-    source: str | Path = "policy",
-    obs_dim: int | None = None,
-    recorded_obs_dim: int | None = None,
-) -> nn.Module:
-    """Rebuild a whitelisted module from its config and load ``state_dict`` strictly.
+def _dims(module: nn.Module) -> tuple[int | None, int | None]:
+    """``(obs_dim, action_dim)`` of a policy module (a ``PolicyMLP`` acts with its first 6 outputs)."""
+    act = getattr(module, "action_dim", None) or (min(module.out_dim, 6) if hasattr(module, "out_dim") else None)
+    return getattr(module, "obs_dim", None), act
 
-    Args:
-        source: file or URI named in error messages.
-        obs_dim: required observation size (``None``: no check).
-        recorded_obs_dim: obs size the file records (checked against ``obs_dim`` and the config).
-    Raises:
-        IntegrityError: unknown class, config the class rejects, weights that do not fit the
-            config (lists missing / unexpected keys and differing shapes), obs size mismatch.
-    """
-    cls = policy_class(class_name, source)
+
+def build_policy(class_name: str, config: Mapping, state_dict: Mapping, source="policy", obs_dim=None, action_dim=None):
+    """Rebuild a whitelisted module from its config and load ``state_dict`` strictly; ``obs_dim`` / ``action_dim``:
+    the sizes it must have (None: no check)."""
     try:
-        module = cls.from_config(dict(config))
+        module = policy_class(class_name, source).from_config(dict(config))
     except (TypeError, ValueError, KeyError) as e:
         raise IntegrityError(f"{source}: {class_name} config {dict(config)} is invalid: {e}") from None
-    want = module.state_dict()
-    missing = sorted(set(want) - set(state_dict))
-    unexpected = sorted(set(state_dict) - set(want))
-    shapes = [f"{k}: weights {tuple(state_dict[k].shape)} vs config {tuple(want[k].shape)}" for k in want if k in state_dict and tuple(state_dict[k].shape) != tuple(want[k].shape)]
-    if missing or unexpected or shapes:
-        parts = []
-        if shapes:
-            parts.append("shapes differ — " + "; ".join(shapes[:6]) + (" …" if len(shapes) > 6 else ""))
-        if missing:
-            parts.append(f"missing keys {missing[:8]}")
-        if unexpected:
-            parts.append(f"unexpected keys {unexpected[:8]}")
-        raise IntegrityError(f"{source}: architecture mismatch between the weights and the {class_name} config: " + ", ".join(parts))
-    module.load_state_dict(dict(state_dict), strict=True)
-    cfg_obs = _obs_dim(module, config)
-    if recorded_obs_dim is not None and cfg_obs is not None and int(recorded_obs_dim) != cfg_obs:
-        raise IntegrityError(f"{source}: records obs_dim {recorded_obs_dim} but its {class_name} config has obs_dim {cfg_obs}")
-    if obs_dim is not None and cfg_obs is not None and cfg_obs != int(obs_dim):
-        raise IntegrityError(f"{source}: the policy takes observations of size {cfg_obs}, but this env's observation has {obs_dim} entries (torchrl_bldg.envs.OBS_DIM): it was trained for another observation layout")
-    if not callable(getattr(module, "act", None)):
-        raise IntegrityError(f"{source}: {class_name} has no deterministic act(obs)")
-    module.eval()
-    return module
+    want, got = module.state_dict(), dict(state_dict)
+    bad = [k for k, v in want.items() if k in got and got[k].shape != v.shape][:6]
+    shapes = "; ".join(f"{k}: weights {tuple(got[k].shape)} vs config {tuple(want[k].shape)}" for k in bad)
+    diffs = {"shapes differ —": shapes, "missing keys": sorted(set(want) - set(got))[:8]}
+    diffs["unexpected keys"] = sorted(set(got) - set(want))[:8]
+    if msg := ", ".join(f"{what} {v}" for what, v in diffs.items() if v):
+        raise IntegrityError(f"{source}: architecture mismatch between the weights and the {class_name} config: {msg}")
+    module.load_state_dict(got, strict=True)
+    obs, act = _dims(module)
+    if obs_dim is not None and obs != obs_dim:
+        raise IntegrityError(
+            f"{source}: the policy takes observations of size {obs}, but this env's observation has {obs_dim}"
+        )
+    if action_dim is not None and act != action_dim:
+        raise IntegrityError(f"{source}: the policy's actions have size {act}, but {action_dim} are expected")
+    return module.eval()
 
 
-def _env_obs_dim() -> int:
-    from ..envs import OBS_DIM
-
-    return int(OBS_DIM)
-
-
-# ============================================================================ policy folders
 def save_policy(module: nn.Module, folder: str | Path, meta: Mapping[str, Any] | None = None) -> Path:
-    """Write ``policy.pt`` (+ its SHA-256 in ``policy.json``) into ``folder`` (created); returns it.
-
-    ``module`` must be a whitelisted class (:data:`POLICY_CLASSES`); ``meta`` is free-form
-    JSON (recipe, step, validation …).
-    """
-    folder = Path(folder)
-    name = _class_name(module)
-    config = json.loads(json.dumps(module.config()))
-    state = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
-    digest = save_tensor_file(folder / POLICY_WEIGHTS, state, sidecar=False)
-    record = {
-        "format": POLICY_FORMAT,
-        "class": name,
-        "config": config,
-        "obs_dim": _obs_dim(module, config),
-        "action_dim": _action_dim(module),
-        "weights": {"file": POLICY_WEIGHTS, "sha256": digest, "shapes": {k: list(v.shape) for k, v in state.items()}},
-        "meta": dict(meta or {}),
-    }
-    tmp = folder / f".{POLICY_CONFIG}.tmp"
-    tmp.write_text(json.dumps(record, indent=1, sort_keys=True, default=str))
-    tmp.replace(folder / POLICY_CONFIG)
-    return folder
+    """Write ``policy.pt`` and ``policy.json`` (class, config, sizes, SHA-256, JSON ``meta``) into ``folder``."""
+    spec, (obs, act) = policy_spec(module), _dims(module)
+    state = spec.pop("state_dict")
+    digest = save_tensor_file(Path(folder) / POLICY_WEIGHTS, state, sidecar=False)
+    weights = {"file": POLICY_WEIGHTS, "sha256": digest, "shapes": {k: list(v.shape) for k, v in state.items()}}
+    record = {"format": POLICY_FORMAT, **spec, "obs_dim": obs, "action_dim": act, "weights": weights}
+    write_json(Path(folder) / POLICY_CONFIG, record | {"meta": dict(meta or {})})
+    return Path(folder)
 
 
 def read_policy_record(folder: str | Path) -> dict[str, Any]:
-    """The parsed ``policy.json`` of a policy folder (clear errors for missing / broken JSON)."""
-    folder = Path(folder)
-    cfg_path = folder / POLICY_CONFIG
-    if not cfg_path.exists():
+    """The parsed ``policy.json`` of a policy folder (one-line errors for a missing, broken or foreign record)."""
+    if not (path := Path(folder) / POLICY_CONFIG).exists():
         raise FileNotFoundError(f"{folder}: not a policy folder (no {POLICY_CONFIG})")
-    text = cfg_path.read_text()
-    if not text.strip():
-        raise IntegrityError(f"{cfg_path}: empty file")
     try:
-        record = json.loads(text)
+        record = json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise IntegrityError(f"{cfg_path}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno}); the file is truncated or corrupted") from None
+        raise IntegrityError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}); truncated or corrupted") from None
     if not isinstance(record, dict):
-        raise IntegrityError(f"{cfg_path}: expected a JSON object")
+        raise IntegrityError(f"{path}: expected a JSON object")
+    if unknown := sorted(set(record) - set(POLICY_FIELDS)):
+        raise IntegrityError(f"{path}: unknown fields {unknown} (a policy.json has {list(POLICY_FIELDS)}); refused")
     return record
 
 
-def load_policy_dir(folder: str | Path, obs_dim: int | None | str = "env") -> nn.Module:
-    """Rebuild a policy from a folder written by :func:`save_policy` (checksum verified, weights_only).
+def _env_obs(obs_dim: int | str | None) -> int | None:
+    from ..envs import OBS_DIM
 
-    ``obs_dim="env"`` (default) requires the env's observation size; ``None`` skips the check.
-    """
-    folder = Path(folder)
-    record = read_policy_record(folder)
-    cfg_path, w_path = folder / POLICY_CONFIG, folder / POLICY_WEIGHTS
-    fmt = record.get("format")
-    policy_class(record.get("class"), cfg_path)  # the whitelist before any weights are read
-    if fmt == POLICY_FORMAT:
-        weights = record.get("weights") or {}
-        digest = weights.get("sha256")
-        if not isinstance(digest, str):
-            raise IntegrityError(f"{cfg_path}: no SHA-256 of {POLICY_WEIGHTS} recorded")
-        state = safe_torch_load(w_path, expected_sha256=digest, what="policy weights")
-    elif fmt == 1:
-        warnings.warn(f"{folder}: policy written before checksums (format 1); its weights are NOT verified — save it again with save_policy to add a checksum")
-        state = safe_torch_load(w_path, expected_sha256=_sha_of(w_path), what="policy weights")  # no recorded digest
-    else:
-        raise IntegrityError(f"{cfg_path}: unsupported policy format {fmt!r} (this version reads 1 and {POLICY_FORMAT})")
-    if not isinstance(state, dict):
-        raise IntegrityError(f"{w_path}: expected a state_dict, got {type(state).__name__}")
-    want = _env_obs_dim() if obs_dim == "env" else obs_dim
-    return build_policy(record.get("class"), record.get("config") or {}, state, source=folder, obs_dim=want, recorded_obs_dim=record.get("obs_dim"))
+    return int(OBS_DIM) if obs_dim == "env" else obs_dim
 
 
-def _sha_of(path: Path) -> str:
-    from .checkpoint import sha256_file
+def load_policy_dir(folder: str | Path, obs_dim: int | str | None = "env", action_dim: int | None = None) -> nn.Module:
+    """A policy from a :func:`save_policy` folder; ``obs_dim="env"`` (the env's size) or None (no check)."""
+    record, folder = read_policy_record(folder), Path(folder)
+    policy_class(record.get("class"), folder / POLICY_CONFIG)  # the whitelist before any weights are read
+    if record.get("format") == 1:
+        warnings.warn(f"{folder}: policy written before checksums (format 1); its weights are NOT verified")
+        digest = sha256_file(folder / POLICY_WEIGHTS) if (folder / POLICY_WEIGHTS).is_file() else None
+    elif record.get("format") != POLICY_FORMAT or not isinstance(
+        digest := (record.get("weights") or {}).get("sha256"), str
+    ):
+        raise IntegrityError(
+            f"{folder / POLICY_CONFIG}: format {record.get('format')!r} or no SHA-256 (this version reads 1, 2)"
+        )
+    if not isinstance(state := safe_torch_load(folder / POLICY_WEIGHTS, digest, what="policy weights"), dict):
+        raise IntegrityError(f"{folder / POLICY_WEIGHTS}: expected a state_dict, got {type(state).__name__}")
+    module = build_policy(record["class"], record.get("config") or {}, state, folder, _env_obs(obs_dim), action_dim)
+    if record.get("obs_dim") not in (None, _dims(module)[0]):
+        raise IntegrityError(f"{folder}: records obs_dim {record['obs_dim']} but its config has {_dims(module)[0]}")
+    return module
 
-    if not path.is_file():
-        raise FileNotFoundError(f"policy weights {path}: no such file")
-    return sha256_file(path)
 
-
-def policy_from_checkpoint(path: str | Path, obs_dim: int | None | str = "env") -> nn.Module:
-    """The policy stored in a checkpoint file (checksum verified, weights_only).
-
-    Reads ``payload["policy_spec"]`` (:func:`policy_spec`, written by every recipe through
-    :meth:`~.recipe.RecipeRun.checkpoint`), else the ES centre of older ES checkpoints.
-    """
+def policy_from_checkpoint(
+    path: str | Path, obs_dim: int | str | None = "env", action_dim: int | None = None
+) -> nn.Module:
+    """The policy of a checkpoint (``payload["policy_spec"]``, else an older ES checkpoint's centre), verified."""
     ckpt = load_checkpoint(path)
-    want = _env_obs_dim() if obs_dim == "env" else obs_dim
-    spec = ckpt.get("policy_spec")
+    spec, es = ckpt.get("policy_spec"), ckpt.get("es", ckpt)
     if isinstance(spec, Mapping):
-        return build_policy(spec.get("class"), spec.get("config") or {}, spec.get("state_dict") or {}, source=path, obs_dim=want)
-    es_state = ckpt.get("es", ckpt)
-    if isinstance(es_state, Mapping) and "policy_config" in es_state and "policy" in es_state:
-        return build_policy("PolicyMLP", es_state["policy_config"], es_state["policy"], source=path, obs_dim=want)
-    raise IntegrityError(f"checkpoint {path}: holds no policy (no 'policy_spec' and no ES state)")
+        args = spec.get("class"), spec.get("config") or {}, spec.get("state_dict") or {}
+    elif isinstance(es, Mapping) and "policy_config" in es and "policy" in es:
+        args = "PolicyMLP", es["policy_config"], es["policy"]
+    else:
+        raise IntegrityError(f"checkpoint {path}: holds no policy (no 'policy_spec' and no ES state)")
+    return build_policy(*args, source=path, obs_dim=_env_obs(obs_dim), action_dim=action_dim)
 
 
-# ============================================================================ registry
-def _client(uri: str | None):
-    """``(resolved URI, MlflowClient)`` of the store (one rule: :func:`.store.resolve_store_uri`)."""
+def _client(uri: str | None, reader: bool = False):
+    """``MlflowClient`` of the store; a reader's must exist (:func:`.store.check_store_exists`, never created)."""
     from mlflow.tracking import MlflowClient
 
-    from .store import resolve_store_uri
-
-    u = resolve_store_uri(uri)
-    return u, MlflowClient(tracking_uri=u, registry_uri=u)
-
-
-def _reader_uri(tracking_uri: str | None) -> str:
-    """The store a reader (``load_policy``) queries: :func:`.store.check_store_exists` resolves
-    it and raises a clear ``StoreError`` naming the path instead of silently creating an
-    empty store (e.g. when run from another directory)."""
-    from .store import check_store_exists
-
-    return str(check_store_exists(tracking_uri))
+    u = check_store_exists(uri) if reader else resolve_store_uri(uri)
+    return MlflowClient(tracking_uri=u, registry_uri=u)
 
 
 def register_policy(
-    run_id: str,
-    name: str,
-    alias: str | None = "champion",
-    artifact_path: str = "policy",
-    uri: str | None = None,
-    description: str | None = None,
-    tags: Mapping[str, Any] | None = None,
+    run_id: str, name: str, alias="champion", artifact_path="policy", uri=None, description=None, tags=None
 ) -> str:
-    """Register ``runs:/<run_id>/<artifact_path>`` as a new version of model ``name``.
-
-    Returns the version (string). Sets ``alias`` (if given) to point at it.
-    """
+    """Register ``runs:/<run_id>/<artifact_path>`` as a new version of model ``name`` (created if missing), point
+    ``alias`` at it; returns the version."""
     from mlflow.exceptions import MlflowException
 
-    _, client = _client(uri)
+    client = _client(uri)
     try:
         client.create_registered_model(name, description=description)
     except MlflowException as e:
-        if "already exists" not in str(e).lower() and "RESOURCE_ALREADY_EXISTS" not in str(e):
+        if e.error_code != "RESOURCE_ALREADY_EXISTS":
             raise
-    mv = client.create_model_version(name, source=f"runs:/{run_id}/{artifact_path}", run_id=run_id, tags={k: str(v) for k, v in (tags or {}).items()})
+    tags = {k: str(v) for k, v in (tags or {}).items()}
+    mv = client.create_model_version(name, source=f"runs:/{run_id}/{artifact_path}", run_id=run_id, tags=tags)
     if alias:
         client.set_registered_model_alias(name, alias, mv.version)
     return str(mv.version)
 
 
-def promote_champion(name: str, uri: str | None = None, alias: str = "champion", protocol: str | None = None) -> str | None:
-    """Point ``alias`` at the version of ``name`` with the lowest ``val_cost`` tag.
-
-    Only versions validated on ``protocol`` (tag ``val_protocol``) or untagged ones compete.
-    Returns the champion version (``None`` when no version has a cost).
-    """
-    _, client = _client(uri)
-    best_v, best_c = None, math.inf
+def promote_champion(
+    name: str, uri: str | None = None, alias: str = "champion", protocol: str | None = None
+) -> str | None:
+    """Point ``alias`` at the version of ``name`` with the lowest ``val_cost`` among those validated on ``protocol``
+    (or untagged; the older version wins a tie); returns it (None: no version has a cost)."""
+    client, costs = _client(uri), []
     for mv in client.search_model_versions(f"name='{name}'"):
-        tags = mv.tags or {}
-        if protocol is not None and tags.get("val_protocol") not in (None, protocol):
-            continue
-        try:
-            c = float(tags.get("val_cost", "nan"))
-        except ValueError:
-            continue
-        if math.isfinite(c) and (c < best_c or (c == best_c and best_v is not None and int(mv.version) < int(best_v))):
-            best_v, best_c = str(mv.version), c
-    if best_v is not None:
-        client.set_registered_model_alias(name, alias, best_v)
-    return best_v
+        with contextlib.suppress(ValueError):
+            if protocol is None or mv.tags.get("val_protocol") in (None, protocol):
+                costs.append((float(mv.tags.get("val_cost", "nan")), int(mv.version)))
+    if not (costs := sorted(c for c in costs if math.isfinite(c[0]))):
+        return None
+    client.set_registered_model_alias(name, alias, str(costs[0][1]))
+    return str(costs[0][1])
 
 
 def register_run(
-    run_id: str,
-    name: str,
-    best: Mapping[str, Any] | None,
-    final: Mapping[str, Any] | None,
-    uri: str | None = None,
-    champion_alias: str | None = "champion",
-    last_alias: str | None = "last",
-    protocol: str | None = None,
-) -> dict[str, Any]:
-    """Register a finished run's policies and move the aliases.
+    run_id: str, name: str, best, final, uri=None, champion_alias="champion", last_alias="last", protocol=None
+) -> dict:
+    """Register a run's ``best`` and ``final`` policy (``{"artifact_path", "val_cost", "step"}``; a final one at the
+    best one's step is registered once), move ``last`` and ``champion``; ``protocol``: tag ``val_protocol``.
+    Returns ``{"name", "best_version", "final_version", "champion", "promoted"}``."""
 
-    Args:
-        best / final: ``{"artifact_path": "policy_best", "val_cost": float, "step": int}`` of
-            the best-validated and the final policy (``final`` with the same ``step`` as
-            ``best`` is not registered twice).
-        protocol: validation protocol id (tag ``val_protocol``; see
-            :meth:`torchrl_bldg.evaluation.validation.Validation.protocol_id`).
-    Returns:
-        ``{"name", "best_version", "final_version", "champion", "promoted"}``.
-    """
-    out: dict[str, Any] = {"name": name, "best_version": None, "final_version": None}
+    def register(info: Mapping[str, Any], role: str) -> str:
+        tags = {"role": role, "step": info.get("step"), **({"val_protocol": protocol} if protocol else {})}
+        tags |= {} if info.get("val_cost") is None else {"val_cost": f"{float(info['val_cost']):.9g}"}
+        return register_policy(run_id, name, None, info["artifact_path"], uri, tags=tags)
 
-    def tags(info: Mapping[str, Any], role: str) -> dict[str, Any]:
-        t = {"role": role, "step": info.get("step")}
-        if info.get("val_cost") is not None:
-            t["val_cost"] = f"{float(info['val_cost']):.9g}"
-        if protocol:
-            t["val_protocol"] = protocol
-        return t
-
-    if best:
-        out["best_version"] = register_policy(run_id, name, alias=None, artifact_path=best["artifact_path"], uri=uri, tags=tags(best, "best"))
-    if final and not (best and final.get("step") == best.get("step")):
-        out["final_version"] = register_policy(run_id, name, alias=None, artifact_path=final["artifact_path"], uri=uri, tags=tags(final, "final"))
-    else:
-        out["final_version"] = out["best_version"]
-    _, client = _client(uri)
+    out: dict[str, Any] = {"name": name, "best_version": register(best, "best") if best else None}
+    twice = best and final and final.get("step") == best.get("step")
+    out["final_version"] = register(final, "final") if final and not twice else out["best_version"]
     if last_alias and out["final_version"]:
-        client.set_registered_model_alias(name, last_alias, out["final_version"])
+        _client(uri).set_registered_model_alias(name, last_alias, out["final_version"])
     out["champion"] = promote_champion(name, uri, champion_alias, protocol) if champion_alias else None
     out["promoted"] = out["champion"] is not None and out["champion"] in (out["best_version"], out["final_version"])
     return out
 
 
 def model_version(uri: str, client=None, tracking_uri: str | None = None):
-    """The registered model version a ``models:/<name>@<alias>`` or ``models:/<name>/<version>``
-    URI names (an MLflow ``ModelVersion``), read from the project's store (never created)."""
-    if client is None:
-        _, client = _client(_reader_uri(tracking_uri))
-    body = uri[len("models:/") :].strip("/")
+    """The MLflow ``ModelVersion`` a ``models:/<name>@<alias>`` or ``models:/<name>/<version>`` URI names."""
+    client, body = client or _client(tracking_uri, reader=True), uri.removeprefix("models:/").strip("/")
     if "@" in body:
-        name, alias = body.split("@", 1)
-        return client.get_model_version_by_alias(name, alias)
-    name, _, version = body.rpartition("/")
-    if not name:
+        return client.get_model_version_by_alias(*body.split("@", 1))
+    if not (parts := body.rpartition("/"))[0]:
         raise ValueError(f"{uri!r}: use models:/<name>@<alias> or models:/<name>/<version>")
-    return client.get_model_version(name, version)
+    return client.get_model_version(parts[0], parts[2])
 
 
-def load_policy(uri: str | Path, tracking_uri: str | None = None, obs_dim: int | None | str = "env") -> nn.Module:
-    """Load a policy of any stage as a module with a deterministic ``act(obs) -> action``.
+def load_policy(uri: str | Path, tracking_uri=None, obs_dim: int | str | None = "env", action_dim: int | None = None):
+    """A policy of any stage (see the module docstring) as a module with a deterministic ``act(obs) -> action``;
+    ``obs_dim`` and ``action_dim``: the sizes it must have (``"env"``: the env's observation size; None: any)."""
+    with _local_policy(uri, tracking_uri) as p:
+        return (
+            policy_from_checkpoint(p, obs_dim, action_dim) if p.is_file() else load_policy_dir(p, obs_dim, action_dim)
+        )
 
-    ``uri``: ``models:/<name>@<alias>`` (e.g. ``models:/bldg-es@champion``),
-    ``models:/<name>/<v>``, ``runs:/<run_id>/policy``, ``file://…``, a folder with
-    ``policy.json`` + ``policy.pt``, or a checkpoint ``.pt`` file. Weights are verified
-    (SHA-256) and read with ``weights_only=True``. ``obs_dim``: see :func:`load_policy_dir`.
-    """
-    with _local_policy(uri, tracking_uri) as lp:
-        return policy_from_checkpoint(lp, obs_dim) if lp.is_file() else load_policy_dir(lp, obs_dim)
+
+def policy_source(uri: str, tracking_uri: str | None = None) -> dict[str, Any]:
+    """Where a policy URI comes from: ``{"uri"}`` plus the registered ``model``, ``version``,
+    ``run_id``, ``source`` of a ``models:/`` URI, or the ``run_id`` of a ``runs:/`` one."""
+    rec: dict[str, Any] = {"uri": str(uri)}
+    if str(uri).startswith("models:/"):
+        mv = model_version(str(uri), tracking_uri=tracking_uri)
+        rec.update(model=mv.name, version=str(mv.version), run_id=mv.run_id, source=mv.source)
+    elif str(uri).startswith("runs:/"):
+        rec["run_id"] = str(uri).removeprefix("runs:/").split("/", 1)[0]
+    return rec
 
 
 def load_policy_meta(uri: str | Path, tracking_uri: str | None = None) -> dict[str, Any]:
-    """The ``meta`` a recipe saved with a policy (``env_steps``, ``validation``, …) for any URI
-    :func:`load_policy` accepts (``{}`` for a checkpoint file); weights are not read."""
-    with _local_policy(uri, tracking_uri) as lp:
-        return {} if lp.is_file() else dict(read_policy_record(lp).get("meta") or {})
+    """The ``meta`` saved with a policy (``env_steps``, ``validation``, …; ``{}`` for a checkpoint)."""
+    with _local_policy(uri, tracking_uri) as p:
+        return {} if p.is_file() else dict(read_policy_record(p).get("meta") or {})
 
 
 @contextlib.contextmanager
 def _local_policy(uri: str | Path, tracking_uri: str | None = None):
-    """A local policy folder or checkpoint file for ``uri`` (downloaded to a temporary folder
-    for ``models:/`` and ``runs:/`` URIs, removed afterwards)."""
-    s = str(uri)
-    p = Path(s)
-    if p.is_dir() or p.is_file():
+    """A local folder or checkpoint file for ``uri`` (an MLflow URI is downloaded into a temporary folder)."""
+    if (p := Path(s := str(uri))).exists():
         yield p
         return
-    if not s.startswith(("models:/", "runs:/")) and "://" not in s:
+    if "://" not in s and not s.startswith(("models:/", "runs:/")):
         raise FileNotFoundError(f"{s}: no such policy folder or checkpoint file (and not a models:/ or runs:/ URI)")
-    u, client = _client(_reader_uri(tracking_uri))
-    source = model_version(s, client).source if s.startswith("models:/") else s
-    with tempfile.TemporaryDirectory() as tmp:
-        if source.startswith("runs:/"):
-            run_id, _, path = source[len("runs:/") :].partition("/")
-            local = client.download_artifacts(run_id, path, tmp)
-        else:
-            import mlflow
+    import mlflow
 
-            local = mlflow.artifacts.download_artifacts(artifact_uri=source, dst_path=tmp, tracking_uri=u)
-        lp = Path(local)
-        yield lp.parent if lp.is_file() else lp
+    u = check_store_exists(tracking_uri)
+    with tempfile.TemporaryDirectory() as tmp:
+        try:  # MLflow's own models:/ resolution would need a global registry URI
+            source = model_version(s, _client(u)).source if s.startswith("models:/") else s
+            local = Path(mlflow.artifacts.download_artifacts(artifact_uri=source, dst_path=tmp, tracking_uri=u))
+        except Exception as e:  # a missing model / alias / run, an unknown scheme, an unreachable host: one line
+            msg = str(e).splitlines()[0] if str(e) else ""
+            raise FileNotFoundError(f"{s}: cannot fetch the policy from {u} ({type(e).__name__}: {msg})") from e
+        yield local.parent if local.is_file() else local

@@ -1,38 +1,16 @@
-"""MLflow runs that never take training down (SPEC §8).
+"""MLflow runs that never take training down (PROBLEM.md §8).
 
-:class:`TrackingRun` wraps one MLflow run:
-
-* tracking URI, resolved in one documented way (:func:`.store.resolve_store_uri`): the ``uri``
-  argument, else ``$MLFLOW_TRACKING_URI``, else ``sqlite:///mlruns/mlflow.db`` **relative to the
-  project root** — the nearest folder at or above the working directory holding
-  ``mlruns/mlflow.db`` or ``pyproject.toml`` (outside any project: this package's source
-  checkout, else the working directory). ``run.uri`` is the resolved (absolute) URI. New
-  experiments of a SQLite store keep their artifacts beside the database,
-  ``<db folder>/artifacts/<experiment>``, and carry ``mlflow.experimentKind =
-  custom_model_development`` (the MLflow UI's "Model training" view);
-* the store is created and migrated exactly once under a file lock before the run uses it
-  (:func:`.store.ensure_store`: several recipes starting at once on a fresh clone are safe); a
-  half-migrated store puts the run offline with the repair command in the warning;
-* params (the resolved, flattened config), tags (git revision, dirty flag, host, command),
-  metrics against ``step`` = env steps (MLflow stores each point's wall-clock timestamp,
-  so the UI can also plot against wall / relative time), artifacts;
-* a **local mirror** in ``local_dir``: ``metrics.jsonl`` (every logged point, always),
-  ``params.json``, ``tags.json`` and ``tracking_status.json`` (online/offline, why, the run id,
-  run name, parent run, every artifact logged) — everything
-  ``python -m torchrl_bldg.tracking.sync <run_dir>`` needs to upload an offline run later;
-* **failure tolerance**: if the tracking server cannot be reached at start, or a call fails
-  later, the run switches to *offline*: it warns once, keeps logging to the mirror, retries
-  the server every ``retry_interval_s`` and, once it answers, creates/continues the run and
-  replays everything it missed. No logging call ever raises.
-
-HTTP servers: unless set by the user, ``MLFLOW_HTTP_REQUEST_MAX_RETRIES=1`` and
-``MLFLOW_HTTP_REQUEST_TIMEOUT=10`` are put in the environment so that a dead server costs
-seconds, not MLflow's default minutes of back-off.
+:class:`TrackingRun` logs params, tags (git, host, command), metrics against env steps and artifacts to one run
+through ``MlflowClient`` and mirrors them in ``local_dir`` (``metrics.jsonl``, ``params.json``, ``tags.json``,
+``tracking_status.json``). Offline (server unreachable, a call failed) it warns once, never raises, retries every
+``retry_interval_s`` and then :func:`upload` sends what the server lacks from the mirror, as ``tracking.sync`` does.
+A run continued with ``run_id=`` skips each ``(key, step)`` its mirror holds: what a resume runs again is logged once.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import subprocess
@@ -43,23 +21,23 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .store import DEFAULT_TRACKING_URI, StoreError, ensure_store, experiment_ui_url, get_or_create_experiment, resolve_store_uri
+from .checkpoint import write_json
+from .store import (  # noqa: F401  (re-exported)
+    DEFAULT_TRACKING_URI,
+    StoreError,
+    ensure_store,
+    experiment_ui_url,
+    get_or_create_experiment,
+    resolve_store_uri,
+    resolve_tracking_uri,
+)
 
-_PARAM_MAX_LEN = 6000
-
-
-def resolve_tracking_uri(uri: str | None = None) -> str:
-    """The configured URI string: ``uri`` if given, else ``$MLFLOW_TRACKING_URI``, else
-    :data:`DEFAULT_TRACKING_URI` (still relative; :func:`.store.resolve_store_uri` turns it into
-    the absolute store path of the project root — use that one to open a client)."""
-    return uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
+Point = tuple[str, float, int, int]  # (key, value, timestamp_ms, step): mlflow.entities.Metric's order
 
 
 def git_info(path: str | Path | None = None) -> dict[str, str]:
-    """``{"git.commit", "git.dirty", "git.branch"}`` of the repository containing ``path``
-    (``git.dirty``: modified *or untracked* files — the code that ran is not exactly the commit)
-    (default: this package's source tree); ``"unknown"`` outside a git checkout."""
-    cwd = Path(path) if path is not None else Path(__file__).resolve().parents[2]
+    """``git.commit``, ``git.dirty`` (modified or untracked files), ``git.branch`` of ``path``'s checkout."""
+    cwd = path or Path(__file__).resolve().parents[2]
 
     def git(*args: str) -> str | None:
         try:
@@ -68,43 +46,93 @@ def git_info(path: str | Path | None = None) -> dict[str, str]:
             return None
         return out.stdout.strip() if out.returncode == 0 else None
 
-    commit = git("rev-parse", "HEAD")
-    if commit is None:
-        return {"git.commit": "unknown", "git.dirty": "unknown", "git.branch": "unknown"}
-    status = git("status", "--porcelain")  # untracked (non-ignored) source files count as dirty
-    return {
-        "git.commit": commit,
-        "git.dirty": "unknown" if status is None else str(bool(status)).lower(),
-        "git.branch": git("rev-parse", "--abbrev-ref", "HEAD") or "unknown",
-    }
+    if (commit := git("rev-parse", "HEAD")) is None:
+        return dict.fromkeys(("git.commit", "git.dirty", "git.branch"), "unknown")
+    dirty = "unknown" if (status := git("status", "--porcelain")) is None else str(bool(status)).lower()
+    branch = git("rev-parse", "--abbrev-ref", "HEAD") or "unknown"
+    return {"git.commit": commit, "git.dirty": dirty, "git.branch": branch}
 
 
 def flatten_dict(d: Mapping[str, Any], prefix: str = "", sep: str = ".") -> dict[str, Any]:
-    """Nested mapping → ``{"a.b.c": value}`` (lists/tuples stay values)."""
+    """Nested mapping → ``{"a.b.c": value}`` (lists and tuples stay values)."""
     out: dict[str, Any] = {}
     for k, v in d.items():
         key = f"{prefix}{sep}{k}" if prefix else str(k)
-        if isinstance(v, Mapping):
-            out.update(flatten_dict(v, key, sep))
-        else:
-            out[key] = v
+        out.update(flatten_dict(v, key, sep) if isinstance(v, Mapping) else {key: v})
     return out
 
 
-class TrackingRun:
-    """One MLflow run with a local mirror and offline fallback.
+def read_points(lines: list[str]) -> tuple[list[Point], int]:
+    """The points of ``metrics.jsonl`` lines and how many lines are unreadable (a killed writer's last)."""
+    points: list[Point] = []
+    bad = 0
+    for line in filter(str.strip, lines):
+        try:
+            row = json.loads(line)
+            ts, step = int(row["timestamp_ms"]), int(row["step"])
+            points += [(str(k), float(v), ts, step) for k, v in row["metrics"].items()]
+        except (ValueError, KeyError, TypeError, AttributeError):
+            bad += 1
+    return points, bad
 
-    Args:
-        experiment: MLflow experiment name (created if missing).
-        local_dir: folder of the local mirror (created).
-        run_name: MLflow run name.
-        uri: tracking URI (resolved by :func:`.store.resolve_store_uri`; see the module docstring).
-        run_id: continue this existing run (resume) instead of creating one.
-        parent_run_id: make this a child run (``mlflow.parentRunId`` tag).
-        tags: extra tags.
-        enabled: False = local mirror only (no MLflow at all).
-        retry_interval_s: while offline, how often to try the server again.
-    """
+
+def open_run(client, uri: str, experiment: str, run_id=None, run_name=None, parent_run_id=None) -> tuple[str, str]:
+    """``(run_id, experiment_id)`` of the run ``run_id`` (marked RUNNING again), else of a new run."""
+    if run_id is not None:
+        if (info := client.get_run(run_id).info).status != "RUNNING":
+            client.update_run(run_id, status="RUNNING")
+        return run_id, info.experiment_id
+    exp_id = get_or_create_experiment(client, experiment, uri)
+    tags = {k: v for k, v in (("mlflow.runName", run_name), ("mlflow.parentRunId", parent_run_id)) if v}
+    return client.create_run(exp_id, run_name=run_name, tags=tags).info.run_id, exp_id
+
+
+def _files(artifacts) -> list[tuple[Path, str | None]]:
+    """``(file, artifact folder)`` of every file in ``artifacts`` (``(path, artifact path)``; folders recursively)."""
+    out: dict[tuple[Path, str | None], None] = {}
+    for p, art in ((Path(p), a) for p, a in artifacts):
+        for f in sorted(f for f in p.rglob("*") if not f.name.startswith(".")) if p.is_dir() else [p]:
+            if f.is_file():
+                out[f, "/".join(x for x in (art, *f.relative_to(p).parent.parts) if x) or None] = None
+    return list(out)
+
+
+def _remote_files(client, run_id: str, path: str | None = None) -> dict[str, int | None]:
+    out: dict[str, int | None] = {}
+    for fi in client.list_artifacts(run_id, path):
+        out.update(_remote_files(client, run_id, fi.path) if fi.is_dir else {fi.path: fi.file_size})
+    return out
+
+
+def _point_key(key: str, value: float, ts: int, step: int) -> tuple:
+    return key, int(step), int(ts), "nan" if math.isnan(value) else float(value)
+
+
+def upload(client, run_id: str, params: Mapping, tags: Mapping, points=(), artifacts=(), progress=False) -> dict:
+    """Send run ``run_id`` what it lacks: the tags, new params, points (same key, step, timestamp and value count
+    as there) and artifact files (same path and size count as there). Returns how many of each were sent."""
+    from mlflow.entities import Metric, Param, RunTag
+
+    have = client.get_run(run_id).data.params
+    new = [Param(k, str(v)) for k, v in params.items() if k not in have]
+    history = [m for k in {p[0] for p in points} for m in client.get_metric_history(run_id, k)]
+    there = {_point_key(m.key, m.value, m.timestamp, m.step) for m in history}
+    todo = {_point_key(*p): Metric(*p) for p in points if _point_key(*p) not in there}
+    client.log_batch(run_id, list(todo.values()), new, [RunTag(k, str(v)) for k, v in tags.items()])  # MLflow chunks
+    remote = _remote_files(client, run_id) if artifacts else {}
+    files = [(f, d) for f, d in _files(artifacts) if remote.get(f"{d}/{f.name}" if d else f.name) != f.stat().st_size]
+    if progress and files:
+        from tqdm import tqdm
+
+        files = tqdm(files, desc="artifacts", unit="file")
+    for f, dest in files:
+        client.log_artifact(run_id, str(f), dest)
+    return {"params_uploaded": len(new), "metric_points_uploaded": len(todo), "artifact_files_uploaded": len(files)}
+
+
+class TrackingRun:
+    """One MLflow run with a local mirror and offline fallback (see the module docstring). ``uri``: see
+    :func:`.store.resolve_store_uri`; ``run_id``: continue that run; ``enabled=False``: the mirror only."""
 
     def __init__(
         self,
@@ -118,238 +146,120 @@ class TrackingRun:
         enabled: bool = True,
         retry_interval_s: float = 60.0,
     ) -> None:
-        self.experiment = experiment
-        self.local_dir = Path(local_dir)
-        self.local_dir.mkdir(parents=True, exist_ok=True)
-        self.run_name = run_name
-        self.uri = resolve_store_uri(uri)
-        self.run_id = run_id
-        self.experiment_id: str | None = None
-        self.parent_run_id = parent_run_id
-        self.enabled = bool(enabled)
-        self.retry_interval_s = float(retry_interval_s)
-        self.online = False
-        self.offline_reason: str | None = None if enabled else "tracking disabled"
-        self.failures = 0
-        self._client = None
-        self._last_try = -1e18
-        self._warned = False
+        self.experiment, self.run_name, self.run_id, self.parent_run_id = experiment, run_name, run_id, parent_run_id
+        self.uri, self.enabled, self.retry_interval_s = resolve_store_uri(uri), bool(enabled), float(retry_interval_s)
+        self.local_dir, self.experiment_id, self._client = Path(local_dir).resolve(), None, None
+        self.online, self.failures, self.offline_reason = False, 0, None if enabled else "tracking disabled"
+        self._last_try, self._warned, self._pending = -math.inf, False, 0
         self._params: dict[str, str] = {}
-        self._tags: dict[str, str] = dict(git_info())
-        self._tags.update({"host": socket.gethostname(), "command": " ".join(sys.argv)})
-        if tags:
-            self._tags.update({k: str(v) for k, v in tags.items()})
+        self._tags = {**git_info(), "host": socket.gethostname(), "command": " ".join(sys.argv)}
+        self._tags |= {k: str(v) for k, v in (tags or {}).items()}
         self._tags["mlflow.source.git.commit"] = self._tags["git.commit"]
-        #: metric points not yet accepted by the server: (key, value, timestamp_ms, step)
-        self._pending: list[tuple[str, float, int, int]] = []
-        self._pending_artifacts: list[tuple[str, str | None]] = []
-        #: every artifact logged (absolute path, artifact path) — recorded for a later sync
-        self._artifacts: list[tuple[str, str | None]] = []
-        self._params_synced = False
-        self._tags_synced = False
-        self._metrics_file = open(self.local_dir / "metrics.jsonl", "a", buffering=1)
-        self._write_tags()
+        self._artifacts: list[tuple[str, str | None]] = []  # every artifact logged (absolute path, artifact path)
+        self.local_dir.mkdir(parents=True, exist_ok=True)
+        mfile = self.local_dir / "metrics.jsonl"
+        text = mfile.read_text() if mfile.exists() else ""
+        self._first_line = 0 if run_id else len(text.splitlines())  # a new run does not upload older lines
+        self._logged = {(k, s) for k, _, _, s in read_points(text.splitlines())[0]} if run_id else set()
+        self._metrics_file = open(mfile, "a", buffering=1)  # noqa: SIM115  (closed by finish)
+        self._metrics_file.write("\n" if text and not text.endswith("\n") else "")  # a killed writer's half line
+        write_json(self.local_dir / "tags.json", self._tags)
         if self.enabled:
-            os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")
+            os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")  # a dead server costs seconds, not minutes
             os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
             self._connect()
         self._write_status()
 
-    # ------------------------------------------------------------------ connection
-    def _connect(self) -> bool:
-        """Try to (re)open the run on the server; on success replay what is pending."""
+    def _connect(self) -> None:
+        """(Re)open the run and :func:`upload` what the server lacks from the mirror; offline on any failure."""
+        from mlflow.tracking import MlflowClient
+
         self._last_try = time.monotonic()
         try:
-            from mlflow.tracking import MlflowClient
-
-            ensure_store(self.uri)  # create + migrate once, under a file lock (concurrent first use)
-            client = MlflowClient(tracking_uri=self.uri, registry_uri=self.uri)
-            if self.run_id is None:
-                exp_id = self.experiment_id = get_or_create_experiment(client, self.experiment, self.uri)
-                tags = {}
-                if self.run_name:
-                    tags["mlflow.runName"] = self.run_name
-                if self.parent_run_id:
-                    tags["mlflow.parentRunId"] = self.parent_run_id
-                run = client.create_run(exp_id, run_name=self.run_name, tags=tags)
-                self.run_id = run.info.run_id
-            else:
-                info = client.get_run(self.run_id).info
-                self.experiment_id = info.experiment_id
-                if info.status != "RUNNING":
-                    client.update_run(self.run_id, status="RUNNING")
-            self._client = client
-            self.online = True
-            self.offline_reason = None
-            self._flush()
+            c = MlflowClient(tracking_uri=ensure_store(self.uri), registry_uri=self.uri)
+            ids = open_run(c, self.uri, self.experiment, self.run_id, self.run_name, self.parent_run_id)
+            self.run_id, self.experiment_id = ids
+            lines = (self.local_dir / "metrics.jsonl").read_text().splitlines()[self._first_line :]
+            upload(c, self.run_id, self._params, self._tags, read_points(lines)[0], self._artifacts)
+            self._client, self.online, self.offline_reason, self._pending = c, True, None, 0
             if self._warned:
-                warnings.warn(f"MLflow tracking at {self.uri} is reachable again; replayed the buffered metrics (run {self.run_id})")
-            return True
-        except Exception as e:  # any failure: stay offline, never raise
+                warnings.warn(f"MLflow tracking at {self.uri} is reachable again (run {self.run_id} has the mirror)")
+        except Exception as e:  # noqa: BLE001  (never raise: stay offline)
             self._go_offline(e)
-            return False
-
-    def _go_offline(self, e: BaseException) -> None:
-        self.online = False
-        self.failures += 1
-        if isinstance(e, StoreError):  # the whole message: it says how to repair the store
-            self.offline_reason = f"{type(e).__name__}: {e}"
-        else:
-            self.offline_reason = f"{type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}"
-        if not self._warned:
-            warnings.warn(
-                f"MLflow tracking at {self.uri} unavailable ({self.offline_reason}); training continues, "
-                f"metrics are kept in {self.local_dir / 'metrics.jsonl'} and will be replayed if the server comes back"
-            )
-            self._warned = True
         self._write_status()
 
-    def _maybe_reconnect(self) -> None:
-        if self.enabled and not self.online and time.monotonic() - self._last_try >= self.retry_interval_s:
-            self._connect()
-            self._write_status()
+    def _go_offline(self, e: BaseException) -> None:
+        self.online, self.failures = False, self.failures + 1
+        msg = str(e) if isinstance(e, StoreError) else (str(e).splitlines() or [""])[0][:300]  # StoreError: how to fix
+        self.offline_reason = f"{type(e).__name__}: {msg}"
+        if not self._warned:
+            self._warned = True
+            warnings.warn(f"MLflow tracking at {self.uri} unavailable ({self.offline_reason}); see {self.local_dir}")
+        self._write_status()
 
-    def _flush(self) -> None:
-        """Send pending params/tags/metrics/artifacts (raises on failure; callers catch)."""
-        from mlflow.entities import Metric, Param, RunTag
-
-        c, rid = self._client, self.run_id
-        if not self._tags_synced and self._tags:
-            items = [RunTag(k, v) for k, v in self._tags.items()]
-            for i in range(0, len(items), 100):
-                c.log_batch(rid, tags=items[i : i + 100])
-            self._tags_synced = True
-        if not self._params_synced and self._params:
+    def _send(self, fn) -> bool:
+        """``fn(client, run_id)`` while online, else a reconnection when it is due; True: the server has it all."""
+        if self.online:
             try:
-                existing = c.get_run(rid).data.params
-            except Exception:
-                existing = {}
-            items = [Param(k, v) for k, v in self._params.items() if k not in existing]
-            for i in range(0, len(items), 100):
-                c.log_batch(rid, params=items[i : i + 100])
-            self._params_synced = True
-        while self._pending:
-            chunk = self._pending[:1000]
-            c.log_batch(rid, metrics=[Metric(k, v, ts, st) for k, v, ts, st in chunk])
-            del self._pending[: len(chunk)]
-        while self._pending_artifacts:
-            path, art = self._pending_artifacts[0]
-            p = Path(path)
-            if p.is_dir():
-                c.log_artifacts(rid, str(p), art)
-            elif p.exists():
-                c.log_artifact(rid, str(p), art)
-            self._pending_artifacts.pop(0)
-
-    def _try(self) -> None:
-        if not self.enabled:
-            return
-        if not self.online:
-            self._maybe_reconnect()
-            return
-        try:
-            self._flush()
-        except Exception as e:
-            self._go_offline(e)
+                fn(self._client, self.run_id)
+            except Exception as e:  # noqa: BLE001
+                self._go_offline(e)
+        elif self.enabled and time.monotonic() - self._last_try >= self.retry_interval_s:
+            self._connect()
+        return self.online
 
     def _write_status(self) -> None:
-        status = {
-            "online": self.online,
-            "enabled": self.enabled,
-            "tracking_uri": self.uri,
-            "experiment": self.experiment,
-            "run_id": self.run_id,
-            "experiment_id": self.experiment_id,
-            "ui_url": experiment_ui_url(self.uri, self.experiment_id),
-            "run_name": self.run_name,
-            "parent_run_id": self.parent_run_id,
-            "offline_reason": self.offline_reason,
-            "failures": self.failures,
-            "pending_metric_points": len(self._pending),
-            "local_metrics": str(self.local_dir / "metrics.jsonl"),
-            "local_dir": str(self.local_dir.resolve()),
-            "pending_artifacts": len(self._pending_artifacts),
-            "artifacts": [list(a) for a in self._artifacts],
-        }
-        tmp = self.local_dir / ".tracking_status.json.tmp"
-        tmp.write_text(json.dumps(status, indent=1))
-        tmp.replace(self.local_dir / "tracking_status.json")
+        status = {k: v for k, v in vars(self).items() if not k.startswith("_")} | {"tracking_uri": self.uri}
+        status |= {"pending_metric_points": self._pending, "ui_url": experiment_ui_url(self.uri, self.experiment_id)}
+        write_json(self.local_dir / "tracking_status.json", status | {"artifacts": [list(a) for a in self._artifacts]})
 
-    # ------------------------------------------------------------------ logging API
     def log_params(self, params: Mapping[str, Any]) -> None:
-        """Log (flattened) params; values are stringified and truncated to MLflow's limit."""
-        flat = flatten_dict(params)
-        for k, v in flat.items():
-            s = json.dumps(v) if isinstance(v, (list, tuple, dict)) else str(v)
-            self._params[k] = s[:_PARAM_MAX_LEN]
-        (self.local_dir / "params.json").write_text(json.dumps(self._params, indent=1, sort_keys=True))
-        self._params_synced = False
-        self._try()
-
-    def _write_tags(self) -> None:
-        (self.local_dir / "tags.json").write_text(json.dumps(self._tags, indent=1, sort_keys=True))
-
-    def set_tags(self, tags: Mapping[str, Any]) -> None:
-        self._tags.update({k: str(v) for k, v in tags.items()})
-        self._write_tags()
-        self._tags_synced = False
-        self._try()
+        """Log flattened params, stringified (lists and dicts as JSON), cut to MLflow's 6000 characters."""
+        for k, v in flatten_dict(params).items():
+            self._params[k] = (json.dumps(v) if isinstance(v, (list, tuple, dict)) else str(v))[:6000]
+        write_json(self.local_dir / "params.json", self._params)
+        self._send(lambda c, r: upload(c, r, self._params, {}))
 
     def log_metrics(self, metrics: Mapping[str, float], step: int, timestamp: float | None = None) -> None:
-        """Log scalar metrics at ``step`` (env steps). ``timestamp`` in seconds since the epoch."""
-        ts = int(1000 * (time.time() if timestamp is None else timestamp))
-        clean = {k: float(v) for k, v in metrics.items() if v is not None}
-        self._metrics_file.write(json.dumps({"step": int(step), "timestamp_ms": ts, "metrics": clean}) + "\n")
-        self._pending.extend((k, v, ts, int(step)) for k, v in clean.items())
-        self._try()
+        """Log scalars at ``step`` (env steps; ``timestamp``: seconds since the epoch, default now), except a
+        ``(key, step)`` the continued run already logged."""
+        from mlflow.entities import Metric
+
+        ts, step = int(1000 * (time.time() if timestamp is None else timestamp)), int(step)
+        if clean := {k: float(v) for k, v in metrics.items() if v is not None and (k, step) not in self._logged}:
+            self._metrics_file.write(json.dumps({"step": step, "timestamp_ms": ts, "metrics": clean}) + "\n")
+            if not self._send(lambda c, r: c.log_batch(r, [Metric(k, v, ts, step) for k, v in clean.items()])):
+                self._pending += len(clean)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        """Log a file or a directory (copied when the server is reachable; queued otherwise)."""
-        self._pending_artifacts.append((str(path), artifact_path))
-        rec = (str(Path(path).resolve()), artifact_path)
-        if rec not in self._artifacts:
+        """Log a file or a folder (uploaded now, or by :func:`upload` when the server is back)."""
+        if (rec := (str((p := Path(path)).resolve()), artifact_path)) not in self._artifacts:
             self._artifacts.append(rec)
-        self._try()
+            self._write_status()  # what a later sync uploads
+        if p.exists():
+            self._send(lambda c, r: (c.log_artifacts if p.is_dir() else c.log_artifact)(r, str(p), artifact_path))
 
     def log_dict(self, obj: Any, name: str, artifact_path: str | None = None) -> Path:
         """Write ``obj`` as JSON into the local mirror and log it as an artifact."""
-        p = self.local_dir / name
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str))
+        (p := self.local_dir / name).parent.mkdir(parents=True, exist_ok=True)
+        write_json(p, obj)
         self.log_artifact(p, artifact_path)
         return p
 
     def flush(self) -> bool:
-        """Send everything pending now (e.g. an artifact that must exist before registering).
-
-        Returns True when the server has everything; never raises.
-        """
-        self._try()
-        return self.enabled and self.online and not self._pending and not self._pending_artifacts
+        """True when the server has everything (reconnects first when that is due); never raises."""
+        return self._send(lambda c, r: None)
 
     def finish(self, status: str = "FINISHED") -> None:
-        """Flush what is pending (one last attempt if offline) and close the run."""
+        """Close the run (one last connection attempt while offline)."""
         if self.enabled and not self.online:
             self._connect()
-        if self.enabled and self.online:
-            try:
-                self._flush()
-                self._client.set_terminated(self.run_id, status=status)
-            except Exception as e:
-                self._go_offline(e)
+        self._send(lambda c, r: c.set_terminated(r, status=status))
         self._write_status()
-        try:
-            self._metrics_file.close()
-        except Exception:
-            pass
+        self._metrics_file.close()
 
-    def __enter__(self) -> "TrackingRun":
+    def __enter__(self) -> TrackingRun:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self.finish("FINISHED" if exc_type is None else ("KILLED" if exc_type is KeyboardInterrupt else "FAILED"))
-
-    @property
-    def client(self):
-        """The ``MlflowClient`` (None while offline)."""
-        return self._client if self.online else None
+        self.finish("FINISHED" if exc_type is None else "KILLED" if exc_type is KeyboardInterrupt else "FAILED")

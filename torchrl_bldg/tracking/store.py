@@ -1,352 +1,222 @@
-"""Where the MLflow store is, and creating / checking / repairing it (SPEC §8).
+"""Where the MLflow store is; creating, checking and repairing it (PROBLEM.md §8).
 
-**Resolution — one rule** (:func:`resolve_store_uri`, used by every run, loader and sync):
-
-1. an explicit URI (function argument, ``tracking.tracking_uri`` in a recipe config,
-   ``--tracking-uri``), else ``$MLFLOW_TRACKING_URI``;
-2. else the default ``sqlite:///mlruns/mlflow.db`` **relative to the project root**: the
-   nearest directory at or above the working directory that holds ``mlruns/mlflow.db`` or a
-   ``pyproject.toml``; outside any project, the source checkout this package is installed from
-   (editable install); else the working directory.
-
-A relative SQLite path given explicitly (``sqlite:///my.db``) is relative to the working
-directory, as in MLflow; the resolved URI is always absolute, so error messages name the file.
-
-**Writers and readers.** Training runs are writers: :func:`ensure_store` creates and migrates a
-SQLite store exactly once, under a file lock (``<db>.lock``), so that several processes starting
-at once on a fresh store do not race in MLflow's schema migration. Readers (``load_policy``,
-evaluation, :mod:`.sync`) call :func:`check_store_exists`, which raises :class:`StoreError`
-naming the resolved path instead of creating an empty store.
-
-**Half-migrated stores** (an interrupted or raced migration: leftover ``_alembic_tmp_*`` tables,
-or a schema revision behind the installed MLflow's with tables missing) are detected and
-reported with the repair command ``python -m torchrl_bldg.tracking.store_cli repair <uri>``
-(:func:`repair_store`: backs the file up, drops leftover temporary tables whose original table
-still exists, then finishes MLflow's migration under the lock).
-
-**Experiment kind.** :func:`get_or_create_experiment` tags experiments with
-``mlflow.experimentKind = custom_model_development`` (the kind of the MLflow UI's "Model
-training" workflow). MLflow 3.18's UI itself chooses the layout from its GenAI / Model training
-toggle, so :func:`experiment_ui_url` gives the link that opens the runs and learning curves
-(``…/#/experiments/<id>/runs?workflowType=machine_learning``); see docs/MLFLOW_UI.md.
+:func:`resolve_store_uri`: an explicit URI, else ``$MLFLOW_TRACKING_URI``, else ``mlruns/mlflow.db`` in the project
+root (the nearest folder up with ``mlruns/mlflow.db`` or ``pyproject.toml``; else this checkout, else the working
+directory), absolute. Writers (:func:`ensure_store`) create a SQLite store once, under ``<db>.lock``; readers
+(:func:`check_store_exists`) never do. Half-migrated or outdated stores are refused with the command that repairs
+them (:func:`repair_store`: backup, drop leftover ``_alembic_tmp_*`` tables, ``mlflow db upgrade``), a dead server
+in one line. Experiments carry ``mlflow.experimentKind = custom_model_development`` ("Model training" in the UI).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.resources
 import json
 import os
 import shutil
 import sqlite3
+import subprocess
 import sys
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 
+from filelock import FileLock
+
 DEFAULT_TRACKING_URI = "sqlite:///mlruns/mlflow.db"
-#: MLflow's experiment-kind tag and the value of the UI's "Model training" workflow
-#: (``ExperimentKind.CUSTOM_MODEL_DEVELOPMENT`` in mlflow/server/js; 3.18)
-EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
-EXPERIMENT_KIND_MODEL_TRAINING = "custom_model_development"
+EXPERIMENT_KIND_TAG, EXPERIMENT_KIND_MODEL_TRAINING = "mlflow.experimentKind", "custom_model_development"
 LOCK_TIMEOUT_S = 900.0
 _PACKAGE_ROOT = Path(__file__).resolve().parents[2]
-_READY: set[str] = set()  # store URIs verified/migrated by this process
+_READY: set[str] = set()  # SQLite stores this process checked
+_HOW = (
+    "pass tracking_uri=… / --tracking-uri, set MLFLOW_TRACKING_URI=sqlite:////abs/path/mlflow.db, or run from the "
+    "project whose mlruns/mlflow.db holds your runs (writers — training, `python -m torchrl_bldg.tracking.store_cli "
+    "init`, sync --create-store — create a new store)"
+)
 
 
-class StoreError(RuntimeError):
-    """The MLflow store is missing, empty, half-migrated or of another schema version."""
+class StoreError(RuntimeError, ValueError):
+    """The MLflow store is missing, empty, half-migrated, of another schema version or unreachable."""
 
 
-# ============================================================================ resolution
+def resolve_tracking_uri(uri: str | None = None) -> str:
+    """The configured URI: ``uri``, else ``$MLFLOW_TRACKING_URI``, else :data:`DEFAULT_TRACKING_URI` (relative)."""
+    return uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
+
+
 def project_root(start: str | Path | None = None) -> Path:
     """The folder the default store lives in (see the module docstring)."""
     here = Path(start or os.getcwd()).resolve()
     for d in (here, *here.parents):
         if (d / "mlruns" / "mlflow.db").is_file() or (d / "pyproject.toml").is_file():
             return d
-    if (_PACKAGE_ROOT / "pyproject.toml").is_file() and (_PACKAGE_ROOT / "torchrl_bldg").is_dir():
-        return _PACKAGE_ROOT
-    return here
+    return _PACKAGE_ROOT if (_PACKAGE_ROOT / "pyproject.toml").is_file() else here
 
 
 def resolve_store_uri(uri: str | None = None) -> str:
-    """The effective tracking URI: explicit, else ``$MLFLOW_TRACKING_URI``, else the default
-    store under :func:`project_root`. SQLite paths come back absolute."""
-    u = uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
-    if u == DEFAULT_TRACKING_URI:
+    """The effective tracking URI (:func:`resolve_tracking_uri`; the default under :func:`project_root`), absolute."""
+    if (u := resolve_tracking_uri(uri)) == DEFAULT_TRACKING_URI:
         return f"sqlite:///{project_root() / 'mlruns' / 'mlflow.db'}"
     path = sqlite_path(u)
-    if path is not None and not path.is_absolute():
-        return f"sqlite:///{path.resolve()}"
-    return u
+    return f"sqlite:///{path.resolve()}" if path is not None and not path.is_absolute() else u
 
 
 def sqlite_path(uri: str) -> Path | None:
-    """The database file of a ``sqlite:///`` URI (None for other schemes / in-memory)."""
-    if not uri.startswith("sqlite:///"):
-        return None
-    p = uri[len("sqlite:///") :].split("?", 1)[0]
+    """The database file of a ``sqlite:///`` URI (None for other schemes and in-memory databases)."""
+    p = uri.removeprefix("sqlite:///").split("?")[0] if uri.startswith("sqlite:///") else ""
     return None if p in ("", ":memory:") else Path(p)
 
 
-def default_artifact_location(uri: str, experiment: str) -> str | None:
-    """New experiments of a SQLite store keep artifacts beside the database:
-    ``<db folder>/artifacts/<experiment>`` (None: the server's default)."""
-    db = sqlite_path(uri)
-    return None if db is None else (db.parent / "artifacts" / experiment).resolve().as_uri()
-
-
-# ============================================================================ inspection
-def _head_revision() -> str:
-    from mlflow.store.db.utils import _get_latest_schema_revision
-
-    return _get_latest_schema_revision()
-
-
 def inspect_store(path: str | Path) -> dict:
-    """``{"exists", "tables", "tmp_tables", "revision", "head", "state"}`` of a SQLite store file;
-    state is ``missing | empty | ok | half_migrated | old_schema | not_mlflow``."""
-    path = Path(path)
-    info: dict = {"path": str(path), "exists": path.is_file(), "tables": [], "tmp_tables": [], "revision": None, "head": None}
+    """``path``, ``exists``, ``tables``, ``tmp_tables``, ``revision``, ``head``, ``missing_tables`` and ``state``
+    (``missing | empty | not_mlflow | half_migrated | old_schema | ok``) of a SQLite store."""
+    info: dict = {"path": str(path), "exists": Path(path).is_file(), "tables": [], "tmp_tables": [], "revision": None}
     if not info["exists"]:
-        info["state"] = "missing"
-        return info
-    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=60)
+        return {**info, "state": "missing"}
     try:
-        tables = sorted(r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'"))
-        rev = None
-        if "alembic_version" in tables:
-            row = con.execute("SELECT version_num FROM alembic_version").fetchone()
-            rev = row[0] if row else None
+        with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=60)) as con:
+            tables = sorted(r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'"))
+            sql = "SELECT max(version_num) FROM alembic_version"
+            rev = con.execute(sql).fetchone()[0] if "alembic_version" in tables else None
     except sqlite3.DatabaseError as e:
-        raise StoreError(f"{path}: not a readable SQLite database ({e}); point the tracking URI at the right store") from e
-    finally:
-        con.close()
+        raise StoreError(f"{path}: not a readable SQLite database ({e}); point the tracking URI at a store") from e
     info.update(tables=tables, tmp_tables=[t for t in tables if t.startswith("_alembic_tmp_")], revision=rev)
-    if not tables:
-        info["state"] = "empty"
-        return info
-    if "experiments" not in tables and rev is None:
-        info["state"] = "not_mlflow"
-        return info
-    info["head"] = _head_revision()
-    from mlflow.store.db import utils as db_utils  # importing it registers every ORM table in Base.metadata
+    if not tables or ("experiments" not in tables and rev is None):
+        return {**info, "state": "not_mlflow" if tables else "empty"}
+    from alembic.script import ScriptDirectory
+    from mlflow.store.db import utils  # defines every table of MLflow's ORM
 
-    missing = sorted(set(db_utils.Base.metadata.tables) - set(tables))
-    info["missing_tables"] = missing
-    if info["tmp_tables"] or (rev != info["head"] and missing):
-        info["state"] = "half_migrated"
-    elif rev != info["head"]:
-        info["state"] = "old_schema"
-    else:
-        info["state"] = "ok"
-    return info
+    head = ScriptDirectory(str(importlib.resources.files("mlflow.store") / "db_migrations")).get_current_head()
+    missing = sorted(set(utils.Base.metadata.tables) - set(tables))
+    half = info["tmp_tables"] or (rev != head and missing)
+    state = "half_migrated" if half else "old_schema" if rev != head else "ok"
+    return {**info, "head": head, "missing_tables": missing, "state": state}
 
 
-def _repair_hint(uri: str) -> str:
-    return f"repair it with `python -m torchrl_bldg.tracking.store_cli repair {uri}` (backs the file up first)"
-
-
-def _raise_for_state(info: dict, uri: str) -> None:
-    state, path = info["state"], info["path"]
+def _check(info: dict, uri: str) -> None:
+    """Raise the :class:`StoreError` a store in ``info["state"]`` deserves (nothing when it is ok)."""
+    state, path, rev = info["state"], info["path"], info["revision"]
+    repair = f"repair it with `python -m torchrl_bldg.tracking.store_cli repair {uri}` (a backup, `mlflow db upgrade`)"
     if state == "half_migrated":
-        what = f"leftover tables {info['tmp_tables']}" if info["tmp_tables"] else f"schema revision {info['revision']} (MLflow needs {info['head']}) with tables missing"
-        raise StoreError(
-            f"MLflow store {path} is half-migrated ({what}): an earlier schema migration was interrupted "
-            f"or raced with another process; {_repair_hint(uri)}, or move the file aside to start a fresh store"
-        )
+        what = f"leftover tables {info['tmp_tables']}" if info["tmp_tables"] else f"revision {rev} with tables missing"
+        raise StoreError(f"MLflow store {path} is half-migrated ({what}, an interrupted or raced migration); {repair}")
     if state == "old_schema":
-        raise StoreError(
-            f"MLflow store {path} has schema revision {info['revision']}, the installed MLflow needs {info['head']}: "
-            f"back the file up, then run `mlflow db upgrade {uri}`"
-        )
+        raise StoreError(f"MLflow store {path} has schema revision {rev}, MLflow needs {info['head']}: {repair}")
     if state == "not_mlflow":
-        raise StoreError(f"{path} is a SQLite database but not an MLflow store (tables {info['tables'][:5]}…); point the tracking URI at the right store")
+        raise StoreError(f"{path} is a SQLite database but not an MLflow store (tables {info['tables'][:5]}…)")
+    if state == "empty":
+        raise StoreError(f"MLflow store {path} is an empty database (created by accident?); delete it and {_HOW}")
 
 
-# ============================================================================ writers / readers
-def _lock(db: Path):
-    from filelock import FileLock
+def _open(uri: str | None, create: bool) -> str:
+    u = resolve_store_uri(uri)
+    if u.startswith(("http://", "https://")):
+        try:
+            urllib.request.urlopen(f"{u.rstrip('/')}/health", timeout=10).close()
+        except urllib.error.HTTPError:
+            pass  # it answers
+        except (OSError, ValueError) as e:
+            how = "start it, or pass --tracking-uri / set MLFLOW_TRACKING_URI to a reachable server or sqlite:/// store"
+            raise StoreError(f"tracking server {u} unreachable ({getattr(e, 'reason', e)}); {how}") from None
+    elif (u.startswith("file:") or "://" not in u) and not create and not Path(u.removeprefix("file://")).is_dir():
+        raise StoreError(f"MLflow store folder {u.removeprefix('file://')} does not exist; {_HOW}")
+    if (db := sqlite_path(u)) is None or u in _READY:
+        return u
+    if create:
+        db.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(f"{db}.lock", timeout=LOCK_TIMEOUT_S) if create else contextlib.nullcontext():
+        if create and (info := inspect_store(db))["state"] in ("missing", "empty"):
+            from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
 
-    return FileLock(str(db) + ".lock", timeout=LOCK_TIMEOUT_S)
-
-
-def _init_sqlite(uri: str) -> None:
-    """Create the tables / run MLflow's migrations (caller holds the lock)."""
-    from mlflow.store.model_registry.sqlalchemy_store import SqlAlchemyStore as RegistryStore
-    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore as TrackingStore
-
-    db = sqlite_path(uri)
-    TrackingStore(uri, (db.parent / "artifacts").resolve().as_uri())  # creates + migrates when empty
-    RegistryStore(uri)
+            try:
+                SqlAlchemyStore(u, (db.parent / "artifacts").resolve().as_uri())  # creates and migrates the tables
+            except Exception:
+                _check(inspect_store(db), u)  # cut half-way: say how to repair
+                raise
+        if (info := inspect_store(db))["state"] == "missing":
+            env = os.environ.get("MLFLOW_TRACKING_URI")
+            src = "the given URI" if uri else "$MLFLOW_TRACKING_URI" if env else f"the default of {project_root()}"
+            raise StoreError(f"no MLflow store at {db} (resolved from {src}); {_HOW}")
+        _check(info, u)
+    _READY.add(u)
+    return u
 
 
 def ensure_store(uri: str | None = None) -> str:
-    """Writers: make sure the store exists and is fully migrated; returns the resolved URI.
-
-    SQLite: created and migrated exactly once, under ``<db>.lock`` (concurrent first use is
-    safe); a half-migrated or outdated store raises :class:`StoreError` with the repair
-    command. Other schemes (http(s) servers, databases) are passed through unchanged.
-    """
-    u = resolve_store_uri(uri)
-    db = sqlite_path(u)
-    if db is None or u in _READY:
-        return u
-    db.parent.mkdir(parents=True, exist_ok=True)
-    with _lock(db):
-        info = inspect_store(db)
-        if info["state"] in ("missing", "empty"):
-            try:
-                _init_sqlite(u)
-            except Exception as e:
-                after = inspect_store(db)
-                if after["state"] != "ok":
-                    raise StoreError(f"creating the MLflow store {db} failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); state now {after['state']}; {_repair_hint(u)}") from e
-                raise
-            info = inspect_store(db)
-        _raise_for_state(info, u)
-    _READY.add(u)
-    return u
+    """Writers: the resolved URI of a usable store, a SQLite one created once under ``<db>.lock`` if missing."""
+    return _open(uri, create=True)
 
 
 def check_store_exists(uri: str | None = None) -> str:
-    """Readers: the resolved URI of an existing, usable store; never creates one.
-
-    Raises :class:`StoreError` naming the resolved path (and how to point at the right
-    store) when a SQLite store is missing, empty, half-migrated or outdated. A ``file:`` or
-    plain-path store must be an existing folder. Other schemes are passed through.
-    """
-    u = resolve_store_uri(uri)
-    db = sqlite_path(u)
-    how = ("pass tracking_uri=… / --tracking-uri, set MLFLOW_TRACKING_URI=sqlite:////abs/path/mlflow.db, "
-           "or run from the project folder whose mlruns/mlflow.db holds your runs (a writer — a training run, "
-           "`python -m torchrl_bldg.tracking.store_cli init`, sync --create-store — creates a new store)")
-    if db is None:
-        if u.startswith("file:") or "://" not in u:
-            folder = Path(u[len("file://") :] if u.startswith("file://") else u)
-            if not folder.is_dir():
-                raise StoreError(f"MLflow store folder {folder} does not exist; {how}")
-        return u
-    if u in _READY:
-        return u
-    info = inspect_store(db)
-    if info["state"] == "missing":
-        src = "the default store of project root " + str(project_root()) if not (os.environ.get("MLFLOW_TRACKING_URI")) else "$MLFLOW_TRACKING_URI"
-        raise StoreError(f"no MLflow store at {db} (resolved from {src if uri is None else 'the given URI'}); {how}")
-    if info["state"] == "empty":
-        raise StoreError(f"MLflow store {db} is an empty database (no MLflow tables; perhaps created by accident); delete it and {how}")
-    _raise_for_state(info, u)
-    _READY.add(u)
-    return u
+    """Readers: the resolved URI of an existing, usable store; never creates one (a :class:`StoreError` says why)."""
+    return _open(uri, create=False)
 
 
 def repair_store(uri: str | None = None) -> dict:
-    """Repair a half-migrated SQLite store under the lock: back the file up, drop leftover
-    ``_alembic_tmp_<table>`` tables whose ``<table>`` still exists (the interrupted batch
-    migration is then redone), and finish MLflow's migration. Returns what was done.
-
-    Refuses (``StoreError``) when a temporary table's original is gone (its rows may exist only
-    in the temporary table): restore the backup or finish that rename by hand.
-    """
-    u = resolve_store_uri(uri)
-    db = sqlite_path(u)
-    if db is None:
-        raise StoreError(f"{u}: only SQLite stores can be repaired here (use `mlflow db upgrade` for a database server)")
-    with _lock(db):
+    """Under the lock, back a half-migrated or outdated SQLite store up, drop leftover ``_alembic_tmp_<table>`` tables
+    whose ``<table>`` exists and run ``mlflow db upgrade``; refuses (nothing dropped) if an original is gone."""
+    if (db := sqlite_path(u := resolve_store_uri(uri))) is None:
+        raise StoreError(f"{u}: only SQLite stores are repaired here (run `mlflow db upgrade` for a database server)")
+    with FileLock(f"{db}.lock", timeout=LOCK_TIMEOUT_S):
         info = inspect_store(db)
+        out = {"path": str(db), "state_before": info["state"], "dropped": info["tmp_tables"], "backup": None}
         if info["state"] in ("missing", "empty", "not_mlflow"):
             raise StoreError(f"{db}: nothing to repair (state {info['state']})")
-        if info["state"] == "ok":
-            _READY.add(u)
-            return {"path": str(db), "state_before": "ok", "dropped": [], "backup": None, "revision": info["revision"]}
-        orphans = [t for t in info["tmp_tables"] if t[len("_alembic_tmp_") :] not in info["tables"]]
-        if orphans:
-            raise StoreError(f"{db}: temporary tables {orphans} have no original table (their rows may exist only there); "
-                             "restore a backup or rename them by hand — not dropping anything")
-        backup = db.with_name(f"{db.name}.bak-{time.strftime('%Y%m%d-%H%M%S')}")
-        shutil.copy2(db, backup)
-        con = sqlite3.connect(db, timeout=60)
-        try:
-            for t in info["tmp_tables"]:
-                con.execute(f'DROP TABLE "{t}"')
-            con.commit()
-        finally:
-            con.close()
-        from mlflow.store.db.utils import _initialize_tables, _upgrade_db, create_sqlalchemy_engine
-
-        engine = create_sqlalchemy_engine(u)
-        try:
-            if info["missing_tables"]:
-                _initialize_tables(engine)  # MLflow's own resume path: initial tables, then upgrade to head
-            else:
-                _upgrade_db(engine)
-        except Exception as e:
-            raise StoreError(f"{db}: finishing the migration failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
-                             f"the file before repair is {backup}; move the store aside to start a fresh one") from e
-        finally:
-            engine.dispose()
-        after = inspect_store(db)
-        if after["state"] != "ok":
-            raise StoreError(f"{db}: still {after['state']} after repair (backup: {backup})")
+        if orphans := [t for t in info["tmp_tables"] if t.removeprefix("_alembic_tmp_") not in info["tables"]]:
+            raise StoreError(f"{db}: temporary tables {orphans} have no original table; not dropping anything")
+        if info["state"] != "ok":
+            out["backup"] = f"{db}.bak-{time.strftime('%Y%m%d-%H%M%S')}"
+            shutil.copy2(db, out["backup"])
+            with contextlib.closing(sqlite3.connect(db, timeout=60)) as con, con:  # closed, and committed
+                for t in info["tmp_tables"]:
+                    con.execute(f'DROP TABLE "{t}"')
+            r = subprocess.run([sys.executable, "-m", "mlflow", "db", "upgrade", u], capture_output=True, text=True)
+            if r.returncode or (info := inspect_store(db))["state"] != "ok":
+                err = (r.stderr.strip().splitlines() or ["?"])[-1][:300]
+                raise StoreError(f"{db}: `mlflow db upgrade` failed ({err}); the file before repair is {out['backup']}")
     _READY.add(u)
-    return {"path": str(db), "state_before": info["state"], "dropped": info["tmp_tables"], "backup": str(backup), "revision": after["revision"]}
+    return {**out, "revision": info["revision"]}
 
 
-# ============================================================================ experiments
 def get_or_create_experiment(client, name: str, uri: str | None = None) -> str:
-    """Experiment id of ``name`` (created with artifacts beside a SQLite store), tagged
-    ``mlflow.experimentKind = custom_model_development`` unless it already has a kind.
-    Safe when several processes create the same experiment at once."""
-    exp = client.get_experiment_by_name(name)
-    if exp is None:
-        art = default_artifact_location(uri, name) if uri else None
+    """Experiment id of ``name`` (created with its artifacts beside a SQLite store, safe against a concurrent creator),
+    tagged with the "Model training" kind unless it has a kind."""
+    if (exp := client.get_experiment_by_name(name)) is None:
+        art = None if (db := sqlite_path(uri or "")) is None else (db.parent / "artifacts" / name).resolve().as_uri()
         try:
-            return client.create_experiment(name, artifact_location=art, tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND_MODEL_TRAINING})
+            return client.create_experiment(name, art, tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND_MODEL_TRAINING})
         except Exception:
-            exp = client.get_experiment_by_name(name)  # created by a concurrent process
-            if exp is None:
+            if (exp := client.get_experiment_by_name(name)) is None:
                 raise
-    if EXPERIMENT_KIND_TAG not in (exp.tags or {}):
+    if EXPERIMENT_KIND_TAG not in exp.tags:
         client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND_MODEL_TRAINING)
     return exp.experiment_id
 
 
 def experiment_ui_url(uri: str, experiment_id: str | None) -> str | None:
-    """Link to an experiment's runs in the MLflow UI's "Model training" view.
-
-    MLflow 3.18's UI picks its layout from the GenAI / Model training toggle (URL parameter
-    ``workflowType``, else the browser's last choice, default GenAI), not from the experiment's
-    kind tag, so the link carries ``workflowType=machine_learning``. For a SQLite store the
-    server is the one ``mlflow ui --backend-store-uri <uri>`` starts (``http://127.0.0.1:5000``).
-    """
-    if experiment_id is None:
-        return None
+    """The experiment's runs in the MLflow UI's "Model training" view (MLflow 3.18 picks it from ``workflowType``,
+    not from the kind tag); a SQLite store's server is the one ``mlflow ui`` starts."""
     base = uri.rstrip("/") if uri.startswith(("http://", "https://")) else "http://127.0.0.1:5000"
-    return f"{base}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+    return None if experiment_id is None else f"{base}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
 
 
-# ============================================================================ CLI
 def main(argv: list[str] | None = None) -> int:
+    """``python -m torchrl_bldg.tracking.store_cli {where,check,init,repair} [URI]``; prints one JSON line."""
     ap = argparse.ArgumentParser(
-        prog="python -m torchrl_bldg.tracking.store_cli",
-        description="Resolve, check, create or repair the MLflow store (see the module docstring for the resolution rule).",
+        "python -m torchrl_bldg.tracking.store_cli", description="Resolve, check, create or repair the store."
     )
-    ap.add_argument("action", choices=["where", "check", "init", "repair"],
-                    help="where: print the resolved URI; check: verify it exists and is usable (never creates); "
-                         "init: create/migrate it under the lock; repair: fix a half-migrated SQLite store")
-    ap.add_argument("uri", nargs="?", default=None, help="tracking URI (default: $MLFLOW_TRACKING_URI or the project's mlruns/mlflow.db)")
+    what = "where: the resolved URI; check: it is usable (never creates); init: create it; repair: fix a SQLite store"
+    ap.add_argument("action", choices=["where", "check", "init", "repair"], help=what)
+    ap.add_argument("uri", nargs="?", help="tracking URI (default: $MLFLOW_TRACKING_URI, else the project's store)")
     a = ap.parse_args(argv)
+    fns = {"where": resolve_store_uri, "check": check_store_exists, "init": ensure_store, "repair": repair_store}
     try:
-        if a.action == "where":
-            out = {"uri": resolve_store_uri(a.uri)}
-        elif a.action == "check":
-            out = {"uri": check_store_exists(a.uri), "state": "ok"}
-        elif a.action == "init":
-            out = {"uri": ensure_store(a.uri), "state": "ok"}
-        else:
-            out = repair_store(a.uri)
+        out = fns[a.action](a.uri)
     except StoreError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(json.dumps(out))
+    print(json.dumps(out if isinstance(out, dict) else {"uri": out} | ({"state": "ok"} if a.action != "where" else {})))
     return 0
-
