@@ -35,8 +35,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("modules",),  # policy networks
     ("es", "ppo", "dpc"),  # learning algorithms
     ("control",),  # classical controllers: rule-based, MPC (Pyomo)
-    ("generation",),  # dataset generation: runs controllers on EnergyPlus, fits the ROM
     ("evaluation",),  # protocol, KPIs, closed loop on ROM / EnergyPlus
+    ("generation",),  # dataset generation: runs controllers on EnergyPlus, fits and selects the ROM
     ("tracking",),  # MLflow runs, store, registry, checkpoints, policy files
     ("recipe",),  # the recipe library: configs on Hydra's schema, the RecipeRun skeleton
 )

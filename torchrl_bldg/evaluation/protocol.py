@@ -265,7 +265,7 @@ class ProtocolResult:
         )
         for _, r in self.kpi_table().iterrows():
             m |= {f"{r['plant']}/{r['controller']}/{r['day_type']}/{k}": float(r[k]) for k in kpis}
-        return {k.replace("@", "_"): v for k, v in m.items() if v == v}
+        return {k: v for k, v in m.items() if v == v}  # NaNs left out; TrackingRun makes the names MLflow-safe
 
     def results_json(self) -> dict[str, Any]:
         """``{"rom": {"<controller>": {"non_dr": mean daily cost, "dr": …}}, "energyplus": {…}}``."""

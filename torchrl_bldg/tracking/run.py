@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -60,6 +61,12 @@ def flatten_dict(d: Mapping[str, Any], prefix: str = "", sep: str = ".") -> dict
         key = f"{prefix}{sep}{k}" if prefix else str(k)
         out.update(flatten_dict(v, key, sep) if isinstance(v, Mapping) else {key: v})
     return out
+
+
+def mlflow_key(key: str) -> str:
+    """``key`` with every character MLflow refuses in a param or metric name (it allows letters,
+    digits, ``_ - . / :`` and spaces) replaced by ``_``: ``rom/ES→DPC/cost_dr`` → ``rom/ES_DPC/cost_dr``."""
+    return re.sub(r"[^\w\-./: ]", "_", key, flags=re.ASCII)
 
 
 def read_points(lines: list[str]) -> tuple[list[Point], int]:
@@ -216,7 +223,7 @@ class TrackingRun:
     def log_params(self, params: Mapping[str, Any]) -> None:
         """Log flattened params, stringified (lists and dicts as JSON), cut to MLflow's 6000 characters."""
         for k, v in flatten_dict(params).items():
-            self._params[k] = (json.dumps(v) if isinstance(v, (list, tuple, dict)) else str(v))[:6000]
+            self._params[mlflow_key(k)] = (json.dumps(v) if isinstance(v, (list, tuple, dict)) else str(v))[:6000]
         write_json(self.local_dir / "params.json", self._params)
         self._send(lambda c, r: upload(c, r, self._params, {}))
 
@@ -226,7 +233,8 @@ class TrackingRun:
         from mlflow.entities import Metric
 
         ts, step = int(1000 * (time.time() if timestamp is None else timestamp)), int(step)
-        if clean := {k: float(v) for k, v in metrics.items() if v is not None and (k, step) not in self._logged}:
+        named = {mlflow_key(k): v for k, v in metrics.items()}
+        if clean := {k: float(v) for k, v in named.items() if v is not None and (k, step) not in self._logged}:
             self._metrics_file.write(json.dumps({"step": step, "timestamp_ms": ts, "metrics": clean}) + "\n")
             if not self._send(lambda c, r: c.log_batch(r, [Metric(k, v, ts, step) for k, v in clean.items()])):
                 self._pending += len(clean)
