@@ -11,7 +11,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -126,3 +128,40 @@ def test_two_stage_local_dpc_starts_from_the_registered_es_policy(tmp_path):
     assert hist[0].step == es_s["env_steps"]
     assert abs(hist[0].value - es_s["best"]["validation"]["cost"]) < 1e-9  # the warm start is exact
     assert c.get_model_version_by_alias("bldg-dpc", "champion") and c.get_model_version_by_alias("bldg-dpc", "last")
+
+
+@pytest.mark.slow
+def test_the_paper_preset_runs_at_tiny_scale_on_a_local_ray_cluster(tmp_path):
+    """``preset=paper`` (ES on the Ray backend, PPO with several collector processes and the
+    paper's lr) composes and runs end to end, shrunk to toy sizes by explicit overrides."""
+    pytest.importorskip("ray")
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    cfg = two_stage.load_config(
+        two_stage.DEFAULT_CONFIG,
+        [
+            "preset=paper",
+            f"output_dir={tmp_path}",
+            "run_name=paper",
+            f"tracking.tracking_uri={uri}",
+            "es.generations=2",
+            "es.population_size=4",
+            "budget.es_wall_time_s=120",
+            "budget.ppo_wall_time_s=120",
+            "es.overrides=['backend.name=ray','backend.num_actors=2','es.episodes_per_member=1','policy.hidden=[16,8]','train.eval_every=1']",
+            "ppo.total_env_steps=384",
+            "ppo.overrides=['ppo.actor_lr=5e-6','ppo.num_workers=2','ppo.num_envs=4','ppo.steps_per_env=96','ppo.epochs=1','ppo.minibatch_size=128','ppo.value_warmup_batches=0']",
+            "validation.days=[[7,2]]",
+        ],
+    )
+    assert cfg.preset == "paper" and cfg.local == "ppo" and cfg.budget.es_wall_time_s == 120
+    s = two_stage.train(cfg, progress=False)
+    assert s["stopped"] == "completed" and s["exit_code"] == 0, s
+    es_cfg = yaml.safe_load((tmp_path / "paper" / "es" / "config.yaml").read_text())
+    ppo_cfg = yaml.safe_load((tmp_path / "paper" / "ppo" / "config.yaml").read_text())
+    assert es_cfg["backend"]["name"] == "ray" and es_cfg["backend"]["num_actors"] == 2
+    assert ppo_cfg["ppo"]["actor_lr"] == 5e-6 and ppo_cfg["ppo"]["num_workers"] == 2
+    assert s["ppo"]["env_steps"] == s["es"]["env_steps"] + 384
+    # the preset as shipped: the paper's sizes
+    paper = two_stage.load_config(two_stage.DEFAULT_CONFIG, ["preset=paper"])
+    assert paper.es.population_size == 683 and "backend.name=ray" in paper.es.overrides
+    assert "ppo.actor_lr=5e-6" in paper.ppo.overrides and paper.budget.ppo_wall_time_s == 4 * 3600

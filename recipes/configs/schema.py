@@ -218,6 +218,7 @@ class StagesTracking:
 
 @dataclass
 class TwoStageConfig(RecipeConfig):
+    preset: Optional[str] = None  # the preset the config came from (preset=paper: recipes/configs/preset/paper.yaml)
     local: str = "dpc"  # dpc | ppo
     budget: Budget = field(default_factory=Budget)
     es: ESStage = field(default_factory=ESStage)

@@ -3,8 +3,10 @@
 # (recipes/ppo.py, the paper's). Default: <= 30 min for both stages together on a 2-core machine
 # (one torch thread).
 defaults:
-  - two_stage_schema        # the dataclass schema (recipes/two_stage.py TwoStageConfig): key names, types, ranges
+  - two_stage_schema        # the dataclass schema (recipes/configs/schema.py TwoStageConfig): key names, types, ranges
   - _self_
+  - preset: null            # preset=paper: the paper's settings for a cluster (recipes/configs/preset/paper.yaml)
+preset: null                # the preset this config came from (set by preset=<name>)
 seed: 0
 local: dpc                  # dpc | ppo. dpc: measured better validation cost in the same budget (README, "Two-stage")
 run_name: null              # default: two_stage-<date>-<time>-s<seed>

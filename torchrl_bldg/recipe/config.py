@@ -8,8 +8,10 @@ value); the value ranges are checked by the dataclasses' ``__post_init__`` when 
 turned into the schema object (``OmegaConf.to_object``). Each key is checked in one place.
 
 Overrides use Hydra's grammar (``es.lr=5e-6``, ``validation.days=[[7,3],[7,8]]``, ``x=null``,
-``'run_name=ft-lr${es.lr}'``); ``-m`` sweeps ``key=a,b,c`` (one job per value, every job
-checked before the first starts; a record goes to ``<output_dir>/sweeps/<time>/multirun.yaml``).
+``'run_name=ft-lr${es.lr}'``); a key naming a config group (a folder beside the YAML, e.g.
+``preset=paper`` → ``preset/paper.yaml``) is Hydra's group choice, composed before the other
+overrides; ``-m`` sweeps ``key=a,b,c`` (one job per value, every job checked before the first
+starts; a record goes to ``<output_dir>/sweeps/<time>/multirun.yaml``).
 ``--resume RUN_DIR`` composes the run's saved ``config.yaml`` plus the overrides. Errors are one
 line naming the key (``unknown config key 'es.lrr' — did you mean 'es.lr'?``), exit status 2,
 before any folder is written.
@@ -47,20 +49,21 @@ def register_schema(name: str, node: type) -> None:
 
 
 # ============================================================================ composition
-_BASE: dict[tuple[str, float], Any] = {}
+_BASE: dict[tuple[str, float, tuple[str, ...]], Any] = {}
 
 
-def _base(path: Path):
-    """The recipe YAML composed on its schema (Hydra compose API), cached per file version."""
+def _base(path: Path, groups: Sequence[str] = ()):
+    """The recipe YAML composed on its schema with the config-group choices ``groups`` (e.g.
+    ``preset=paper``: ``<config dir>/preset/paper.yaml``), by Hydra's compose API; cached per file version."""
     from hydra import compose, initialize_config_dir
 
     if not path.is_file() or path.suffix not in (".yaml", ".yml"):
         raise ConfigError(f"config file {path}: no such .yaml file")
-    key = (str(path), path.stat().st_mtime)
+    key = (str(path), path.stat().st_mtime, tuple(groups))
     if key not in _BASE:
         try:
             with initialize_config_dir(config_dir=str(path.parent), version_base="1.3"):
-                _BASE[key] = compose(config_name=path.stem)
+                _BASE[key] = compose(config_name=path.stem, overrides=list(groups))
         except Exception as e:
             raise ConfigError(f"{path}: {_first_line(e)}") from None
     return _BASE[key].copy()
@@ -136,11 +139,15 @@ def compose_config(path: str | Path, overrides: Sequence[str] = (), saved: Mappi
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    cfg = _base(Path(path))
+    path, parsed = Path(path), _parse(overrides)
+    groups = [o.input_line for o in parsed if (path.parent / o.key_or_group).is_dir()]  # e.g. preset=paper
+    cfg = _base(path, groups)
     try:
         if saved is not None:
-            cfg.merge_with(OmegaConf.create(dict(saved)))
-        for o in _parse(overrides):
+            cfg.merge_with(OmegaConf.create({k: v for k, v in dict(saved).items() if not (path.parent / k).is_dir()}))
+        for o in parsed:
+            if o.input_line in groups:
+                continue
             if o.is_sweep_override():
                 raise ConfigError(f"'{o.input_line}' sweeps several values: run with -m (multirun)")
             if o.type != OverrideType.CHANGE or o.key_or_group.startswith("hydra") or o.package:
