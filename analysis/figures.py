@@ -18,7 +18,11 @@ file                source
 ``rom_vs_energyplus`` ``table_iii.csv``: mean daily cost per controller on both plants
 ==================  =========================================================================
 
-A figure whose source is absent is skipped with the reason (returned and printed).
+A figure whose source is absent is skipped with the reason (returned and printed). Several
+training seeds: runs of one stage that differ only in their ``seed`` param are one curve of Fig. 2,
+their mean with a min–max band (:func:`analysis.sources.group_seeds`); a learner evaluated with
+seeds (controllers ``<learner>#s<seed>``) is one bar of Fig. 6 / ROM vs EnergyPlus, the seed mean
+with a min–max error bar; Fig. 5 draws one seed (``--controller RL-PPO``: the lowest).
 """
 
 from __future__ import annotations
@@ -37,7 +41,18 @@ import pandas as pd  # noqa: E402
 
 from torchrl_bldg.cli import run_main
 
-from .sources import PLANT_LABEL, EvalRun, Runs, daily_costs, order_controllers, param, run_label  # noqa: E402
+from .sources import (  # noqa: E402
+    PLANT_LABEL,
+    EvalRun,
+    Runs,
+    daily_costs,
+    group_seeds,
+    order_controllers,
+    param,
+    run_label,
+    seed_of,
+    split_seed,
+)
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "figures"
 DPI = 120
@@ -58,38 +73,83 @@ def _log_if_wide(ax, values) -> None:
 
 
 # ============================================================================ Fig. 2
+def seed_curve(hists: list[pd.DataFrame]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(step, mean, low, high)`` over the seeds' curves ``hists`` (``step, value`` each): each
+    curve linearly interpolated onto the union of their steps where all of them are defined (the
+    common step range), the mean and the min–max band over the seeds. None without a common range."""
+    hs = [h for h in hists if not h.empty]
+    if not hs:
+        return None
+    a, b = max(h["step"].min() for h in hs), min(h["step"].max() for h in hs)
+    grid = np.unique(np.concatenate([h["step"].to_numpy() for h in hs]))
+    grid = grid[(grid >= a) & (grid <= b)]
+    if not len(grid):
+        return None
+    y = np.stack([np.interp(grid, h["step"].to_numpy(float), h["value"].to_numpy(float)) for h in hs])
+    return grid, y.mean(0), y.min(0), y.max(0)
+
+
+def _plot_seeds(ax, hists: list[pd.DataFrame], label: str, style: dict) -> list[float]:
+    """One curve: the run's own (one seed), or the seed mean with a min–max band; returns the values drawn."""
+    hs = [h for h in hists if not h.empty]
+    if len(hs) == 1:
+        ax.plot(hs[0]["step"], hs[0]["value"], label=label, **style)
+        return hs[0]["value"].tolist()
+    band = seed_curve(hs)
+    if band is None:  # the seeds' step ranges do not overlap: each seed's curve, one colour
+        for i, h in enumerate(hs):
+            ax.plot(h["step"], h["value"], label=label if i == 0 else None, **{**style, "lw": 0.8})
+        return [v for h in hs for v in h["value"].tolist()]
+    x, m, lo, hi = band
+    ax.plot(x, m, label=label, **style)
+    ax.fill_between(x, lo, hi, color=style.get("color"), alpha=0.2, lw=0)
+    return [*lo.tolist(), *hi.tolist()]
+
+
+def _seeds_label(rs: list) -> str:
+    if len(rs) == 1:
+        return run_label(rs[0])
+    seeds = ", ".join(str(seed_of(r)) for r in rs)
+    return f"mean of {len(rs)} seeds ({seeds}), band min–max"
+
+
+def _ids(rs: list) -> str | list[str]:
+    """One run id, or the list of the seeds' run ids."""
+    return rs[0].info.run_id if len(rs) == 1 else [r.info.run_id for r in rs]
+
+
 def fig2_two_stage(
     runs: Runs, out: Path, parent_id=None, es_ft_ids=None, dpc_ids=None
 ) -> tuple[Path | None, dict[str, Any]]:
-    """Two-stage validation curves (ES then PPO on one env-step axis), DR and non-DR panels."""
-    info: dict[str, Any] = {"runs": {}}
-    ts = runs.two_stage(parent_id)
-    curves: list[tuple[str, str, dict]] = []  # (label, run_id, style)
-    if ts is not None:
-        info["runs"]["two_stage_parent"] = ts["parent"].info.run_id
+    """Two-stage validation curves (ES then PPO on one env-step axis), DR and non-DR panels.
+    Several training runs of one stage over different seeds (MLflow param ``seed``; the
+    two-stage runs of :meth:`Runs.two_stage_seeds`, the ES fine-tuning and DPC runs grouped by
+    :func:`group_seeds`) are drawn as their seed mean with a min–max band; one seed: its curve."""
+    info: dict[str, Any] = {"runs": {}, "seeds": {}}
+    parent_ids = [parent_id] if isinstance(parent_id, str) else (list(parent_id) if parent_id else None)
+    group = runs.two_stage_seeds(parent_ids)
+    curves: list[tuple[str, list, dict]] = []  # (label, runs over seeds, style)
+    if group:
+        info["runs"]["two_stage_parent"] = _ids([t["parent"] for t in group])
         for key, color in (("es", "tab:red"), ("ppo", "tab:blue")):
-            if ts[key] is not None:
-                info["runs"][f"two_stage_{key}"] = ts[key].info.run_id
-                curves.append(
-                    (
-                        f"stage {1 if key == 'es' else 2}: {key.upper()} {run_label(ts[key])}",
-                        ts[key].info.run_id,
-                        {"color": color, "lw": 2},
-                    )
-                )
+            rs = [t[key] for t in group if t[key] is not None]
+            if rs:
+                info["runs"][f"two_stage_{key}"] = _ids(rs)
+                label = f"stage {1 if key == 'es' else 2}: {key.upper()} {_seeds_label(rs)}"
+                curves.append((label, rs, {"color": color, "lw": 2}))
     ft_colors = iter(["tab:green", "goldenrod", "black", "tab:gray", "tab:brown"])
-    for r in runs.es_finetune(es_ft_ids):
-        lr = r.data.params.get("es.lr", "?")
-        info["runs"].setdefault("es_finetune", []).append(r.info.run_id)
-        curves.append(
-            (f"ES fine-tuning lr {lr} {run_label(r)}", r.info.run_id, {"color": next(ft_colors, "tab:gray"), "lw": 1.2})
-        )
-    dpc_colors = iter(["tab:purple", "tab:pink", "tab:olive", "tab:cyan", "indigo"])  # one per DPC run
-    for r in runs.dpc(dpc_ids):
-        info["runs"].setdefault("dpc", []).append(r.info.run_id)
-        warm = param(r, "init_policy") is not None
+    for rs in group_seeds(runs.es_finetune(es_ft_ids)):
+        lr = rs[0].data.params.get("es.lr", "?")
+        info["runs"].setdefault("es_finetune", []).extend(r.info.run_id for r in rs)
+        style = {"color": next(ft_colors, "tab:gray"), "lw": 1.2}
+        curves.append((f"ES fine-tuning lr {lr} {_seeds_label(rs)}", rs, style))
+    dpc_colors = iter(["tab:purple", "tab:pink", "tab:olive", "tab:cyan", "indigo"])  # one per DPC configuration
+    for rs in group_seeds(runs.dpc(dpc_ids)):
+        info["runs"].setdefault("dpc", []).extend(r.info.run_id for r in rs)
+        warm = param(rs[0], "init_policy") is not None
         style = {"color": next(dpc_colors, "tab:gray"), "lw": 1.2, "ls": "-." if warm else ":"}
-        curves.append((f"{'ES→DPC' if warm else 'DPC'} {run_label(r)}", r.info.run_id, style))
+        curves.append((f"{'ES→DPC' if warm else 'DPC'} {_seeds_label(rs)}", rs, style))
+    info["seeds"] = {label: [seed_of(r) for r in rs] for label, rs, _ in curves if len(rs) > 1}
     if not curves:
         info["skipped"] = f"no two-stage, ES fine-tuning or DPC runs in the MLflow store {runs.uri}"
         return None, info
@@ -97,12 +157,11 @@ def fig2_two_stage(
     plotted = 0
     for ax, key, title in zip(axes, ("val/cost_dr", "val/cost_nodr"), ("DR validation days", "non-DR validation days")):
         vals = []
-        for label, rid, style in curves:
-            h = runs.history(rid, key)
-            if h.empty:
+        for label, rs, style in curves:
+            hists = [runs.history(r.info.run_id, key) for r in rs]
+            if all(h.empty for h in hists):
                 continue
-            ax.plot(h["step"], h["value"], label=label, **style)
-            vals.extend(h["value"].tolist())
+            vals.extend(_plot_seeds(ax, hists, label, style))
             plotted += 1
         ax.set_title(title)
         ax.set_xlabel("env steps (ES and PPO on one axis)")
@@ -196,12 +255,29 @@ def fig3_ppo_scratch(runs: Runs, out: Path, run_ids=None, parent_id=None) -> tup
 
 # ============================================================================ Fig. 5
 def pick_controller(ev: EvalRun, plant: str, wanted: str | None = None) -> str:
+    """``wanted`` (a controller name, or a learner with seeds: its lowest seed) or the first evaluated."""
     names = ev.controller_names(plant)
     if wanted:
-        if wanted not in names:
+        if wanted in names:
+            return wanted
+        seeds = [n for n in names if split_seed(n)[0] == wanted]
+        if not seeds:
             raise ValueError(f"--controller {wanted!r}: not in the evaluation ({names})")
-        return wanted
+        return seeds[0]
     return names[0]
+
+
+def by_learner(names) -> dict[str, list[str]]:
+    """``{row: [controller names]}``: the seeds of a learner (``<learner>#s<seed>``) under the
+    learner, every other controller alone; in the report's order."""
+    out: dict[str, list[str]] = {}
+    for n in order_controllers(names):
+        out.setdefault(split_seed(n)[0], []).append(n)
+    return out
+
+
+def _row_label(row: str, names: list[str]) -> str:
+    return row if split_seed(names[0])[1] is None else f"{row} ({len(names)} seed{'s' if len(names) > 1 else ''})"
 
 
 def pick_day(traces: pd.DataFrame, wanted: str | None = None) -> tuple[int, int]:
@@ -283,11 +359,13 @@ def fig5_day_profile(
 
 # ============================================================================ Fig. 6
 def fig6_controllers(ev: EvalRun, out: Path, plant=None) -> tuple[Path | None, dict[str, Any]]:
-    """Daily cost per controller and test day, DR and non-DR panels."""
+    """Daily cost per controller and test day, DR and non-DR panels; a learner with several
+    seeds is one bar per day (the seed mean) with a min–max error bar over its seeds."""
     plant = plant or ev.plants[0]
     d = daily_costs(ev.traces)
     d = d[d["plant"] == plant]
-    ctls = order_controllers(d["controller"])
+    rows = by_learner(d["controller"])
+    ctls = list(rows)
     fig, axes = plt.subplots(2, 1, figsize=(min(18, max(8, 0.25 * d["case"].nunique() / 2 * len(ctls) + 4)), 8))
     for ax, has_dr, title in zip(axes, (1, 0), ("(a) DR scenarios", "(b) non-DR scenarios")):
         g = d[d["has_dr"] == has_dr]
@@ -295,9 +373,16 @@ def fig6_controllers(ev: EvalRun, out: Path, plant=None) -> tuple[Path | None, d
         x = np.arange(len(days))
         w = 0.8 / max(1, len(ctls))
         for k, c in enumerate(ctls):
-            s = g[g["controller"] == c].set_index(["month", "day"])["cost"]
-            y = [float(s.get(dd, np.nan)) for dd in days]
-            ax.bar(x + (k - (len(ctls) - 1) / 2) * w, y, w, label=c)
+            s = g[g["controller"].isin(rows[c])].groupby(["month", "day"])["cost"]
+            mean, lo, hi = s.mean(), s.min(), s.max()
+            y = np.array([float(mean.get(dd, np.nan)) for dd in days])
+            err = None
+            if len(rows[c]) > 1:
+                err = np.abs(
+                    np.array([[float(lo.get(dd, np.nan)) for dd in days], [float(hi.get(dd, np.nan)) for dd in days]])
+                    - y
+                )
+            ax.bar(x + (k - (len(ctls) - 1) / 2) * w, y, w, yerr=err, capsize=2, label=_row_label(c, rows[c]))
         ax.set_xticks(x, [f"{a}/{b}" for a, b in days])
         ax.set_xlabel("test day [month/day]")
         ax.set_ylabel("daily cost [cost units]")
@@ -307,7 +392,8 @@ def fig6_controllers(ev: EvalRun, out: Path, plant=None) -> tuple[Path | None, d
     axes[0].legend(fontsize=8, ncol=min(4, len(ctls)))
     fig.suptitle(f"Fig. 6 — controller comparison per test day on {PLANT_LABEL.get(plant, plant)}")
     fig.tight_layout()
-    return _save(fig, out / "fig6_controllers.png"), {"plant": plant, "controllers": ctls}
+    info = {"plant": plant, "controllers": ctls, "seeds": {c: rows[c] for c in ctls if len(rows[c]) > 1}}
+    return _save(fig, out / "fig6_controllers.png"), info
 
 
 # ============================================================================ ROM vs EnergyPlus
@@ -315,17 +401,27 @@ def fig_rom_vs_energyplus(ev: EvalRun, out: Path) -> tuple[Path | None, dict[str
     t3 = ev.table_iii
     if not {"rom", "energyplus"} <= set(t3["plant"]):
         return None, {"skipped": "the evaluation run has not both plants (run recipes/evaluate.py plant=both)"}
-    ctls = [c for c in ev.controller_names() if set(t3[t3["controller"] == c]["plant"]) >= {"rom", "energyplus"}]
+    both = [c for c in ev.controller_names() if set(t3[t3["controller"] == c]["plant"]) >= {"rom", "energyplus"}]
+    rows = by_learner(both)  # a learner with seeds: the seed mean, min–max error bar
+    ctls = list(rows)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     x = np.arange(len(ctls))
     for ax, col, title in zip(axes, ("dr", "non_dr"), ("DR days", "non-DR days")):
         vals = []
         for k, plant in enumerate(("rom", "energyplus")):
             s = t3[t3["plant"] == plant].set_index("controller")[col]
-            y = [float(s.get(c, np.nan)) for c in ctls]
-            vals += y
-            ax.bar(x + (k - 0.5) * 0.38, y, 0.38, label=PLANT_LABEL[plant])
-        ax.set_xticks(x, ctls, rotation=20)
+            per = [s.reindex(rows[c]).to_numpy(dtype=float) for c in ctls]
+            y = np.array([v.mean() for v in per])
+            err = np.array(  # min–max over the seeds; none for a single row
+                [
+                    [y[i] - v.min() if len(v) > 1 else np.nan for i, v in enumerate(per)],
+                    [v.max() - y[i] if len(v) > 1 else np.nan for i, v in enumerate(per)],
+                ]
+            )
+            vals += y.tolist()
+            seeded = any(len(rows[c]) > 1 for c in ctls)
+            ax.bar(x + (k - 0.5) * 0.38, y, 0.38, yerr=err if seeded else None, capsize=2, label=PLANT_LABEL[plant])
+        ax.set_xticks(x, [_row_label(c, rows[c]) for c in ctls], rotation=20)
         ax.set_ylabel("mean daily cost [cost units / day]")
         ax.set_xlabel("controller")
         ax.set_title(title)
@@ -334,7 +430,8 @@ def fig_rom_vs_energyplus(ev: EvalRun, out: Path) -> tuple[Path | None, dict[str
         ax.legend(fontsize=8)
     fig.suptitle("ROM vs EnergyPlus plant — mean daily cost per controller")
     fig.tight_layout()
-    return _save(fig, out / "rom_vs_energyplus.png"), {"controllers": ctls}
+    info = {"controllers": ctls, "seeds": {c: rows[c] for c in ctls if len(rows[c]) > 1}}
+    return _save(fig, out / "rom_vs_energyplus.png"), info
 
 
 # ============================================================================ all
@@ -368,8 +465,9 @@ def make_figures(
         for k in ("fig2_two_stage", "fig3_ppo_scratch"):
             done[k] = {"path": None, "skipped": f"MLflow store unusable ({type(e).__name__}: {e})"}
         return done
-    rec("fig2_two_stage", fig2_two_stage(runs, out, two_stage_run, es_finetune_runs, dpc_runs))
-    rec("fig3_ppo_scratch", fig3_ppo_scratch(runs, out, ppo_scratch_runs, two_stage_run))
+    parents = [two_stage_run] if isinstance(two_stage_run, str) else list(two_stage_run or [])
+    rec("fig2_two_stage", fig2_two_stage(runs, out, parents or None, es_finetune_runs, dpc_runs))
+    rec("fig3_ppo_scratch", fig3_ppo_scratch(runs, out, ppo_scratch_runs, parents[0] if parents else None))
     return done
 
 
@@ -383,7 +481,11 @@ def add_common_args(ap: argparse.ArgumentParser) -> None:
         help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db)",
     )
     ap.add_argument(
-        "--two-stage-run", default=None, help="run id of the two-stage parent run (default: newest in bldg-two-stage)"
+        "--two-stage-run",
+        nargs="+",
+        default=None,
+        help="run id(s) of the two-stage parent run, several for several seeds (Fig. 2 draws their mean and "
+        "band; Fig. 3 compares with the first); default: the newest in bldg-two-stage and its other seeds",
     )
     ap.add_argument(
         "--es-finetune-runs",

@@ -278,7 +278,7 @@ def gen_goals(res: dict) -> str:
     plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
     comp = comparisons(plants)
     return (
-        "\n".join(goal_sentences(plants, comp) + [""] + paper_sentences(comp))
+        "\n".join(goal_sentences(plants, comp) + [""] + paper_sentences(comp, plants))
         + "\n"
         + _src("analysis/results.json", _eval_runs(res))
     )

@@ -6,12 +6,18 @@ Usage::
         [--no-figures] [figure options of python -m analysis.figures]
 
 ``results.json`` = ``{"rom": {"<controller>": {"non_dr": <mean daily cost>, "dr": …}}, "energyplus":
-{…}, "runs": {…MLflow run ids…}, "source": {…}}``. The costs are recomputed from the evaluation's
-``traces.csv.gz`` and checked against its ``table_iii.csv`` (a mismatch is an error). The report
-holds Table III and the KPI table, the figures, and the paper's comparisons (RL-PPO vs RL-ES,
-RL vs MPC-LIN, RL vs MPC-ROM, on each plant) measured against the project goal (RL-PPO within
-5 % of MPC-ROM and ahead of MPC-LIN, DR and non-DR, on both plants) and the paper's ratios; every
-shortfall is stated as a generated sentence from the numbers.
+{…}, "runs": {…MLflow run ids…}, "source": {…}, "ratios": {…}}``. The costs are recomputed from the
+evaluation's ``traces.csv.gz`` and checked against its ``table_iii.csv`` (a mismatch is an error).
+A learner evaluated with several training seeds (controllers ``<learner>#s<seed>``,
+:func:`analysis.sources.split_seed`) is one row: the mean over its seeds, plus ``seeds``,
+``per_seed``, ``ci95`` and ``ratio_to_mpc_rom`` / ``ratio_to_mpc_lin`` with their intervals
+(:func:`analysis.stats.seed_summary`; then ``results.json`` also has ``statistics``, how the
+intervals were made). The report holds Table III and the KPI table, the figures, and the paper's
+comparisons (RL-PPO vs RL-ES, RL vs MPC-LIN, RL vs MPC-ROM, on each plant) measured against the
+project goal (RL-PPO within 5 % of MPC-ROM and ahead of MPC-LIN, DR and non-DR, on both plants)
+and the paper's ratios; every shortfall is stated as a generated sentence from the numbers. A goal
+is "met" only when the whole interval is inside it, "not met" when the interval is wholly outside,
+"undecided" otherwise (:func:`analysis.stats.goal_verdict`; a row without seeds is one value).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import numpy as np
 from torchrl_bldg.cli import run_main
 
 from .sources import PLANT_LABEL, EvalRun, order_controllers, table_from_traces
+from .stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, goal_verdict, has_seeds, interval, seed_summary
 
 DEFAULT_OUT = Path(__file__).resolve().parent
 DAY_TYPES = (("dr", "DR"), ("non_dr", "non-DR"))
@@ -85,6 +92,26 @@ def fmt_ratio(r: float | None) -> str:
     return "–" if r is None else f"{r:.3f}×"
 
 
+def fmt_ci(v: float, ci: tuple[float, float] | None, fmt: str = "{:.3f}×") -> str:
+    """``1.234×`` or, with an interval, ``1.234× [1.201–1.270]``."""
+    s = fmt.format(v)
+    return s if ci is None else f"{s} [{fmt.format(ci[0]).rstrip('×')}–{fmt.format(ci[1]).rstrip('×')}]"
+
+
+def ratio_ci(res: dict, plant: str, a: str, b: str, key: str) -> tuple[float, float] | None:
+    """The 95 % interval of ``a / b`` (b = MPC-ROM or MPC-LIN, a a learner with seeds), else None."""
+    return interval(res, plant, a, key, ref=b) if b in ("MPC-ROM", "MPC-LIN") else None
+
+
+def seed_note(res: dict, plant: str, a: str) -> str:
+    """``"; mean of 3 seeds, 95 % interval"`` for a learner with seeds, else ``""``."""
+    row = res.get(plant, {}).get(a)
+    if not has_seeds(row):
+        return ""
+    n = len(row["seeds"])
+    return f"; mean of {n} seeds, 95 % interval" if n > 1 else "; one seed, 95 % interval over the test cases"
+
+
 def comparisons(res: dict) -> dict[str, Any]:
     """Every ratio the report states, per plant and day type (None where a controller is absent)."""
     out: dict[str, Any] = {}
@@ -125,18 +152,20 @@ def goal_sentences(res: dict, comp: dict) -> list[str]:
                     "**not measured** (needs both RL-PPO and MPC-ROM in the evaluation)."
                 )
             else:
-                ok = g <= GOAL_GAP
+                ci = ratio_ci(res, plant, "RL-PPO", "MPC-ROM", key)
                 lines.append(
-                    f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — **{'met' if ok else 'not met'}: "
-                    f"{g:.3f}× vs ≤ {GOAL_GAP:.2f}×** (gap {100 * (g - 1):+.1f} %)."
+                    f"- {P}, {label} days: RL-PPO within 5 % of MPC-ROM — "
+                    f"**{goal_verdict(ci or g, upper=GOAL_GAP)}: {fmt_ci(g, ci)} vs ≤ {GOAL_GAP:.2f}×** "
+                    f"(gap {100 * (g - 1):+.1f} %{seed_note(res, plant, 'RL-PPO')})."
                 )
             dpc = {k: c[f"{k}/MPC-ROM"] for k in learners(res) if "DPC" in k and f"{k}/MPC-ROM" in c}
-            if dpc:  # the DPC goal (best DPC pipeline within 5 % of MPC-ROM)
+            if dpc:  # the DPC goal (best DPC pipeline within 5 % of MPC-ROM; best by its mean)
                 best = min(dpc, key=dpc.get)
+                ci = ratio_ci(res, plant, best, "MPC-ROM", key)
                 lines.append(
                     f"- {P}, {label} days: best DPC pipeline ({best}) within 5 % of "
-                    f"MPC-ROM — **{'met' if dpc[best] <= GOAL_GAP else 'not met'}: "
-                    f"{dpc[best]:.3f}×** (gap {100 * (dpc[best] - 1):+.1f} %)."
+                    f"MPC-ROM — **{goal_verdict(ci or dpc[best], upper=GOAL_GAP)}: "
+                    f"{fmt_ci(dpc[best], ci)}** (gap {100 * (dpc[best] - 1):+.1f} %{seed_note(res, plant, best)})."
                 )
             o = c.get("oracle/MPC-ROM")
             if o is not None and plant == "rom":
@@ -156,14 +185,35 @@ def goal_sentences(res: dict, comp: dict) -> list[str]:
                     f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — **not measured** (needs both RL-PPO and MPC-LIN)."
                 )
             else:
+                ci = ratio_ci(res, plant, "RL-PPO", "MPC-LIN", key)
                 lines.append(
                     f"- {P}, {label} days: RL-PPO ahead of MPC-LIN — "
-                    f"**{'met' if l_ < 1 else 'not met'}: {l_:.3f}× vs < 1×** ({100 * (l_ - 1):+.1f} %)."
+                    f"**{goal_verdict(ci or l_, upper=1.0, strict=True)}: {fmt_ci(l_, ci)} vs < 1×** "
+                    f"({100 * (l_ - 1):+.1f} %{seed_note(res, plant, 'RL-PPO')})."
                 )
     return lines
 
 
-def paper_sentences(comp: dict) -> list[str]:
+PAPER_TOL = 0.005  # a ratio within ± this of the paper's (rounded to 0.01) is equal to it
+
+
+def paper_word(r: float, ci: tuple[float, float] | None, paper: float) -> str:
+    """How a ratio (or its interval) compares to the paper's: "better than" / "worse than" / "equal
+    to" when the whole interval is below / above / within ± :data:`PAPER_TOL` of it, else
+    "undecided against" (the goal rule, :func:`analysis.stats.goal_verdict`, on each region)."""
+    v = ci or r
+    if goal_verdict(v, upper=paper - PAPER_TOL, strict=True) == "met":
+        return "better than"
+    if goal_verdict(v, lower=paper + PAPER_TOL, strict=True) == "met":
+        return "worse than"
+    if goal_verdict(v, lower=paper - PAPER_TOL, upper=paper + PAPER_TOL) == "met":
+        return "equal to"
+    return "**undecided** against"
+
+
+def paper_sentences(comp: dict, res: dict | None = None) -> list[str]:
+    """The paper's ratios to MPC-ROM against ours (with their intervals where ``res`` has seeds)."""
+    res = res or {}
     lines = []
     for plant, pc in comp.items():
         for name, rr in PAPER_RATIOS.items():
@@ -174,10 +224,10 @@ def paper_sentences(comp: dict) -> list[str]:
                         f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM not measured (paper {rr[key]:.2f}×)."
                     )
                     continue
-                word = "better than" if r < rr[key] - 0.005 else ("worse than" if r > rr[key] + 0.005 else "equal to")
+                ci = ratio_ci(res, plant, name, "MPC-ROM", key)
                 lines.append(
                     f"- {PLANT_LABEL[plant]}, {label}: {name}/MPC-ROM = "
-                    f"{r:.3f}× vs the paper's {rr[key]:.2f}× — {word} the paper."
+                    f"{fmt_ci(r, ci)} vs the paper's {rr[key]:.2f}× — {paper_word(r, ci, rr[key])} the paper."
                 )
     return lines
 
@@ -191,20 +241,34 @@ def rl_sentences(res: dict, comp: dict) -> list[str]:
             if r is not None:
                 imp = 100 * (1 - r)
                 paper = 100 * (1 - PAPER_TABLE_III["RL-PPO"][key] / PAPER_TABLE_III["RL-ES"][key])
+                seeded = any(has_seeds(res[plant].get(k)) for k in ("RL-PPO", "RL-ES"))
                 lines.append(
                     f"- {P}, {label}: PPO fine-tuning {'reduces' if imp > 0 else 'does not reduce'} "
-                    f"RL-ES's cost: {imp:+.1f} % (paper: {paper:.1f} %)."
+                    f"RL-ES's cost: {imp:+.1f} % (paper: {paper:.1f} %)"
+                    + ("; from the seed means, no interval." if seeded else ".")
                 )
             for rl in learners(res):
                 r = pc[key].get(f"{rl}/MPC-LIN")
                 if r is not None:
+                    ci = ratio_ci(res, plant, rl, "MPC-LIN", key)
+                    v = goal_verdict(ci or r, upper=1.0, strict=True)
+                    side = {"met": "ahead of", "not met": "behind"}.get(v)
                     lines.append(
-                        f"- {P}, {label}: {rl} vs MPC-LIN {r:.3f}× — "
-                        f"{'ahead of' if r < 1 else 'behind'} MPC-LIN by {abs(100 * (1 - r)):.1f} %."
+                        f"- {P}, {label}: {rl} vs MPC-LIN {fmt_ci(r, ci)} — "
+                        + (
+                            f"{side} MPC-LIN by {abs(100 * (1 - r)):.1f} %{seed_note(res, plant, rl)}."
+                            if side
+                            else f"neither ahead of nor behind MPC-LIN: the interval holds 1× "
+                            f"(mean {100 * (r - 1):+.1f} %{seed_note(res, plant, rl)})."
+                        )
                     )
                 r = pc[key].get(f"{rl}/MPC-ROM")
                 if r is not None:
-                    lines.append(f"- {P}, {label}: {rl} vs MPC-ROM {r:.3f}× (gap {100 * (r - 1):+.1f} %).")
+                    ci = ratio_ci(res, plant, rl, "MPC-ROM", key)
+                    lines.append(
+                        f"- {P}, {label}: {rl} vs MPC-ROM {fmt_ci(r, ci)} "
+                        f"(gap {100 * (r - 1):+.1f} %{seed_note(res, plant, rl)})."
+                    )
     # transfer: the learner whose cost grows least from the ROM to EnergyPlus
     if "rom" in res and "energyplus" in res:
         for key, label in DAY_TYPES:
@@ -263,18 +327,50 @@ def controller_lines(ev: EvalRun) -> list[str]:
 
 
 def md_table_iii(res: dict, plant: str) -> str:
+    """Table III of one plant; where a learner has seeds, a ``seeds`` column and each of its cells
+    as ``mean [95 % interval]`` (its ratios' intervals paired by test case, :mod:`analysis.stats`)."""
     p = res[plant]
-    from .sources import order_controllers
-
     names = order_controllers(p)
     ref = p.get("MPC-ROM")
-    lines = ["| controller | DR | non-DR | DR / MPC-ROM | non-DR / MPC-ROM |", "|---|---|---|---|---|"]
+    seeded = any(has_seeds(p[n]) for n in names)
+    head = ["controller"] + (["seeds"] if seeded else []) + ["DR", "non-DR", "DR / MPC-ROM", "non-DR / MPC-ROM"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for n in names:
-        dr, nd = p[n]["dr"], p[n]["non_dr"]
-        rd = f"{dr / ref['dr']:.3f}×" if ref else "–"
-        rn = f"{nd / ref['non_dr']:.3f}×" if ref else "–"
-        lines.append(f"| {n} | {dr:.2f} | {nd:.2f} | {rd} | {rn} |")
+        row = p[n]
+        cells = [n]
+        if seeded:
+            cells.append(str(len(row["seeds"])) if has_seeds(row) else ("–" if n in CLASSICAL else "1"))
+        for k in ("dr", "non_dr"):
+            cells.append(fmt_ci(row[k], interval(res, plant, n, k), "{:.2f}"))
+        for k in ("dr", "non_dr"):
+            cells.append(fmt_ci(row[k] / ref[k], ratio_ci(res, plant, n, "MPC-ROM", k)) if ref else "–")
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def md_per_seed(res: dict) -> str:
+    """Per-seed mean daily cost of every learner with seeds (plant, learner, seed, DR, non-DR)."""
+    lines = ["| plant | learner | seed | DR | non-DR |", "|---|---|---|---|---|"]
+    for plant in ("rom", "energyplus"):
+        for n in order_controllers(res.get(plant, {})):
+            row = res[plant][n]
+            if has_seeds(row):
+                for i, s in enumerate(row["seeds"]):
+                    dr, nd = row["per_seed"]["dr"][i], row["per_seed"]["non_dr"][i]
+                    lines.append(f"| {PLANT_LABEL[plant]} | {n} | {s} | {dr:.2f} | {nd:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+STATISTICS = {
+    "interval": f"{100 * CONFIDENCE:.0f} % percentile bootstrap (scipy.stats.bootstrap)",
+    "resampling": (
+        "stratified by day type (DR / non-DR); two levels: training seeds with replacement, then "
+        "each resampled seed's test cases with replacement; ratios to MPC-ROM / MPC-LIN paired by test case"
+    ),
+    "n_resamples": N_RESAMPLES,
+    "seed": BOOTSTRAP_SEED,
+    "goal_rule": "met when the whole interval is inside the goal, not met when wholly outside, else undecided",
+}
 
 
 def training_runs(tracking_uri: str | None, figure_info: dict) -> dict[str, Any]:
@@ -302,7 +398,8 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
         **(ev.results.get("runs") or {}),
         **{f"training.{k}": v for k, v in training_runs(tracking_uri, fig_info).items()},
     }
-    res = {p: rec[p] for p in ("rom", "energyplus") if p in rec}
+    res = seed_summary(ev.traces, {p: rec[p] for p in ("rom", "energyplus") if p in rec})
+    seeded = {n: row["seeds"] for p in res.values() for n, row in p.items() if has_seeds(row)}
     results = {
         **res,
         "runs": runs,
@@ -314,6 +411,8 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
     }
     comp = comparisons(res)
     results["ratios"] = comp
+    if seeded:
+        results["statistics"] = STATISTICS
     tmp = out / "results.json.tmp"
     tmp.write_text(json.dumps(results, indent=1, ensure_ascii=False) + "\n")
     tmp.replace(out / "results.json")
@@ -326,6 +425,17 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
         "Every cost below is the mean daily cost recomputed from `traces.csv.gz` (equal to the run's `table_iii.csv`). "
         "Absolute costs differ from the paper (different building data); the ratios are what compare."
     )
+    if seeded:
+        L += [
+            "",
+            "Learners with several training seeds (controllers `<learner>#s<seed>`): "
+            + ", ".join(f"{n} (seeds {', '.join(map(str, s))})" for n, s in seeded.items())
+            + f". Their costs and ratios are the mean over the seeds with a {100 * CONFIDENCE:.0f} % interval "
+            "`[low–high]` from a stratified bootstrap (per day type: seeds resampled with replacement, then "
+            f"each resampled seed's test cases; {N_RESAMPLES:,} resamples, seed {BOOTSTRAP_SEED}; the ratios "
+            "to MPC-ROM / MPC-LIN paired by test case). A goal is **met** only when the whole interval is "
+            "inside it, **not met** when it is wholly outside, **undecided** otherwise.",
+        ]
     L.append("")
     L += controller_lines(ev)
     L.append("")
@@ -336,6 +446,8 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
     for plant in ("rom", "energyplus"):
         if plant in res:
             L += [f"## Table III — {PLANT_LABEL[plant]} plant (mean daily cost)", "", md_table_iii(res, plant)]
+    if seeded:
+        L += ["## Per-seed mean daily cost", "", md_per_seed(res)]
     rl = rl_sentences(res, comp) or [
         "- none computable: the evaluation needs RL-PPO / RL-ES with MPC-ROM or MPC-LIN (controllers evaluated: "
         + ", ".join(ev.controller_names())
@@ -348,7 +460,7 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
             "non-DR; ES/MPC-ROM 1.37 / 1.13; MPC-LIN/MPC-ROM 1.35 / 1.16)",
             "",
         ]
-        + paper_sentences(comp)
+        + paper_sentences(comp, res)
         + [""]
     )
     kmd = ev.folder / "kpis.md"

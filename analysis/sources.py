@@ -11,11 +11,14 @@ run id.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
+from torchrl_bldg.recipe.policies import SEED_SEP
 
 #: controllers in the order the paper reports them (others follow alphabetically)
 CONTROLLER_ORDER = ("RL-PPO", "RL-ES", "RL-DPC", "ES→DPC", "MPC-ROM", "MPC-LIN", "oracle", "rule-based")
@@ -24,10 +27,35 @@ PLANT_LABEL = {"rom": "ROM", "energyplus": "EnergyPlus"}
 REQUIRED_FILES = ("table_iii.csv", "kpis.csv", "traces.csv.gz", "results.json", "cases.json")
 
 
+#: the controller name of one training seed of a learner in an evaluation: ``<learner>#s<seed>``
+#: (``SEED_SEP`` from ``torchrl_bldg.recipe.policies``, which writes them for ``recipes/evaluate.py``)
+SEED_NAME = re.compile(rf"^(?P<learner>.+){re.escape(SEED_SEP)}(?P<seed>[0-9]+)$")
+
+
+def split_seed(name: str) -> tuple[str, int | None]:
+    """The naming convention of several seeds of one learner in one evaluation:
+    ``"RL-PPO#s2"`` → ``("RL-PPO", 2)``; a name without ``#s<seed>`` (an MPC, rule-based, a
+    learner evaluated with one seed) → ``(name, None)``, a single row."""
+    m = SEED_NAME.match(str(name))
+    return (m["learner"], int(m["seed"])) if m else (str(name), None)
+
+
+def seed_name(learner: str, seed: int) -> str:
+    """The inverse of :func:`split_seed`: ``("RL-PPO", 2)`` → ``"RL-PPO#s2"``."""
+    return f"{learner}{SEED_SEP}{int(seed)}"
+
+
 def order_controllers(names) -> list[str]:
+    """The paper's order (:data:`CONTROLLER_ORDER`, others alphabetically); the seeds of one
+    learner (``RL-PPO#s0``, ``RL-PPO#s1``) in the learner's place, by seed."""
     names = list(dict.fromkeys(names))
-    known = [c for c in CONTROLLER_ORDER if c in names]
-    return known + sorted(c for c in names if c not in CONTROLLER_ORDER)
+
+    def key(n: str):
+        learner, seed = split_seed(n)
+        rank = CONTROLLER_ORDER.index(learner) if learner in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
+        return (rank, learner if rank == len(CONTROLLER_ORDER) else "", -1 if seed is None else seed)
+
+    return sorted(names, key=key)
 
 
 @dataclass
@@ -169,16 +197,52 @@ class Runs:
                 return {"parent": p, "es": es[0] if es else None, "ppo": ppo[0] if ppo else None}
         return None
 
+    def two_stage_seeds(self, parent_ids: list[str] | None = None, scan: int = 50) -> list[dict[str, Any]]:
+        """The two-stage runs (:meth:`two_stage` dicts) of one configuration over its training
+        seeds: exactly ``parent_ids``, or the newest one and every other parent (of the ``scan``
+        newest) whose ES and PPO children have its config but another ``seed`` (one run per seed,
+        the newest; :func:`config_key`)."""
+        if parent_ids:
+            return [t for t in (self.two_stage(p) for p in parent_ids) if t is not None]
+        first = self.two_stage()
+        if first is None:
+            return []
+
+        def key(t: dict[str, Any]) -> tuple:
+            return (
+                t["parent"].data.tags.get("local"),
+                *(None if t[k] is None else config_key(t[k]) for k in ("es", "ppo")),
+            )
+
+        def seed(t: dict[str, Any]) -> int | None:
+            return next((seed_of(t[k]) for k in ("es", "ppo") if t[k] is not None), None)
+
+        group, seeds = [first], {seed(first)}
+        if None in seeds:  # runs without a seed param: the newest alone, as before seeds
+            return group
+        for p in self.experiment_runs("bldg-two-stage", "tags.stage = 'parent'")[:scan]:
+            if p.info.run_id == first["parent"].info.run_id:
+                continue
+            t = self.two_stage(p.info.run_id)
+            if t is not None and (t["es"] or t["ppo"]) and seed(t) not in seeds and key(t) == key(first):
+                group.append(t)
+                seeds.add(seed(t))
+        return sorted(group, key=seed)
+
     def es_finetune(self, run_ids: list[str] | None = None, limit: int = 5) -> list:
-        """ES fine-tuning ablation runs (``bldg-es`` runs with an ``init_policy``)."""
+        """ES fine-tuning ablation runs (``bldg-es`` runs with an ``init_policy``): exactly
+        ``run_ids``, or the seeds of the ``limit`` newest configurations (:func:`group_seeds`)."""
         if run_ids:
             return [self.get(r) for r in run_ids]
-        return [r for r in self.experiment_runs("bldg-es") if param(r, "init_policy") is not None][:limit]
+        rs = [r for r in self.experiment_runs("bldg-es") if param(r, "init_policy") is not None]
+        return [r for g in group_seeds(rs)[:limit] for r in g]
 
     def dpc(self, run_ids: list[str] | None = None, limit: int = 3) -> list:
+        """Finished DPC runs: exactly ``run_ids``, or the seeds of the ``limit`` newest configurations."""
         if run_ids:
             return [self.get(r) for r in run_ids]
-        return [r for r in self.experiment_runs("bldg-dpc") if r.info.status == "FINISHED"][:limit]
+        rs = [r for r in self.experiment_runs("bldg-dpc") if r.info.status == "FINISHED"]
+        return [r for g in group_seeds(rs)[:limit] for r in g]
 
     def ppo_scratch(self, run_ids: list[str] | None = None) -> list:
         """PPO runs from scratch (tag ``init = scratch``, not a two-stage child): the newest
@@ -196,6 +260,48 @@ def param(run, key: str) -> str | None:
     """A run's param as logged (MLflow stores strings), None where absent or logged as null."""
     v = run.data.params.get(key)
     return None if v in (None, "", "None", "null") else v
+
+
+#: params that name a run rather than configure it (with ``tracking.*`` and ``derived.*`` but
+#: ``derived.val_protocol``): runs equal in every other param are seeds of one configuration
+RUN_IDENTITY_PARAMS = ("seed", "run_name", "output_dir", "init_policy", "train.env_steps_offset")
+RUN_IDENTITY_PREFIXES = ("tracking.", "derived.")
+
+
+def seed_of(run) -> int | None:
+    """The training seed of a run (its ``seed`` param), None when not logged."""
+    v = param(run, "seed")
+    try:
+        return None if v is None else int(v)
+    except ValueError:
+        return None
+
+
+def config_key(run) -> tuple:
+    """A run's configuration without what names the run (:data:`RUN_IDENTITY_PARAMS`): two runs
+    with equal keys and different seeds are seeds of one configuration. Whether it started from a
+    policy (``init_policy`` set) is part of the configuration; which policy is not (each seed
+    starts from its own upstream policy)."""
+    p = run.data.params
+    kept = {
+        k: v
+        for k, v in p.items()
+        if k not in RUN_IDENTITY_PARAMS and (not k.startswith(RUN_IDENTITY_PREFIXES) or k == "derived.val_protocol")
+    }
+    return (param(run, "init_policy") is not None, *sorted(kept.items()))
+
+
+def group_seeds(runs) -> list[list]:
+    """Runs (newest first) → the runs of each configuration (:func:`config_key`) over its seeds,
+    configurations in first-seen order, one run per seed (the first seen, i.e. the newest),
+    sorted by seed. A run without a ``seed`` param is a group of its own."""
+    groups: dict[Any, list] = {}
+    for r in runs:
+        s = seed_of(r)
+        g = groups.setdefault(("run", r.info.run_id) if s is None else config_key(r), [])
+        if s is None or all(seed_of(x) != s for x in g):
+            g.append(r)
+    return [sorted(g, key=lambda r: seed_of(r) or 0) for g in groups.values()]
 
 
 def run_label(run) -> str:

@@ -9,8 +9,9 @@ Usage (from the repository root)::
     python recipes/evaluate.py backend.name=ray backend.num_workers=2          # local Ray cluster
     python recipes/evaluate.py "cases.days=[[8,2]]" "controllers=[rule-based]"  # one day, quick look
 
-Controller entries: ``rule-based``, ``mpc-rom``, ``mpc-lin`` (h = ``mpc.horizon``), ``oracle``
-(shrinking horizon to midnight), a policy URI (``models:/<name>@<alias>``, ``models:/<name>/<v>``,
+Controller entries: ``rule-based``, ``mpc-rom``, ``mpc-lin`` (h = ``mpc.horizon``), ``mpc-rom-of``
+(offset-free), ``oracle`` (shrinking horizon to midnight), each MPC also as ``<key>-persistence`` /
+``<key>-noisy`` (its forecast mode), a policy URI (``models:/<name>@<alias>``, ``models:/<name>/<v>``,
 ``runs:/<id>/policy``, a policy folder, a checkpoint), or ``NAME=<entry>`` (quoted in the list) to
 set the table name. Every entry, the days and the plant's weather file are checked before anything
 is written. The plant runs the dataset's own weather file and zone multiplier (``dataset.json``).

@@ -23,12 +23,24 @@ cases:                      # each day without DR and with one DR event drawn fr
 env:
   dataset: null             # building dataset folder (default: the shipped Tampa data + its ROM)
 
-mpc:                        # options of MPC-ROM / MPC-LIN / oracle (MPCController arguments)
+mpc:                        # options of MPC-ROM / MPC-ROM-OF / MPC-LIN / oracle (MPCController arguments)
+  # controller entries: mpc-rom | mpc-rom-of (offset-free: MPC-ROM + a per-zone disturbance estimate) | mpc-lin | oracle,
+  # each also as <entry>-persistence / <entry>-noisy with that forecast mode fixed, table name "<NAME> (<mode>)":
+  #   "controllers=[mpc-rom, mpc-rom-of, mpc-rom-of-persistence, mpc-rom-of-noisy]" compares the modes in one run
   horizon: 48               # steps (the oracle always plans to midnight)
   solver: auto              # auto (IPOPT via cyipopt when installed) | cyipopt | ripopt | ipopt
   solver_options: null      # IPOPT option overrides, e.g. {tol: 1.0e-6}
   resolve_every: 1          # re-solve every this many steps (1 = receding horizon)
   oracle_resolve_every: 48  # the oracle re-plans every this many steps (each solve is a whole-day NLP, ~10 s; 1 = every step)
+  disturbance_gain: 0.5     # MPC-ROM-OF: per zone, e = T_k - ROM(T_{k-1}, applied a_{k-1}, actual inputs of k-1), d <- (1-L) d + L e
+                            # with L this gain in (0, 1]; d is added to every predicted step (constant over the horizon), 0 at midnight
+  forecast: perfect         # T_out, Q_solar, Q_int the MPCs plan with (entries without a mode): perfect (the day itself) |
+                            # persistence (yesterday, same time of day) | noisy (perfect + AR(1) error); P-bar is always the announced one
+  forecast_noise:           # the noisy mode's stationary AR(1) errors (one trajectory per day, each series and zone its own)
+    T_out_std: 1.0          # K, added to T_out
+    Q_rel_std: 0.2          # relative: Q * max(0, 1 + error), Q_solar and Q_int
+    ar: 0.95                # AR coefficient per 5-min step (0.54 after an hour)
+  forecast_seed: 0          # the noisy error of a day is drawn from (forecast_seed, month, day): the same for every controller
 
 energyplus:                 # closed loop on the plant
   lead_days: 4              # days under the rule-based controller before each test day (4: the test day starts

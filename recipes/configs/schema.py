@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
+from torchrl_bldg.control.forecast import FORECAST_MODES, ForecastNoise
 from torchrl_bldg.dpc import DPCConfig
 from torchrl_bldg.es import ESConfig
 from torchrl_bldg.modules import ModelConfig, PolicyConfig
@@ -296,6 +297,10 @@ class MPCOptions:
     solver_options: Optional[dict[str, Any]] = None
     resolve_every: int = 1
     oracle_resolve_every: int = 48
+    disturbance_gain: float = 0.5  # MPC-ROM-OF: d <- (1 - L) d + L e, L in (0, 1]
+    forecast: str = "perfect"  # perfect | persistence | noisy
+    forecast_noise: ForecastNoise = field(default_factory=ForecastNoise)  # the noisy mode's error (its own checks)
+    forecast_seed: int = 0  # the noisy mode's seed (with the day)
 
     def __post_init__(self) -> None:
         for k in ("horizon", "resolve_every", "oracle_resolve_every"):
@@ -303,6 +308,10 @@ class MPCOptions:
                 raise ValueError(f"{k}={getattr(self, k)}: must be >= 1 steps")
         if self.solver not in ("auto", "cyipopt", "ripopt", "ipopt"):
             raise ValueError(f"solver={self.solver!r}: use auto, cyipopt, ripopt or ipopt")
+        if not 0.0 < self.disturbance_gain <= 1.0:
+            raise ValueError(f"disturbance_gain={self.disturbance_gain}: must be in (0, 1]")
+        if self.forecast not in FORECAST_MODES:
+            raise ValueError(f"forecast={self.forecast!r}: use {' | '.join(FORECAST_MODES)}")
 
 
 @dataclass

@@ -2,7 +2,8 @@
 
 ``from torchrl_bldg.control import MPCController, solver_available, default_solver`` — the
 MPC names are loaded lazily (Pyomo is imported on first use, not by ``import
-torchrl_bldg.control``).
+torchrl_bldg.control``); the forecast modes (``Forecaster``, ``ForecastNoise``,
+``FORECAST_MODES``) and ``DisturbanceEstimator`` need no Pyomo.
 """
 
 from __future__ import annotations
@@ -11,6 +12,12 @@ from typing import Any
 
 from .rule_based import RuleBasedController
 
+_LIGHT_NAMES = {
+    "FORECAST_MODES": "forecast",
+    "Forecaster": "forecast",
+    "ForecastNoise": "forecast",
+    "DisturbanceEstimator": "disturbance",
+}
 _MPC_NAMES = (
     "EpisodeArrays",
     "FallbackEvent",
@@ -26,10 +33,14 @@ _MPC_NAMES = (
     "solver_available",
 )
 
-__all__ = ["RuleBasedController", *_MPC_NAMES]
+__all__ = ["RuleBasedController", *_LIGHT_NAMES, *_MPC_NAMES]
 
 
 def __getattr__(name: str) -> Any:
+    if name in _LIGHT_NAMES:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LIGHT_NAMES[name]}", __name__), name)
     if name in _MPC_NAMES:
         from . import mpc
 

@@ -1,19 +1,40 @@
-"""The MPC's perfect forecast of one day (:class:`EpisodeArrays`) and its up-front checks.
+"""What the MPC knows of one day (:class:`EpisodeArrays`): the forecast modes and the up-front checks.
 
 :meth:`EpisodeArrays.from_spec` takes rows ``r0 .. r0+287`` of the episode's day from the
 env's :class:`~torchrl_bldg.data.dataset.ExogenousSeries` (DESIGN.md time conventions) plus
-the comfort band, weights and P̄ of its DR event, as float64 numpy arrays.
+the comfort band, weights and P̄ of its DR event, as float64 numpy arrays: the day as it
+happens (the *perfect* forecast).
+
+**Forecast modes** (:class:`Forecaster`, ``mpc.forecast``; the one place the MPC's view of
+the future is made). Only ``T_out``, ``Q_solar`` and ``Q_int`` are forecast; the calendar,
+comfort band, weights and the DR limit P̄ stay the announced ones (perfect):
+
+* ``perfect`` (default): the day's own rows — the MPCs' behaviour before the modes existed,
+  bit for bit (the very same arrays).
+* ``persistence``: yesterday's values at the same time of day, rows ``r0-288 .. r0-1`` (the
+  dataset holds the previous day of every test day; a day without one is a ``KeyError``).
+* ``noisy``: perfect plus a stationary AR(1) error per series, ``x_0 ~ N(0, 1)``,
+  ``x_{k+1} = φ x_k + sqrt(1 - φ²) ε_k`` (unit variance, lag-k correlation ``φ^k``):
+  ``T_out + σ_T x^T`` and ``Q · max(0, 1 + σ_Q x^Q)`` with an independent ``x^Q`` per gain
+  series and zone (:class:`ForecastNoise`: σ_T = 1 K, σ_Q = 20 %, φ = 0.95 per 5-min step,
+  i.e. 0.54 after an hour). The error is one trajectory over the day, drawn from
+  ``numpy.random.default_rng([seed, month, day])``: every controller with the same
+  ``mpc.forecast_seed`` sees the same error on a given day (both cases of a day share it —
+  the weather does not know about the DR event), so comparisons are fair.
 
 Every series and the initial state are checked once, when the day is loaded
-(:func:`check_forecast`): non-finite values and physically implausible ones (outside
-:data:`PLAUSIBLE`) raise one :class:`ForecastError` that names each bad series, the steps
-of the day and the values — instead of an NLP that fails (or "solves" nonsense) at every
-step. The same ranges screen the measured zone temperatures (:func:`check_zone_temperatures`).
+(:func:`check_forecast`; a non-perfect forecast is checked too): non-finite values and
+physically implausible ones (outside :data:`PLAUSIBLE`) raise one :class:`ForecastError`
+that names each bad series, the steps of the day and the values — instead of an NLP that
+fails (or "solves" nonsense) at every step. The same ranges screen the measured zone
+temperatures (:func:`check_zone_temperatures`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -178,3 +199,131 @@ class EpisodeArrays:
         if check:
             check_forecast(ep, getattr(spec, "label", f"{key[0]:02d}-{key[1]:02d}"))
         return ep
+
+
+# ----------------------------------------------------------------------------- forecast modes
+#: the MPC's forecast modes (``mpc.forecast``); module docstring
+FORECAST_MODES: tuple[str, ...] = ("perfect", "persistence", "noisy")
+
+
+@dataclass
+class ForecastNoise:
+    """Size of the ``noisy`` forecast's error (``mpc.forecast_noise``; module docstring).
+
+    Attributes:
+        T_out_std: stationary standard deviation of the outdoor-temperature error [K].
+        Q_rel_std: stationary standard deviation of the gains' relative error [-]
+            (``Q_solar`` and ``Q_int``, each zone its own error).
+        ar: AR(1) coefficient of the errors per 5-minute step, in [0, 1).
+    """
+
+    T_out_std: float = 1.0  # K
+    Q_rel_std: float = 0.2  # relative (0.2 = 20 %)
+    ar: float = 0.95  # per 5-min step (0.95^12 = 0.54 after an hour)
+
+    def __post_init__(self) -> None:
+        for k in ("T_out_std", "Q_rel_std"):
+            v = getattr(self, k)
+            if not (np.isfinite(v) and 0.0 <= v <= 10.0):
+                raise ValueError(f"forecast_noise.{k}={v}: must be in [0, 10]")
+        if not (np.isfinite(self.ar) and 0.0 <= self.ar < 1.0):
+            raise ValueError(f"forecast_noise.ar={self.ar}: must be in [0, 1)")
+
+
+def ar1_noise(rng: np.random.Generator, n: int, channels: int, ar: float) -> np.ndarray:
+    """``(n, channels)`` stationary unit-variance AR(1) series: ``x_0 = ε_0``,
+    ``x_{k+1} = ar·x_k + sqrt(1 - ar²)·ε_{k+1}``, ``ε`` i.i.d. standard normal from ``rng``."""
+    eps = rng.standard_normal((n, channels))
+    x = np.empty_like(eps)
+    x[0] = eps[0]
+    c = float(np.sqrt(1.0 - ar * ar))
+    for k in range(1, n):
+        x[k] = ar * x[k - 1] + c * eps[k]
+    return x
+
+
+def noise_rng(seed: int, month: int, day: int) -> np.random.Generator:
+    """The generator of a day's forecast error: ``default_rng([seed, month, day])``."""
+    return np.random.default_rng([int(seed), int(month), int(day)])
+
+
+def previous_day_row(exogenous: ExogenousSeries, r0: int) -> int:
+    """Row of the 00:00 interval of the day before the day starting at row ``r0`` (``r0 - 288``).
+
+    Raises:
+        KeyError: the series has no complete previous day (a ``persistence`` forecast needs it).
+    """
+    rp = int(r0) - C.STEPS_PER_DAY
+    if rp < 0 or rp not in set(exogenous.days.values()):
+        raise KeyError(f"no previous day before dataset row {r0} for a persistence forecast")
+    return rp
+
+
+@dataclass
+class Forecaster:
+    """The MPC's forecast of a day's ``T_out``, ``Q_solar``, ``Q_int`` (module docstring).
+
+    Args:
+        mode: one of :data:`FORECAST_MODES`.
+        noise: the ``noisy`` mode's error size (a :class:`ForecastNoise` or its fields as a dict).
+        seed: the ``noisy`` mode's seed (with the day's month and day, :func:`noise_rng`).
+    """
+
+    mode: str = "perfect"
+    noise: Any = field(default_factory=ForecastNoise)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mode not in FORECAST_MODES:
+            raise ValueError(f"forecast={self.mode!r}: use one of {', '.join(FORECAST_MODES)}")
+        if self.noise is None:
+            self.noise = ForecastNoise()
+        elif isinstance(self.noise, dict):
+            unknown = set(self.noise) - {f.name for f in dataclasses.fields(ForecastNoise)}
+            if unknown:
+                raise ValueError(f"forecast_noise: unknown key(s) {sorted(unknown)} (use T_out_std, Q_rel_std, ar)")
+            self.noise = ForecastNoise(**self.noise)
+        elif not isinstance(self.noise, ForecastNoise):
+            raise TypeError(f"forecast_noise must be a ForecastNoise or a dict, got {type(self.noise).__name__}")
+        self.seed = int(self.seed)
+
+    @property
+    def perfect(self) -> bool:
+        return self.mode == "perfect"
+
+    def noise_series(self, month: int, day: int, n: int = C.STEPS_PER_DAY) -> dict[str, np.ndarray]:
+        """The ``noisy`` mode's errors of a day: ``T_out`` additive [K] ``(n,)``, ``Q_solar`` and
+        ``Q_int`` relative ``(n, 5)`` (before the clip of the gains at zero)."""
+        x = ar1_noise(noise_rng(self.seed, month, day), n, 1 + 2 * C.N_ZONES, self.noise.ar)
+        nz = C.N_ZONES
+        return {
+            "T_out": self.noise.T_out_std * x[:, 0],
+            "Q_solar": self.noise.Q_rel_std * x[:, 1 : 1 + nz],
+            "Q_int": self.noise.Q_rel_std * x[:, 1 + nz :],
+        }
+
+    def apply(self, actual: EpisodeArrays, exogenous: ExogenousSeries, spec: EpisodeSpec) -> EpisodeArrays:
+        """The forecast of the day whose actual arrays are ``actual``: ``actual`` itself
+        (the same object) when ``perfect``, else a copy with forecast ``T_out``, ``Q_solar``
+        and ``Q_int`` (checked, :func:`check_forecast`).
+
+        Raises:
+            KeyError: ``persistence`` without a previous day in the series.
+            ForecastError: the forecast is non-finite or implausible.
+        """
+        if self.perfect:
+            return actual
+        n = actual.T_out.shape[0]
+        if self.mode == "persistence":
+            rp = previous_day_row(exogenous, actual.row0)
+            sl = slice(rp, rp + n)
+            f = lambda x: x[sl].detach().cpu().numpy().astype(np.float64)  # noqa: E731
+            T_out, Q_solar, Q_int = f(exogenous.T_out), f(exogenous.Q_solar), f(exogenous.Q_int)
+        else:
+            e = self.noise_series(spec.month, spec.day, n)
+            T_out = actual.T_out + e["T_out"]
+            Q_solar = actual.Q_solar * np.maximum(1.0 + e["Q_solar"], 0.0)
+            Q_int = actual.Q_int * np.maximum(1.0 + e["Q_int"], 0.0)
+        fc = dataclasses.replace(actual, T_out=T_out, Q_solar=Q_solar, Q_int=Q_int)
+        check_forecast(fc, f"{getattr(spec, 'label', f'{spec.month:02d}-{spec.day:02d}')} ({self.mode} forecast)")
+        return fc

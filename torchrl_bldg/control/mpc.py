@@ -1,10 +1,11 @@
 """Model predictive controllers on the ARX ROM (PROBLEM.md §5, paper §III-B), in Pyomo.
 
-Modules: :mod:`.forecast` (the day's perfect forecast and its up-front checks),
-:mod:`.mpc_model` (the Pyomo model), :mod:`.mpc_solver` (IPOPT / ripopt runners),
-:mod:`.mpc_controller` (:class:`MPCController`). This module re-exports their public names.
+Modules: :mod:`.forecast` (the day's forecast in each mode and the up-front checks),
+:mod:`.disturbance` (the offset-free MPC's disturbance estimate), :mod:`.mpc_model` (the
+Pyomo model), :mod:`.mpc_solver` (IPOPT / ripopt runners), :mod:`.mpc_controller`
+(:class:`MPCController`). This module re-exports their public names.
 
-Two controllers share one class, :class:`MPCController`:
+The controllers share one class, :class:`MPCController`:
 
 * **MPC-ROM** (``linearized=False``): a receding-horizon NLP on the *exact* first-order
   ARX ROM, with its bilinear ``ṁ·T`` and ``ṁ·T^da`` terms;
@@ -16,10 +17,17 @@ Two controllers share one class, :class:`MPCController`:
   measured state; at the first step of a day, the rule-based rollout. The bilinear term
   ``ṁ (T - T^da)`` becomes ``(T̄ - T̄^da) ṁ + ṁ̄ (T - T^da) - ṁ̄ (T̄ - T̄^da)``; power and cost
   stay exact. One solve per step (no inner sequential-linearization loop).
+* **MPC-ROM-OF** (``offset_free=True``): MPC-ROM with the standard integrating disturbance
+  of offset-free MPC — per zone, the one-step prediction error of the last measured
+  temperatures, filtered with the gain ``L`` (``d ← (1 - L) d + L e``, default L = 0.5), held
+  constant over the horizon as an additive term ``+ d`` of every predicted step (a data
+  variable of the Pyomo model, so the model is still built once); reset to 0 every episode
+  (:mod:`.disturbance`). On the ROM itself ``e = 0``, so it is MPC-ROM there.
 
-Both receive perfect forecasts of ``T_out``, ``Q_solar``, ``Q_int`` and ``P̄`` (the
-episode's :class:`~torchrl_bldg.data.dataset.ExogenousSeries` rows and
-:func:`~torchrl_bldg.data.dr.p_bar_series`).
+By default they receive perfect forecasts of ``T_out``, ``Q_solar``, ``Q_int`` and ``P̄``
+(the episode's :class:`~torchrl_bldg.data.dataset.ExogenousSeries` rows and
+:func:`~torchrl_bldg.data.dr.p_bar_series`); ``forecast="persistence"`` (yesterday's values)
+or ``"noisy"`` (perfect + a seeded AR(1) error) replace the first three (:mod:`.forecast`).
 
 Problem solved at step ``t`` of the day (DESIGN.md time conventions), ``n = min(H, 288 - t)``
 steps ``k = 0..n-1`` (absolute step ``t + k``, exogenous row ``r0 + t + k``)::
@@ -79,7 +87,17 @@ from __future__ import annotations
 
 from ..building.costs import hvac_power_np, stage_costs_np
 from ..building.rom import RomNumpy
-from .forecast import PLAUSIBLE, EpisodeArrays, ForecastError, check_forecast, check_zone_temperatures
+from .disturbance import DisturbanceEstimator
+from .forecast import (
+    FORECAST_MODES,
+    PLAUSIBLE,
+    EpisodeArrays,
+    Forecaster,
+    ForecastError,
+    ForecastNoise,
+    check_forecast,
+    check_zone_temperatures,
+)
 from .mpc_controller import FallbackEvent, MPCController
 from .mpc_model import DATA_VARS, ModelHandles, ProblemData, build_mpc_model
 from .mpc_solver import (
@@ -98,13 +116,17 @@ from .mpc_solver import (
 __all__ = [
     "DATA_VARS",
     "DEFAULT_SOLVER_OPTIONS",
+    "FORECAST_MODES",
     "LIN_WARM_DUALS",
     "PLAUSIBLE",
     "SOLVERS",
     "WARM_START_OPTIONS",
+    "DisturbanceEstimator",
     "EpisodeArrays",
     "FallbackEvent",
     "ForecastError",
+    "ForecastNoise",
+    "Forecaster",
     "MPCController",
     "ModelHandles",
     "ProblemData",

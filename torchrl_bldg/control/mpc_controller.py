@@ -1,9 +1,10 @@
-"""The MPC-ROM / MPC-LIN controller (PROBLEM.md §5): receding horizon, warm starts, fallbacks.
+"""The MPC-ROM / MPC-LIN / MPC-ROM-OF controller (PROBLEM.md §5): receding horizon, warm starts, fallbacks.
 
 See :mod:`torchrl_bldg.control.mpc` for the problem it solves; the Pyomo model lives in
-:mod:`.mpc_model`, the solvers in :mod:`.mpc_solver`, the forecast and its checks in
-:mod:`.forecast`. The numpy ROM step and stage cost it uses for warm starts and the plan
-safeguard are the project's single implementations (:class:`~torchrl_bldg.building.rom.RomNumpy`,
+:mod:`.mpc_model`, the solvers in :mod:`.mpc_solver`, the forecast modes and their checks in
+:mod:`.forecast`, the offset-free MPC's disturbance estimate in :mod:`.disturbance`. The
+numpy ROM step and stage cost it uses for warm starts and the plan safeguard are the
+project's single implementations (:class:`~torchrl_bldg.building.rom.RomNumpy`,
 :func:`~torchrl_bldg.building.costs.stage_costs_np`).
 """
 
@@ -22,7 +23,8 @@ from ..building.costs import hvac_power_np, stage_costs_np
 from ..building.rom import ARXParams, RomNumpy
 from ..data.dataset import ExogenousSeries
 from ..data.dr import EpisodeSpec
-from .forecast import EpisodeArrays, check_zone_temperatures
+from .disturbance import DEFAULT_GAIN, DisturbanceEstimator
+from .forecast import EpisodeArrays, Forecaster, check_zone_temperatures
 from .mpc_model import TAIL_P_BAR, TAIL_T_HIGH, TAIL_T_LOW, ModelHandles, ProblemData, build_mpc_model
 from .mpc_solver import PyomoSolver, describe_solver
 from .rule_based import RuleBasedController
@@ -47,7 +49,7 @@ class FallbackEvent:
 
 
 class MPCController:
-    """MPC-ROM / MPC-LIN controller with the DESIGN.md controller interface.
+    """MPC-ROM / MPC-LIN / MPC-ROM-OF controller with the DESIGN.md controller interface.
 
     ``controller.reset(spec)`` at the start of an episode, then ``controller(obs) -> (6,)``
     physical action ``[ṁ1..ṁ5 kg/s, T_da °C]`` each step. Needs ``obs["step_of_day"]``,
@@ -56,7 +58,8 @@ class MPCController:
 
     Args:
         params: the ROM (n_a = n_b = 1); the model the MPC plans with.
-        exogenous: exogenous series providing the perfect forecasts (rows ``r0..r0+287``).
+        exogenous: exogenous series: the day as it happens (rows ``r0..r0+287``), the source
+            of every forecast mode.
         horizon: look-ahead in steps (default 48 = the DR notice); ``None`` = shrinking
             horizon to the end of the day (oracle bound). Always truncated at step 288.
         linearized: MPC-LIN (dynamics linearized around the previous plan) instead of MPC-ROM.
@@ -76,6 +79,14 @@ class MPCController:
         max_backoff: after ``j`` consecutive failed solves the next solve is attempted
             ``min(2^(j-1), max_backoff)`` steps later (fallback actions in between, counted),
             so a solver that keeps failing cannot stall an evaluation.
+        offset_free: offset-free MPC (MPC-ROM-OF with ``linearized=False``): a per-zone
+            disturbance estimate added to every predicted step (:mod:`.disturbance`).
+        disturbance_gain: its filter gain ``L`` in (0, 1] (default 0.5; ``offset_free`` only).
+        forecast: ``"perfect"`` (default), ``"persistence"`` or ``"noisy"`` (:mod:`.forecast`).
+        forecast_noise: the ``noisy`` mode's error size (:class:`~.forecast.ForecastNoise` or a
+            dict of its fields; default σ_T = 1 K, σ_Q = 20 %, AR 0.95 per step).
+        forecast_seed: the ``noisy`` mode's seed (with the day: the same error for every
+            controller on a given day).
 
     Raises (at ``reset``): :class:`~.forecast.ForecastError` when the day's forecast or
     initial state is non-finite or implausible — one error naming the series and steps.
@@ -92,6 +103,10 @@ class MPCController:
             (``m_dot``, ``T_da``, ``T`` = predicted states at the end of each step, ``v``,
             ``u``, ``e``, ``P``).
         prediction_log: ``(step, predicted cost)`` of every accepted plan this episode.
+        ep: the day's arrays the plans use (the forecast); ep_actual: the day as it happens
+            (the same object with the perfect forecast).
+        forecaster: the :class:`~.forecast.Forecaster` in use.
+        disturbance: the :class:`~.disturbance.DisturbanceEstimator` (``offset_free``), else None.
     """
 
     def __init__(
@@ -109,6 +124,11 @@ class MPCController:
         resolve_every: int = 1,
         occupied_hours: tuple[float, float] = C.OCCUPIED_HOURS,
         max_backoff: int = 12,
+        offset_free: bool = False,
+        disturbance_gain: float = DEFAULT_GAIN,
+        forecast: str = "perfect",
+        forecast_noise: Any = None,
+        forecast_seed: int = 0,
     ) -> None:
         if horizon is not None and not (1 <= int(horizon) <= C.STEPS_PER_DAY):
             raise ValueError(f"horizon must be in 1..{C.STEPS_PER_DAY} or None, got {horizon}")
@@ -135,6 +155,9 @@ class MPCController:
         self.resolve_every = int(resolve_every)
         self.occupied_hours = occupied_hours
         self.rom = RomNumpy(params)
+        self.forecaster = Forecaster(forecast, forecast_noise, forecast_seed)
+        self.offset_free = bool(offset_free)
+        self.disturbance = DisturbanceEstimator(params, disturbance_gain) if self.offset_free else None
         self.model: pyo.ConcreteModel | None = None
         self._h: ModelHandles | None = None
         self.max_backoff = int(max_backoff)
@@ -146,7 +169,9 @@ class MPCController:
     @property
     def name(self) -> str:
         h = "shrink" if self.horizon is None else f"H{self.horizon}"
-        return f"MPC-{'LIN' if self.linearized else 'ROM'}-{h}"
+        of = "-OF" if self.offset_free else ""
+        fc = "" if self.forecaster.perfect else f"-{self.forecaster.mode}"
+        return f"MPC-{'LIN' if self.linearized else 'ROM'}{of}-{h}{fc}"
 
     @property
     def solver_name(self) -> str:
@@ -157,8 +182,9 @@ class MPCController:
         """Start an episode: load and check the day's forecasts (``spec``), build the model once.
 
         With ``spec=None`` the day is taken from the first observation (no DR event).
-        Counters (``fallback_count``, ``solve_times``…) accumulate across episodes; use
-        :meth:`reset_stats` to clear them.
+        The disturbance estimate (``offset_free``) restarts at zero. Counters
+        (``fallback_count``, ``solve_times``, the disturbance statistics…) accumulate across
+        episodes; use :meth:`reset_stats` to clear them.
         """
         self._plan, self._plan_t0 = None, -1
         self._last_solve_t = -1
@@ -171,6 +197,11 @@ class MPCController:
         self.prediction_log: list[tuple[int, float]] = []
         self.spec: EpisodeSpec | None = None
         self.ep: EpisodeArrays | None = None
+        self.ep_actual: EpisodeArrays | None = None
+        self._pred_rom = self.rom  # the model of the predictions (ROM + d when offset-free)
+        self._step_ctx: tuple[int, np.ndarray] | None = None  # (t, T) of the decision being made
+        if self.disturbance is not None:
+            self.disturbance.reset()
         if spec is not None:
             self._start_episode(spec)
 
@@ -178,20 +209,31 @@ class MPCController:
         self.fallback_count, self.fallback_log, self.solve_times = 0, [], []
         self.n_solves, self.plan_rejections = 0, 0
         self.solve_infos: list = []
+        if self.disturbance is not None:
+            self.disturbance.reset_stats()
 
     def __call__(self, obs: dict) -> np.ndarray:
         t0 = time.perf_counter()
         try:
-            return self._act(obs)
+            self._step_ctx = None
+            action = self._act(obs)
+            if self.disturbance is not None:  # the applied action, for the next step's error
+                if self._step_ctx is None:
+                    self.disturbance.forget()
+                else:
+                    self.disturbance.record(*self._step_ctx, action)
+            return action
         finally:
             self.solve_times.append(time.perf_counter() - t0)
 
     def stats(self) -> dict[str, Any]:
         """Solve-time and fallback summary (times in seconds; ``phase_s``: totals of the
-        solver's setup / solve / load phases over the successful solves)."""
+        solver's setup / solve / load phases over the successful solves); ``forecast``; with
+        ``offset_free`` the disturbance statistics (:meth:`~.disturbance.DisturbanceEstimator.stats`:
+        mean ``|d|`` per zone, the one-step prediction errors without and with it)."""
         st = np.asarray(self.solve_times) if self.solve_times else np.zeros(1)
         infos = self.solve_infos
-        return {
+        out = {
             "controller": self.name,
             "solver": self.solver.name,
             "interface": self.solver.interface,
@@ -208,7 +250,11 @@ class MPCController:
                 "solve": float(sum(i.solve_time for i in infos)),
                 "load": float(sum(i.load_time for i in infos)),
             },
+            "forecast": self.forecaster.mode,
         }
+        if self.disturbance is not None:
+            out |= self.disturbance.stats()
+        return out
 
     def describe_solver(self) -> str:
         return describe_solver(self.solver.name)
@@ -224,11 +270,13 @@ class MPCController:
 
     # ------------------------------------------------------------------ internals
     def _start_episode(self, spec: EpisodeSpec) -> None:
-        # KeyError: unknown day; ForecastError: bad forecast (one message, before any solve)
-        ep = EpisodeArrays.from_spec(self.exogenous, spec, self.occupied_hours)
-        self.spec, self.ep = spec, ep
+        # KeyError: unknown day (or no previous day for persistence); ForecastError: bad
+        # forecast (one message, before any solve)
+        actual = EpisodeArrays.from_spec(self.exogenous, spec, self.occupied_hours)
+        ep = self.forecaster.apply(actual, self.exogenous, spec)  # `actual` itself when perfect
+        self.spec, self.ep, self.ep_actual = spec, ep, actual
         if self.model is None:
-            self.model = build_mpc_model(self.params, self.n_model, self.linearized)
+            self.model = build_mpc_model(self.params, self.n_model, self.linearized, disturbance=self.offset_free)
             self._h = ModelHandles(self.model)
             self.solver.bind(self._h)
 
@@ -248,7 +296,7 @@ class MPCController:
         return t, T
 
     def _fallback_obs(self, t: int, T: np.ndarray) -> dict:
-        ep = self.ep
+        ep = self.ep_actual  # calendar and the last completed interval's (measured) T_out
         assert ep is not None
         return {
             "step_of_day": t,
@@ -292,7 +340,7 @@ class MPCController:
                 # with rule-based actions (full flow, P ≈ 130–160 kW > P̄) made a warm start
                 # 100× costlier than the optimum and doubled IPOPT's iterations.
                 acts[k] = acts[n_prev - 1] if n_prev > 0 else self._rule_action(tk, states[k])
-            states[k + 1] = self.rom.step(
+            states[k + 1] = self._pred_rom.step(
                 states[k], acts[k, :5], acts[k, 5], ep.T_out[tk], ep.Q_solar[tk], ep.Q_int[tk]
             )
         return acts, states
@@ -308,12 +356,13 @@ class MPCController:
         return np.clip(plan, _ACTION_LOW, _ACTION_HIGH)
 
     def plan_cost(self, t: int, T: np.ndarray, actions: np.ndarray) -> float:
-        """Exact-ROM cost of applying ``actions (n, 6)`` from state ``T`` at step ``t`` (steps t..t+n-1)."""
+        """Exact-ROM cost of applying ``actions (n, 6)`` from state ``T`` at step ``t`` (steps
+        t..t+n-1) under the forecast (offset-free: the ROM plus the disturbance estimate)."""
         ep = self.ep
         assert ep is not None
         n = actions.shape[0]
         sl = slice(t, t + n)
-        states = self.rom.rollout(T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl])
+        states = self._pred_rom.rollout(T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl])
         return float(
             stage_costs_np(
                 states[1:], actions, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]
@@ -323,7 +372,8 @@ class MPCController:
     def _problem_data(self, t: int, T: np.ndarray, n: int, acts: np.ndarray, states: np.ndarray) -> ProblemData:
         """The numbers of the solve at step ``t``: forecasts, weights and band of steps
         t..t+n-1, the measured state, the warm start ``acts (n, 6)`` / ``states (n+1, 5)``
-        (and MPC-LIN's expansion point: the same trajectory); steps ``n..N-1`` frozen."""
+        (and MPC-LIN's expansion point: the same trajectory; the offset-free MPC's disturbance
+        estimate); steps ``n..N-1`` frozen."""
         ep = self.ep
         assert ep is not None
         N = self.n_model
@@ -336,7 +386,9 @@ class MPCController:
         acts_f = pad(acts)
         states_f = states
         if n < N:  # tail states: the ROM under the frozen actions
-            states_f = np.concatenate([states, self.rom.rollout(states[-1], acts_f[n:], T_out[n:], Qs[n:], Qi[n:])[1:]])
+            states_f = np.concatenate(
+                [states, self._pred_rom.rollout(states[-1], acts_f[n:], T_out[n:], Qs[n:], Qi[n:])[1:]]
+            )
         T_low, T_high, w, P_bar = (
             pad(ep.T_low[sl]).copy(),
             pad(ep.T_high[sl]).copy(),
@@ -347,11 +399,13 @@ class MPCController:
         Tn = states_f[1:]
         dev = np.maximum(Tn - T_high[:, None], 0.0) + np.maximum(T_low[:, None] - Tn, 0.0)
         P = hvac_power_np(acts_f[:, :5], acts_f[:, 5], T_out)
-        lin = dict(m_bar=acts_f[:, :5], T_da_bar=acts_f[:, 5], T_bar=states_f[:-1]) if self.linearized else {}
+        extra = dict(m_bar=acts_f[:, :5], T_da_bar=acts_f[:, 5], T_bar=states_f[:-1]) if self.linearized else {}
+        if self.disturbance is not None:
+            extra["d"] = self.disturbance.d.copy()
         return ProblemData(
             n=n, T0=T, T_out=T_out, Q_solar=Qs, Q_int=Qi, T_low=T_low, T_high=T_high, w=w, P_bar=P_bar,
             m_dot=acts_f[:, :5], T_da=acts_f[:, 5], T=Tn, v=np.minimum(dev, 1.0), u=np.maximum(dev - 1.0, 0.0),
-            e=np.maximum(P - P_bar, 0.0), P=P, **lin,
+            e=np.maximum(P - P_bar, 0.0), P=P, **extra,
         )  # fmt: skip
 
     def _act(self, obs: dict) -> np.ndarray:
@@ -360,10 +414,13 @@ class MPCController:
         try:
             t, T = self._obs_context(obs)
         except KeyError as exc:  # a day without forecasts (e.g. outside the dataset)
-            self.spec, self.ep = None, None
+            self.spec, self.ep, self.ep_actual = None, None, None
             return self._do_fallback(
                 int(obs["step_of_day"]), np.asarray(obs["T"], dtype=np.float64), f"KeyError: {exc}", obs
             )
+        self._step_ctx = (t, T)
+        if self.disturbance is not None:
+            self._estimate(t, T)
         # follow the current plan between re-solves
         if self.resolve_every > 1 and self._plan is not None:
             off = t - self._plan_t0
@@ -415,6 +472,16 @@ class MPCController:
         self.last_plan, self.last_predicted_cost = plan, predicted
         self.prediction_log.append((t, predicted))
         return plan[0].copy()
+
+    def _estimate(self, t: int, T: np.ndarray) -> None:
+        """Offset-free MPC: filter in the one-step prediction error of the previous step (its
+        actual exogenous inputs, :mod:`.disturbance`); the predictions then use ROM + d."""
+        dist, ea = self.disturbance, self.ep_actual
+        if dist is None or ea is None or not dist.expects(t):
+            return
+        k = t - 1
+        dist.update(T, ea.T_out[k], ea.Q_solar[k], ea.Q_int[k])
+        self._pred_rom = dist.prediction_rom()
 
     def _do_fallback(self, t: int, T: np.ndarray, reason: str, obs: dict | None = None) -> np.ndarray:
         self.fallback_count += 1

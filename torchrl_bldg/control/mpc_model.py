@@ -10,6 +10,12 @@ once, builds the ASL problem once, and then pins them each solve through equal l
 upper bounds (IPOPT's ``fixed_variable_treatment = make_parameter`` removes them from the
 problem). So the same model serves every solver without being regenerated.
 
+Offset-free MPC (``disturbance=True``, MPC-ROM-OF): one more data variable ``d[i]``, the
+per-zone disturbance estimate [K per step], added to every predicted step of the dynamics
+(``T[k+1] = F(T[k], …) + d``, constant over the horizon); set before each solve like the
+other data, so the model is still built once. Without it the model is exactly the one
+MPC-ROM / MPC-LIN always had.
+
 The structure never changes within a controller's life: near the end of the day the
 horizon shrinks from ``n_model`` to ``n < n_model`` steps by *freezing* the tail steps
 ``k >= n`` (their actions and slacks fixed, weights 0, comfort band ±1e3 °C, P̄ = 1e6 kW):
@@ -31,6 +37,8 @@ from ..building.rom import ARXParams
 DATA_VARS: tuple[str, ...] = ("T0", "T_out", "Q_solar", "Q_int", "T_low", "T_high", "w1", "w2", "w3", "P_bar")
 #: extra data variables of MPC-LIN: the expansion point
 LIN_DATA_VARS: tuple[str, ...] = ("m_bar", "T_da_bar", "T_bar")
+#: extra data variable of the offset-free MPC: the per-zone disturbance estimate ``d[i]``
+DIST_DATA_VARS: tuple[str, ...] = ("d",)
 #: decision variables indexed by step ``k = 0..n-1`` (``T[k+1, i]`` for the states)
 STEP_VARS: tuple[str, ...] = ("m_dot", "T_da", "T", "v", "u", "e", "P")
 #: decision variables frozen (fixed) on tail steps; ``T`` and ``P`` stay free there
@@ -41,13 +49,16 @@ STEP_CONS: tuple[str, ...] = ("dyn", "dev_hi", "dev_lo", "power", "viol")
 TAIL_T_LOW, TAIL_T_HIGH, TAIL_P_BAR = -1.0e3, 1.0e3, 1.0e6
 
 
-def build_mpc_model(params: ARXParams, n_steps: int, linearized: bool = False) -> pyo.ConcreteModel:
+def build_mpc_model(
+    params: ARXParams, n_steps: int, linearized: bool = False, disturbance: bool = False
+) -> pyo.ConcreteModel:
     """The MPC NLP over ``n_steps`` steps.
 
     Data variables (fixed; set before each solve): ``T0[i]`` initial temperatures [°C];
     per step ``k``: ``T_out[k]``, ``Q_solar[k,i]``, ``Q_int[k,i]``, ``T_low[k]``, ``T_high[k]``,
     ``w1[k]``, ``w2[k]``, ``w3[k]``, ``P_bar[k]``; for ``linearized`` the expansion point
-    ``m_bar[k,i]``, ``T_da_bar[k]``, ``T_bar[k,i]`` (state at the start of step k).
+    ``m_bar[k,i]``, ``T_da_bar[k]``, ``T_bar[k,i]`` (state at the start of step k); for
+    ``disturbance`` (offset-free MPC) ``d[i]``, added to every step's prediction [K].
     Decision variables: ``m_dot[k,i]``, ``T_da[k]`` (action bounds), ``T[k,i]`` for
     ``k = 1..n`` (state at the end of step k-1), slacks ``v[k,i]`` ∈ [0, 1], ``u[k,i]``,
     ``e[k]`` ≥ 0, power ``P[k]``. Objective ``obj`` = predicted cost of the plan (the env's
@@ -74,6 +85,8 @@ def build_mpc_model(params: ARXParams, n_steps: int, linearized: bool = False) -
     m.w2 = data(m.K, init=C.W_NORMAL[1])
     m.w3 = data(m.K, init=C.W_NORMAL[2])
     m.P_bar = data(m.K, init=C.P_BAR_NORMAL)
+    if disturbance:
+        m.d = data(m.Z, init=0.0)
 
     lo, hi = C.M_DOT_MIN, C.M_DOT_MAX
     m.m_dot = pyo.Var(m.K, m.Z, bounds=lambda _, k, i: (lo[i], hi[i]), initialize=lambda _, k, i: lo[i])
@@ -102,7 +115,7 @@ def build_mpc_model(params: ARXParams, n_steps: int, linearized: bool = False) -
 
     def rhs_rule(_, k, i):
         coupled = sum(p["coupling"][i, j] * T_start(k, j) for j in range(nz) if j != i and p["coupling"][i, j] != 0.0)
-        return (
+        f = (
             p["a"][i] * T_start(k, i)
             + p["b_out"][i] * m.T_out[k]
             + p["b_hvac"][i] * cp * hvac(k, i)
@@ -111,6 +124,7 @@ def build_mpc_model(params: ARXParams, n_steps: int, linearized: bool = False) -
             + coupled
             + p["offset"][i]
         )
+        return f + m.d[i] if disturbance else f
 
     #: F[k, i]: the (exact or linearized) ROM's prediction of zone i at the end of step k
     m.F = pyo.Expression(m.K, m.Z, rule=rhs_rule)
@@ -137,10 +151,11 @@ def build_mpc_model(params: ARXParams, n_steps: int, linearized: bool = False) -
 
     m.stage_cost = pyo.Expression(m.K, rule=stage)
     m.obj = pyo.Objective(expr=sum(m.stage_cost[k] for k in m.K), sense=pyo.minimize)
-    for name in DATA_VARS + (LIN_DATA_VARS if linearized else ()):
+    for name in DATA_VARS + (LIN_DATA_VARS if linearized else ()) + (DIST_DATA_VARS if disturbance else ()):
         getattr(m, name).fix()
     m._n_steps = n_steps
     m._linearized = bool(linearized)
+    m._disturbance = bool(disturbance)
     return m
 
 
@@ -160,6 +175,7 @@ class ProblemData:
             state at the *end* of step k) and, on the tail, the frozen values.
         m_bar, T_bar: ``(N, 5)``, T_da_bar ``(N,)``: MPC-LIN expansion point (``T_bar[k]`` the
             state at the start of step k); None for MPC-ROM.
+        d: ``(5,)`` disturbance estimate of the offset-free MPC [K per step]; None without.
     """
 
     n: int
@@ -181,6 +197,7 @@ class ProblemData:
     m_bar: np.ndarray | None = None
     T_da_bar: np.ndarray | None = None
     T_bar: np.ndarray | None = None
+    d: np.ndarray | None = None
 
     def data_values(self) -> dict[str, np.ndarray]:
         """Values of every data variable, keyed as :data:`DATA_VARS` (+ LIN)."""
@@ -198,6 +215,8 @@ class ProblemData:
         }
         if self.m_bar is not None:
             d.update(m_bar=self.m_bar, T_da_bar=self.T_da_bar, T_bar=self.T_bar)
+        if self.d is not None:
+            d["d"] = self.d
         return d
 
     def step_values(self) -> dict[str, np.ndarray]:
@@ -210,7 +229,7 @@ class ModelHandles:
 
     ``self.var[name]`` for every data and step variable (``var["T"][k]`` is ``T[k+1, ·]``, the
     end of step k) and ``self.con[name]`` for the step constraints; shapes ``(N,)`` or
-    ``(N, 5)`` (``T0``: ``(5,)``).
+    ``(N, 5)`` (``T0`` and ``d``: ``(5,)``).
     """
 
     def __init__(self, m: pyo.ConcreteModel) -> None:
@@ -219,7 +238,10 @@ class ModelHandles:
         self.model = m
         self.n_steps = n
         self.linearized = bool(m._linearized)
+        self.disturbance = bool(getattr(m, "_disturbance", False))
         self.var: dict[str, list] = {"T0": [m.T0[i] for i in Z]}
+        if self.disturbance:
+            self.var["d"] = [m.d[i] for i in Z]
         names = DATA_VARS[1:] + (LIN_DATA_VARS if self.linearized else ()) + STEP_VARS
         for name in names:
             comp = getattr(m, name)
@@ -238,7 +260,7 @@ class ModelHandles:
         self._n_active = n
 
     def data_names(self) -> tuple[str, ...]:
-        return DATA_VARS + (LIN_DATA_VARS if self.linearized else ())
+        return DATA_VARS + (LIN_DATA_VARS if self.linearized else ()) + (DIST_DATA_VARS if self.disturbance else ())
 
     def flat(self, name: str) -> list:
         """Component data of variable ``name`` in row-major ``(k, i)`` order."""

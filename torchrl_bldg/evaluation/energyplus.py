@@ -225,7 +225,7 @@ def run_plant_case(actor: Actor, spec: EpisodeSpec, env, options: PlantOptions |
         raise RuntimeError(
             f"{spec.label}: the co-simulation returned {len(day)} steps of the test day (expected {C.STEPS_PER_DAY})"
         )
-    return score_plant_day(
+    out = score_plant_day(
         day,
         wrapper.T_start,
         wrapper.decision_time,
@@ -237,6 +237,8 @@ def run_plant_case(actor: Actor, spec: EpisodeSpec, env, options: PlantOptions |
         res.meta,
         wall,
     )
+    out.raw = day  # the plant's own trace of the day (the dataset's columns): closed-loop identification data
+    return out
 
 
 def score_plant_day(

@@ -7,8 +7,13 @@ worker that runs them, so Pyomo models and solver state never cross processes):
   e.g. loaded by the recipe with ``torchrl_bldg.tracking.load_policy(uri)``; named
   ``RL-ES`` / ``RL-PPO`` / ``RL-DPC`` from the registered model name, or any given name;
 * ``mpc`` — :class:`~torchrl_bldg.control.MPCController` on the env's ROM with the env's
-  exogenous series as perfect forecast: ``MPC-ROM`` (exact ROM, h = 48), ``MPC-LIN``
-  (linearized, h = 48), ``oracle`` (exact ROM, shrinking horizon to midnight: a bound);
+  exogenous series as perfect forecast: ``MPC-ROM`` (exact ROM, h = 48), ``MPC-ROM-OF``
+  (MPC-ROM with a per-zone disturbance estimate: offset-free), ``MPC-LIN`` (linearized,
+  h = 48), ``oracle`` (exact ROM, shrinking horizon to midnight: a bound). Each also with a
+  fixed forecast mode (``control/forecast.py``): the key ``<key>-persistence`` /
+  ``<key>-noisy`` (e.g. ``mpc-rom-of-persistence``, table name ``MPC-ROM-OF (persistence)``);
+  the plain key takes ``mpc_options["forecast"]`` (default perfect; the table name says a
+  mode that is not perfect);
 * ``rule-based`` — :class:`~torchrl_bldg.control.RuleBasedController`.
 
 :func:`run_protocol` runs every controller on every case (default
@@ -30,6 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..control.forecast import FORECAST_MODES
 from ..data.dr import EpisodeSpec, evaluation_cases
 from .energyplus import PlantOptions, run_plant_case
 from .kpis import ID_COLUMNS, KPI_KEYS, episode_kpis
@@ -38,13 +44,28 @@ from .rollout import Actor, ControllerActor, EpisodeResult, PolicyActor, make_ev
 
 PLANTS: tuple[str, ...] = ("rom", "energyplus")
 KINDS: tuple[str, ...] = ("policy", "mpc", "rule-based")
-#: standard classical controllers: config name → (table name, kind, options)
-STANDARD_CONTROLLERS: dict[str, tuple[str, str, dict[str, Any]]] = {
+_BASE_CONTROLLERS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "rule-based": ("rule-based", "rule-based", {}),
     "mpc-rom": ("MPC-ROM", "mpc", {"horizon": 48, "linearized": False}),
+    "mpc-rom-of": ("MPC-ROM-OF", "mpc", {"horizon": 48, "linearized": False, "offset_free": True}),
     "mpc-lin": ("MPC-LIN", "mpc", {"horizon": 48, "linearized": True}),
     "oracle": ("oracle", "mpc", {"horizon": None, "linearized": False}),
 }
+#: standard classical controllers: config name → (table name, kind, options); every MPC also
+#: as ``<key>-<mode>`` with its forecast mode fixed (``mpc-rom-of-persistence`` →
+#: ``MPC-ROM-OF (persistence)``), so forecast modes sit side by side in one evaluation
+STANDARD_CONTROLLERS: dict[str, tuple[str, str, dict[str, Any]]] = {
+    **_BASE_CONTROLLERS,
+    **{
+        f"{key}-{mode}": (f"{name} ({mode})", kind, {**opts, "forecast": mode})
+        for key, (name, kind, opts) in _BASE_CONTROLLERS.items()
+        if kind == "mpc"
+        for mode in FORECAST_MODES
+        if mode != "perfect"
+    },
+}
+#: MPC options that only matter to some MPCs: the offset-free MPC's gain, the noisy forecast's error
+_OF_ONLY, _NOISY_ONLY = ("disturbance_gain",), ("forecast_noise", "forecast_seed")
 #: registered model name → table name of its policy
 POLICY_NAMES: dict[str, str] = {"bldg-es": "RL-ES", "bldg-ppo": "RL-PPO", "bldg-dpc": "RL-DPC"}
 
@@ -113,10 +134,15 @@ def policy_name(uri: str) -> str:
 
 
 def standard_controller(key: str, mpc_options: dict[str, Any] | None = None, name: str | None = None) -> ControllerSpec:
-    """``rule-based``, ``mpc-rom``, ``mpc-lin`` or ``oracle`` (case-insensitive) as a spec;
-    ``mpc_options`` (e.g. ``solver``, ``horizon``) are added to the MPCs' options
-    (``horizon`` is ignored for the oracle, whose horizon is the rest of the day;
-    ``oracle_resolve_every`` sets the oracle's ``resolve_every`` only)."""
+    """A key of :data:`STANDARD_CONTROLLERS` (``rule-based``, ``mpc-rom``, ``mpc-rom-of``,
+    ``mpc-lin``, ``oracle``, each MPC also as ``<key>-persistence`` / ``<key>-noisy``;
+    case-insensitive) as a spec; ``mpc_options`` (e.g. ``solver``, ``horizon``, ``forecast``)
+    are added to the MPCs' options (``horizon`` is ignored for the oracle, whose horizon is the
+    rest of the day; ``oracle_resolve_every`` sets the oracle's ``resolve_every`` only; a key
+    with a mode keeps its own ``forecast``). An option that does not concern the controller is
+    left out of its options: ``disturbance_gain`` but for the offset-free MPC, the noise
+    options but for the noisy forecast, ``forecast`` when it is ``perfect``. The table name
+    says a forecast mode that is not perfect: ``MPC-ROM (noisy)``."""
     k = key.strip().lower()
     if k not in STANDARD_CONTROLLERS:
         raise KeyError(
@@ -125,14 +151,25 @@ def standard_controller(key: str, mpc_options: dict[str, Any] | None = None, nam
         )
     table_name, kind, opts = STANDARD_CONTROLLERS[k]
     opts = dict(opts)
-    if kind == "mpc" and mpc_options:
-        extra = dict(mpc_options)
+    if kind == "mpc":
+        extra = dict(mpc_options or {})
         oracle_every = extra.pop("oracle_resolve_every", None)
-        if k == "oracle":
+        if opts["horizon"] is None:  # the oracle (any forecast mode)
             extra.pop("horizon", None)
             if oracle_every is not None:  # the oracle's own re-planning interval (a whole-day NLP per solve)
                 extra["resolve_every"] = int(oracle_every)
+        fixed = "forecast" in opts
+        if fixed:
+            extra.pop("forecast", None)
         opts.update(extra)
+        mode = opts.get("forecast", "perfect")
+        if mode not in FORECAST_MODES:
+            raise ValueError(f"forecast={mode!r}: use one of {', '.join(FORECAST_MODES)}")
+        drop = (() if opts.get("offset_free") else _OF_ONLY) + (() if mode == "noisy" else _NOISY_ONLY)
+        drop += ("forecast",) if mode == "perfect" else ()
+        opts = {o: v for o, v in opts.items() if o not in drop}
+        if mode != "perfect" and not fixed:
+            table_name = f"{table_name} ({mode})"
     return ControllerSpec(name or table_name, kind, opts, source=k)
 
 
@@ -148,7 +185,8 @@ def parse_controller_entry(entry: str) -> tuple[str | None, str]:
 def build_controllers(
     entries: Sequence[str], mpc_options: dict[str, Any], load: Callable[[str], tuple[Any, dict[str, Any]]]
 ) -> tuple[list[ControllerSpec], dict[str, dict[str, Any]]]:
-    """Controller entries (``rule-based``, ``mpc-rom``, ``mpc-lin``, ``oracle``, a policy URI or
+    """Controller entries (``rule-based``, ``mpc-rom``, ``mpc-lin``, ``mpc-rom-of``, ``oracle``, each
+    MPC also as ``<key>-persistence`` / ``<key>-noisy``, a policy URI or
     path, ``NAME=<entry>``) → specs and the record of where each came from; ``load(source)`` →
     ``(policy, record)`` loads a policy (the recipe's registry access). Every entry is checked here,
     before anything runs: a misspelled controller gets a "did you mean", a name may appear once."""

@@ -59,6 +59,8 @@ class EpisodeResult:
         totals: :func:`~.kpis.episode_kpis` of the trace plus ``ctl_*`` statistics of the
             controller (e.g. MPC solves and fallbacks) when it has ``stats()``.
         plant: ``"rom"`` or ``"energyplus"``.
+        raw: on the plant, the co-simulation's own trace of the day (the dataset's columns and
+            units: what a re-identification fits on); None on the ROM.
     """
 
     spec: EpisodeSpec
@@ -66,6 +68,7 @@ class EpisodeResult:
     trace: pd.DataFrame
     totals: dict[str, Any] = field(default_factory=dict)
     plant: str = "rom"
+    raw: pd.DataFrame | None = None
 
 
 def controller_name(controller: Any) -> str:
