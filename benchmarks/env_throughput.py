@@ -5,6 +5,13 @@ in the normalized action space, measures env steps per second (B × steps / wall
 
 * ``lean``   — ``BuildingEnv.evaluate_policy``: one full day (288 steps), episode sums
   only, no trajectory stored (what ES uses);
+* ``lean-ens`` — the same on an env with a ROM ensemble of ``--ensemble`` members (default
+  16, perturbed copies of the ROM; train mode draws a member per episode, so every step
+  runs per-entry parameters and a batched (5, 5) coupling product), and its ratio to
+  the single-ROM env at the same B (target >= 0.8, judged on the CPU-time ratio with one
+  thread; ``0`` skips it). With it, ``lean`` and ``lean-ens`` are timed interleaved (one run
+  of each per round, best of ``max(--repeats, 3)`` rounds), so load that drifts during the
+  run hits both alike;
 * ``stored`` — ``BuildingEnv.rollout(steps)`` with TorchRL's random action
   (``env.rand_action``), storing the whole trajectory TensorDict (what PPO's collector
   does); ``steps = clip(stored_max_frames // B, 8, 288)`` to bound memory (a full day at
@@ -24,7 +31,7 @@ the last line a JSON object with every figure, also written to
 ``benchmarks/results/env_throughput.json`` (``--out``). Data: the shipped dataset when
 complete, else the synthetic stand-in (``torchrl_bldg.generation.synthetic``), reported in the JSON.
 
-    python benchmarks/env_throughput.py                 # full table (~1 min on 2 cores)
+    python benchmarks/env_throughput.py                 # full table (~3 min on 2 cores)
     python benchmarks/env_throughput.py --sizes 1,1024 --repeats 1 --threads 1
 """
 
@@ -46,6 +53,7 @@ from torchrl_bldg.cli import run_main
 
 TARGET_LEAN_SPS = 1_000_000
 TARGET_RATIO_AT_1024 = 100.0
+TARGET_ENSEMBLE_RATIO = 0.8
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "env_throughput.json"
 
 
@@ -60,6 +68,22 @@ def _data(force_synthetic: bool):
 
     ds, rom = write_synthetic_dataset(tempfile.mkdtemp(prefix="bench_synth_"))
     return ds, rom, "synthetic"
+
+
+def _ensemble(rom, m: int) -> list:
+    """``m`` perturbed copies of ``rom`` (a, HVAC gain, coupling, offset; fixed seed): a stand-in
+    ensemble of the same shape as a fitted one (the throughput does not depend on the values)."""
+    from torchrl_bldg.building.rom import ARXParams
+
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(m):
+        b = rom.b.copy()
+        b[:, 0, 1] *= 1.0 + 0.05 * rng.standard_normal(b.shape[0])
+        b[:, 0, 4:] *= 1.0 + 0.05 * rng.standard_normal(b[:, 0, 4:].shape)
+        a = rom.a * (1.0 + 0.002 * rng.standard_normal(rom.a.shape))
+        out.append(ARXParams(a=a, b=b, offset=rom.offset + 0.05 * rng.standard_normal(rom.offset.shape), c_p=rom.c_p))
+    return out
 
 
 def _best(fn, repeats: int) -> float:
@@ -105,6 +129,39 @@ def bench_lean(env, repeats: int) -> tuple[float, int]:
     return B * 288 / dt, 288
 
 
+def bench_lean_pair(env, env_ens, repeats: int) -> dict[str, float | None]:
+    """Lean path of ``env`` and ``env_ens`` (same B) timed *interleaved* (one run of each per
+    round, after one warm-up each; best of ``repeats`` rounds), so that load drifting on shared
+    cores hits both alike. Returns the ensemble's steps/s (wall, and process CPU time with one
+    thread) of both and the ensemble's ratios to the single-ROM env."""
+    B = env.batch_size[0]
+
+    def policy_of():
+        gen = torch.Generator().manual_seed(0)
+        return lambda obs: torch.rand(obs.shape[0], 6, generator=gen, dtype=obs.dtype).mul_(2.0).sub_(1.0)
+
+    pols = [policy_of(), policy_of()]
+    envs = [env, env_ens]
+    for e, p in zip(envs, pols):
+        e.evaluate_policy(p)  # warm-up
+    wall, cpu = [float("inf")] * 2, [float("inf")] * 2
+    for _ in range(max(repeats, 1)):
+        for i, (e, p) in enumerate(zip(envs, pols)):
+            t0, c0 = time.perf_counter(), time.process_time()
+            e.evaluate_policy(p)
+            wall[i] = min(wall[i], time.perf_counter() - t0)
+            cpu[i] = min(cpu[i], time.process_time() - c0)
+    one = torch.get_num_threads() == 1
+    return {
+        "lean_sps": B * 288 / max(wall[0], 1e-9),
+        "lean_sps_cpu_time": B * 288 / max(cpu[0], 1e-9) if one else None,
+        "lean_ens_sps": B * 288 / max(wall[1], 1e-9),
+        "lean_ens_sps_cpu_time": B * 288 / max(cpu[1], 1e-9) if one else None,
+        "ens_over_single": wall[0] / max(wall[1], 1e-9),
+        "ens_over_single_cpu_time": cpu[0] / max(cpu[1], 1e-9) if one else None,
+    }
+
+
 def bench_stored(env, steps: int, repeats: int) -> tuple[float, int]:
     B = env.batch_size[0]
     dt = _best(lambda: env.rollout(steps, break_when_any_done=False), repeats)
@@ -146,6 +203,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--stored-max-frames", type=int, default=1 << 19, help="cap B*steps of the stored rollout")
     ap.add_argument("--gym-max-b", type=int, default=1024, help="largest B run under SyncVectorEnv")
     ap.add_argument("--gym-max-frames", type=int, default=20_000, help="cap B*steps of the gym runs")
+    ap.add_argument(
+        "--ensemble", type=int, default=16, help="ROM ensemble members of the lean-ens column (0 = skip it)"
+    )
     ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic dataset even if assets exist")
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="where to write the JSON result (default: %(default)s)")
@@ -158,12 +218,20 @@ def main(argv: list[str] | None = None) -> dict:
     from torchrl_bldg.envs import BuildingEnv
 
     ds, rom, data_tag = _data(args.synthetic)
+    members = _ensemble(rom, args.ensemble) if args.ensemble > 0 else None
     load_start = os.getloadavg()[0]
     rows = []
     for B in sizes:
         env = BuildingEnv(B, dataset=ds, rom=rom, seed=0, dtype=dtype)
-        lean, lean_steps = bench_lean(env, args.repeats)
-        lean_cpu = bench_lean_cpu(env, args.repeats) if torch.get_num_threads() == 1 else None
+        ens = dict.fromkeys(("lean_ens_sps", "lean_ens_sps_cpu_time", "ens_over_single", "ens_over_single_cpu_time"))
+        if members is not None:  # lean and lean-ens from the same interleaved rounds
+            env_ens = BuildingEnv(B, dataset=ds, rom=rom, rom_ensemble=members, seed=0, dtype=dtype)
+            ens = bench_lean_pair(env, env_ens, max(args.repeats, 3))
+            lean, lean_cpu, lean_steps = ens.pop("lean_sps"), ens.pop("lean_sps_cpu_time"), 288
+            del env_ens
+        else:
+            lean, lean_steps = bench_lean(env, args.repeats)
+            lean_cpu = bench_lean_cpu(env, args.repeats) if torch.get_num_threads() == 1 else None
         st_steps = int(np.clip(args.stored_max_frames // B, 8, 288))
         stored, st_steps = bench_stored(env, st_steps, args.repeats)
         gym_sps, gym_steps = None, None
@@ -176,6 +244,7 @@ def main(argv: list[str] | None = None) -> dict:
                 "lean_sps": lean,
                 "lean_steps": lean_steps,
                 "lean_sps_cpu_time": lean_cpu,
+                **ens,
                 "stored_sps": stored,
                 "stored_steps": st_steps,
                 "gym_sps": gym_sps,
@@ -195,14 +264,26 @@ def main(argv: list[str] | None = None) -> dict:
 
     print(f"env steps/s, random policy, {data_tag} data, torch threads = {torch.get_num_threads()}, dtype {args.dtype}")
     print(
-        f"{'B':>6} {'lean':>14} {'lean(cpu-t)':>14} {'stored':>14} "
+        f"{'B':>6} {'lean':>14} {'lean(cpu-t)':>14} {'lean-ens':>14} {'ens/lean':>11} {'stored':>14} "
         f"{'gym-vector':>14} {'lean/gym':>11} {'stored/gym':>11} {'lean/stored':>11}"
     )
+
+    def q(x):
+        return f"{x:>10.2f}x" if x is not None else f"{'-':>11}"
+
     for row in rows:
         print(
             f"{row['B']:>6} {f(row['lean_sps'])} {f(row['lean_sps_cpu_time'])} "
+            f"{f(row['lean_ens_sps'])} {q(row['ens_over_single'])} "
             f"{f(row['stored_sps'])} {f(row['gym_sps'])} "
             f"{r(row['lean_over_gym'])} {r(row['stored_over_gym'])} {r(row['lean_over_stored'])}"
+        )
+    if members is not None:
+        cpu_ratios = [
+            None if x["ens_over_single_cpu_time"] is None else round(x["ens_over_single_cpu_time"], 2) for x in rows
+        ]
+        print(
+            f"lean-ens: {args.ensemble}-member ROM ensemble (one member per episode); ens/lean (cpu time): {cpu_ratios}"
         )
     print(f"load average (1 min) {load_start:.1f} at start, {os.getloadavg()[0]:.1f} at end, {os.cpu_count()} cores")
     print(
@@ -221,10 +302,19 @@ def main(argv: list[str] | None = None) -> dict:
         "ratio_target_met": None
         if at1024 is None or at1024["lean_over_gym"] is None
         else at1024["lean_over_gym"] >= TARGET_RATIO_AT_1024,
+        "ensemble_members": args.ensemble,
+        "ens_over_single_at_largest_B": largest["ens_over_single"],
+        "ens_over_single_cpu_time_at_largest_B": largest["ens_over_single_cpu_time"],
+        "ens_ratio_target": TARGET_ENSEMBLE_RATIO,
+        # judged on the CPU-time ratio where measured (one thread; robust to other jobs), else wall clock
+        "ens_target_met": None
+        if largest["ens_over_single"] is None
+        else (largest["ens_over_single_cpu_time"] or largest["ens_over_single"]) >= TARGET_ENSEMBLE_RATIO,
     }
     print(
         f"targets: lean >= {TARGET_LEAN_SPS:,} steps/s at B={largest['B']}: {targets['lean_target_met']}; "
-        f"lean/gym >= {TARGET_RATIO_AT_1024:.0f}x at B=1024: {targets['ratio_target_met']}"
+        f"lean/gym >= {TARGET_RATIO_AT_1024:.0f}x at B=1024: {targets['ratio_target_met']}; "
+        f"ens/lean >= {TARGET_ENSEMBLE_RATIO} at B={largest['B']}: {targets['ens_target_met']}"
     )
     result = {
         "benchmark": "env_throughput",

@@ -36,6 +36,9 @@ def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
     assert r1["lean_sps"] > 0 and r1["stored_sps"] > 0 and r1["gym_sps"] > 0 and r1["lean_steps"] == 288
     assert r8["gym_sps"] is None and r8["stored_steps"] == 8  # gym capped at B <= 4; stored steps clipped to >= 8
     assert r1["lean_over_gym"] == r1["lean_sps"] / r1["gym_sps"]
+    # the 16-member ROM ensemble column (default --ensemble 16) and its ratios to the single-ROM lean path
+    assert r8["lean_ens_sps"] > 0 and r8["ens_over_single"] > 0 and r8["ens_over_single_cpu_time"] > 0
+    assert result["targets"]["ensemble_members"] == 16 and "ens_target_met" in result["targets"]
     assert any("lean/gym" in line for line in lines[:-1])
     assert set(result["targets"]) >= {"lean_target_met", "ratio_target_met"}
     assert json.loads((tmp_path / "r.json").read_text()) == result

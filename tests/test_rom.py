@@ -1,5 +1,7 @@
 """ARX ROM: torch vs numpy agreement, dtypes, batching, JSON round trip, validation."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -111,3 +113,111 @@ def test_rom_numpy_is_the_numpy_step_and_matches_torch(building_rom):
     np.testing.assert_allclose(dT, J[0].numpy(), atol=1e-12)
     np.testing.assert_allclose(dm, J[1].numpy(), atol=1e-12)
     np.testing.assert_allclose(dda, J[2].numpy(), atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- ROM ensembles
+def _members(params: ARXParams, n: int = 3) -> list[ARXParams]:
+    out = []
+    for k in range(n):
+        b = params.b.copy()
+        b[:, 0, 4:] *= 1.0 + 0.1 * k
+        out.append(ARXParams(params.a * (1 - 0.01 * k), b, params.offset + 0.1 * k, metrics={"k": k}, meta={"seed": k}))
+    return out
+
+
+def test_ensemble_model_entry_k_equals_the_single_model_of_member_k(building_rom):
+    from torchrl_bldg.building.rom import ARXEnsembleModel
+
+    members = _members(building_rom, 4)
+    rng = np.random.default_rng(3)
+    x = {k: torch.as_tensor(v) for k, v in random_inputs(rng, (9,)).items()}
+    idx = torch.tensor([0, 1, 2, 3, 3, 2, 1, 0, 2])
+    ens = ARXEnsembleModel(members, dtype=torch.float64)
+    out = ens.step(ens.gather(idx), **x)
+    for i, k in enumerate(idx.tolist()):
+        ref = ARXModel(members[k], dtype=torch.float64)(**{n: v[i] for n, v in x.items()})
+        torch.testing.assert_close(out[i], ref, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="order n_a=2"):
+        ARXEnsembleModel([ARXParams(np.ones((5, 2)), np.ones((5, 1, 8)), np.zeros(5))])
+
+
+def test_ensemble_file_round_trips_exactly(building_rom, tmp_path):
+    from torchrl_bldg.building.rom import load_rom_ensemble, members_digest, save_rom_ensemble
+
+    members = _members(building_rom)
+    meta = {"method": "bootstrap", "dataset_sha256": {"excitation": "ab" * 32}}
+    digest = save_rom_ensemble(members, tmp_path / "rom_ensemble.json", meta)
+    doc = json.loads((tmp_path / "rom_ensemble.json").read_text())
+    assert doc["format"] == "torchrl_bldg.rom_ensemble" and doc["version"] == 1 and doc["n_members"] == 3
+    assert doc["sha256"] == digest == members_digest(doc["members"]) and len(digest) == 64
+    got, got_meta = load_rom_ensemble(tmp_path / "rom_ensemble.json")
+    assert got_meta == meta and len(got) == 3
+    for m, g in zip(members, got):
+        assert np.array_equal(m.a, g.a) and np.array_equal(m.b, g.b) and np.array_equal(m.offset, g.offset)
+        assert g.c_p == m.c_p and g.metrics == m.metrics and g.meta == m.meta
+    assert save_rom_ensemble(got, tmp_path / "again.json", got_meta) == digest  # canonical: same digest
+
+
+def _rewrite(path, edit) -> None:
+    doc = json.loads(path.read_text())
+    edit(doc)
+    path.write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize(
+    "case, edit, message",
+    [
+        ("truncated", None, "not valid JSON"),
+        ("edited", lambda d: d["members"][1]["a"][0].__setitem__(0, 0.5), "SHA-256 .* differs .*edited"),
+        ("member added", lambda d: d["members"].append(d["members"][0]), "n_members=3 but holds 4"),
+        ("no sha", lambda d: d.pop("sha256"), "SHA-256"),
+        ("format", lambda d: d.__setitem__("format", "something else"), "not a ROM ensemble"),
+        ("version", lambda d: d.__setitem__("version", 2), "format version 2"),
+        ("no members", lambda d: d.update(members=[], n_members=0), "non-empty list"),
+        ("meta", lambda d: d.__setitem__("meta", [1]), "'meta' must be an object"),
+    ],
+)
+def test_ensemble_file_refuses_a_damaged_file_in_one_line(building_rom, tmp_path, case, edit, message):
+    from torchrl_bldg.building.rom import load_rom_ensemble, save_rom_ensemble
+
+    path = tmp_path / "rom_ensemble.json"
+    save_rom_ensemble(_members(building_rom), path, {"m": 1})
+    if edit is None:
+        path.write_text(path.read_text()[: len(path.read_text()) // 2])
+    else:
+        _rewrite(path, edit)
+    with pytest.raises(ValueError, match=message) as err:
+        load_rom_ensemble(path)
+    assert str(err.value).startswith(f"ROM ensemble file {path}: ") and "\n" not in str(err.value)
+
+
+def test_ensemble_file_refuses_other_orders_and_input_layouts(building_rom, tmp_path):
+    """Members of another order or input layout are refused even with a valid digest."""
+    from torchrl_bldg.building.rom import load_rom_ensemble, members_digest, save_rom_ensemble
+
+    path = tmp_path / "rom_ensemble.json"
+    second = ARXParams(np.full((5, 2), 0.4), np.zeros((5, 1, 8)), np.zeros(5))
+    with pytest.raises(ValueError, match="member 1 has order n_a=2"):
+        save_rom_ensemble([building_rom, second], path)
+    with pytest.raises(ValueError, match="no members"):
+        save_rom_ensemble([], path)
+
+    def with_digest(edit):
+        def f(d):
+            edit(d)
+            d["sha256"] = members_digest(d["members"])
+
+        return f
+
+    for edit, message in [
+        (lambda d: d["members"][0].update(n_a=2, a=[[0.4, 0.1]] * 5), "member 0 has order n_a=2"),
+        (lambda d: d["members"][1].__setitem__("inputs", ["T_out"] * 8), "member 1 is not a valid ARX model.*inputs"),
+        (lambda d: d["members"][1].pop("offset"), "member 1 is not a valid ARX model"),
+    ]:
+        save_rom_ensemble(_members(building_rom, 2), path)
+        _rewrite(path, with_digest(edit))
+        with pytest.raises(ValueError, match=message) as err:
+            load_rom_ensemble(path)
+        assert str(err.value).startswith(f"ROM ensemble file {path}: ") and "\n" not in str(err.value)
+    with pytest.raises(FileNotFoundError, match="no ROM ensemble file"):
+        load_rom_ensemble(tmp_path / "missing.json")

@@ -20,10 +20,17 @@ The step itself exists twice, once per array library, checked against each other
 (numpy float64: MPC warm starts and safeguard, synthetic data, test references;
 :func:`arx_step_numpy` is its one-call form). The Pyomo MPC model writes the same equation
 symbolically (``control/mpc_model.py``).
+
+A ROM *ensemble* (members 0 … M-1, e.g. fits on resampled data) is one JSON file
+(:func:`save_rom_ensemble` / :func:`load_rom_ensemble`: format version, the members'
+:meth:`ARXParams.to_dict`, free-form ``meta`` and a SHA-256 of the members' canonical JSON
+that the loader verifies). :class:`ARXEnsembleModel` steps a batch whose entries each carry
+their own member's parameters (the env's per-episode ROMs).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -307,3 +314,184 @@ class ARXModel(nn.Module):
             + T @ self.coupling.T
             + self.offset
         )
+
+
+class ARXEnsembleModel(nn.Module):
+    """Stacked first-order ROMs and their per-entry step (an env whose episodes carry their own ROM).
+
+    The members' :meth:`ARXParams.first_order` arrays are stacked once (buffers of shape
+    ``(M, 5)``, ``coupling (M, 5, 5)``, ``c_p (M, 1)``); :meth:`gather` picks the parameters of
+    ``n`` entries once per episode set, and :meth:`step` is :meth:`ARXModel.forward` with
+    per-entry ``(n, 5)`` coefficients — the same element-wise operations in the same order,
+    with ``T @ coupling.T`` as a batched product over the entries' ``(5, 5)`` matrices — so
+    an entry's result equals :class:`ARXModel` of its member to round-off.
+
+    Args:
+        members: ``M`` ROMs, each ``n_a = n_b = 1`` with the same number of zones.
+        dtype: float dtype of the buffers.
+    """
+
+    KEYS: tuple[str, ...] = ("a", "b_out", "b_hvac", "b_solar", "b_int", "coupling", "offset", "c_p")
+
+    def __init__(self, members: list[ARXParams] | tuple[ARXParams, ...], dtype: torch.dtype = torch.float32) -> None:
+        super().__init__()
+        if not members:
+            raise ValueError("ARXEnsembleModel needs at least one member")
+        check_first_order(members)
+        orders = [m.first_order() for m in members]
+        for k in self.KEYS[:-1]:
+            self.register_buffer(k, torch.as_tensor(np.stack([o[k] for o in orders]), dtype=dtype))
+        self.register_buffer("c_p", torch.tensor([[float(m.c_p)] for m in members], dtype=dtype))
+        self.n_members = len(members)
+
+    def gather(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-entry parameters of members ``index`` (``(n,)`` long, 0 … M-1): a dict of
+        ``(n, 5)`` tensors (``coupling (n, 5, 5)``, ``c_p (n, 1)``), fresh and contiguous."""
+        index = index.to(device=self.a.device, dtype=torch.long)
+        return {k: getattr(self, k).index_select(0, index) for k in self.KEYS}
+
+    @staticmethod
+    def step(
+        p: dict[str, torch.Tensor],
+        T: torch.Tensor,
+        m_dot: torch.Tensor,
+        T_da: torch.Tensor,
+        T_out: torch.Tensor,
+        Q_solar: torch.Tensor,
+        Q_int: torch.Tensor,
+    ) -> torch.Tensor:
+        """Zone temperatures ``(n, 5)`` [°C] at the end of the interval, entry ``i`` under the
+        parameters ``p[·][i]`` (:meth:`gather`); arguments as :meth:`ARXModel.forward` with
+        leading shape ``(n,)``. Pure (no in-place op): autograd passes through it."""
+        q_hvac = p["c_p"] * m_dot * (T - T_da.unsqueeze(-1))
+        return (
+            p["a"] * T
+            + p["b_out"] * T_out.unsqueeze(-1)
+            + p["b_hvac"] * q_hvac
+            + p["b_solar"] * Q_solar
+            + p["b_int"] * Q_int
+            + torch.matmul(p["coupling"], T.unsqueeze(-1)).squeeze(-1)
+            + p["offset"]
+        )
+
+
+# ---------------------------------------------------------------------------- ensemble file
+#: ``"format"`` of a ROM ensemble file and the version this code writes and reads
+ENSEMBLE_FORMAT: str = "torchrl_bldg.rom_ensemble"
+ENSEMBLE_VERSION: int = 1
+
+
+def check_first_order(members: list[ARXParams] | tuple[ARXParams, ...], what: str = "ROM ensemble") -> None:
+    """Refuse members that are not :class:`ARXParams` of order ``n_a = n_b = 1`` over the
+    :data:`INPUT_NAMES` layout and ``C.N_ZONES`` zones (``ValueError`` naming the member)."""
+    for k, m in enumerate(members):
+        if not isinstance(m, ARXParams):
+            raise TypeError(f"{what}: member {k} is a {type(m).__name__}, not ARXParams")
+        if m.n_a != 1 or m.n_b != 1:
+            raise ValueError(f"{what}: member {k} has order n_a={m.n_a}, n_b={m.n_b}; members must have n_a = n_b = 1")
+        if m.n_zones != C.N_ZONES or m.b.shape[2] != N_INPUTS:
+            raise ValueError(
+                f"{what}: member {k} has {m.n_zones} zones and {m.b.shape[2]} inputs; "
+                f"members must have {C.N_ZONES} zones and the inputs {list(INPUT_NAMES)}"
+            )
+
+
+def members_digest(member_dicts: list[dict[str, Any]]) -> str:
+    """SHA-256 (hex) of the members' canonical JSON: ``json.dumps`` with sorted keys and no
+    whitespace of the member records as they stand in the file (floats by ``repr``, exact)."""
+    text = json.dumps(member_dicts, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def save_rom_ensemble(
+    members: list[ARXParams] | tuple[ARXParams, ...], path: str | Path, meta: dict[str, Any] | None = None
+) -> str:
+    """Write a ROM ensemble file (one JSON; atomic replace) and return its members' SHA-256.
+
+    Layout: ``{"format": ENSEMBLE_FORMAT, "version": 1, "n_members": M, "sha256": <hex of
+    members_digest(members)>, "meta": meta, "members": [ARXParams.to_dict(), ...]}``.
+
+    Args:
+        members: ``M ≥ 1`` first-order ROMs (numbered 0 … M-1 in that order).
+        path: the file (``rom_ensemble.json`` beside a dataset's ``rom.json`` by convention).
+        meta: free-form JSON provenance (how the members were fitted, the dataset digests).
+    Raises:
+        ValueError/TypeError: no members, a member not first order / of another layout,
+            ``meta`` not a dict or not JSON-serializable.
+    """
+    members = list(members)
+    if not members:
+        raise ValueError("save_rom_ensemble: no members")
+    check_first_order(members)
+    meta = {} if meta is None else meta
+    if not isinstance(meta, dict):
+        raise TypeError(f"save_rom_ensemble: meta must be a dict, got {type(meta).__name__}")
+    records = json.loads(json.dumps([m.to_dict() for m in members]))  # as the file will hold them
+    digest = members_digest(records)
+    doc = {
+        "format": ENSEMBLE_FORMAT,
+        "version": ENSEMBLE_VERSION,
+        "n_members": len(records),
+        "sha256": digest,
+        "meta": json.loads(json.dumps(meta)),
+        "members": records,
+    }
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    tmp.replace(path)
+    return digest
+
+
+def load_rom_ensemble(path: str | Path) -> tuple[list[ARXParams], dict[str, Any]]:
+    """Read a file of :func:`save_rom_ensemble`: ``(members, meta)``.
+
+    The members' SHA-256 is recomputed and must equal the recorded one. A missing file is a
+    ``FileNotFoundError``; a truncated, edited or malformed file, another format version, or
+    a member of another input layout or order than ``n_a = n_b = 1`` is a one-line
+    ``ValueError`` naming the path and what is wrong.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no ROM ensemble file {path}")
+
+    def bad(what: str) -> ValueError:
+        return ValueError(f"ROM ensemble file {path}: {what}")
+
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise bad(f"not valid JSON (truncated or corrupted? line {e.lineno}, column {e.colno}: {e.msg})") from None
+    except UnicodeDecodeError as e:
+        raise bad(f"not a text file ({e.reason})") from None
+    if not isinstance(doc, dict) or doc.get("format") != ENSEMBLE_FORMAT:
+        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise bad(f"not a ROM ensemble (format {got!r}, expected {ENSEMBLE_FORMAT!r})")
+    if doc.get("version") != ENSEMBLE_VERSION:
+        raise bad(f"format version {doc.get('version')!r}; this code reads version {ENSEMBLE_VERSION}")
+    records, meta = doc.get("members"), doc.get("meta", {})
+    if not isinstance(records, list) or not records or not all(isinstance(r, dict) for r in records):
+        raise bad("'members' must be a non-empty list of ARX parameter records")
+    if doc.get("n_members") != len(records):
+        raise bad(f"records n_members={doc.get('n_members')!r} but holds {len(records)} members (edited?)")
+    if not isinstance(meta, dict):
+        raise bad(f"'meta' must be an object, got {type(meta).__name__}")
+    digest = members_digest(records)
+    if doc.get("sha256") != digest:
+        raise bad(
+            f"the members' SHA-256 {digest[:12]}… differs from the recorded {str(doc.get('sha256'))[:12]}… "
+            "(edited or corrupted; regenerate the file)"
+        )
+    members = []
+    for k, r in enumerate(records):
+        if r.get("n_a", 1) != 1 or r.get("n_b", 1) != 1:
+            raise bad(f"member {k} has order n_a={r.get('n_a')}, n_b={r.get('n_b')}; members must have n_a = n_b = 1")
+        try:
+            members.append(ARXParams.from_dict(r))
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise bad(f"member {k} is not a valid ARX model ({type(e).__name__}: {e})") from None
+    try:
+        check_first_order(members)
+    except (TypeError, ValueError) as e:
+        raise bad(str(e)) from None
+    return members, meta

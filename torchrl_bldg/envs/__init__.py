@@ -6,7 +6,7 @@
 * :class:`BuildingEnv` — TorchRL ``EnvBase`` holding a :class:`BuildingSim` and adding the
   stepping face: ``B`` one-day episodes per step (contract and keys: :mod:`.building_env`).
 * :class:`EnvConfig` — the building settings (dataset, ROM, dtype, device, months,
-  occupied hours) shared by every face (:mod:`.config`).
+  occupied hours, optional per-episode ROM ensemble) shared by every face (:mod:`.config`).
 * the observation layout and its normalization (:mod:`.layout`; slots in
   :mod:`torchrl_bldg.building.constants`); the step and observation maths (:mod:`.core`).
 * :func:`controller_obs`, :func:`episode_specs` — what a classical controller reads from an
@@ -32,6 +32,7 @@ from .layout import (
     OBS_SCALE,
     OBS_SLICES,
     PIECE_KEYS,
+    ROM_MEMBER_KEY,
     normalize_observation,
     split_observation,
 )
@@ -56,6 +57,7 @@ __all__ = [
     "OBS_SCALE",
     "OBS_SLICES",
     "PIECE_KEYS",
+    "ROM_MEMBER_KEY",
     "cases_to_td",
     "controller_obs",
     "episode_specs",

@@ -16,7 +16,7 @@ Construction
 ------------
 ``BuildingEnv(batch_size, mode="train", cases=None, dataset=None, rom=None, seed=0,
 dtype=torch.float32, device="cpu", train_months=(7,), occupied_hours=(7.0, 19.0),
-init_noise_std=0.0, physical_pieces=True, *, config=None)`` — the arguments of
+init_noise_std=0.0, physical_pieces=True, *, rom_ensemble=None, config=None)`` — the arguments of
 :class:`~.sim.BuildingSim` (contract there: an ``int`` batch size, train/eval mode, cases,
 ``EnvConfig`` or keywords, seed, noise) plus ``physical_pieces``. Train mode: every reset
 draws a fresh day and DR event per reset entry (the sim's generator, seeded by ``seed`` /
@@ -43,7 +43,9 @@ step ``t``. Thus 18–30 °C zone temperatures, 10–40 °C outdoor temperatures
 event (:data:`~.layout.DR_KEYS`): ``"dr_start"``, ``"dr_duration"`` ``(B,)`` int64 steps
 (``0`` = no event) and ``"dr_limit"`` ``(B,)`` float kW (80 when no event) — with month
 and day, everything a classical controller's ``reset(spec)`` needs
-(:func:`~.controllers.episode_specs`). With ``physical_pieces=False`` the six physical
+(:func:`~.controllers.episode_specs`) — and the episode's ROM ensemble member
+``"rom_member"`` (:data:`~.layout.ROM_MEMBER_KEY`, ``(B,)`` int64, -1 = the nominal ROM,
+always -1 without an ``rom_ensemble``). With ``physical_pieces=False`` the six physical
 piece keys are omitted (smaller rollouts).
 
 Step output (under ``"next"``): the observation keys of ``t+1`` and, describing step
@@ -66,8 +68,9 @@ Pinned resets (common random numbers, the evaluation protocol)
 --------------------------------------------------------------
 ``env.reset(cases_td)`` (a cases TensorDict of batch ``[B]``, :mod:`.sim`) pins the episodes
 of every entry — or of the ``"_reset"`` entries only. A reset input pins when it has
-``"day_row"`` (then all of ``CASE_KEYS`` are required); the env's own outputs carry the DR
-keys but not ``day_row``, so handing them back is no pin. TorchRL's auto-reset path
+``"day_row"`` (then all of ``CASE_KEYS`` are required; ``T_init`` and ``rom_member`` are
+taken when present, else the baseline midnight value and -1); the env's own outputs carry
+the DR keys and ``rom_member`` but not ``day_row``, so handing them back is no pin. TorchRL's auto-reset path
 (rollout, collectors) strips these keys, so training resets are always fresh draws. For a
 manual partial reset pass the env's latest TensorDict with the ``"_reset"`` mask ``(B, 1)``
 (and optionally the case keys): TorchRL keeps the input's values for the entries not reset
@@ -113,7 +116,7 @@ from ..building import constants as C
 from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
-from .config import _UNSET, EnvConfig, default_rom
+from .config import _UNSET, EnvConfig, RomEnsembleSpec, default_rom
 from .controllers import controller_obs
 from .core import StepTerms, _Core, _Episodes, cases_to_td
 from .layout import (
@@ -127,6 +130,7 @@ from .layout import (
     OBS_SCALE,
     OBS_SLICES,
     PIECE_KEYS,
+    ROM_MEMBER_KEY,
     T_STEPS,
     normalize_observation,
     split_observation,
@@ -148,6 +152,7 @@ __all__ = [
     "PIECE_KEYS",
     "CASE_KEYS",
     "DR_KEYS",
+    "ROM_MEMBER_KEY",
     "cases_to_td",
     "controller_obs",
     "normalize_observation",
@@ -180,8 +185,9 @@ class BuildingEnv(EnvBase):
         occupied_hours: ``[start, end)`` hours of the narrow comfort band on weekdays.
         init_noise_std: std [K] of Gaussian noise on the initial zone temperatures (train draws).
         physical_pieces: also output the physical observation pieces (default True).
-        config: the six building settings (``dataset`` … ``occupied_hours``) as one
-            :class:`EnvConfig`, instead of the keyword arguments.
+        rom_ensemble: per-episode ROMs besides ``rom`` (see :class:`~.sim.BuildingSim`).
+        config: the building settings (``dataset`` … ``occupied_hours``, ``rom_ensemble``)
+            as one :class:`EnvConfig`, instead of the keyword arguments.
     """
 
     @classmethod
@@ -205,6 +211,7 @@ class BuildingEnv(EnvBase):
         init_noise_std: float = 0.0,
         physical_pieces: bool = True,
         *,
+        rom_ensemble: RomEnsembleSpec = _UNSET,
         config: EnvConfig | None = None,
     ) -> None:
         check_batch_size(batch_size, "BuildingEnv")
@@ -220,6 +227,7 @@ class BuildingEnv(EnvBase):
             train_months,
             occupied_hours,
             init_noise_std,
+            rom_ensemble=rom_ensemble,
             config=config,
         )
         super().__init__(device=sim.device, batch_size=sim.batch_size)
@@ -269,6 +277,7 @@ class BuildingEnv(EnvBase):
             dr_start=Bounded(low=0, high=T_STEPS - 1, shape=B, dtype=torch.int64, device=dev),
             dr_duration=Unbounded(shape=B, dtype=torch.int64, device=dev),
             dr_limit=box(),
+            **{ROM_MEMBER_KEY: Unbounded(shape=B, dtype=torch.int64, device=dev)},
         )
         for k in INFO_KEYS:
             obs[k] = box(C.ACTION_DIM) if k == "action_physical" else box()
@@ -301,9 +310,9 @@ class BuildingEnv(EnvBase):
         """Same as :meth:`BuildingSim.sample_cases` (default generator: the env's, which advances)."""
         return self.sim.sample_cases(n, generator)
 
-    def cases_to_td(self, cases: Sequence[EpisodeSpec]) -> TensorDict:
-        """``list[EpisodeSpec]`` → cases TensorDict of this env's dataset/dtype/device."""
-        return self.sim.cases_to_td(cases)
+    def cases_to_td(self, cases: Sequence[EpisodeSpec], rom_member: int | Sequence[int] | None = None) -> TensorDict:
+        """:meth:`BuildingSim.cases_to_td`: ``list[EpisodeSpec]`` (and ROM members, default -1) → cases TensorDict."""
+        return self.sim.cases_to_td(cases, rom_member)
 
     @property
     def eval_cases(self) -> TensorDict | None:
@@ -325,7 +334,7 @@ class BuildingEnv(EnvBase):
         n = B if mask is None else int(mask.sum())
         if n > 0:
             if pinned:
-                cases = tensordict.select(*CASE_KEYS, "T_init", strict=False)
+                cases = tensordict.select(*CASE_KEYS, "T_init", ROM_MEMBER_KEY, strict=False)
                 cases = cases if mask is None else cases[mask]
             else:
                 cases = self.sim.default_cases(n, mask)
@@ -366,6 +375,7 @@ class BuildingEnv(EnvBase):
         data["dr_start"] = ep.dr_start.clone()
         data["dr_duration"] = ep.dr_end - ep.dr_start
         data["dr_limit"] = ep.dr_limit.clone()
+        data[ROM_MEMBER_KEY] = ep.rom_member.clone()
         return TensorDict(data, batch_size=self.batch_size, device=self.device)
 
     def _action_of(self, tensordict: TensorDictBase) -> torch.Tensor:
@@ -458,8 +468,17 @@ class BuildingEnv(EnvBase):
 
     @property
     def rom_params(self) -> ARXParams:
-        """The ARX parameters the env simulates."""
+        """The nominal ARX parameters (:attr:`BuildingSim.rom_params`)."""
         return self.sim.rom_params
+
+    @property
+    def rom_ensemble(self) -> tuple[ARXParams, ...]:
+        """The ROM ensemble members 0 … M-1 (empty without an ensemble)."""
+        return self.sim.rom_ensemble
+
+    def rom_member_params(self, k: int) -> ARXParams:
+        """:meth:`BuildingSim.rom_member_params`: member ``k``'s ARX parameters (-1: nominal)."""
+        return self.sim.rom_member_params(k)
 
     @property
     def dataset(self) -> BuildingDataset:

@@ -8,24 +8,47 @@ Gymnasium vector envs, which hold one object per episode.
 ROM resolution (:func:`default_rom`): an explicit ``rom`` wins; else ``rom.json`` in the
 dataset's folder. A folder without ``rom.json`` is an error that says how to fit one — the
 shipped Tampa ROM is used only with the shipped Tampa dataset, never as a silent fallback.
+
+ROM ensemble (:func:`resolve_rom_ensemble`): ``rom_ensemble=None`` (none: every episode
+runs the nominal ``rom``), a sequence of :class:`ARXParams` (members 0 … M-1), a path to an
+ensemble file (:func:`~torchrl_bldg.building.rom.load_rom_ensemble`, verified), or the
+string ``"dataset"`` = ``<dataset folder>/rom_ensemble.json``; a missing file is an error
+that gives the command creating it. A file is read once per (path, size, mtime) per process,
+so envs built from separate configs naming one file share one core.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Union
 
 import torch
 
 from ..building import constants as C
-from ..building.rom import ARXParams
+from ..building.rom import ARXParams, check_first_order, load_rom_ensemble
 from ..data.dataset import BuildingDataset
 
-__all__ = ["EnvConfig", "default_rom", "default_dataset", "load_rom_file", "resolve_config"]
+__all__ = [
+    "EnvConfig",
+    "ENSEMBLE_FILE",
+    "RomEnsembleSpec",
+    "default_rom",
+    "default_dataset",
+    "load_rom_file",
+    "resolve_config",
+    "resolve_rom_ensemble",
+]
 
 _DEFAULT_DATASET: BuildingDataset | None = None
+#: file name of a dataset folder's ROM ensemble (``rom_ensemble="dataset"``)
+ENSEMBLE_FILE = "rom_ensemble.json"
+#: what ``EnvConfig.rom_ensemble`` accepts
+RomEnsembleSpec = Union[None, Sequence[ARXParams], str, Path]
+#: ensemble files read so far: (resolved path, size, mtime_ns) -> (members, meta)
+_ENSEMBLE_FILES: dict[tuple[str, int, int], tuple[tuple[ARXParams, ...], dict[str, Any]]] = {}
 
 
 def default_dataset() -> BuildingDataset:
@@ -79,6 +102,48 @@ def default_rom(dataset: BuildingDataset | None = None) -> ARXParams:
     return load_rom_file(Path(ds.folder) / "rom.json", ds)
 
 
+def _ensemble_hint(folder: Path) -> str:
+    return (
+        f"create it with `python -m torchrl_bldg.generation.generate --fit-only --ensemble 16 --out {folder}` "
+        "(fits rom_ensemble.json beside rom.json), or pass rom_ensemble=[ARXParams, ...] explicitly"
+    )
+
+
+def resolve_rom_ensemble(
+    spec: RomEnsembleSpec, dataset: BuildingDataset | None = None
+) -> tuple[tuple[ARXParams, ...], dict[str, Any]]:
+    """The members and meta of an ``EnvConfig.rom_ensemble`` value (``((), {})`` for ``None``).
+
+    Raises:
+        FileNotFoundError: the file (or ``<dataset folder>/rom_ensemble.json``) is missing;
+            the message gives the command that creates it.
+        ValueError: the file is truncated, edited or malformed (names the path).
+    """
+    if spec is None:
+        return (), {}
+    if not isinstance(spec, (str, Path)):
+        return tuple(spec), {}
+    if isinstance(spec, str) and spec == "dataset":
+        ds = dataset if dataset is not None else default_dataset()
+        if ds.folder is None:
+            raise FileNotFoundError(
+                "rom_ensemble='dataset': the dataset was not loaded from a folder, so it has no "
+                f"{ENSEMBLE_FILE}; pass rom_ensemble=[ARXParams, ...] or a file path"
+            )
+        path = Path(ds.folder) / ENSEMBLE_FILE
+    else:
+        path = Path(spec)
+    if not path.is_file():
+        raise FileNotFoundError(f"no ROM ensemble file {path}: {_ensemble_hint(path.parent)}")
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    hit = _ENSEMBLE_FILES.get(key)
+    if hit is None:
+        members, meta = load_rom_ensemble(path)
+        hit = _ENSEMBLE_FILES[key] = (tuple(members), meta)
+    return hit
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """The building an env simulates and how its tensors are held.
@@ -91,6 +156,12 @@ class EnvConfig:
         device: torch device.
         train_months: months whose days train-mode resets draw (default July).
         occupied_hours: ``[start, end)`` hours of the narrow weekday comfort band.
+        rom_ensemble: per-episode ROMs besides the nominal ``rom``: ``None`` (none, the
+            default: every episode runs ``rom``), a sequence of first-order
+            :class:`ARXParams` (members 0 … M-1; stored as a tuple), a path to an ensemble
+            file or ``"dataset"`` (``<dataset folder>/rom_ensemble.json``); see
+            :func:`resolve_rom_ensemble`. A cases TensorDict picks an entry's member with
+            its ``rom_member`` key (-1 = the nominal ROM).
     """
 
     dataset: BuildingDataset | None = None
@@ -99,6 +170,7 @@ class EnvConfig:
     device: torch.device | str = "cpu"
     train_months: tuple[int, ...] = (7,)
     occupied_hours: tuple[float, float] = field(default=C.OCCUPIED_HOURS)
+    rom_ensemble: RomEnsembleSpec = None
 
     def __post_init__(self) -> None:
         if self.dtype not in (torch.float32, torch.float64):
@@ -114,6 +186,18 @@ class EnvConfig:
                 f"occupied_hours must be (start, end) with 0 <= start < end <= 24, got {self.occupied_hours}"
             )
         object.__setattr__(self, "occupied_hours", hours)
+        ens = self.rom_ensemble
+        if ens is not None and not isinstance(ens, (str, Path)):
+            if isinstance(ens, ARXParams) or not isinstance(ens, Sequence):
+                raise TypeError(
+                    "rom_ensemble must be None, a sequence of ARXParams, a file path or 'dataset', "
+                    f"got {type(ens).__name__}"
+                )
+            ens = tuple(ens)
+            if not ens:
+                raise ValueError("rom_ensemble: an empty sequence (pass None for no ensemble)")
+            check_first_order(ens, "rom_ensemble")
+            object.__setattr__(self, "rom_ensemble", ens)
 
     def resolved_dataset(self) -> BuildingDataset:
         """``dataset``, or the shipped one."""
@@ -122,6 +206,11 @@ class EnvConfig:
     def resolved_rom(self) -> ARXParams:
         """``rom``, or the dataset folder's ``rom.json`` (:func:`default_rom`)."""
         return self.rom if self.rom is not None else default_rom(self.resolved_dataset())
+
+    def resolved_rom_ensemble(self) -> tuple[tuple[ARXParams, ...], dict[str, Any]]:
+        """``(members, meta)`` of ``rom_ensemble`` (``((), {})`` without one; a file is read and
+        verified once per process, :func:`resolve_rom_ensemble`)."""
+        return resolve_rom_ensemble(self.rom_ensemble, self.resolved_dataset())
 
 
 class _Unset:

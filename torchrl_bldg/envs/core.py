@@ -1,13 +1,21 @@
 """The batch-independent simulation core of the building env: episodes, one step, one observation.
 
 * :class:`_Episodes` — the per-episode tensors built once at reset (day row, DR event,
-  initial state, the 336-step windows of T_out and P̄).
+  initial state, the 336-step windows of T_out and P̄, the ROM member and — with an
+  ensemble — its parameters gathered per entry).
 * :class:`StepTerms` — what one step returns (next state and the step's cost terms).
 * :class:`_Core` — everything that does not depend on the batch (exogenous series, ROM,
   per-step tables), with *the* step (:meth:`_Core.advance`) and *the* observation writer
   (:meth:`_Core.write_observation`) that the TorchRL env, the lean and differentiable
   rollouts and the Gymnasium face all run. Cached per :class:`~.config.EnvConfig`
   (:func:`get_core`).
+
+ROM ensemble: without one, the step runs :class:`~torchrl_bldg.building.rom.ARXModel` of
+the nominal ROM (the single-ROM code path, unchanged). With ``M`` members, every episode
+has a member (cases key ``"rom_member"``, -1 = nominal), its parameters are gathered once
+when the episodes are built (row ``member + 1`` of an
+:class:`~torchrl_bldg.building.rom.ARXEnsembleModel` of ``[nominal, *members]``) and the
+step is one batched program over the per-entry parameters.
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ from tensordict import TensorDict, TensorDictBase
 from ..building import constants as C
 from ..building.actions import to_physical
 from ..building.costs import comfort_band, discomfort, dr_violation, energy, hvac_power, stage_cost
-from ..building.rom import ARXModel, ARXParams
+from ..building.rom import ARXEnsembleModel, ARXModel, ARXParams
 from ..data.dataset import BuildingDataset, DayError, ExogenousSeries
 from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
 from .config import EnvConfig, default_dataset
@@ -38,6 +46,7 @@ from .layout import (
     OBS_WEEKDAY,
     P_BAR_LOC,
     P_BAR_SCALE,
+    ROM_MEMBER_KEY,
     T_OUT_LOC,
     T_OUT_SCALE,
     T_STEPS,
@@ -87,12 +96,19 @@ class _Episodes:
     T_out_win_n: torch.Tensor  # normalized
     p_bar: torch.Tensor  # (n, 336) P̄ steps 0 … 335 kW
     p_bar_n: torch.Tensor  # normalized
+    rom_member: torch.Tensor  # (n,) long, ROM ensemble member (-1 = nominal)
+    rom: dict[str, torch.Tensor] | None = None  # with an ensemble: per-entry ARX parameters (ARXEnsembleModel.gather)
 
     def assign(self, mask: torch.Tensor, other: "_Episodes") -> None:
         """Overwrite the entries ``mask`` (bool (n,)) with ``other`` (``mask.sum()`` episodes)."""
         idx = mask.nonzero().squeeze(-1)
         for name in self.__dataclass_fields__:
-            getattr(self, name).index_copy_(0, idx, getattr(other, name))
+            mine, theirs = getattr(self, name), getattr(other, name)
+            if isinstance(mine, dict):
+                for k, v in mine.items():
+                    v.index_copy_(0, idx, theirs[k])
+            elif mine is not None:
+                mine.index_copy_(0, idx, theirs)
 
 
 class _Core:
@@ -102,9 +118,19 @@ class _Core:
     important for the Gymnasium face, where a vector env holds one object per episode.
     """
 
-    def __init__(self, config: EnvConfig, dataset: BuildingDataset, rom: ARXParams) -> None:
+    def __init__(
+        self,
+        config: EnvConfig,
+        dataset: BuildingDataset,
+        rom: ARXParams,
+        ensemble: Sequence[ARXParams] = (),
+        ensemble_meta: dict[str, Any] | None = None,
+    ) -> None:
         self.config = config
         self.dataset, self.rom_params = dataset, rom
+        #: the ROM ensemble members 0 … M-1 (empty: every episode runs ``rom``) and their file's meta
+        self.rom_members: tuple[ARXParams, ...] = tuple(ensemble)
+        self.rom_ensemble_meta: dict[str, Any] = dict(ensemble_meta or {})
         dtype, device = config.dtype, config.device
         self.dtype, self.device = dtype, device
         self.occupied_hours = config.occupied_hours
@@ -135,6 +161,8 @@ class _Core:
             )
         self.train_rows = torch.tensor(train, dtype=torch.long, device=dev)
         self.rom = ARXModel(rom, dtype=dtype).to(dev)
+        # row 0: the nominal ROM, row k + 1: member k (None: the single-ROM path)
+        self.rom_stack = ARXEnsembleModel([rom, *self.rom_members], dtype=dtype).to(dev) if self.rom_members else None
         # per-step tables, index t = 0 … 288
         t = torch.arange(T_STEPS + 1, dtype=torch.float64)
         ang = 2.0 * math.pi * t / T_STEPS
@@ -164,6 +192,10 @@ class _Core:
         T0 = self.T_init_row[rows - 1]
         if init_noise_std > 0:
             T0 = T0 + init_noise_std * torch.randn(n, C.N_ZONES, generator=generator, device=dev, dtype=self.dtype)
+        if self.rom_members:  # drawn last, and only with an ensemble (the other draws stay as without one)
+            member = torch.randint(0, len(self.rom_members), (n,), generator=generator, device=dev)
+        else:
+            member = torch.full((n,), -1, dtype=torch.long, device=dev)
         return TensorDict(
             {
                 "day_row": rows,
@@ -171,13 +203,47 @@ class _Core:
                 "dr_duration": dur,
                 "dr_limit": limit.to(self.dtype),
                 "T_init": T0,
+                ROM_MEMBER_KEY: member,
             },
             batch_size=[n],
             device=dev,
         )
 
-    def cases_to_td(self, cases: Sequence[EpisodeSpec]) -> TensorDict:
-        return _cases_td(cases, self.valid_days, self.T_init_row, self.dtype, self.device)
+    def cases_to_td(self, cases: Sequence[EpisodeSpec], rom_member: int | Sequence[int] | None = None) -> TensorDict:
+        td = _cases_td(cases, self.valid_days, self.T_init_row, self.dtype, self.device, rom_member)
+        self.rom_member_of(td)  # validate the members now
+        return td
+
+    def rom_member_of(self, cases: TensorDictBase, n: int | None = None) -> torch.Tensor:
+        """The ``(n,)`` long members of a cases TensorDict of ``n`` cases (default: its batch
+        size) — ``-1`` (nominal) where the key is absent — checked against this core's
+        ensemble (``ValueError`` naming the bad values)."""
+        n = int(cases.batch_size.numel()) if n is None else int(n)
+        if ROM_MEMBER_KEY not in cases.keys():
+            return torch.full((n,), -1, dtype=torch.long, device=self.device)
+        raw = cases.get(ROM_MEMBER_KEY)
+        if raw.dtype.is_floating_point or raw.dtype.is_complex or raw.dtype == torch.bool:
+            raise ValueError(f"cases[{ROM_MEMBER_KEY!r}] must be an integer tensor (int64), got dtype {raw.dtype}")
+        member = raw.to(self.device).long().reshape(n).clone()
+        M = len(self.rom_members)
+        bad = (member < -1) | (member >= M)
+        if bool(bad.any()):
+            have = f"members 0..{M - 1} of its ROM ensemble" if M else "no ROM ensemble (only -1, the nominal ROM)"
+            raise ValueError(
+                f"cases[{ROM_MEMBER_KEY!r}] values {member[bad][:8].tolist()} are not members: this env has {have}"
+            )
+        return member
+
+    def member_params(self, k: int) -> ARXParams:
+        """The ARX parameters of member ``k`` (``-1``: the nominal ROM)."""
+        M = len(self.rom_members)
+        if isinstance(k, bool) or not -1 <= int(k) < M:
+            raise IndexError(
+                f"ROM member {k!r} out of range: -1 (nominal) or 0..{M - 1}"
+                if M
+                else f"ROM member {k!r}: this env has no ROM ensemble (only -1, the nominal ROM)"
+            )
+        return self.rom_params if int(k) == -1 else self.rom_members[int(k)]
 
     def episodes(self, cases: TensorDictBase) -> _Episodes:
         """Validate a cases TensorDict and build its per-episode tensors."""
@@ -219,6 +285,7 @@ class _Core:
         steps = self.steps_win.unsqueeze(0)
         in_dr = (steps >= start.unsqueeze(-1)) & (steps < end.unsqueeze(-1))
         p_bar = torch.where(in_dr, limit.unsqueeze(-1), torch.full_like(T_out_win, C.P_BAR_NORMAL))
+        member = self.rom_member_of(cases, n)
         return _Episodes(
             row0=row0,
             weekday=self.weekday_row[row0],
@@ -232,6 +299,8 @@ class _Core:
             T_out_win_n=(T_out_win - T_OUT_LOC) / T_OUT_SCALE,
             p_bar=p_bar,
             p_bar_n=(p_bar - P_BAR_LOC) / P_BAR_SCALE,
+            rom_member=member,
+            rom=None if self.rom_stack is None else self.rom_stack.gather(member + 1),
         )
 
     # ------------------------------------------------------------------ dynamics
@@ -290,7 +359,10 @@ class _Core:
         m_dot, T_da = a_phys[:, : C.N_ZONES], a_phys[:, C.N_ZONES]
         power = hvac_power(m_dot, T_da, T_out)
         e = energy(power)
-        T_next = self.rom(T, m_dot, T_da, T_out, Q_solar, Q_int)
+        if ep.rom is None:
+            T_next = self.rom(T, m_dot, T_da, T_out, Q_solar, Q_int)
+        else:
+            T_next = ARXEnsembleModel.step(ep.rom, T, m_dot, T_da, T_out, Q_solar, Q_int)
         d = discomfort(T_next, low.unsqueeze(-1), high.unsqueeze(-1)).sum(-1)
         v = dr_violation(power, p_now)
         w = self.w_tab.index_select(0, in_dr.long())
@@ -367,6 +439,7 @@ class _Core:
             "comfort_low": f64(low),
             "comfort_high": f64(high),
             "T_init": f64(ep.T_init[i]),
+            "rom_member": int(ep.rom_member[i]),
         }
 
     def spec(self, ep: _Episodes, i: int) -> EpisodeSpec:
@@ -385,21 +458,31 @@ def check_action_dtype(a: torch.Tensor, what: str) -> None:
         )
 
 
-_CORES: dict[tuple, tuple[_Core, Any, Any]] = {}
+_CORES: dict[tuple, tuple[_Core, Any, Any, tuple[ARXParams, ...]]] = {}
 
 
 def get_core(config: EnvConfig) -> _Core:
     """The (cached) core of ``config``; envs of equal configs share it (keyed on the identity
-    of the dataset and ROM objects)."""
+    of the dataset, ROM and ensemble member objects; an ensemble file is read once, so
+    configs naming the same file share a core)."""
     dataset = config.resolved_dataset()
     rom = config.rom
-    key = (id(dataset), id(rom), config.dtype, str(config.device), config.train_months, config.occupied_hours)
+    members, meta = config.resolved_rom_ensemble()
+    key = (
+        id(dataset),
+        id(rom),
+        tuple(id(m) for m in members),
+        config.dtype,
+        str(config.device),
+        config.train_months,
+        config.occupied_hours,
+    )
     hit = _CORES.get(key)
-    if hit is not None and hit[1] is dataset and hit[2] is rom:
+    if hit is not None and hit[1] is dataset and hit[2] is rom and all(a is b for a, b in zip(hit[3], members)):
         return hit[0]
     params = rom if rom is not None else config.resolved_rom()
-    core = _Core(config, dataset, params)
-    _CORES[key] = (core, dataset, rom)  # keep refs so the ids stay valid
+    core = _Core(config, dataset, params, members, meta)
+    _CORES[key] = (core, dataset, rom, members)  # keep refs so the ids stay valid
     return core
 
 
@@ -415,6 +498,7 @@ def _cases_td(
     T_init_row: torch.Tensor,
     dtype: torch.dtype,
     device: torch.device | str,
+    rom_member: int | Sequence[int] | None = None,
 ) -> TensorDict:
     rows, start, dur, limit = [], [], [], []
     for c in cases:
@@ -430,6 +514,14 @@ def _cases_td(
         dur.append(0 if ev is None else int(ev.duration))
         limit.append(C.P_BAR_NORMAL if ev is None else float(ev.p_limit))
     rows_t = torch.tensor(rows, dtype=torch.long, device=T_init_row.device)
+    member = torch.full((len(rows),), -1, dtype=torch.long)
+    if rom_member is not None:
+        given = torch.as_tensor(rom_member)
+        if given.dtype.is_floating_point or given.dtype == torch.bool or given.ndim > 1:
+            raise ValueError(f"rom_member must be an int or a sequence of ints, got {rom_member!r}")
+        if given.ndim == 1 and given.shape[0] != len(rows):
+            raise ValueError(f"rom_member has {given.shape[0]} entries for {len(rows)} cases")
+        member = member.copy_(given.long().expand(len(rows)))
     return TensorDict(
         {
             "day_row": rows_t,
@@ -437,6 +529,7 @@ def _cases_td(
             "dr_duration": torch.tensor(dur, dtype=torch.long),
             "dr_limit": torch.tensor(limit, dtype=dtype),
             "T_init": T_init_row[rows_t - 1].to(dtype),
+            ROM_MEMBER_KEY: member,
         },
         batch_size=[len(rows)],
     ).to(device)
@@ -447,10 +540,13 @@ def cases_to_td(
     dataset: BuildingDataset | None = None,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str = "cpu",
+    rom_member: int | Sequence[int] | None = None,
 ) -> TensorDict:
     """``list[EpisodeSpec]`` → cases TensorDict (batch ``[len(cases)]``) for ``dataset``
     (default: the shipped dataset): ``day_row``, ``dr_start``, ``dr_duration`` (0 = no
-    event), ``dr_limit`` [kW] (80 = no event), ``T_init`` (n, 5) = baseline midnight [°C]."""
+    event), ``dr_limit`` [kW] (80 = no event), ``T_init`` (n, 5) = baseline midnight [°C]
+    and ``rom_member`` int64 (``rom_member``: one member for all or one per case; default
+    -1 = the nominal ROM; an env checks the values against its ensemble)."""
     dataset = dataset if dataset is not None else default_dataset()
     s = ExogenousSeries.from_trace(dataset.baseline, dtype=dtype)
-    return _cases_td(cases, _usable_days(s), s.T_init, dtype, device)
+    return _cases_td(cases, _usable_days(s), s.T_init, dtype, device, rom_member)

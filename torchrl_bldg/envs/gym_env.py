@@ -14,12 +14,15 @@ one), so dynamics, costs and observations are identical.
   ``None``, scalars and other shapes raise ValueError saying shape ``(6,)`` is expected.
 * ``reward`` = −stage cost; ``terminated`` after 288 steps (end of the day), never truncated.
 * ``info`` (fresh objects every call): ``step_of_day``, ``month``, ``day``, ``T_zone``
-  (5,) °C, and after a step ``discomfort``, ``energy`` kWh, ``dr_violation`` kW², ``power``
+  (5,) °C, ``rom_member`` (int, the episode's ROM ensemble member, -1 = nominal), and after
+  a step ``discomfort``, ``energy`` kWh, ``dr_violation`` kW², ``power``
   kW, ``cost``, ``comfort_low``/``comfort_high`` °C, ``p_bar_now`` kW, ``action_physical`` (6,).
 * ``mode="train"``: each reset draws a July day and a DR event (paper distribution) from a
   torch generator seeded from ``self.np_random`` (so ``reset(seed=s)`` is reproducible).
   ``mode="eval"``: ``cases`` (list[EpisodeSpec]) are run in order, cycling; a seeded reset
   restarts at the first case; ``reset(options={"case_index": i})`` picks one.
+* ``rom_ensemble`` (or ``EnvConfig.rom_ensemble``): train resets also draw a member; eval
+  cases run the nominal ROM (``options={"rom_member": k}`` on reset picks member ``k``).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from ..building import constants as C
 from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
-from .config import _UNSET, EnvConfig, resolve_config
+from .config import _UNSET, EnvConfig, RomEnsembleSpec, resolve_config
 from .core import get_core
 from .layout import OBS_DIM, OBS_HIGH, OBS_LOW, T_STEPS
 
@@ -62,6 +65,7 @@ class FiveZoneGymEnv(gym.Env):
         init_noise_std: float = 0.0,
         render_mode: str | None = None,
         *,
+        rom_ensemble: RomEnsembleSpec = _UNSET,
         config: EnvConfig | None = None,
     ) -> None:
         if mode not in ("train", "eval"):
@@ -71,7 +75,13 @@ class FiveZoneGymEnv(gym.Env):
         self.mode = mode
         self.init_noise_std = float(init_noise_std)
         cfg = resolve_config(
-            config, dataset=dataset, rom=rom, dtype=dtype, train_months=train_months, occupied_hours=occupied_hours
+            config,
+            dataset=dataset,
+            rom=rom,
+            dtype=dtype,
+            train_months=train_months,
+            occupied_hours=occupied_hours,
+            rom_ensemble=rom_ensemble,
         )
         if cfg.device.type != "cpu":
             raise ValueError(f"FiveZoneGymEnv runs on the CPU (numpy in, numpy out); got device {cfg.device}")
@@ -106,6 +116,7 @@ class FiveZoneGymEnv(gym.Env):
             "month": self._month,
             "day": self._day,
             "T_zone": self._T[0].numpy().astype(np.float64),
+            "rom_member": int(self._ep.rom_member[0]),
         }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -118,6 +129,8 @@ class FiveZoneGymEnv(gym.Env):
             i = int(options.get("case_index", self._next_case)) % len(self._cases)
             self._next_case = i + 1
             cases = self._cases[i : i + 1]
+            if "rom_member" in options:
+                cases = cases.clone().set("rom_member", torch.tensor([int(options["rom_member"])]))
         else:
             cases = self._core.sample_cases(1, self._gen, self.init_noise_std)
         self._ep = self._core.episodes(cases)

@@ -50,6 +50,7 @@ __all__ = [
     "INFO_KEYS",
     "CASE_KEYS",
     "DR_KEYS",
+    "ROM_MEMBER_KEY",
     "normalize_observation",
     "split_observation",
 ]
@@ -103,8 +104,11 @@ INFO_KEYS: tuple[str, ...] = (
     "p_bar_now",
     "action_physical",
 )
-#: keys of a cases TensorDict ("T_init" optional on input)
+#: keys of a cases TensorDict ("T_init" and ROM_MEMBER_KEY optional on input)
 CASE_KEYS: tuple[str, ...] = ("day_row", "dr_start", "dr_duration", "dr_limit")
+#: the episode's ROM ensemble member (B,) int64 in cases and in every env TensorDict: -1 = the nominal ROM
+#: (the default where a cases TensorDict lacks it), 0 … M-1 = member of the env's ``rom_ensemble``
+ROM_MEMBER_KEY: str = "rom_member"
 #: the episode's DR event in every env TensorDict (B,): start step, duration in steps (0 = no event), limit kW
 DR_KEYS: tuple[str, ...] = ("dr_start", "dr_duration", "dr_limit")
 

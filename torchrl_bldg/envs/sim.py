@@ -12,19 +12,29 @@ Construction
 ------------
 ``BuildingSim(batch_size, mode="train", cases=None, dataset=None, rom=None, seed=0,
 dtype=torch.float32, device="cpu", train_months=(7,), occupied_hours=(7.0, 19.0),
-init_noise_std=0.0, *, config=None)``
+init_noise_std=0.0, *, rom_ensemble=None, config=None)``
 
 * ``batch_size``: a positive ``int`` ``B`` (a bool, a float or a tensor is refused): the
   number of episodes of a default run (``evaluate_policy()`` without cases; the batch of
   the TorchRL env).
-* The six building settings (``dataset``, ``rom``, ``dtype``, ``device``,
-  ``train_months``, ``occupied_hours``) may instead come as one
+* The building settings (``dataset``, ``rom``, ``dtype``, ``device``,
+  ``train_months``, ``occupied_hours``, ``rom_ensemble``) may instead come as one
   ``config=EnvConfig(...)`` (:mod:`.config`); giving both is an error.
 * ``dataset`` defaults to ``BuildingDataset.default()`` (the shipped Tampa data); the
   exogenous series and the initial states are read from its *baseline* trace.
 * ``rom`` defaults to ``rom.json`` beside the dataset (``dataset.folder / "rom.json"``); a
   dataset folder without one is an error that gives the command fitting it (never a
   silent fallback to the shipped Tampa ROM); a truncated/invalid file names its path.
+* ``rom_ensemble`` (default ``None``: every episode runs ``rom``, exactly the single-ROM
+  code): ``M`` more ROMs, numbered 0 … M-1 — a list of ``ARXParams``, an ensemble file
+  (:func:`~torchrl_bldg.building.rom.load_rom_ensemble`) or ``"dataset"``
+  (``<dataset folder>/rom_ensemble.json``). Each episode then runs the member of its case's
+  ``rom_member`` (-1 = the nominal ``rom``); the parameters are gathered per entry once per
+  episode set and a step stays one tensor program. Train draws add one member per episode,
+  uniform on 0 … M-1 from the generator, drawn after the day, the event and the noise
+  (without an ensemble the generator is not consumed for it: the draws are as before);
+  eval cases carry theirs (``cases_to_td(specs, rom_member=k)``; -1 by default).
+  ``rom_params`` stays the nominal ROM; :meth:`BuildingSim.rom_member_params` gives a member's.
 * ``mode="train"``: every default run draws, per episode, a day uniformly from the days of
   ``train_months`` present in the dataset (default July) and a DR event from the paper's
   distribution (:func:`torchrl_bldg.data.dr.sample_dr_batch`: probability 0.5, start on the
@@ -43,7 +53,8 @@ Explicit cases (common random numbers, the evaluation protocol)
 A *cases TensorDict* (batch ``[n]``) has ``"day_row"`` int64 (dataset row of the day's
 00:00 interval), ``"dr_start"`` int64 step, ``"dr_duration"`` int64 steps (0 = no
 event), ``"dr_limit"`` float kW (80 when no event) and optionally ``"T_init"`` ``(n, 5)``
-°C (default: the baseline midnight value). ``sample_cases(n, generator=None)`` draws
+°C (default: the baseline midnight value) and ``"rom_member"`` int64 (-1 = the nominal
+ROM, the default; 0 … M-1 = member of ``rom_ensemble``). ``sample_cases(n, generator=None)`` draws
 training cases (noise included in ``T_init``); :func:`~.core.cases_to_td` /
 :meth:`BuildingSim.cases_to_td` convert ``list[EpisodeSpec]``.
 
@@ -85,7 +96,7 @@ from tensordict import TensorDict, TensorDictBase
 from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
-from .config import _UNSET, EnvConfig, resolve_config
+from .config import _UNSET, EnvConfig, RomEnsembleSpec, resolve_config
 from .core import _Core, _Episodes, get_core
 from .layout import T_STEPS
 from .rollout import rollout_sums
@@ -121,8 +132,10 @@ class BuildingSim:
         train_months: months whose days are drawn in train mode.
         occupied_hours: ``[start, end)`` hours of the narrow comfort band on weekdays.
         init_noise_std: std [K] of Gaussian noise on the initial zone temperatures (train draws).
-        config: the six building settings (``dataset`` … ``occupied_hours``) as one
-            :class:`EnvConfig`, instead of the keyword arguments.
+        rom_ensemble: per-episode ROMs besides ``rom`` (``None``, a list of ``ARXParams``, a
+            file path or ``"dataset"``; see the module docstring).
+        config: the building settings (``dataset`` … ``occupied_hours``, ``rom_ensemble``)
+            as one :class:`EnvConfig`, instead of the keyword arguments.
     """
 
     #: steps of one episode (a day of 5-minute steps)
@@ -142,6 +155,7 @@ class BuildingSim:
         occupied_hours: tuple[float, float] = _UNSET,
         init_noise_std: float = 0.0,
         *,
+        rom_ensemble: RomEnsembleSpec = _UNSET,
         config: EnvConfig | None = None,
     ) -> None:
         B = check_batch_size(batch_size)
@@ -157,6 +171,7 @@ class BuildingSim:
             device=device,
             train_months=train_months,
             occupied_hours=occupied_hours,
+            rom_ensemble=rom_ensemble,
         )
         device = cfg.device
         self.config = cfg
@@ -204,13 +219,20 @@ class BuildingSim:
             generator: torch generator (default: the object's own, which advances).
         Returns:
             TensorDict(batch ``[n]``) with ``day_row``, ``dr_start``, ``dr_duration``,
-            ``dr_limit`` [kW] and ``T_init`` ``(n, 5)`` [°C].
+            ``dr_limit`` [kW], ``T_init`` ``(n, 5)`` [°C] and ``rom_member`` (int64: drawn
+            uniformly from 0 … M-1 with an ensemble, else -1 without touching the generator).
         """
         return self._core.sample_cases(int(n), generator if generator is not None else self._gen, self.init_noise_std)
 
-    def cases_to_td(self, cases: Sequence[EpisodeSpec]) -> TensorDict:
-        """``list[EpisodeSpec]`` → cases TensorDict of this dataset/dtype/device."""
-        return self._core.cases_to_td(list(cases))
+    def cases_to_td(self, cases: Sequence[EpisodeSpec], rom_member: int | Sequence[int] | None = None) -> TensorDict:
+        """``list[EpisodeSpec]`` → cases TensorDict of this dataset/dtype/device.
+
+        Args:
+            cases: the days and DR events.
+            rom_member: the ROM member of every case (an int) or of each case (a sequence);
+                default -1 (the nominal ROM). Checked against this sim's ensemble.
+        """
+        return self._core.cases_to_td(list(cases), rom_member)
 
     @property
     def eval_cases(self) -> TensorDict | None:
@@ -278,6 +300,7 @@ class BuildingSim:
         """Perfect forecast of ``cases[i]`` (default: entry ``i``'s eval-mode case).
 
         Returns a dict of numpy float64 arrays / Python scalars: ``spec`` (EpisodeSpec),
+        ``rom_member`` (int, -1 = nominal; its parameters: :meth:`rom_member_params`),
         ``month``, ``day``, ``weekday``, ``row`` (dataset row of 00:00), ``hour`` (288,) h,
         ``T_out`` (288,) °C, ``Q_solar`` (288, 5) kW, ``Q_int`` (288, 5) kW for steps
         0…287 (rows r0 … r0+287), ``T_out_hist`` (48,) °C (rows r0-48 … r0-1), ``p_bar``
@@ -293,8 +316,23 @@ class BuildingSim:
 
     @property
     def rom_params(self) -> ARXParams:
-        """The ARX parameters simulated."""
+        """The nominal ARX parameters (those of every episode without an ensemble, and of ``rom_member = -1``)."""
         return self._core.rom_params
+
+    @property
+    def rom_ensemble(self) -> tuple[ARXParams, ...]:
+        """The ROM ensemble members 0 … M-1 (empty without an ensemble)."""
+        return self._core.rom_members
+
+    @property
+    def rom_ensemble_meta(self) -> dict[str, Any]:
+        """The ensemble file's ``meta`` (how the members were fitted; ``{}`` for a list or no ensemble)."""
+        return self._core.rom_ensemble_meta
+
+    def rom_member_params(self, k: int) -> ARXParams:
+        """The ARX parameters of ensemble member ``k`` (``-1``: the nominal :attr:`rom_params`);
+        ``IndexError`` outside -1 … M-1."""
+        return self._core.member_params(k)
 
     @property
     def dataset(self) -> BuildingDataset:
