@@ -25,6 +25,8 @@ def make_env_factory(
     from torchrl_bldg.envs import BuildingEnv, BuildingSim
 
     kw: dict[str, Any] = {"mode": "train", "seed": int(seed), "init_noise_std": task.init_noise_std, **kwargs}
+    if task.rom_ensemble:  # one member per training episode ("dataset": the dataset's rom_ensemble.json)
+        kw["rom_ensemble"] = task.rom_ensemble
     if task.dataset:
         from torchrl_bldg.data.dataset import BuildingDataset
 

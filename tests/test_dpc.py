@@ -106,3 +106,32 @@ def test_bad_config_is_refused_before_any_folder(tmp_path):
                 progress=False,
             )
     assert not any(tmp_path.iterdir())
+
+
+def test_training_over_a_rom_ensemble_validates_nominal_and_the_ensemble_mean(tmp_path):
+    """``task.rom_ensemble=<file>``: every training episode runs one member; validation stays on the
+    nominal ROM (``cost``: the same number a nominal-only run validates the same policy with) and
+    adds the members' mean (``ensemble_cost``); the policy records the ensemble it trained on."""
+    import json
+
+    import numpy as np
+
+    from torchrl_bldg.building.rom import ARXParams, save_rom_ensemble
+    from torchrl_bldg.envs import default_rom
+
+    nominal = default_rom()
+    members = [ARXParams(nominal.a, nominal.b, nominal.offset + 0.02 * k, nominal.c_p) for k in (-1, 1, 2)]
+    path = tmp_path / "rom_ensemble.json"
+    save_rom_ensemble(members, path, {"why": "test"})
+    over = [*SMALL, f"output_dir={tmp_path}", "dpc.steps=1", f"task.rom_ensemble={path}"]
+    s = dpc_recipe.train(dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*over, "run_name=ens"]), progress=False)
+    v0 = s["start_validation"]
+    assert {"ensemble_cost", "ensemble_cost_dr", "ensemble_cost_nodr"} <= set(v0)
+    assert v0["ensemble_cost"] != v0["cost"] and np.isfinite(v0["ensemble_cost"])
+    ref = dpc_recipe.train(
+        dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*over[:-1], "run_name=nominal"]), progress=False
+    )
+    assert ref["start_validation"]["cost"] == v0["cost"], "the nominal validation of the same initial policy"
+    assert "ensemble_cost" not in ref["start_validation"]
+    meta = json.loads((tmp_path / "ens" / "policy_best" / "policy.json").read_text())["meta"]
+    assert meta["rom_ensemble"] == str(path)

@@ -13,6 +13,7 @@ task:
   name: building            # building (BuildingEnv on the shipped Tampa data) | tracking (synthetic, tests)
   dataset: null             # building dataset folder (default: the shipped one)
   init_noise_std: 0.0       # K, noise on the initial zone temperatures of training episodes
+  rom_ensemble: null        # train over a ROM ensemble (one member per episode): dataset (its rom_ensemble.json) or a file
   episode_steps: 16         # tracking task only
 
 policy:                     # the shared MLP [108, 256, 128, 128, 64, 64, 32, 16, 6], tanh

@@ -13,6 +13,7 @@ task:
   name: building            # PPO trains on the building env (BuildingEnv, shipped Tampa data)
   dataset: null             # building dataset folder (default: the shipped one)
   init_noise_std: 0.0       # K, noise on the initial zone temperatures of training episodes
+  rom_ensemble: null        # train over a ROM ensemble (one member per episode): dataset (its rom_ensemble.json) or a file
 
 model:                      # PPOActorCritic (torchrl_bldg/modules/ppo.py)
   hidden: [256, 128, 128, 64, 64, 32, 16]   # from scratch only (a warm start takes the ES architecture)

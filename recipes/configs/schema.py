@@ -45,6 +45,9 @@ class TaskConfig:
     name: str = "building"  # building (the batched building env) | tracking (a millisecond toy, tests)
     dataset: Optional[str] = None  # building dataset folder (default: the shipped one)
     init_noise_std: float = 0.0  # K, noise on the initial zone temperatures of training episodes
+    rom_ensemble: Optional[str] = (
+        None  # train over a ROM ensemble: dataset (its rom_ensemble.json) or a file; null: the ROM
+    )
     episode_steps: int = 16  # tracking task only
 
     def __post_init__(self) -> None:
@@ -54,6 +57,8 @@ class TaskConfig:
             raise ValueError(f"init_noise_std={self.init_noise_std}: must be in [0, 10) K")
         if self.episode_steps < 1:
             raise ValueError(f"episode_steps={self.episode_steps}: must be >= 1")
+        if self.rom_ensemble is not None and self.name != "building":
+            raise ValueError(f"rom_ensemble={self.rom_ensemble!r}: only the building task has a ROM")
 
 
 @dataclass

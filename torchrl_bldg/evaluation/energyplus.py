@@ -237,7 +237,10 @@ def run_plant_case(actor: Actor, spec: EpisodeSpec, env, options: PlantOptions |
         res.meta,
         wall,
     )
-    out.raw = day  # the plant's own trace of the day (the dataset's columns): closed-loop identification data
+    first = int(np.flatnonzero(((tr["month"] == spec.month) & (tr["day"] == spec.day)).to_numpy())[0])
+    # the plant's own trace of the day (the dataset's columns), with the last row before it (the
+    # day's initial state): closed-loop identification data
+    out.raw = tr.iloc[max(first - 1, 0) : first + C.STEPS_PER_DAY].reset_index(drop=True)
     return out
 
 

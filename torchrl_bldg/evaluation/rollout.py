@@ -60,7 +60,8 @@ class EpisodeResult:
             controller (e.g. MPC solves and fallbacks) when it has ``stats()``.
         plant: ``"rom"`` or ``"energyplus"``.
         raw: on the plant, the co-simulation's own trace of the day (the dataset's columns and
-            units: what a re-identification fits on); None on the ROM.
+            units: what a re-identification fits on), preceded by the row before it (the day's
+            initial state); None on the ROM.
     """
 
     spec: EpisodeSpec

@@ -14,7 +14,9 @@ Tensor (n, 6)``), or a module with a deterministic ``act`` method (a loaded poli
 stage), and runs it through the env's lean ``evaluate_policy``; it returns mean episode
 metrics overall, on DR cases (``_dr``) and on non-DR cases (``_nodr``): ``cost``,
 ``discomfort`` [K·h], ``energy`` [kWh], ``dr_violation`` [kW²], ``peak_power`` [kW].
-``rule_based()`` scores the rule-based controller (PROBLEM.md §6) on the same cases.
+``rule_based()`` scores the rule-based controller (PROBLEM.md §6) on the same cases. A task with a
+ROM ensemble (trained for the spread) is validated on the nominal ROM as always — ``cost`` etc. —
+and on every member with the same cases: their mean as ``ensemble_cost``, ``ensemble_cost_dr`` …
 
 Usage::
 
@@ -64,6 +66,10 @@ class Validation:
             self.cases = task.cases_to_td(self.specs)
             self.is_dr = torch.tensor([s.dr is not None for s in self.specs])
             self.kind = "building"
+            # an ensemble-trained task: the same cases on every member too (their mean is logged beside)
+            M = len(getattr(task, "rom_ensemble", ()) or ())
+            if M:
+                self.ensemble_cases = torch.cat([task.cases_to_td(self.specs, rom_member=k) for k in range(M)])
         else:
             self.days = None
             self.specs = None
@@ -78,14 +84,17 @@ class Validation:
             task, days=vcfg.get("days"), dr_seed=int(vcfg.get("dr_seed", 7)), n_cases=int(vcfg.get("n_cases", 16))
         )
 
+    ensemble_cases: TensorDictBase | None = None
+
     @property
     def n_cases(self) -> int:
         return int(self.cases.batch_size[0])
 
     @property
     def env_steps(self) -> int:
-        """Env steps one validation costs (cases × episode length)."""
-        return self.n_cases * self.episode_steps
+        """Env steps one validation costs (cases × episode length, ensemble members included)."""
+        extra = 0 if self.ensemble_cases is None else int(self.ensemble_cases.batch_size[0])
+        return (self.n_cases + extra) * self.episode_steps
 
     def protocol_id(self) -> str:
         """Short stable id of the cases (registry tag ``val_protocol``: costs compare only within one)."""
@@ -99,15 +108,17 @@ class Validation:
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
 
     def metrics(self, out: TensorDictBase) -> dict[str, float]:
-        """Episode sums (batch ``[n_cases]``) → mean metrics overall, on DR and on non-DR cases."""
+        """Episode sums (batch ``[n_cases]``, or a whole number of copies of the cases) → mean
+        metrics overall, on DR and on non-DR cases."""
         m: dict[str, float] = {}
+        is_dr = self.is_dr.repeat(int(out.batch_size[0]) // self.n_cases)
         for k in (k for k in METRIC_KEYS if k in out.keys()):
             v = out.get(k).double()
             m[k] = float(v.mean())
-            if self.is_dr.any():
-                m[f"{k}_dr"] = float(v[self.is_dr].mean())
-            if (~self.is_dr).any():
-                m[f"{k}_nodr"] = float(v[~self.is_dr].mean())
+            if is_dr.any():
+                m[f"{k}_dr"] = float(v[is_dr].mean())
+            if (~is_dr).any():
+                m[f"{k}_nodr"] = float(v[~is_dr].mean())
         return m
 
     @torch.no_grad()
@@ -117,7 +128,12 @@ class Validation:
         fn = getattr(act, "act", act)
         if not callable(fn):
             raise TypeError(f"Validation.evaluate needs an observation → action callable, got {type(act).__name__}")
-        return self.metrics(self.task.evaluate_policy(fn, self.cases))
+        m = self.metrics(self.task.evaluate_policy(fn, self.cases))
+        if self.ensemble_cases is not None:  # the mean over the ensemble's members on the same cases
+            m |= {
+                f"ensemble_{k}": v for k, v in self.metrics(self.task.evaluate_policy(fn, self.ensemble_cases)).items()
+            }
+        return m
 
     def rule_based(self) -> dict[str, float] | None:
         """Rule-based controller (PROBLEM.md §6) on the same cases, through the one controller/policy

@@ -1,7 +1,8 @@
 """The best policies of several training runs as evaluation controller entries, one per seed.
 
-``python -m torchrl_bldg.recipe.policies RL-PPO=outputs/two_stage/run-s{seed}/ppo 'ES→DPC=outputs/dpc/run-s{seed}' --seeds 0 1 2``
-prints a Hydra list for ``recipes/evaluate.py controllers=...``::
+``python -m torchrl_bldg.recipe.policies RL-PPO=outputs/two_stage/run-s{seed}/ppo --seeds 0 1 2``
+(several ``LABEL=FOLDER`` arguments, ``{seed}`` where the seed goes) prints a Hydra list for
+``recipes/evaluate.py controllers=...``::
 
     ["RL-PPO#s0=runs:/<run id>/policy_best","RL-PPO#s1=…",…,"ES→DPC#s2=runs:/<run id>/policy_best"]
 

@@ -164,7 +164,9 @@ class RecipeRun:
         self.start_validation = run.get("start_validation")
         self.validation: dict[str, float] | None = None
         self._val_iteration = -1
-        self.meta: dict[str, Any] = {}
+        task = getattr(cfg, "task", None)
+        # saved with the policies and tagged on the registered versions (e.g. trained over a ROM ensemble)
+        self.meta: dict[str, Any] = {"rom_ensemble": task.rom_ensemble} if getattr(task, "rom_ensemble", None) else {}
         self.tracker = None
         self.baseline = None
         self.stop_requested: str | None = None
@@ -275,6 +277,7 @@ class RecipeRun:
         (self.dir / "config.yaml").write_text(yaml.safe_dump(self.config, sort_keys=False))
         tc = self.cfg.tracking
         t = {
+            "seed": str(self.cfg.seed),
             "recipe": self.recipe,
             "resumed": str(self.resumed).lower(),
             "run_dir": str(self.dir),
@@ -520,6 +523,7 @@ class RecipeRun:
             if not tr.flush():  # the artifacts must be on the server before registering
                 raise RuntimeError(f"tracking went offline before registering ({tr.offline_reason})")
             protocol = self._validation.protocol_id() if self._validation is not None else None
+            tags = {"seed": self.cfg.seed, **{k: v for k, v in self.meta.items() if isinstance(v, (str, int, float))}}
             return register_run(
                 tr.run_id,
                 tc.register_name,
@@ -528,6 +532,7 @@ class RecipeRun:
                 uri=tr.uri,
                 champion_alias=tc.register_alias,
                 protocol=protocol,
+                tags=tags,
             )
         except Exception as e:
             return {"error": f"{type(e).__name__}: {e}"}

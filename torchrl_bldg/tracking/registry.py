@@ -197,14 +197,24 @@ def promote_champion(
 
 
 def register_run(
-    run_id: str, name: str, best, final, uri=None, champion_alias="champion", last_alias="last", protocol=None
+    run_id: str,
+    name: str,
+    best,
+    final,
+    uri=None,
+    champion_alias="champion",
+    last_alias="last",
+    protocol=None,
+    tags=None,
 ) -> dict:
     """Register a run's ``best`` and ``final`` policy (``{"artifact_path", "val_cost", "step"}``; a final one at the
-    best one's step is registered once), move ``last`` and ``champion``; ``protocol``: tag ``val_protocol``.
-    Returns ``{"name", "best_version", "final_version", "champion", "promoted"}``."""
+    best one's step is registered once), move ``last`` and ``champion``; ``protocol``: tag ``val_protocol``;
+    ``tags``: more version tags (e.g. the training seed). Returns ``{"name", "best_version", "final_version",
+    "champion", "promoted"}``."""
+    extra = {k: str(v) for k, v in (tags or {}).items()}
 
     def register(info: Mapping[str, Any], role: str) -> str:
-        tags = {"role": role, "step": info.get("step"), **({"val_protocol": protocol} if protocol else {})}
+        tags = {**extra, "role": role, "step": info.get("step"), **({"val_protocol": protocol} if protocol else {})}
         tags |= {} if info.get("val_cost") is None else {"val_cost": f"{float(info['val_cost']):.9g}"}
         return register_policy(run_id, name, None, info["artifact_path"], uri, tags=tags)
 
