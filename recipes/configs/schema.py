@@ -370,11 +370,43 @@ class EvaluateConfig(RecipeConfig):
             raise ValueError(f"plant={self.plant!r}: must be one of {sorted(PLANT_CHOICES)}")
 
 
+# ============================================================================ recipes/plant_refine.py
+@dataclass
+class RefineConfig(RecipeConfig):
+    init_policy: str = "models:/bldg-dpc@champion"  # the policy of round 0 (any URI load_policy accepts)
+    rounds: int = 2  # plant days -> refit -> fine-tune, this many times
+    days: list[list[int]] = field(default_factory=lambda: [[7, d] for d in (3, 8, 11, 15, 19, 22, 25, 30)])
+    dr_seed: int = 11  # each day is run without DR and with one DR event from this seed
+    lead_days: int = 4  # days under the rule-based controller before each plant day
+    dataset: Optional[str] = None  # the dataset (and ROM) round 1 starts from (default: the shipped one)
+    refit_max_iter: int = 200  # Levenberg-Marquardt iterations of each refit
+    num_workers: Optional[int] = None  # plant days in parallel (null: one per CPU core)
+    finetune: list[str] = field(
+        default_factory=list
+    )  # overrides of recipes/configs/dpc.yaml for each round's fine-tuning
+    tracking: TrackingConfig = field(
+        default_factory=lambda: TrackingConfig(experiment="bldg-plant-refine", register_name="bldg-dpc-refine")
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_days(self.days)
+        if any(int(m) != 7 for m, _ in self.days):
+            raise ValueError(f"days={self.days}: only July training days (the August test days never enter a fit)")
+        if self.rounds < 1 or self.lead_days < 1 or self.refit_max_iter < 1:
+            raise ValueError(
+                f"rounds={self.rounds}, lead_days={self.lead_days}, refit_max_iter={self.refit_max_iter}: must be >= 1"
+            )
+        if self.num_workers is not None and self.num_workers < 1:
+            raise ValueError(f"num_workers={self.num_workers}: must be >= 1 or null")
+
+
 for _name, _node in (
     ("es", ESRecipeConfig),
     ("dpc", DPCRecipeConfig),
     ("ppo", PPORecipeConfig),
     ("two_stage", TwoStageConfig),
     ("evaluate", EvaluateConfig),
+    ("plant_refine", RefineConfig),
 ):
     register_schema(f"{_name}_schema", _node)

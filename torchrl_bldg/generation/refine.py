@@ -1,0 +1,97 @@
+"""Closed-loop re-identification (identification for control, PROBLEM.md §2 and §7 "Model mismatch").
+
+A controller's own days on the plant are data the ROM should fit: :func:`refit_rom` adds closed-loop
+plant traces (one July *training* day each — never a test day) to the open-loop fit data of the
+dataset (the July days of its excitation and rule-based runs) and refits the first-order ROM with
+the output-error method the shipped ROM uses (24-h free runs from each day's first state), scored
+on Aug 1–10 like every ROM. :func:`write_round` writes a dataset folder for the new ROM (the
+dataset's traces, the new ``rom.json`` with its provenance, the closed-loop traces beside them)
+that any recipe takes as ``task.dataset`` / ``env.dataset``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..building import constants as C
+from ..building.rom import ARXParams
+from ..building.sysid import Signals
+from ..building.sysid_oe import fit_arx_oe
+from ..data.dataset import BuildingDataset
+from .fitting import TRAIN_MONTH, day_rows, score, train_days
+
+#: the file of a round folder holding the closed-loop plant traces it was fitted on
+CLOSED_LOOP_FILE = "closed_loop.csv.gz"
+
+
+def trace_digest(df: pd.DataFrame) -> str:
+    """SHA-256 of a trace's values (float64, its column order)."""
+    return hashlib.sha256(np.ascontiguousarray(df.to_numpy(dtype=np.float64)).tobytes()).hexdigest()
+
+
+def check_closed_loop_day(df: pd.DataFrame) -> tuple[int, int]:
+    """A closed-loop trace is one training day: its first row the state before 00:00, then 288 rows."""
+    if len(df) != C.STEPS_PER_DAY + 1:
+        raise ValueError(
+            f"a closed-loop trace has {len(df)} rows: expected the row before the day and its {C.STEPS_PER_DAY}"
+        )
+    month, day = int(df["month"].iat[1]), int(df["day"].iat[1])
+    if month != TRAIN_MONTH or not (df["hour"].iat[1] == 0 and df["minute"].iat[1] == 0):
+        raise ValueError(f"closed-loop day {month:02d}-{day:02d}: only whole July training days may enter a fit")
+    return month, day
+
+
+def refit_rom(
+    ds: BuildingDataset,
+    traces: Sequence[pd.DataFrame],
+    init: ARXParams,
+    provenance: Mapping[str, Any],
+    max_iter: int = 200,
+) -> ARXParams:
+    """The output-error ROM of the dataset's July days plus the closed-loop ``traces``, started
+    from ``init`` (e.g. the current ROM). ``provenance`` (the policy that produced the traces, the
+    round) goes into ``meta`` with the digests of every piece of data the fit saw."""
+    days = [check_closed_loop_day(df) for df in traces]
+    runs = [(Signals.from_trace(ds.excitation), day_rows(ds.excitation, train_days(ds.excitation)))]
+    runs.append((Signals.from_trace(ds.baseline), day_rows(ds.baseline, train_days(ds.baseline))))
+    runs += [(Signals.from_trace(df), [1]) for df in traces]
+    params, info = fit_arx_oe(runs, init, max_iter=max_iter)
+    params.metrics, _ = score(params, ds)
+    params.meta = {
+        "method": "oe-closed-loop",
+        "train": f"excitation and rule-based July days + {len(traces)} closed-loop plant days (24-h free runs)",
+        "closed_loop_days": [f"{m:02d}-{d:02d}" for m, d in days],
+        "dataset_values_sha256": {k: v["values_sha256"] for k, v in ds.meta["traces"].items()},
+        "closed_loop_values_sha256": [trace_digest(df) for df in traces],
+        "weather_file": ds.meta.get("weather_file"),
+        "fit_info": info.to_dict(),
+        **dict(provenance),
+    }
+    return params
+
+
+def write_round(ds: BuildingDataset, params: ARXParams, traces: Sequence[pd.DataFrame], folder: str | Path) -> Path:
+    """A dataset folder for ``params``: the dataset's files (verified on load as always), the new
+    ``rom.json``, and the closed-loop traces it was fitted on. Returns the folder."""
+    folder = Path(folder)
+    if folder.exists() and any(folder.iterdir()):
+        raise FileExistsError(f"{folder} is not empty: a round folder is written once")
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("baseline.csv.gz", "excitation.csv.gz", "dataset.json"):  # dataset.json last: a complete folder
+        shutil.copy2(Path(ds.folder) / name, folder / name)
+    pd.concat(list(traces), ignore_index=True).to_csv(folder / CLOSED_LOOP_FILE, index=False)
+    params.save(folder / "rom.json")
+    return folder
+
+
+def read_round_days(folder: str | Path) -> list[pd.DataFrame]:
+    """The closed-loop days a round folder was fitted on (each: the row before the day + its 288)."""
+    df, n = pd.read_csv(Path(folder) / CLOSED_LOOP_FILE), C.STEPS_PER_DAY + 1
+    return [df.iloc[i * n : (i + 1) * n].reset_index(drop=True) for i in range(len(df) // n)]
