@@ -88,9 +88,9 @@ test: install-ipopt
 	$(PY) -m ruff check .
 	TORCHRL_BLDG_REQUIRE_IPOPT=1 $(PY) -m pytest -q
 
-# regenerate the package's shipped Tampa assets (dataset, ROM, fit report) from EnergyPlus
+# regenerate the package's shipped Tampa assets (dataset, ROM chosen on the plant, its 16-member ensemble, fit report) from EnergyPlus
 data: install
-	$(PY) -m torchrl_bldg.generation.generate --shipped
+	$(PY) -m torchrl_bldg.generation.generate --shipped --ensemble 16
 
 # main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow:
 # two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, Fig. 2's ES fine-tuning ablation

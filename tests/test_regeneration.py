@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from torchrl_bldg.building.rom import load_rom_ensemble
 from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, BuildingDataset, file_sha256, load_rom
 from torchrl_bldg.energyplus.model import DEFAULT_EPW
 from torchrl_bldg.generation.generate import main, output_folder, parse_args, site_name
@@ -54,11 +55,13 @@ def test_no_options_writes_to_data_site_not_the_shipped_assets():
 
 @pytest.mark.slow
 def test_regeneration_reproduces_shipped_assets(tmp_path, monkeypatch):
-    """The plain command (no options, run in an empty folder) writes ./data/<site>, leaves the
-    shipped assets untouched, and reproduces their traces and ROM."""
+    """The plain command (run in an empty folder) writes ./data/<site>, leaves the shipped assets
+    untouched, and reproduces their traces and ROM. ``--select free-run`` keeps the suite's time:
+    the default closed-loop choice runs 18 plant days (~10 min; its wiring and one plant day are
+    tested in test_rom_selection.py); here it picks the same method, which the shipped record says."""
     before = shipped_digests()
     monkeypatch.chdir(tmp_path)
-    main(["--no-progress"])
+    main(["--no-progress", "--select", "free-run"])
     out = tmp_path / "data" / site_name(DEFAULT_EPW)
     assert shipped_digests() == before
     new, old = BuildingDataset.load(out), BuildingDataset.default()
@@ -77,6 +80,11 @@ def test_regeneration_reproduces_shipped_assets(tmp_path, monkeypatch):
     report = (out / "fit_report.md").read_text()
     for m in ("`ls`", "`oe`", "`oe-excitation`"):
         assert m in report
+    # the shipped ROM was chosen closed-loop (every method's MPC-ROM on the plant, in rom.json and the report)
+    assert q.metrics["closed_loop"]["chosen"] == q.metrics["method"] == p.metrics["method"]
+    assert "## Closed-loop selection" in (SHIPPED / "fit_report.md").read_text()
+    ens_data = load_rom_ensemble(SHIPPED / "rom_ensemble.json")[1]["dataset"]["traces_values_sha256"]
+    assert ens_data == {r: old.meta["traces"][r]["values_sha256"] for r in ("excitation", "baseline")}
 
 
 @pytest.mark.slow

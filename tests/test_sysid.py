@@ -62,6 +62,26 @@ def test_recovery_with_noise_within_tolerance():
     assert 0.008 < one_step_rmse(est, sig, np.arange(1, 5000)).mean() < 0.02
 
 
+@pytest.mark.parametrize("orders", [(1, 1), (2, 2), (3, 3)])
+def test_batched_free_run_is_simulate_day_by_day(orders):
+    """free_run_rmse's batched free runs (all days at once) give simulate's numbers."""
+    from torchrl_bldg.building.sysid import simulate_days
+
+    true = known_params(*orders)
+    sig = simulated_signals(true, n=1000, noise=0.05)
+    wrong = ARXParams(true.a * 0.97, true.b * 1.1, true.offset + 0.2)
+    starts = [3, 250, 600]
+    batch = simulate_days(wrong, sig, starts, 300)
+    for j, r in enumerate(starts):
+        np.testing.assert_allclose(batch[j], simulate(wrong, sig, r, 300), rtol=1e-13, atol=1e-12)
+    rmse, preds = free_run_rmse(wrong, sig, starts, 300)
+    ref = np.sqrt(np.concatenate([(simulate(wrong, sig, r, 300) - sig.T[r : r + 300]) ** 2 for r in starts]).mean(0))
+    np.testing.assert_allclose(rmse, ref, rtol=1e-12)
+    assert sorted(preds) == starts
+    with pytest.raises(ValueError, match="leave the"):
+        simulate_days(wrong, sig, [900], 300)
+
+
 def test_free_run_uses_predictions_not_measurements():
     """A wrong model must show a free-run error larger than its one-step error."""
     true = known_params()
@@ -175,3 +195,38 @@ def test_oe_lowers_free_run_error_on_shipped_excitation_days():
     assert info.cost_final < 0.9 * info.cost_initial
     val = [di[(8, d)] for d in range(1, 11)]
     assert free_run_rmse(oe, sig, val)[0].mean() < free_run_rmse(ls, sig, val)[0].mean()
+
+
+def test_a_one_term_blend_is_fit_arx_oe_and_weights_move_the_optimum():
+    """fit_arx_oe_blend: one term of weight 1 is fit_arx_oe's criterion (same iterates); a blend of
+    1-step runs from every row (= the one-step error) and long free runs lands between the two."""
+    from torchrl_bldg.building.sysid_oe import OETerm, fit_arx_oe_blend
+
+    true = known_params()
+    sig, starts, steps = output_noise_signals(true)
+    ls = fit_arx(sig, np.arange(1, len(sig)))
+    oe, _ = fit_arx_oe([(sig, starts)], ls, n_steps=steps, max_iter=15)
+    one, info = fit_arx_oe_blend([OETerm([(sig, starts)], steps, 1.0)], ls, max_iter=15)
+    np.testing.assert_allclose(one.a, oe.a, rtol=1e-12)
+    np.testing.assert_allclose(one.b, oe.b, rtol=1e-12, atol=1e-15)
+    rows = np.arange(1, len(sig) - 1)
+    one_step = OETerm([(sig, rows.tolist())], 1, 1.0)
+    free = OETerm([(sig, starts)], steps, 1.0)
+    ls_like, _ = fit_arx_oe_blend([one_step], fit_arx(sig, rows), max_iter=30)
+    # a free-run fit of 1-step runs from every row is least squares on those rows (measured: 3e-17)
+    assert np.abs(ls_like.a - fit_arx(sig, rows).a).max() < 1e-9
+    mixed, _ = fit_arx_oe_blend([one_step, free], ls, max_iter=30)
+    d = lambda p, q: np.abs(p.a - q.a).max()  # noqa: E731
+    assert d(mixed, ls) > 1e-3 and d(mixed, oe) > 1e-3 and d(mixed, ls) < d(oe, ls)
+    with pytest.raises(ValueError, match="weights must be > 0"):
+        fit_arx_oe_blend([OETerm([(sig, starts)], steps, 0.0)], ls)
+
+
+def test_window_starts_stay_inside_their_block():
+    from torchrl_bldg.building.sysid_oe import window_starts
+
+    assert window_starts(np.arange(10, 30), 8, 5) == [10, 15, 20]  # 20 + 8 - 1 = 27 <= 29; 25 would end at 32
+    assert window_starts(np.arange(0, 10), 4, 3) == [3, 6]  # row 0 has no state before it
+    assert window_starts(np.arange(5, 8), 4, 1) == []
+    with pytest.raises(ValueError, match="contiguous"):
+        window_starts(np.array([1, 2, 4]), 2, 1)

@@ -133,17 +133,61 @@ def one_step_rmse(params: ARXParams, sig: Signals, rows: np.ndarray) -> np.ndarr
     return np.sqrt((err**2).mean(0))
 
 
+def _inputs_all(sig: Signals, T_prev: np.ndarray, k: np.ndarray, c_p: float) -> np.ndarray:
+    """:func:`inputs` of every zone for rows ``k (D,)`` given ``T_prev (D, 5)``: ``(D, 5, N_INPUTS)``."""
+    nz = T_prev.shape[1]
+    others = np.array([other_zones(i, nz) for i in range(nz)])  # (5, 4)
+    u = np.empty((len(k), nz, N_INPUTS))
+    u[:, :, 0] = sig.T_out[k][:, None]
+    u[:, :, 1] = c_p * sig.m_dot[k] * (T_prev - sig.T_da[k][:, None])
+    u[:, :, 2] = sig.Q_solar[k]
+    u[:, :, 3] = sig.Q_int[k]
+    u[:, :, 4:] = T_prev[:, others]
+    return u
+
+
+def simulate_days(params: ARXParams, sig: Signals, starts: list[int], n_steps: int) -> np.ndarray:
+    """:func:`simulate` (any order, from the measured history) for several start rows at once:
+    the same per-step arithmetic, vectorized over the runs.
+
+    Returns predicted ``T (len(starts), n_steps, 5)``.
+    """
+    p = max(params.n_a, params.n_b)
+    starts = np.asarray(starts, dtype=np.int64)
+    if starts.size == 0:
+        return np.zeros((0, n_steps, params.n_zones))
+    if starts.min() < p or starts.max() + n_steps > len(sig):
+        raise ValueError(
+            f"free runs of {n_steps} steps from rows {starts.tolist()} need {p} rows of history "
+            f"and must not leave the {len(sig)}-row trace"
+        )
+    T = np.array(sig.T[starts[:, None] - p + np.arange(p)[None, :]], dtype=np.float64)  # (D, p, 5) history
+    out = np.zeros((len(starts), n_steps, params.n_zones))
+    # u history for n_b > 1 is built from predicted temperatures (true free run), as in simulate()
+    u_hist = [_inputs_all(sig, T[:, p - j - 1], starts - j, params.c_p) for j in range(params.n_b - 1, 0, -1)]
+    for s in range(n_steps):
+        u_now = _inputs_all(sig, T[:, -1], starts + s, params.c_p)  # (D, 5, N_INPUTS)
+        us = [u_now] + u_hist[::-1]  # lag 1, lag 2, ...
+        new = np.broadcast_to(params.offset, T[:, -1].shape).copy()
+        for j in range(params.n_a):
+            new += params.a[:, j] * T[:, -1 - j]
+        for j in range(params.n_b):
+            new += np.einsum("zi,dzi->dz", params.b[:, j, :], us[j])
+        out[:, s] = new
+        T = np.concatenate([T[:, 1:], new[:, None]], axis=1)
+        u_hist = ([u_now] + u_hist[::-1])[: params.n_b - 1][::-1]
+    return out
+
+
 def free_run_rmse(
     params: ARXParams, sig: Signals, day_starts: list[int], n_steps: int = C.STEPS_PER_DAY
 ) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-    """Per-zone RMSE [K] of 24-hour free runs started at each row in ``day_starts``.
+    """Per-zone RMSE [K] of 24-hour free runs started at each row in ``day_starts`` (all days
+    at once: :func:`simulate_days`).
 
     Returns ``(rmse (5,), {start: predicted T (n_steps, 5)})``.
     """
-    preds = {}
-    sq = []
-    for r in day_starts:
-        pred = simulate(params, sig, r, n_steps)
-        preds[r] = pred
-        sq.append((pred - sig.T[r : r + n_steps]) ** 2)
+    batch = simulate_days(params, sig, list(day_starts), n_steps)
+    preds = {r: batch[j] for j, r in enumerate(day_starts)}
+    sq = [(preds[r] - sig.T[r : r + n_steps]) ** 2 for r in day_starts]
     return np.sqrt(np.concatenate(sq).mean(0)), preds

@@ -15,6 +15,12 @@ the exact Jacobian by forward sensitivities through the whole roll-out (cross-ch
 solution. No randomness, a fixed iteration cap and tolerance,
 so a rerun on the same data gives the same parameters.
 
+Identification for control (:func:`fit_arx_oe_blend`): the same optimizer on a weighted blend
+of free-run criteria (:class:`OETerm`), e.g. the mean squared error of the ``n``-step free runs
+started every few steps — the multi-step prediction error over the MPC's horizon — alone or
+together with the 24-hour runs or the one-step error (a 1-step run from every row is the
+one-step prediction). :func:`window_starts` gives the start rows of such runs inside a block.
+
 Stability: ``a_i = A_MAX tanh(alpha_i)`` with ``A_MAX = 0.9999``, so ``|a_i| < 1`` per zone
 holds for every iterate.
 Regressors that are identically zero in the data (solar gains of the windowless core zone)
@@ -24,7 +30,7 @@ keep a coefficient of exactly 0, as in the least-squares fit.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -244,21 +250,109 @@ def fit_arx_oe(
 
     Returns the fitted parameters (``metrics``/``meta`` empty) and an :class:`OEFitInfo`.
     """
+    return _fit_lm(
+        lambda: (FreeRun(runs, n_steps, init.c_p), _free_mask(runs, n_steps)), init, max_iter, rtol, progress
+    )
+
+
+@dataclass(frozen=True)
+class OETerm:
+    """One term of a blended output-error criterion (:func:`fit_arx_oe_blend`): the mean squared
+    error of the ``n_steps``-step free runs of ``runs`` (:class:`FreeRun`), times ``weight``."""
+
+    runs: Runs
+    n_steps: int
+    weight: float = 1.0
+
+
+class BlendedFreeRuns:
+    """``Σ_t w_t mean(r_t²) / Σ_t w_t`` over the terms as the mean square of one residual vector:
+    term ``t``'s residuals (and Jacobian rows) scaled by ``sqrt(w_t N / (N_t Σ w))`` (``N_t`` its
+    residual count, ``N`` the total)."""
+
+    def __init__(self, terms: Sequence[OETerm], c_p: float = C.C_P) -> None:
+        if not terms:
+            raise ValueError("a blended output-error criterion needs at least one term")
+        if any(not np.isfinite(t.weight) or t.weight <= 0 for t in terms):
+            raise ValueError(f"term weights must be > 0, got {[t.weight for t in terms]}")
+        self.parts = [FreeRun(t.runs, t.n_steps, c_p) for t in terms]
+        sizes = [fr.target.numel() for fr in self.parts]
+        total_w, total_n = float(sum(t.weight for t in terms)), float(sum(sizes))
+        self.weights = [t.weight / total_w for t in terms]
+        self.scales = [float(np.sqrt(w * total_n / n)) for w, n in zip(self.weights, sizes)]
+
+    def residuals_and_jacobian(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        rs, js = zip(*(fr.residuals_and_jacobian(theta) for fr in self.parts))
+        return (
+            torch.cat([sc * r for sc, r in zip(self.scales, rs)]),
+            torch.cat([sc * j for sc, j in zip(self.scales, js)]),
+        )
+
+    @torch.no_grad()
+    def term_mse(self, theta: torch.Tensor) -> list[float]:
+        """Each term's mean squared free-run error [K²] (unweighted)."""
+        return [float(fr.residuals(theta).pow(2).mean()) for fr in self.parts]
+
+
+def fit_arx_oe_blend(
+    terms: Sequence[OETerm],
+    init: ARXParams,
+    max_iter: int = 200,
+    rtol: float = 1e-12,
+    progress: bool = False,
+) -> tuple[ARXParams, OEFitInfo]:
+    """:func:`fit_arx_oe` on the blend ``Σ_t w_t mean(r_t²) / Σ_t w_t`` of the terms'
+    free-run criteria (:class:`BlendedFreeRuns`); one term of weight 1 is :func:`fit_arx_oe`'s
+    criterion. ``info.cost_*`` are the blended costs."""
+
+    def build() -> tuple[BlendedFreeRuns, np.ndarray]:
+        obj = BlendedFreeRuns(terms, init.c_p)  # a parameter is fitted where any term's regressor is nonzero
+        return obj, np.logical_or.reduce([_free_mask(t.runs, t.n_steps) for t in terms])
+
+    return _fit_lm(build, init, max_iter, rtol, progress)
+
+
+def window_starts(rows: np.ndarray, n_steps: int, every: int) -> list[int]:
+    """Start rows of ``n_steps``-step runs every ``every`` rows inside the contiguous block
+    ``rows``: ``rows[0], rows[0] + every, …`` while the run ends inside the block (so a run never
+    reaches past it, e.g. into the validation days after the training month); a start at row 0
+    (no measured state before it) is skipped."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if n_steps < 1 or every < 1:
+        raise ValueError(f"n_steps and every must be >= 1, got {n_steps}, {every}")
+    if rows.size == 0:
+        return []
+    if np.any(np.diff(rows) != 1):
+        raise ValueError("window_starts needs a contiguous block of rows")
+    return [int(s) for s in range(int(rows[0]), int(rows[-1]) - n_steps + 2, every) if s >= 1]
+
+
+def _free_mask(runs: Runs, n_steps: int) -> np.ndarray:
+    """Parameters that are fitted: all but those whose regressor is zero on every run's rows."""
+    used = [(sig, (np.asarray(st)[None, :] + np.arange(n_steps)[:, None]).reshape(-1)) for sig, st in runs if len(st)]
+    if not used:
+        raise ValueError("free-run fit needs at least one day")
+    return ~np.logical_and.reduce([fixed_zero_mask(sig, rows) for sig, rows in used])
+
+
+def _fit_lm(
+    build: Callable[[], tuple[Any, np.ndarray]], init: ARXParams, max_iter: int, rtol: float, progress: bool
+) -> tuple[ARXParams, OEFitInfo]:
+    """Levenberg–Marquardt on ``fr.residuals_and_jacobian`` over the ``free`` parameters, where
+    ``(fr, free) = build()``; on one torch thread (restored afterwards)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return _fit_arx_oe(runs, init, n_steps, max_iter, rtol, progress)
+        return _lm(build, init, max_iter, rtol, progress)
     finally:
         torch.set_num_threads(threads)
 
 
-def _fit_arx_oe(
-    runs: Runs, init: ARXParams, n_steps: int, max_iter: int, rtol: float, progress: bool
+def _lm(
+    build: Callable[[], tuple[Any, np.ndarray]], init: ARXParams, max_iter: int, rtol: float, progress: bool
 ) -> tuple[ARXParams, OEFitInfo]:
     t0, c0 = time.perf_counter(), time.process_time()
-    fr = FreeRun(runs, n_steps, init.c_p)
-    used = [(sig, (np.asarray(st)[None, :] + np.arange(n_steps)[:, None]).reshape(-1)) for sig, st in runs if len(st)]
-    free = ~np.logical_and.reduce([fixed_zero_mask(sig, rows) for sig, rows in used])
+    fr, free = build()
     theta = torch.as_tensor(_pack(init), dtype=torch.float64)
     theta[torch.as_tensor(~free)] = 0.0
     free_t = torch.as_tensor(free)
@@ -329,4 +423,14 @@ def spectral_radius(params: ARXParams, m_dot: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
-__all__ = ["FreeRun", "OEFitInfo", "fit_arx_oe", "fixed_zero_mask", "spectral_radius"]
+__all__ = [
+    "BlendedFreeRuns",
+    "FreeRun",
+    "OEFitInfo",
+    "OETerm",
+    "fit_arx_oe",
+    "fit_arx_oe_blend",
+    "fixed_zero_mask",
+    "spectral_radius",
+    "window_starts",
+]

@@ -14,7 +14,15 @@ reproduces the same files' values.
 
 The ROM is identified by each method of :data:`ROM_METHODS` (least squares, and output error
 on 24-h free runs); the report compares them and ``rom.json`` holds the one chosen by
-:func:`choose_method` (or the one named by ``--rom-method``).
+``--select`` (or the one named by ``--rom-method``): ``closed-loop`` (default,
+:data:`~.selection.CLOSED_LOOP_RULE`: each candidate's MPC-ROM on the EnergyPlus plant over a few
+July training days, :mod:`.selection`) or ``free-run`` (:func:`choose_method`, no plant run).
+
+    python -m torchrl_bldg.generation.generate --fit-only --ensemble 16 --out <folder>   # + rom_ensemble.json
+
+``--ensemble N`` also fits ``N`` members of the shipped structure on bootstrap resamples of the
+July days and writes them as ``rom_ensemble.json`` beside ``rom.json`` (:mod:`.ensemble`); the
+report shows their spread.
 """
 
 from __future__ import annotations
@@ -29,18 +37,21 @@ from typing import Any
 import numpy as np
 
 from ..building import constants as C
-from ..building.sysid import Signals, fit_arx, free_run_rmse, one_step_rmse
-from ..building.sysid_oe import fit_arx_oe, spectral_radius
+from ..building.sysid import Signals, fit_arx
+from ..building.sysid_oe import fit_arx_oe
 from ..cli import ArgumentParser, run_main
 from ..control.rule_based import RuleBasedController
 from ..data.dataset import DEFAULT_SITE, BuildingDataset, day_index, site_dir, write_dataset
 from ..energyplus.cosim import check_epw, run_cosimulation
 from ..energyplus.excitation import ExcitationController
 from ..energyplus.model import DEFAULT_EPW, DEFAULT_ZONE_MULTIPLIER, weather_path
+from . import ensemble as ens
+from . import selection as sel
+from .fitting import FREE_RUN_TARGET_K, TRAIN_MONTH, day_rows, score, stability
 
-TRAIN_MONTH = 7
-VALIDATION_DAYS = [(8, d) for d in range(1, 11)]
 HIGHER_ORDERS = [(2, 1), (2, 2), (3, 3)]
+#: Levenberg–Marquardt iteration cap of the output-error fits (``--oe-max-iter``)
+OE_MAX_ITER = 200
 
 #: identification methods of the first-order ROM (all fitted on July, scored on Aug 1–10)
 ROM_METHODS: dict[str, str] = {
@@ -124,46 +135,19 @@ def generate_dataset(
     return ds
 
 
-def _days(df, days: list[tuple[int, int]]) -> list[int]:
-    di = day_index(df)
-    return [di[d] for d in days if d in di]
-
-
-def score(params, ds: BuildingDataset) -> tuple[dict[str, Any], dict[int, np.ndarray]]:
-    """Fit quality on Aug 1–10: one-step and 24-h free-run RMSE per zone on the excitation
-    run, and the free-run RMSE on the baseline run (the rule-based operating regime).
-    Returns ``(metrics, {start row: excitation free-run prediction (288, 5)})``."""
-    sig, bsig = Signals.from_trace(ds.excitation), Signals.from_trace(ds.baseline)
-    val_starts = _days(ds.excitation, VALIDATION_DAYS)
-    if not val_starts:
-        raise ValueError(f"dataset has none of the validation days {VALIDATION_DAYS}")
-    val_rows = np.concatenate([np.arange(r, r + C.STEPS_PER_DAY) for r in val_starts])
-    fr, preds = free_run_rmse(params, sig, val_starts)
-    fr_base, _ = free_run_rmse(params, bsig, _days(ds.baseline, VALIDATION_DAYS))
-    metrics = {
-        "validation_days": [f"{m:02d}-{d:02d}" for m, d in VALIDATION_DAYS],
-        "one_step_rmse_K": one_step_rmse(params, sig, val_rows).tolist(),
-        "free_run_24h_rmse_K": fr.tolist(),
-        "free_run_24h_rmse_baseline_run_K": fr_base.tolist(),
-    }
-    return metrics, preds
-
-
-def stability(params) -> dict[str, float]:
-    """``max |a_i|`` and the spectral radius of the 5-zone state matrix at the minimum and
-    maximum supply flows (all < 1 for a ROM that settles)."""
-    lo, hi = np.asarray(C.M_DOT_MIN, dtype=float), np.asarray(C.M_DOT_MAX, dtype=float)
-    return {
-        "max_abs_a": float(np.max(np.abs(params.a))),
-        "spectral_radius_min_flow": spectral_radius(params, lo) if params.n_a == params.n_b == 1 else float("nan"),
-        "spectral_radius_max_flow": spectral_radius(params, hi) if params.n_a == params.n_b == 1 else float("nan"),
-    }
-
-
-def fit_rom(ds: BuildingDataset, n_a: int = 1, n_b: int = 1, method: str = "ls", init=None, progress: bool = False):
+def fit_rom(
+    ds: BuildingDataset,
+    n_a: int = 1,
+    n_b: int = 1,
+    method: str = "ls",
+    init=None,
+    progress: bool = False,
+    max_iter: int = OE_MAX_ITER,
+):
     """Fit the ARX ROM with ``method`` (a key of :data:`ROM_METHODS`) on July; score on Aug 1–10.
 
-    ``init``: the least-squares fit the output-error methods start from (fitted if None).
+    ``init``: the least-squares fit the output-error methods start from (fitted if None);
+    ``max_iter``: the output-error fit's Levenberg–Marquardt iteration cap.
     Returns ``(params, preds)``; ``params.metrics`` holds :func:`score`'s metrics,
     ``params.meta`` the provenance and, for output error, the optimizer's record.
     """
@@ -183,13 +167,13 @@ def fit_rom(ds: BuildingDataset, n_a: int = 1, n_b: int = 1, method: str = "ls",
             raise ValueError(f"ROM method {method!r} fits the first-order model only (n_a = n_b = 1)")
         init = fit_arx(sig, train) if init is None else init
         july = [(m, d) for (m, d) in day_index(df) if m == TRAIN_MONTH]
-        runs = [(sig, _days(df, july))]
+        runs = [(sig, day_rows(df, july))]
         train_desc = f"excitation run, {len(runs[0][1])} July days (24-h free runs)"
         if method == "oe":
-            bdays = _days(ds.baseline, july)
+            bdays = day_rows(ds.baseline, july)
             runs.append((Signals.from_trace(ds.baseline), bdays))
             train_desc = f"excitation and rule-based runs, {len(runs[0][1])} + {len(bdays)} July days (24-h free runs)"
-        params, info = fit_arx_oe(runs, init, progress=progress)
+        params, info = fit_arx_oe(runs, init, max_iter=max_iter, progress=progress)
         fit_info = info.to_dict()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     params.metrics, preds = score(params, ds)
@@ -219,21 +203,50 @@ def choose_method(fits: dict[str, Any]) -> str:
     return best
 
 
-def fit_all(ds: BuildingDataset, rom_method: str = "auto", progress: bool = False):
+def fit_all(
+    ds: BuildingDataset,
+    rom_method: str = "auto",
+    progress: bool = False,
+    select: str = "closed-loop",
+    select_options: sel.SelectOptions | None = None,
+    max_iter: int = OE_MAX_ITER,
+):
     """Fit the methods of :data:`ROM_METHODS` (all for ``"auto"``, else least squares and
     ``rom_method``) and the higher LS orders; pick the shipped one.
 
+    With ``rom_method="auto"`` the pick is ``select``'s: ``"closed-loop"``
+    (:data:`~.selection.CLOSED_LOOP_RULE`, MPC-ROM of each method on the EnergyPlus plant,
+    ``select_options``) or ``"free-run"`` (:data:`SELECTION_RULE`).
+
     Returns ``(chosen params, {method: (params, preds)}, {(n_a, n_b): (free-run, baseline free-run)})``;
     the chosen params' ``metrics`` also hold every method's metrics (``methods``), the choice
-    (``method``, ``selection``) and its ``stability``.
+    (``method``, ``selection``; with closed-loop also ``closed_loop``: the plant
+    record of :func:`~.selection.plant_costs` and the choice's reasons) and its ``stability``.
     """
     if rom_method != "auto" and rom_method not in ROM_METHODS:
         raise ValueError(f"unknown ROM method {rom_method!r}; choose auto or one of {sorted(ROM_METHODS)}")
+    if select not in sel.SELECT_MODES:
+        raise ValueError(f"unknown selection {select!r}; choose one of {list(sel.SELECT_MODES)}")
+    closed_loop = rom_method == "auto" and select == "closed-loop"
+    opts = select_options or sel.SelectOptions()
+    if closed_loop:  # bad days or a missing weather file fail now, not after the fits
+        sel.check_days(ds, opts.days)
+        sel.plant_options(ds, opts.lead_days)
     fits = {"ls": fit_rom(ds, method="ls")}  # the reference and the output-error start
     for m in ROM_METHODS:
         if m != "ls" and rom_method in ("auto", m):
-            fits[m] = fit_rom(ds, method=m, init=fits["ls"][0], progress=progress)
-    chosen = choose_method({k: v[0] for k, v in fits.items()}) if rom_method == "auto" else rom_method
+            fits[m] = fit_rom(ds, method=m, init=fits["ls"][0], progress=progress, max_iter=max_iter)
+    free_run_choice = choose_method({k: v[0] for k, v in fits.items()})
+    record = None
+    if closed_loop:
+        record = sel.plant_costs(ds, {k: v[0] for k, v in fits.items()}, opts, progress=progress)
+        worst = {k: max(v[0].metrics["free_run_24h_rmse_K"]) for k, v in fits.items()}
+        choice = sel.choose_closed_loop(worst, {k: record["candidates"][k]["mean_cost"] for k in fits})
+        chosen = choice.chosen
+        record |= {"chosen": chosen, "why_not": choice.why_not, "warning": choice.warning}
+        record["free_run_rule_choice"] = free_run_choice
+    else:
+        chosen = free_run_choice if rom_method == "auto" else rom_method
     orders = {}
     for na, nb in HIGHER_ORDERS:
         p, _ = fit_rom(ds, na, nb, "ls")
@@ -242,20 +255,36 @@ def fit_all(ds: BuildingDataset, rom_method: str = "auto", progress: bool = Fals
     keys = ("one_step_rmse_K", "free_run_24h_rmse_K", "free_run_24h_rmse_baseline_run_K")
     params.metrics = dict(params.metrics)
     params.metrics["method"] = chosen
-    params.metrics["selection"] = SELECTION_RULE if rom_method == "auto" else f"--rom-method {rom_method}"
+    if rom_method != "auto":
+        params.metrics["selection"] = f"--rom-method {rom_method}"
+    else:
+        params.metrics["selection"] = sel.CLOSED_LOOP_RULE if closed_loop else SELECTION_RULE
     params.metrics["methods"] = {
         m: {k: p.metrics[k] for k in keys}
         | {"fit_wall_s": p.meta["fit_wall_s"], "fit_cpu_s": p.meta["fit_cpu_s"]}
         | ({"fit_info": p.meta["fit_info"]} if "fit_info" in p.meta else {})
         for m, (p, _) in fits.items()
     }
+    if record is not None:
+        params.metrics["closed_loop"] = record
     params.metrics["stability"] = stability(params)
     params.metrics["higher_orders_free_run_24h_rmse_K"] = {f"{na},{nb}": v[0] for (na, nb), v in orders.items()}
     return params, fits, orders
 
 
-def write_report(folder: Path, ds: BuildingDataset, params, fits: dict, orders: dict) -> None:
-    """``fit_report.md`` (tables) and ``fit_report.png`` (predicted vs EnergyPlus, Aug 1–3)."""
+def write_report(
+    folder: Path,
+    ds: BuildingDataset,
+    params,
+    fits: dict,
+    orders: dict,
+    ensemble: ens.Ensemble | None = None,
+    notes: list[str] | None = None,
+) -> None:
+    """``fit_report.md`` (tables) and ``fit_report.png`` (predicted vs EnergyPlus, Aug 1–3).
+
+    ``ensemble``: the fitted ROM ensemble (its section: members' RMSE, step-response spread);
+    ``notes``: extra sentences at the end (e.g. about an ensemble file left from an earlier run)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -315,28 +344,38 @@ def write_report(folder: Path, ds: BuildingDataset, params, fits: dict, orders: 
     for n in methods:
         ok_base = bool(np.all(np.asarray(m["methods"][n]["free_run_24h_rmse_baseline_run_K"]) <= ls_base + 1e-12))
         lines.append(
-            f"| `{n}` | {worst[n]:.3f} | {'yes' if worst[n] <= 0.5 else 'no'} | {'yes' if ok_base else 'no'} |"
+            f"| `{n}` | {worst[n]:.3f} | {'yes' if worst[n] <= FREE_RUN_TARGET_K else 'no'} | "
+            f"{'yes' if ok_base else 'no'} |"
         )
     st = m["stability"]
+    cl = m.get("closed_loop")
     why = []
-    for n in methods:
-        if n == chosen:
-            continue
-        base_n = np.asarray(m["methods"][n]["free_run_24h_rmse_baseline_run_K"])
-        worse = [C.ZONE_LABELS[i] for i in range(C.N_ZONES) if base_n[i] > ls_base[i] + 1e-12]
-        if worse:
-            why.append(f"`{n}` is worse than `ls` on the rule-based run in zones {', '.join(worse)}")
-        elif worst[n] >= worst[chosen]:
-            why.append(f"`{n}` has a larger worst-zone free-run RMSE ({worst[n]:.3f} K vs {worst[chosen]:.3f} K)")
+    if cl is not None:
+        lines += sel.report_lines(cl, worst, sel.Choice(cl["chosen"], cl["why_not"], cl.get("warning")))
+        why = [f"`{n}` {w}" for n, w in cl["why_not"].items()]
+        basis = (
+            "The choice uses the validation days Aug 1–10 (free-run target) and July training days on the plant, "
+            f"never the test days. The free-run rule (`--select free-run`) would ship `{cl['free_run_rule_choice']}`."
+        )
+    else:
+        for n in methods:
+            if n == chosen:
+                continue
+            base_n = np.asarray(m["methods"][n]["free_run_24h_rmse_baseline_run_K"])
+            worse = [C.ZONE_LABELS[i] for i in range(C.N_ZONES) if base_n[i] > ls_base[i] + 1e-12]
+            if worse:
+                why.append(f"`{n}` is worse than `ls` on the rule-based run in zones {', '.join(worse)}")
+            elif worst[n] >= worst[chosen]:
+                why.append(f"`{n}` has a larger worst-zone free-run RMSE ({worst[n]:.3f} K vs {worst[chosen]:.3f} K)")
+        basis = "The choice uses the validation days Aug 1–10, which no fit sees."
     lines += [
         "",
-        f"Shipped: `{chosen}` ({m['selection']}). The choice uses the validation days Aug 1–10, which no fit sees."
-        + (f" Not shipped: {'; '.join(why)}." if why else ""),
+        f"Shipped: `{chosen}` ({m['selection']}). {basis}" + (f" Not shipped: {'; '.join(why)}." if why else ""),
         f"Stability of the shipped ROM: max |a_i| = {st['max_abs_a']:.3f}; spectral radius of the 5-zone state matrix "
         f"{st['spectral_radius_min_flow']:.3f} at minimum and "
         f"{st['spectral_radius_max_flow']:.3f} at maximum supply flow.",
         "",
-        "Higher orders (least squares, same data, same validation; not used by the env/MPC):",
+        f"Higher orders (least squares, same data, same validation; not used by the env/MPC). {sel.HIGHER_ORDERS_NOTE}",
         "",
         "| n_a, n_b | free-run RMSE per zone [K] | on baseline run [K] |",
         "|---|---|---|",
@@ -346,10 +385,14 @@ def write_report(folder: Path, ds: BuildingDataset, params, fits: dict, orders: 
     target = max(m["free_run_24h_rmse_K"])
     lines += [
         "",
-        f"Target ≤ 0.5 K per zone (shipped `{chosen}`): worst zone "
-        f"{target:.3f} K — {'met' if target <= 0.5 else 'NOT met'}.",
-        "",
+        f"Target ≤ {FREE_RUN_TARGET_K} K per zone (shipped `{chosen}`): worst zone "
+        f"{target:.3f} K — {'met' if target <= FREE_RUN_TARGET_K else 'NOT met'}.",
     ]
+    if ensemble is not None:
+        lines += ens.report_lines(ensemble, params, ens.operating_point(ds))
+    if notes:
+        lines += ["", *notes]
+    lines.append("")
     (folder / "fit_report.md").write_text("\n".join(lines))
 
     sig = Signals.from_trace(ds.excitation)
@@ -381,13 +424,50 @@ def write_report(folder: Path, ds: BuildingDataset, params, fits: dict, orders: 
     plt.close(fig)
 
 
-def fit_and_report(folder: str | Path, rom_method: str = "auto", progress: bool = True) -> Path:
-    """Fit the ROM on the dataset in ``folder`` and write ``rom.json`` + the report there."""
+def fit_and_report(
+    folder: str | Path,
+    rom_method: str = "auto",
+    progress: bool = True,
+    select: str = "closed-loop",
+    select_options: sel.SelectOptions | None = None,
+    ensemble: int = 0,
+    seed: int = 0,
+    perturbation: float = 0.0,
+    workers: int = 1,
+    max_iter: int = OE_MAX_ITER,
+) -> Path:
+    """Fit the ROM on the dataset in ``folder`` and write ``rom.json`` + the report there.
+
+    ``select`` / ``select_options``: how ``auto`` picks (:func:`fit_all`). ``ensemble`` (≥ 2, or 0
+    for none): members of :func:`~.ensemble.fit_ensemble` (bootstrap ``seed``, ``perturbation``),
+    written as ``rom_ensemble.json``; without one, an ensemble file of other traces is removed
+    (one of these traces is kept and mentioned in the report). ``workers``: processes for the
+    ensemble's fits (and, unless ``select_options`` says otherwise, the plant cases). Nothing is
+    written when a fit or the ensemble fails.
+    """
     folder = Path(folder)
     ds = BuildingDataset.load(folder)
-    params, fits, orders = fit_all(ds, rom_method, progress=progress)
+    if ensemble and int(ensemble) < 2:
+        raise ValueError(f"--ensemble: an ensemble needs at least 2 members, got {ensemble}")
+    opts = select_options or sel.SelectOptions(workers=workers)
+    params, fits, orders = fit_all(
+        ds, rom_method, progress=progress, select=select, select_options=opts, max_iter=max_iter
+    )
+    fitted = None
+    notes: list[str] = []
+    path = folder / ens.ENSEMBLE_FILE
+    if ensemble:
+        fitted = ens.fit_ensemble(ds, int(ensemble), seed, perturbation, max_iter, workers, progress)
+    else:
+        note, stale = ens.existing_ensemble_note(folder, ds)
+        if stale:
+            path.unlink()
+        if note:
+            notes.append(note)
     params.save(folder / "rom.json")
-    write_report(folder, ds, params, fits, orders)
+    if fitted is not None:
+        fitted.save(path)
+    write_report(folder, ds, params, fits, orders, fitted, notes)
     return folder
 
 
@@ -398,11 +478,14 @@ def generate(
     zone_multiplier: int = DEFAULT_ZONE_MULTIPLIER,
     progress: bool = True,
     rom_method: str = "auto",
+    **fit_kwargs: Any,
 ) -> Path:
-    """Dataset + ROM + report into ``out``; returns the folder."""
+    """Dataset + ROM + report into ``out``; returns the folder. ``fit_kwargs``: :func:`fit_and_report`'s
+    (``select``, ``select_options``, ``ensemble``, ``perturbation``, ``workers``, ``max_iter``; the
+    ensemble's bootstrap seed is ``seed``)."""
     out = Path(out)
     generate_dataset(out, epw, seed, zone_multiplier, progress=progress)
-    return fit_and_report(out, rom_method, progress=progress)
+    return fit_and_report(out, rom_method, progress=progress, seed=seed, **fit_kwargs)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -439,9 +522,59 @@ def _parser() -> argparse.ArgumentParser:
         choices=["auto", *ROM_METHODS],
         help="which identified ROM goes into rom.json: "
         + "; ".join(f"{k}: {v}" for k, v in ROM_METHODS.items())
-        + f"; {SELECTION_RULE} (default: %(default)s)",
+        + "; auto: the one --select picks (default: %(default)s)",
     )
-    ap.add_argument("--seed", type=int, default=0, help="excitation seed (default: %(default)s)")
+    ap.add_argument(
+        "--select",
+        default="closed-loop",
+        choices=list(sel.SELECT_MODES),
+        help="how `--rom-method auto` picks: "
+        + sel.CLOSED_LOOP_RULE
+        + " (EnergyPlus + MPC: about 10-40 s per plant day, 3 methods x 2 cases per selection day); free-run: "
+        + SELECTION_RULE.removeprefix("auto: ")
+        + " (no plant run) (default: %(default)s)",
+    )
+    ap.add_argument(
+        "--select-days",
+        default=",".join(f"{m}/{d}" for m, d in sel.DEFAULT_SELECT_DAYS),
+        help="July training days of the closed-loop selection, MONTH/DAY comma-separated; each runs without DR "
+        f"and with a DR event of seed {sel.SELECT_DR_SEED} (default: %(default)s)",
+    )
+    ap.add_argument(
+        "--ensemble",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also fit N >= 2 members of the shipped structure (the `oe` method on bootstrap resamples of both runs' "
+        f"July days, seeded by --seed) and write them beside rom.json as {ens.ENSEMBLE_FILE}; the report shows their "
+        "spread; unstable or failed members are reported and left out (default: %(default)s = none)",
+    )
+    ap.add_argument(
+        "--ensemble-perturbation",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="with --ensemble: add to every coefficient of every member SIGMA * |coefficient| * N(0, 1) "
+        "(relative standard deviation; 0.02 = 2 %%) (default: %(default)s)",
+    )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes for the ensemble's fits and the closed-loop plant days (default: %(default)s)",
+    )
+    ap.add_argument(
+        "--oe-max-iter",
+        type=int,
+        default=OE_MAX_ITER,
+        help="Levenberg-Marquardt iteration cap of every output-error fit (default: %(default)s)",
+    )
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="excitation seed, and the ensemble's bootstrap seed (default: %(default)s)",
+    )
     ap.add_argument(
         "--zone-multiplier",
         type=int,
@@ -458,23 +591,49 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Path]
     args = ap.parse_args(argv)
     try:
         out = output_folder(args.epw, args.out, args.shipped)
+        args.select_days = sel.parse_days(args.select_days)
     except ValueError as e:
         ap.error(str(e))
+    if args.ensemble and args.ensemble < 2:
+        ap.error(f"--ensemble needs at least 2 members, got {args.ensemble}")
+    if args.ensemble < 0:
+        ap.error(f"--ensemble must be >= 0, got {args.ensemble}")
+    if not np.isfinite(args.ensemble_perturbation) or args.ensemble_perturbation < 0:
+        ap.error(f"--ensemble-perturbation must be a number >= 0, got {args.ensemble_perturbation}")
+    if args.workers < 1:
+        ap.error(f"--workers must be >= 1, got {args.workers}")
+    if args.oe_max_iter < 1:
+        ap.error(f"--oe-max-iter must be >= 1, got {args.oe_max_iter}")
     return args, out
 
 
 def main(argv: list[str] | None = None) -> int:
     """The command (raises on errors; :func:`cli` is the command line's entry point)."""
     args, out = parse_args(argv)
+    fit_kwargs: dict[str, Any] = {
+        "select": args.select,
+        "select_options": sel.SelectOptions(days=args.select_days, workers=args.workers),
+        "ensemble": args.ensemble,
+        "perturbation": args.ensemble_perturbation,
+        "workers": args.workers,
+        "max_iter": args.oe_max_iter,
+    }
+    t0 = time.perf_counter()
     if args.fit_only:
-        folder = fit_and_report(out, args.rom_method, progress=not args.no_progress)
+        folder = fit_and_report(out, args.rom_method, progress=not args.no_progress, seed=args.seed, **fit_kwargs)
     else:
         check_epw(weather_path(args.epw))  # fail early: unknown file (with the list of known ones) or bad records
         folder = generate(
-            out, args.epw, args.seed, args.zone_multiplier, progress=not args.no_progress, rom_method=args.rom_method
+            out,
+            args.epw,
+            args.seed,
+            args.zone_multiplier,
+            progress=not args.no_progress,
+            rom_method=args.rom_method,
+            **fit_kwargs,
         )
     print((folder / "fit_report.md").read_text())
-    print(f"wrote {folder}")
+    print(f"wrote {folder} in {time.perf_counter() - t0:.0f} s")
     return 0
 
 

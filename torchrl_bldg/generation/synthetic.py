@@ -108,8 +108,14 @@ def _simulate(
     return Ts, As
 
 
-def synthetic_traces(seed: int = 0, params: ARXParams | None = None) -> dict[str, pd.DataFrame]:
-    """``{"excitation": df, "baseline": df}`` in the dataset trace format (see module docstring)."""
+def synthetic_traces(seed: int = 0, params: ARXParams | None = None, noise_K: float = 0.0) -> dict[str, pd.DataFrame]:
+    """``{"excitation": df, "baseline": df}`` in the dataset trace format (see module docstring).
+
+    ``noise_K``: standard deviation [K] of white measurement noise added to the recorded zone
+    temperatures ``T_1..T_5`` after the simulation (the controllers act on the noise-free state),
+    from ``numpy.random.default_rng([seed, 1])`` (0: none; the traces are then those of earlier
+    versions bit for bit). With noise the data are no longer exactly ARX, so fits on different
+    days differ (as on the plant data)."""
     params = params if params is not None else synthetic_rom()
     rng = np.random.default_rng(seed)
     cal = _calendar()
@@ -144,17 +150,26 @@ def synthetic_traces(seed: int = 0, params: ARXParams | None = None) -> dict[str
         df["T_da"] = As[:, 5]
         df["T_attic"] = exo["T_out"] + 5.0
         traces[name] = df[list(TRACE_COLUMNS)]
+    if noise_K:
+        noise = np.random.default_rng([seed, 1])
+        for name in ("excitation", "baseline"):
+            df = traces[name].copy()
+            cols = [f"T_{i + 1}" for i in range(C.N_ZONES)]
+            df[cols] = df[cols].to_numpy() + noise.normal(0.0, float(noise_K), (len(df), C.N_ZONES))
+            traces[name] = df
     return traces
 
 
-def write_synthetic_dataset(folder: str | Path, seed: int = 0) -> tuple[BuildingDataset, ARXParams]:
-    """Write the synthetic dataset and ``rom.json`` into ``folder``; return them loaded back."""
+def write_synthetic_dataset(
+    folder: str | Path, seed: int = 0, noise_K: float = 0.0
+) -> tuple[BuildingDataset, ARXParams]:
+    """Write the synthetic dataset and ``rom.json`` into ``folder``; return them loaded back
+    (``noise_K``: measurement noise of :func:`synthetic_traces`, recorded in ``dataset.json`` when set)."""
     folder = Path(folder)
     params = synthetic_rom()
-    write_dataset(
-        folder,
-        synthetic_traces(seed, params),
-        {"site": "synthetic", "generator": "torchrl_bldg.generation.synthetic", "seed": seed},
-    )
+    meta = {"site": "synthetic", "generator": "torchrl_bldg.generation.synthetic", "seed": seed}
+    if noise_K:
+        meta["measurement_noise_K"] = float(noise_K)
+    write_dataset(folder, synthetic_traces(seed, params, noise_K), meta)
     params.save(folder / "rom.json")
     return BuildingDataset.load(folder), ARXParams.load(folder / "rom.json")
