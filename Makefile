@@ -92,30 +92,42 @@ test: install-ipopt
 data: install
 	$(PY) -m torchrl_bldg.generation.generate --shipped --ensemble 16
 
-# main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow:
-# two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC, Fig. 2's ES fine-tuning ablation
-# (es.lr 5e-6, 1e-5, 1e-6 from the ES champion, ESFT_BUDGET_S s each), the PPO-from-scratch sweep of
-# Fig. 3 (SCRATCH_ENVS envs per batch, SCRATCH_BUDGET_S s each), the evaluation of every controller
-# on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README tables.
-# MPC-LIN (~60 s per day, the largest single part) and the oracle need no training: their
-# evaluation on $(SLOW_PLANT) runs in the background from the start, on one worker, while training
-# uses one torch thread; the learned policies, MPC-ROM and rule-based follow training;
-# analysis.merge_eval joins the two evaluation runs (same cases). A failure of either stops the
-# job (the other is stopped too) with a non-zero exit status; the background run's status is
-# checked after every training stage, so its failure stops the job early.
+# main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow,
+# for each training seed of SEEDS (default one: 0; `make reproduce SEEDS="0 1 2"` for intervals over
+# seeds): two-stage training (ES -> registry -> PPO, <= 30 min), ES -> DPC from that seed's ES policy,
+# ES -> DPC over the shipped ROM ensemble (task.rom_ensemble=dataset), closed-loop re-identification
+# (REFINE_ROUNDS rounds of recipes/plant_refine.py from the ES -> DPC policy: its July training days on
+# the plant -> refit -> DPC fine-tuning). Once, from the first seed: Fig. 2's ES fine-tuning ablation
+# (es.lr 5e-6, 1e-5, 1e-6, ESFT_BUDGET_S s each) and the PPO-from-scratch sweep of Fig. 3
+# (SCRATCH_ENVS envs per batch, SCRATCH_BUDGET_S s each). Then the evaluation of every seed's best
+# policies (python -m torchrl_bldg.recipe.policies: <learner>#s<seed> entries) and of the classical
+# controllers on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README
+# tables. SLOW_CONTROLLERS (MPC-LIN ~60 s per day, the oracle, the offset-free MPC with perfect and
+# persistence forecasts) need no training: their evaluation on $(SLOW_PLANT) runs in the background
+# from the start, on one worker, while training uses one torch thread; analysis.merge_eval joins the
+# two evaluation runs (same cases). A failure of either stops the job (the other is stopped too) with
+# a non-zero exit status; the background run's status is checked after every training stage, so its
+# failure stops the job early.
 RUN := reproduce-$(shell date +%Y%m%d-%H%M%S)
-CONTROLLERS ?= [models:/bldg-ppo@champion,models:/bldg-es@champion,'ES→DPC=models:/bldg-dpc@champion',mpc-rom,rule-based]
-SLOW_CONTROLLERS ?= [mpc-lin,oracle]
+SEEDS ?= 0
+REFINE_ROUNDS ?= 1
+CLASSICAL ?= mpc-rom rule-based
+SLOW_CONTROLLERS ?= [mpc-lin,oracle,mpc-rom-of,mpc-rom-of-persistence]
 SLOW_PLANT ?= both
 SCRATCH_ENVS ?= 1,8,64,512
 SCRATCH_BUDGET_S ?= 75
 ESFT_BUDGET_S ?= 120
 EVAL := outputs/evaluate
+# each learner's run folder, {seed} where the seed goes (torchrl_bldg.recipe.policies)
+LEARNERS = 'RL-PPO=outputs/two_stage/$(P_RUN)-s{seed}/ppo' 'RL-ES=outputs/two_stage/$(P_RUN)-s{seed}/es' \
+  'ES→DPC=outputs/dpc/$(P_RUN)-dpc-s{seed}' 'ES→DPC (ensemble)=outputs/dpc/$(P_RUN)-dpcens-s{seed}' \
+  $(foreach r,$(shell seq 1 $(REFINE_ROUNDS)),'ES→DPC (refit $(r))=outputs/plant_refine/$(P_RUN)-refine-s{seed}/round$(r)/dpc')
 # the pipeline of both presets; P_RUN (run-name prefix), P_ES_PPO (two-stage args), P_DPC (DPC
-# args), P_ESFT (ES fine-tuning args), P_SCRATCH (sweep args) and P_EVAL (evaluation args) are set per target
+# args), P_REFINE (re-identification args), P_ESFT (ES fine-tuning args), P_SCRATCH (sweep args)
+# and P_EVAL (evaluation args) are set per target
 define pipeline
 @mkdir -p $(EVAL)
-@set -e; log=$(EVAL)/$(P_RUN)-slow.log; slow_rc=; \
+@set -e; log=$(EVAL)/$(P_RUN)-slow.log; slow_rc=; first=$(firstword $(SEEDS)); \
 echo "make: evaluating $(SLOW_CONTROLLERS) on plant=$(SLOW_PLANT) in the background (one worker), log $$log"; \
 $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-slow plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)" backend.num_workers=1 $(P_EVAL) > $$log 2>&1 & slow=$$!; \
 trap 'kill $$slow 2>/dev/null || true' EXIT; \
@@ -124,11 +136,18 @@ slow_status() { \
   if [ -n "$$slow_rc" ] && [ "$$slow_rc" != 0 ]; then tail -n 30 $$log >&2; echo "make: the evaluation of $(SLOW_CONTROLLERS) failed (exit $$slow_rc), log $$log" >&2; exit $$slow_rc; fi; \
 }; \
 set -x; \
-$(PY) recipes/two_stage.py --no-progress run_name=$(P_RUN) local=ppo $(P_ES_PPO); slow_status; \
-$(PY) recipes/dpc.py --no-progress run_name=$(P_RUN) init_policy=models:/bldg-es@champion $(P_DPC); slow_status; \
-$(PY) recipes/es.py --no-progress -m es.lr=5e-6,1e-5,1e-6 init_policy=models:/bldg-es@champion 'run_name=$(P_RUN)-esft$${es.lr}' train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); slow_status; \
-$(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); slow_status; \
-$(PY) recipes/evaluate.py run_name=$(P_RUN) plant=both "controllers=$(CONTROLLERS)" $(P_EVAL); \
+for s in $(SEEDS); do \
+  es=outputs/two_stage/$(P_RUN)-s$$s/es/policy_best; \
+  $(PY) recipes/two_stage.py --no-progress seed=$$s run_name=$(P_RUN)-s$$s local=ppo $(P_ES_PPO); slow_status; \
+  $(PY) recipes/dpc.py --no-progress seed=$$s run_name=$(P_RUN)-dpc-s$$s init_policy=$$es $(P_DPC); slow_status; \
+  $(PY) recipes/dpc.py --no-progress seed=$$s run_name=$(P_RUN)-dpcens-s$$s init_policy=$$es task.rom_ensemble=dataset $(P_DPC); slow_status; \
+  $(PY) recipes/plant_refine.py --no-progress seed=$$s run_name=$(P_RUN)-refine-s$$s init_policy=outputs/dpc/$(P_RUN)-dpc-s$$s/policy_best rounds=$(REFINE_ROUNDS) num_workers=1 $(P_REFINE); slow_status; \
+done; \
+es=outputs/two_stage/$(P_RUN)-s$$first/es/policy_best; \
+$(PY) recipes/es.py --no-progress -m es.lr=5e-6,1e-5,1e-6 seed=$$first init_policy=$$es 'run_name=$(P_RUN)-esft$${es.lr}' train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); slow_status; \
+$(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) seed=$$first 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); slow_status; \
+controllers=$$($(PY) -m torchrl_bldg.recipe.policies $(LEARNERS) --seeds $(SEEDS) --with $(CLASSICAL)); \
+$(PY) recipes/evaluate.py run_name=$(P_RUN) plant=both "controllers=$$controllers" $(P_EVAL); \
 { set +x; } 2>/dev/null; echo "make: waiting for the background evaluation ($$log)"; slow_status wait; \
 trap - EXIT; tail -n 2 $$log; set -x; \
 $(PY) -m analysis.merge_eval $(EVAL)/$(P_RUN) $(EVAL)/$(P_RUN)-slow --out $(EVAL)/$(P_RUN)-all
@@ -136,6 +155,7 @@ endef
 
 reproduce: P_RUN = $(RUN)
 reproduce: P_DPC = train.max_wall_time_s=900
+reproduce: P_REFINE = "days=[[7,3],[7,11],[7,19],[7,25]]"
 reproduce: P_SCRATCH = ppo.actor_lr=3e-4 train.total_env_steps=100000000 train.max_wall_time_s=$(SCRATCH_BUDGET_S) train.eval_every_env_steps=4608
 reproduce: install ipopt-or-ripopt
 	$(pipeline)
@@ -148,6 +168,7 @@ reproduce: install ipopt-or-ripopt
 reproduce-quick: P_RUN = quick-$(RUN)
 reproduce-quick: P_ES_PPO = es.generations=4 es.population_size=16 budget.es_wall_time_s=60 ppo.total_env_steps=6912 "ppo.overrides=['ppo.num_envs=8','ppo.minibatch_size=512','ppo.value_warmup_batches=1']" budget.ppo_wall_time_s=60
 reproduce-quick: P_DPC = dpc.steps=3 dpc.episodes_per_step=8 "validation.days=[[7,2]]"
+reproduce-quick: P_REFINE = "days=[[7,11]]" lead_days=1 refit_max_iter=3 "finetune=['dpc.steps=2','dpc.episodes_per_step=8','validation.days=[[7,2]]']"
 reproduce-quick: P_ESFT = train.generations=2 es.population_size=16
 reproduce-quick: P_SCRATCH = train.total_env_steps=2304 ppo.steps_per_env=288 ppo.minibatch_size=512 ppo.value_warmup_batches=1 "validation.days=[[7,2]]"
 reproduce-quick: P_EVAL = "cases.days=[[8,2]]" mpc.resolve_every=6 mpc.oracle_resolve_every=96 energyplus.lead_days=1

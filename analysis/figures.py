@@ -106,6 +106,18 @@ def _plot_seeds(ax, hists: list[pd.DataFrame], label: str, style: dict) -> list[
     return [*lo.tolist(), *hi.tolist()]
 
 
+def dpc_label(run, warm: bool) -> str:
+    """Fig. 2's name of a DPC configuration: ``ES→DPC`` (warm start) or ``DPC``, with
+    ``(ensemble)`` when it trained over a ROM ensemble and ``(refit)`` when on a re-identified
+    round's dataset (``recipes/plant_refine.py``: ``task.dataset`` is a ``round<k>/data`` folder)."""
+    name = "ES→DPC" if warm else "DPC"
+    if param(run, "task.rom_ensemble") is not None:
+        name += " (ensemble)"
+    if "round" in str(param(run, "task.dataset") or ""):
+        name += " (refit)"
+    return name
+
+
 def _seeds_label(rs: list) -> str:
     if len(rs) == 1:
         return run_label(rs[0])
@@ -148,7 +160,7 @@ def fig2_two_stage(
         info["runs"].setdefault("dpc", []).extend(r.info.run_id for r in rs)
         warm = param(rs[0], "init_policy") is not None
         style = {"color": next(dpc_colors, "tab:gray"), "lw": 1.2, "ls": "-." if warm else ":"}
-        curves.append((f"{'ES→DPC' if warm else 'DPC'} {_seeds_label(rs)}", rs, style))
+        curves.append((f"{dpc_label(rs[0], warm)} {_seeds_label(rs)}", rs, style))
     info["seeds"] = {label: [seed_of(r) for r in rs] for label, rs, _ in curves if len(rs) > 1}
     if not curves:
         info["skipped"] = f"no two-stage, ES fine-tuning or DPC runs in the MLflow store {runs.uri}"

@@ -40,6 +40,7 @@ def run_pipeline(tmp_path: Path, **env) -> tuple[subprocess.CompletedProcess, li
         "CALLS": str(calls),
         "SLOW_PID": str(tmp_path / "slow.pid"),
         "SLOW_S": "0.1",
+        "SEEDS": "0",
         "FAIL_SLOW": "",
         "FAIL_FG": "",
         **env,
@@ -62,22 +63,34 @@ def stages(calls: list[str]) -> list[str]:
 def test_all_stages_run_in_order_and_the_runs_are_merged(tmp_path):
     p, calls = run_pipeline(tmp_path)
     assert p.returncode == 0 and "PIPELINE-OK" in p.stdout, p.stderr[-2000:]
-    assert stages(calls) == [
-        "recipes/two_stage.py",
-        "recipes/dpc.py",
-        "recipes/es.py",
-        "recipes/ppo.py",
-        "recipes/evaluate.py",
-        "-m",
-    ]
+    per_seed = ["recipes/two_stage.py", "recipes/dpc.py", "recipes/dpc.py", "recipes/plant_refine.py"]
+    assert stages(calls) == [*per_seed, "recipes/es.py", "recipes/ppo.py", "-m", "recipes/evaluate.py", "-m"]
     assert "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow --out outputs/evaluate/t-all" in calls[-1]
     assert "slow-done" in p.stdout  # the background run's log tail
+
+
+def test_each_seed_trains_its_own_runs_from_its_own_es_policy(tmp_path):
+    p, calls = run_pipeline(tmp_path, SEEDS="3 5")
+    assert p.returncode == 0, p.stderr[-2000:]
+    train = [c for c in calls if c.split()[1] in ("recipes/two_stage.py", "recipes/dpc.py", "recipes/plant_refine.py")]
+    assert len(train) == 8
+    for s, group in zip((3, 5), (train[:4], train[4:])):
+        assert all(f"seed={s} " in c and f"-s{s} " in c for c in group)
+        assert all(f"init_policy=outputs/two_stage/t-s{s}/es/policy_best" in c for c in group[1:3])
+        assert "task.rom_ensemble=dataset" in group[2]
+        assert f"init_policy=outputs/dpc/t-dpc-s{s}/policy_best" in group[3]
+    # the ablations run once, from the first seed; the evaluation lists every seed's policies
+    (esft,) = [c for c in calls if c.split()[1] == "recipes/es.py"]
+    assert "seed=3 " in esft and "init_policy=outputs/two_stage/t-s3/es/policy_best" in esft
+    (listing,) = [c for c in calls if "torchrl_bldg.recipe.policies" in c]
+    assert listing.endswith("--seeds 3 5 --with mpc-rom rule-based")
+    assert "RL-PPO=outputs/two_stage/t-s{seed}/ppo" in listing and "ES→DPC (refit 1)=" in listing
 
 
 def test_a_failed_background_evaluation_stops_the_job_early(tmp_path):
     p, calls = run_pipeline(tmp_path, FAIL_SLOW="1")
     assert p.returncode != 0 and "PIPELINE-OK" not in p.stdout
-    assert "the evaluation of [mpc-lin,oracle] failed (exit 3)" in p.stderr
+    assert "the evaluation of [mpc-lin,oracle,mpc-rom-of,mpc-rom-of-persistence] failed (exit 3)" in p.stderr
     assert "recipes/evaluate.py" not in stages(calls), "stopped after a training stage, not at the end"
 
 

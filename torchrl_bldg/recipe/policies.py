@@ -1,7 +1,8 @@
 """The best policies of several training runs as evaluation controller entries, one per seed.
 
 ``python -m torchrl_bldg.recipe.policies RL-PPO=outputs/two_stage/run-s{seed}/ppo --seeds 0 1 2``
-(several ``LABEL=FOLDER`` arguments, ``{seed}`` where the seed goes) prints a Hydra list for
+(several ``LABEL=FOLDER`` arguments, ``{seed}`` where the seed goes; ``--with ENTRY ...`` appends
+entries as they are, e.g. ``--with mpc-rom rule-based``) prints a Hydra list for
 ``recipes/evaluate.py controllers=...``::
 
     ["RL-PPO#s0=runs:/<run id>/policy_best","RL-PPO#s1=…",…,"ES→DPC#s2=runs:/<run id>/policy_best"]
@@ -52,13 +53,24 @@ def main(argv: list[str] | None = None) -> int:
         help="a learner's name and its run folder, with {seed} where the seed goes",
     )
     ap.add_argument("--seeds", nargs="+", type=int, required=True)
+    ap.add_argument(
+        "--with",
+        dest="extra",
+        nargs="*",
+        default=[],
+        metavar="ENTRY",
+        help="controller entries appended as they are (e.g. mpc-rom rule-based)",
+    )
     a = ap.parse_args(argv)
+    if len(set(a.seeds)) != len(a.seeds):
+        raise ValueError(f"--seeds: a seed appears twice in {a.seeds}")
     entries = []
     for item in a.runs:
         label, sep, pattern = item.partition("=")
         if not sep or "{seed}" not in pattern:
             raise ValueError(f"{item!r}: expected LABEL=FOLDER with {{seed}} in FOLDER")
         entries += [seed_entry(label, Path(pattern.format(seed=s)), s) for s in a.seeds]
+    entries += list(a.extra)
     print(json.dumps(entries, ensure_ascii=False).replace(", ", ","))
     return 0
 
