@@ -34,6 +34,7 @@ import numpy as np
 
 from torchrl_bldg.cli import run_main
 
+from .plant import md_rom_to_plant, plant_goal_sentences, plot_rounds
 from .sources import PLANT_LABEL, EvalRun, order_controllers, table_from_traces
 from .stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, goal_verdict, has_seeds, interval, seed_summary
 
@@ -53,13 +54,18 @@ PAPER_RATIOS = {
     "MPC-LIN": {"dr": 1.35, "non_dr": 1.16},
 }
 GOAL_GAP = 1.05  # RL-PPO / MPC-ROM <= 1.05
-CLASSICAL = ("MPC-ROM", "MPC-LIN", "oracle", "rule-based")
+CLASSICAL = ("MPC-ROM", "MPC-LIN", "MPC-ROM-OF", "oracle", "rule-based")
+
+
+def is_classical(name: str) -> bool:
+    """An MPC, the oracle or rule-based, in any forecast mode (``MPC-ROM-OF (persistence)``)."""
+    return str(name).split(" (")[0] in CLASSICAL
 
 
 def learners(res: dict) -> tuple[str, ...]:
     """The learned policies evaluated (every controller that is not classical), in the report order."""
     names = {c for plant in ("rom", "energyplus") for c in res.get(plant, {})}
-    return tuple(c for c in order_controllers(names) if c not in CLASSICAL)
+    return tuple(c for c in order_controllers(names) if not is_classical(c))
 
 
 def check_against_table(ev: EvalRun, recomputed: dict, rtol: float = 1e-6) -> None:
@@ -282,7 +288,7 @@ def rl_sentences(res: dict, comp: dict) -> list[str]:
                     + ", ".join(f"{k} {v:.3f}×" for k, v in growth.items())
                     + "."
                 )
-            lg = {k: v for k, v in growth.items() if k not in CLASSICAL and k != "RL-ES"}
+            lg = {k: v for k, v in growth.items() if not is_classical(k) and k != "RL-ES"}
             if "RL-PPO" in lg and len(lg) > 1:
                 best = min(lg, key=lg.get)
                 lines.append(
@@ -339,7 +345,7 @@ def md_table_iii(res: dict, plant: str) -> str:
         row = p[n]
         cells = [n]
         if seeded:
-            cells.append(str(len(row["seeds"])) if has_seeds(row) else ("–" if n in CLASSICAL else "1"))
+            cells.append(str(len(row["seeds"])) if has_seeds(row) else ("–" if is_classical(n) else "1"))
         for k in ("dr", "non_dr"):
             cells.append(fmt_ci(row[k], interval(res, plant, n, k), "{:.2f}"))
         for k in ("dr", "non_dr"):
@@ -411,6 +417,8 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
     }
     comp = comparisons(res)
     results["ratios"] = comp
+    if figures:
+        fig_info["plant_refine_rounds"] = plot_rounds(res, out / "figures" / "plant_refine_rounds.png")
     if seeded:
         results["statistics"] = STATISTICS
     tmp = out / "results.json.tmp"
@@ -443,6 +451,11 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
     L.append("")
     L += goal_sentences(res, comp)
     L.append("")
+    L += ["## On the EnergyPlus plant: the best learner against the plant goals", ""]
+    L += plant_goal_sentences(res, learners(res)) + [""]
+    if "rom" in res and "energyplus" in res:
+        L += ["## ROM → EnergyPlus (each controller's plant cost over its ROM cost, same cases)", ""]
+        L += [md_rom_to_plant(res)]
     for plant in ("rom", "energyplus"):
         if plant in res:
             L += [f"## Table III — {PLANT_LABEL[plant]} plant (mean daily cost)", "", md_table_iii(res, plant)]

@@ -21,7 +21,7 @@ import pandas as pd
 from torchrl_bldg.recipe.policies import SEED_SEP
 
 #: controllers in the order the paper reports them (others follow alphabetically)
-CONTROLLER_ORDER = ("RL-PPO", "RL-ES", "RL-DPC", "ES→DPC", "MPC-ROM", "MPC-LIN", "oracle", "rule-based")
+CONTROLLER_ORDER = ("RL-PPO", "RL-ES", "RL-DPC", "ES→DPC", "MPC-ROM", "MPC-ROM-OF", "MPC-LIN", "oracle", "rule-based")
 PLANTS = ("rom", "energyplus")
 PLANT_LABEL = {"rom": "ROM", "energyplus": "EnergyPlus"}
 REQUIRED_FILES = ("table_iii.csv", "kpis.csv", "traces.csv.gz", "results.json", "cases.json")
@@ -46,14 +46,16 @@ def seed_name(learner: str, seed: int) -> str:
 
 
 def order_controllers(names) -> list[str]:
-    """The paper's order (:data:`CONTROLLER_ORDER`, others alphabetically); the seeds of one
-    learner (``RL-PPO#s0``, ``RL-PPO#s1``) in the learner's place, by seed."""
+    """The paper's order (:data:`CONTROLLER_ORDER`, others alphabetically); a variant
+    (``ES→DPC (ensemble)``) after its base name; the seeds of one learner (``RL-PPO#s0``,
+    ``RL-PPO#s1``) in the learner's place, by seed."""
     names = list(dict.fromkeys(names))
 
     def key(n: str):
         learner, seed = split_seed(n)
-        rank = CONTROLLER_ORDER.index(learner) if learner in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
-        return (rank, learner if rank == len(CONTROLLER_ORDER) else "", -1 if seed is None else seed)
+        base = learner.split(" (")[0]  # a variant (``ES→DPC (ensemble)``, ``MPC-ROM (persistence)``) after its base
+        rank = CONTROLLER_ORDER.index(base) if base in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
+        return (rank, base if rank == len(CONTROLLER_ORDER) else "", learner, -1 if seed is None else seed)
 
     return sorted(names, key=key)
 

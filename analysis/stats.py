@@ -28,7 +28,9 @@ N_RESAMPLES = 9999
 BOOTSTRAP_SEED = 0  # fixed: the interval is reproducible
 DAY_TYPE_FLAG = {"non_dr": 0, "dr": 1}
 #: the deterministic references each learner is divided by (results.json key → controller)
-REFERENCES = {"ratio_to_mpc_rom": "MPC-ROM", "ratio_to_mpc_lin": "MPC-LIN"}
+REFERENCES = {"ratio_to_mpc_rom": "MPC-ROM", "ratio_to_mpc_lin": "MPC-LIN", "ratio_to_mpc_rom_of": "MPC-ROM-OF"}
+#: results.json key of a learner's EnergyPlus cost over its own ROM cost (same seeds, same cases)
+PLANT_OVER_ROM = "ratio_energyplus_to_rom"
 
 
 def stratified_bootstrap_ci(
@@ -47,7 +49,8 @@ def stratified_bootstrap_ci(
         costs: ``(n_seeds, n_cases)`` daily costs of one learner on one day type (one stratum):
             row = training seed, column = test case (the same cases for every seed).
         reference: ``(n_cases,)`` daily costs of a deterministic controller on the same cases
-            (e.g. MPC-ROM), or None.
+            (e.g. MPC-ROM), or ``(n_seeds, n_cases)`` costs paired by seed and case (e.g. the
+            same policies on the other plant), or None.
 
     The scheme is two-level (as rliable's stratified bootstrap over runs, with the cases as a
     second level): a resample draws ``n_seeds`` seeds with replacement and, for each drawn seed,
@@ -69,9 +72,9 @@ def stratified_bootstrap_ci(
     if x.ndim != 2:
         raise ValueError(f"costs: expected (n_seeds, n_cases), got shape {x.shape}")
     n_seeds, n_cases = x.shape
-    ref = None if reference is None else np.asarray(reference, dtype=np.float64).reshape(-1)
-    if ref is not None and ref.shape[0] != n_cases:
-        raise ValueError(f"reference: {ref.shape[0]} cases, costs have {n_cases}")
+    ref = None if reference is None else np.asarray(reference, dtype=np.float64)
+    if ref is not None and ref.shape not in ((n_cases,), (n_seeds, n_cases)):
+        raise ValueError(f"reference: shape {ref.shape}; costs {x.shape} need ({n_cases},) or {x.shape}")
     if n_seeds == 0 or n_cases == 0:
         return math.nan, (math.nan, math.nan)
     point = float(x.mean()) if ref is None else float(x.mean() / ref.mean())
@@ -79,7 +82,10 @@ def stratified_bootstrap_ci(
     def value(seeds: np.ndarray, cases: np.ndarray) -> np.ndarray:
         """``seeds`` ``(B, S)``, ``cases`` ``(B, S, C)`` → the statistic of each of the B resamples."""
         m = x[seeds[..., None], cases].mean(-1)  # (B, S): each drawn seed's mean over its drawn cases
-        return m.mean(-1) if ref is None else m.sum(-1) / ref[cases].mean(-1).sum(-1)
+        if ref is None:
+            return m.mean(-1)
+        r = ref[cases] if ref.ndim == 1 else ref[seeds[..., None], cases]  # paired by case (and seed)
+        return m.sum(-1) / r.mean(-1).sum(-1)
 
     inner = np.random.default_rng([seed, 1])
     if n_seeds >= 2:
@@ -191,7 +197,8 @@ def seed_summary(
          "per_seed": {"non_dr": [per-seed mean daily cost, …], "dr": […]},
          "ci95": {"non_dr": [lo, hi], "dr": [lo, hi]},
          "ratio_to_mpc_rom": {"non_dr": ratio of means, "dr": …, "ci95": {"non_dr": [lo, hi], "dr": …}},
-         "ratio_to_mpc_lin": {…}}          # each ratio where that MPC was evaluated on the plant
+         "ratio_to_mpc_lin": {…}, "ratio_to_mpc_rom_of": {…},  # each MPC evaluated on the plant
+         "ratio_energyplus_to_rom": {…}}   # EnergyPlus rows: the same seeds' cost on the ROM as reference
 
     with the intervals of :func:`stratified_bootstrap_ci` (``bootstrap_kw``: its keywords).
     """
@@ -225,7 +232,18 @@ def seed_summary(
                         ratios.setdefault(key, {"ci95": {}})
                         ratios[key][k] = r
                         ratios[key]["ci95"][k] = list(rci)
-            for key in REFERENCES:  # key order: non_dr, dr, ci95
+            if plant == "energyplus" and "rom" in single:  # the same policies on the ROM, same cases
+                dr_ = d[d["plant"] == "rom"]
+                for k, flag in DAY_TYPE_FLAG.items():
+                    dk, rk = dp[dp["has_dr"] == flag], dr_[dr_["has_dr"] == flag]
+                    if dk.empty or rk.empty or not all(n in set(rk["controller"]) for n in names):
+                        continue
+                    x = _case_matrix(dk, names, f"{plant}/{learner}/{k}")
+                    r, rci = stratified_bootstrap_ci(x, _case_matrix(rk, names, f"rom/{learner}/{k}"), **bootstrap_kw)
+                    ratios.setdefault(PLANT_OVER_ROM, {"ci95": {}})
+                    ratios[PLANT_OVER_ROM][k] = r
+                    ratios[PLANT_OVER_ROM]["ci95"][k] = list(rci)
+            for key in (*REFERENCES, PLANT_OVER_ROM):  # key order: non_dr, dr, ci95
                 if key in ratios:
                     row[key] = {k: ratios[key].get(k, math.nan) for k in DAY_TYPE_FLAG} | {"ci95": ratios[key]["ci95"]}
             p[learner] = row
@@ -247,6 +265,6 @@ def interval(res: dict, plant: str, a: str, key: str, ref: str | None = None) ->
     if ref is None:
         ci = row["ci95"].get(key)
     else:
-        rk = next((k for k, v in REFERENCES.items() if v == ref), None)
+        rk = PLANT_OVER_ROM if ref == PLANT_OVER_ROM else next((k for k, v in REFERENCES.items() if v == ref), None)
         ci = ((row.get(rk) or {}).get("ci95") or {}).get(key) if rk else None
     return None if ci is None else (float(ci[0]), float(ci[1]))

@@ -208,6 +208,15 @@ def test_bootstrap_outer_level_is_scipys_and_ratios_are_paired():
     assert r == pytest.approx(noisy.mean() / mpc.mean()) and rlo < r < rhi and rhi - rlo < 0.03
     with pytest.raises(ValueError, match="reference"):
         stratified_bootstrap_ci(noisy, mpc[:3])
+    # a reference paired by seed and case (the same policies on the other plant): each seed at
+    # exactly 1.3 × its own reference, however the seeds differ, gives (1.3, 1.3)
+    other = np.stack([mpc * f for f in (0.8, 1.0, 1.4)])
+    r, (rlo, rhi) = stratified_bootstrap_ci(1.3 * other, other)
+    assert (r, rlo, rhi) == pytest.approx((1.3, 1.3, 1.3), rel=1e-12)
+    # against a per-case reference the same costs vary with the seeds
+    assert np.diff(stratified_bootstrap_ci(1.3 * other, mpc)[1])[0] > 0.1
+    with pytest.raises(ValueError, match="reference"):
+        stratified_bootstrap_ci(noisy, other[:2])
 
 
 # ============================================================================ the goal rule
@@ -272,7 +281,17 @@ def test_results_json_seed_rows_and_single_rows(seeds_eval, seeds_report):
             assert set(rows[single]) == {"non_dr", "dr"}
             assert rows[single]["dr"] == pytest.approx(np.mean(costs[(plant, single)]["dr"]), rel=1e-9)
         ppo = rows["RL-PPO"]
-        assert list(ppo) == ["non_dr", "dr", "seeds", "per_seed", "ci95", "ratio_to_mpc_rom", "ratio_to_mpc_lin"]
+        over_rom = ["ratio_energyplus_to_rom"] if plant == "energyplus" else []  # the same seeds on the ROM
+        assert list(ppo) == [
+            "non_dr",
+            "dr",
+            "seeds",
+            "per_seed",
+            "ci95",
+            "ratio_to_mpc_rom",
+            "ratio_to_mpc_lin",
+            *over_rom,
+        ]
         assert ppo["seeds"] == [0, 1, 2]
         mpc = np.array(costs[(plant, "MPC-ROM")]["dr"])
         for k in ("non_dr", "dr"):
@@ -287,6 +306,12 @@ def test_results_json_seed_rows_and_single_rows(seeds_eval, seeds_report):
             lin = ppo["ratio_to_mpc_lin"]
             assert lin[k] == pytest.approx(r[k] / 1.2, rel=1e-9)
             assert lin["ci95"][k] == pytest.approx([v / 1.2 for v in r["ci95"][k]], rel=1e-6)  # paired: exact
+        if over_rom:
+            rom_x = np.array([costs[("rom", f"RL-PPO#s{s}")]["dr"] for s in (0, 1, 2)])
+            ep_x = np.array([costs[(plant, f"RL-PPO#s{s}")]["dr"] for s in (0, 1, 2)])
+            o = ppo["ratio_energyplus_to_rom"]
+            assert o["dr"] == pytest.approx(ep_x.mean() / rom_x.mean(), rel=1e-9)
+            assert o["ci95"]["dr"] == pytest.approx(list(stratified_bootstrap_ci(ep_x, rom_x)[1]))
         x = np.array([costs[(plant, f"RL-PPO#s{s}")]["dr"] for s in (0, 1, 2)])  # cases in label order = DAYS order
         assert ppo["ratio_to_mpc_rom"]["ci95"]["dr"] == pytest.approx(list(stratified_bootstrap_ci(x, mpc)[1]))
         dpc = rows["ES→DPC"]  # one seed named with #s: a seed row, its interval over the cases

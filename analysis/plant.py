@@ -1,0 +1,136 @@
+"""How the controllers hold on the EnergyPlus plant (PROBLEM.md §7 "Model mismatch"): the ROM →
+EnergyPlus table, the plant goals and the cost by re-identification round.
+
+Every controller is designed or trained on the ROM; on the plant it meets the model's errors.
+:func:`md_rom_to_plant` tabulates each controller's EnergyPlus cost over its ROM cost on the same
+cases (a learner with seeds: the ratio of its seed means, with the interval of
+:func:`analysis.stats.stratified_bootstrap_ci` paired by seed and case). :func:`plant_goal_sentences`
+judges the best learner on the plant (the lowest mean EnergyPlus cost per day type) against the
+plant goals (:data:`PLANT_GOALS`) with the interval rule of :func:`analysis.stats.goal_verdict`,
+and says by how much a goal is missed. :func:`refit_rounds` / :func:`plot_rounds` give the plant
+cost of ``ES→DPC`` (round 0) and of its re-identified rounds ``ES→DPC (refit k)``
+(``recipes/plant_refine.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+from .sources import order_controllers
+from .stats import PLANT_OVER_ROM, goal_verdict, has_seeds, interval
+
+DAY_TYPES = (("dr", "DR"), ("non_dr", "non-DR"))
+#: the plant goals of the best learner: (name, reference row or PLANT_OVER_ROM, upper bound)
+PLANT_GOALS = (
+    ("≤ 0.90× MPC-ROM", "MPC-ROM", 0.90),
+    ("no more than MPC-ROM-OF", "MPC-ROM-OF", 1.0),
+    ("plant cost ≤ 1.10× its own ROM cost", PLANT_OVER_ROM, 1.10),
+)
+ROUND = re.compile(r"^ES→DPC \(refit (?P<k>[0-9]+)\)$")
+
+
+def _ratio(res: dict, name: str, key: str, ref: str) -> tuple[float | None, tuple[float, float] | None]:
+    """``(ratio, interval)`` of ``name`` on EnergyPlus over ``ref`` (a row, or its own ROM cost)."""
+    ep, rom = res.get("energyplus", {}), res.get("rom", {})
+    row = ep.get(name)
+    if row is None:
+        return None, None
+    if ref == PLANT_OVER_ROM:
+        if has_seeds(row) and PLANT_OVER_ROM in row:
+            return float(row[PLANT_OVER_ROM][key]), interval(res, "energyplus", name, key, ref=PLANT_OVER_ROM)
+        den = (rom.get(name) or {}).get(key)
+    else:
+        den = (ep.get(ref) or {}).get(key)
+        if has_seeds(row):
+            return (float(row[key] / den) if den else None), interval(res, "energyplus", name, key, ref=ref)
+    if not den or not math.isfinite(den) or not math.isfinite(row[key]):
+        return None, None
+    return float(row[key] / den), None
+
+
+def _fmt(r: float, ci: tuple[float, float] | None) -> str:
+    return f"{r:.3f}×" + (f" [{ci[0]:.3f}–{ci[1]:.3f}]" if ci else "")
+
+
+def plant_goal_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
+    """One sentence per plant goal and day type for the best learner on EnergyPlus (its mean)."""
+    ep = res.get("energyplus")
+    if not ep:
+        return ["- **not measured**: the evaluation has no EnergyPlus plant (`plant=both`)."]
+    present = [n for n in learners if n in ep]
+    if not present:
+        return ["- **not measured**: no learned policy was evaluated on EnergyPlus."]
+    lines = []
+    for key, label in DAY_TYPES:
+        best = min(present, key=lambda n: ep[n][key])
+        for goal, ref, upper in PLANT_GOALS:
+            r, ci = _ratio(res, best, key, ref)
+            if r is None:
+                what = "its ROM cost" if ref == PLANT_OVER_ROM else ref
+                lines.append(f"- {label} days, best learner ({best}) {goal} — **not measured** (needs {what}).")
+                continue
+            verdict = goal_verdict(ci or r, upper=upper)
+            miss = "" if verdict == "met" else f"; {100 * (r / upper - 1):+.1f} % against the goal"
+            lines.append(f"- {label} days, best learner ({best}) {goal} — **{verdict}: {_fmt(r, ci)}**{miss}.")
+    return lines
+
+
+def md_rom_to_plant(res: dict) -> str:
+    """Every controller on both plants: ROM cost, EnergyPlus cost and their ratio, per day type."""
+    rom, ep = res.get("rom", {}), res.get("energyplus", {})
+    names = order_controllers(n for n in ep if n in rom)
+    head = ["controller", "DR ROM", "DR EnergyPlus", "DR EP/ROM", "non-DR ROM", "non-DR EnergyPlus", "non-DR EP/ROM"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for n in names:
+        cells = [n]
+        for key, _ in DAY_TYPES:
+            r, ci = _ratio(res, n, key, PLANT_OVER_ROM)
+            cells += [f"{rom[n][key]:.2f}", f"{ep[n][key]:.2f}", "–" if r is None else _fmt(r, ci)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def refit_rounds(res: dict) -> dict[int, str]:
+    """``{round: row}``: 0 = ``ES→DPC``, k = ``ES→DPC (refit k)`` (rows on EnergyPlus)."""
+    ep = res.get("energyplus", {})
+    rounds = {int(m["k"]): n for n in ep if (m := ROUND.match(n))}
+    return {0: "ES→DPC", **dict(sorted(rounds.items()))} if rounds and "ES→DPC" in ep else {}
+
+
+def plot_rounds(res: dict, path: Path) -> dict[str, Any]:
+    """Fig.: EnergyPlus cost by re-identification round (DR and non-DR, seed intervals as error
+    bars), with MPC-ROM and MPC-ROM-OF as lines. Returns the figure record of the report."""
+    rounds = refit_rounds(res)
+    if not rounds:
+        return {"skipped": "no re-identified rounds (`ES→DPC (refit k)` rows) on EnergyPlus"}
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = res["energyplus"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
+    ks = list(rounds)
+    for ax, (key, label) in zip(axes, DAY_TYPES):
+        y = [ep[rounds[k]][key] for k in ks]
+        cis = [interval(res, "energyplus", rounds[k], key) for k in ks]
+        err = [[v - (c[0] if c else v) for v, c in zip(y, cis)], [(c[1] if c else v) - v for v, c in zip(y, cis)]]
+        ax.errorbar(ks, y, yerr=err, marker="o", capsize=4, color="tab:purple", label="ES→DPC, round k")
+        for ref, style in (("MPC-ROM", "--"), ("MPC-ROM-OF", ":")):
+            if ref in ep:
+                ax.axhline(ep[ref][key], ls=style, color="black", lw=1, label=ref)
+        ax.set(title=f"{label} test days, EnergyPlus", xlabel="re-identification round", xticks=ks)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean daily cost")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"path": str(path), "rounds": {k: rounds[k] for k in ks}}
+
+
+__all__ = ["PLANT_GOALS", "md_rom_to_plant", "plant_goal_sentences", "plot_rounds", "refit_rounds"]

@@ -1,0 +1,61 @@
+"""analysis.plant: the best learner against the plant goals (interval rule, by how much a goal
+is missed), the ROM → EnergyPlus table and the cost by re-identification round."""
+
+import pytest
+
+from analysis.plant import md_rom_to_plant, plant_goal_sentences, plot_rounds, refit_rounds
+
+
+def results():
+    seeded = {
+        "seeds": [0, 1, 2],
+        "ci95": {"dr": [95.0, 105.0], "non_dr": [75.0, 85.0]},
+        "ratio_to_mpc_rom": {"dr": 0.8, "non_dr": 0.8, "ci95": {"dr": [0.76, 0.84], "non_dr": [0.75, 0.85]}},
+        "ratio_to_mpc_rom_of": {"dr": 1.0, "non_dr": 0.95, "ci95": {"dr": [0.97, 1.04], "non_dr": [0.90, 0.99]}},
+        "ratio_energyplus_to_rom": {"dr": 1.25, "non_dr": 1.05, "ci95": {"dr": [1.2, 1.3], "non_dr": [1.02, 1.08]}},
+    }
+    return {
+        "rom": {
+            "ES→DPC": {"dr": 80.0, "non_dr": 76.0, "seeds": [0, 1, 2], "ci95": {"dr": [78, 82], "non_dr": [75, 77]}},
+            "ES→DPC (refit 1)": {"dr": 70.0, "non_dr": 70.0},
+            "MPC-ROM": {"dr": 90.0, "non_dr": 80.0},
+            "MPC-ROM-OF": {"dr": 90.0, "non_dr": 80.0},
+        },
+        "energyplus": {
+            "ES→DPC": {"dr": 100.0, "non_dr": 80.0, **seeded},
+            "ES→DPC (refit 1)": {"dr": 120.0, "non_dr": 90.0},  # a single row: its own values
+            "MPC-ROM": {"dr": 125.0, "non_dr": 100.0},
+            "MPC-ROM-OF": {"dr": 100.0, "non_dr": 84.2},
+        },
+    }
+
+
+def test_best_learner_goal_verdicts_follow_the_intervals():
+    lines = plant_goal_sentences(results(), ("ES→DPC", "ES→DPC (refit 1)"))
+    dr, nodr = lines[:3], lines[3:]
+    assert all("best learner (ES→DPC)" in s for s in lines)  # the lowest EnergyPlus mean on both day types
+    assert "**met: 0.800× [0.760–0.840]**" in dr[0]  # ≤ 0.90× MPC-ROM: the whole interval inside
+    assert "**undecided: 1.000× [0.970–1.040]**" in dr[1]  # vs MPC-ROM-OF: straddles 1
+    assert "**not met: 1.250× [1.200–1.300]**; +13.6 % against the goal" in dr[2]  # ≤ 1.10× its ROM cost
+    assert "**met: 0.950× [0.900–0.990]**" in nodr[1] and "**met: 1.050×" in nodr[2]
+    assert plant_goal_sentences({"rom": {}}, ("ES→DPC",))[0].startswith("- **not measured**")
+
+
+def test_rom_to_plant_table_and_rounds(tmp_path):
+    md = md_rom_to_plant(results())
+    assert "| ES→DPC | 80.00 | 100.00 | 1.250× [1.200–1.300] | 76.00 | 80.00 | 1.050× [1.020–1.080] |" in md
+    assert "| ES→DPC (refit 1) | 70.00 | 120.00 | 1.714× |" in md  # a row without seeds: the plain ratio
+    assert refit_rounds(results()) == {0: "ES→DPC", 1: "ES→DPC (refit 1)"}
+    rec = plot_rounds(results(), tmp_path / "r.png")
+    assert (tmp_path / "r.png").stat().st_size > 10_000 and rec["rounds"] == {0: "ES→DPC", 1: "ES→DPC (refit 1)"}
+    res = results()
+    del res["energyplus"]["ES→DPC (refit 1)"]
+    assert "skipped" in plot_rounds(res, tmp_path / "none.png") and not (tmp_path / "none.png").exists()
+
+
+@pytest.mark.parametrize("name", ["MPC-ROM-OF", "MPC-ROM-OF (persistence)", "MPC-ROM (noisy)", "oracle"])
+def test_classical_rows_are_not_learners(name):
+    from analysis.report import is_classical, learners
+
+    assert is_classical(name) and not is_classical("ES→DPC (ensemble)")
+    assert learners({"energyplus": {name: {}, "ES→DPC (ensemble)": {}}}) == ("ES→DPC (ensemble)",)
