@@ -159,3 +159,38 @@ def test_closed_loop_scoring_of_a_rom_on_the_plant_one_day():
     costs = [c["cost"] for c in cand["cases"]]
     assert all(c > 0 for c in costs) and cand["mean_cost"] == pytest.approx(np.mean(costs))
     assert sel.choose_closed_loop({"shipped": 0.49}, {"shipped": cand["mean_cost"]}).chosen == "shipped"
+
+
+@pytest.mark.slow
+def test_the_mpc_horizon_fit_is_named_explicitly_and_minimizes_its_own_criterion(synthetic_folder, tmp_path):
+    """--rom-method oe-h48 (not an auto candidate): 48-step free runs every hour of July; its
+    fit has the smallest mean squared 48-step error on those windows among ls, oe and itself."""
+    import shutil
+
+    from torchrl_bldg.building.sysid import Signals, simulate_days
+    from torchrl_bldg.building.sysid_oe import window_starts
+    from torchrl_bldg.data.dataset import BuildingDataset
+
+    folder = tmp_path / "site"
+    shutil.copytree(synthetic_folder, folder)
+    gen.fit_and_report(folder, progress=False, rom_method="oe-h48", select="free-run", max_iter=12)
+    rom = ARXParams.load(folder / "rom.json")
+    assert rom.metrics["method"] == "oe-h48" and set(rom.metrics["methods"]) == {"ls", "oe-h48"}
+    assert rom.metrics["selection"] == "--rom-method oe-h48" and "48-step free runs every 12" in rom.meta["train"]
+    assert "`oe-h48`" in (folder / "fit_report.md").read_text()
+    ds = BuildingDataset.load(folder)
+    oe, _ = gen.fit_rom(ds, method="oe", max_iter=12)
+
+    def h48_mse(p):
+        sq = []
+        for d in (ds.excitation, ds.baseline):
+            sig = Signals.from_trace(d)
+            st = window_starts(np.flatnonzero(d["month"].to_numpy() == 7), gen.H48_STEPS, gen.H48_EVERY)
+            pred = simulate_days(p, sig, st, gen.H48_STEPS)
+            sq.append((pred - sig.T[np.asarray(st)[:, None] + np.arange(gen.H48_STEPS)]) ** 2)
+        return float(np.concatenate([s.reshape(-1) for s in sq]).mean())
+
+    ls = gen.fit_rom(ds, method="ls")[0]
+    assert h48_mse(rom) <= min(h48_mse(ls), h48_mse(oe)) + 1e-12
+    with pytest.raises(SystemExit):
+        gen.parse_args(["--rom-method", "oe-h96"])

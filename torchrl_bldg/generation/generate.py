@@ -38,7 +38,7 @@ import numpy as np
 
 from ..building import constants as C
 from ..building.sysid import Signals, fit_arx
-from ..building.sysid_oe import fit_arx_oe
+from ..building.sysid_oe import OETerm, fit_arx_oe, fit_arx_oe_blend, window_starts
 from ..cli import ArgumentParser, run_main
 from ..control.rule_based import RuleBasedController
 from ..data.dataset import DEFAULT_SITE, BuildingDataset, day_index, site_dir, write_dataset
@@ -62,6 +62,15 @@ ROM_METHODS: dict[str, str] = {
     "state) of the July days of the excitation run and of the rule-based run, from the least-squares solution "
     "(float64, a = 0.9999 tanh α)",
 }
+#: further methods, fitted only when named (``--rom-method``), not ``auto`` candidates
+EXTRA_ROM_METHODS: dict[str, str] = {
+    "oe-h48": "output error on the MPC's horizon: Levenberg–Marquardt on 48-step (4-h) free runs started every "
+    "12 steps (1 h) inside the July days of the excitation run and of the rule-based run, from the least-squares "
+    "solution (float64, a = 0.9999 tanh α)",
+}
+#: horizon and start spacing [steps] of ``oe-h48``'s free runs
+H48_STEPS, H48_EVERY = 48, 12
+ALL_ROM_METHODS = {**ROM_METHODS, **EXTRA_ROM_METHODS}
 SELECTION_RULE = (
     "auto: among the methods whose free-run RMSE on the rule-based "
     "run is, in every zone, no worse than least squares', "
@@ -151,8 +160,8 @@ def fit_rom(
     Returns ``(params, preds)``; ``params.metrics`` holds :func:`score`'s metrics,
     ``params.meta`` the provenance and, for output error, the optimizer's record.
     """
-    if method not in ROM_METHODS:
-        raise ValueError(f"unknown ROM method {method!r}; choose one of {sorted(ROM_METHODS)}")
+    if method not in ALL_ROM_METHODS:
+        raise ValueError(f"unknown ROM method {method!r}; choose one of {sorted(ALL_ROM_METHODS)}")
     df = ds.excitation
     sig = Signals.from_trace(df)
     train = np.flatnonzero(df["month"].to_numpy() == TRAIN_MONTH)
@@ -173,7 +182,22 @@ def fit_rom(
             bdays = day_rows(ds.baseline, july)
             runs.append((Signals.from_trace(ds.baseline), bdays))
             train_desc = f"excitation and rule-based runs, {len(runs[0][1])} + {len(bdays)} July days (24-h free runs)"
-        params, info = fit_arx_oe(runs, init, max_iter=max_iter, progress=progress)
+        if method == "oe-h48":
+            windows = [
+                (
+                    Signals.from_trace(d),
+                    window_starts(np.flatnonzero(d["month"].to_numpy() == TRAIN_MONTH), H48_STEPS, H48_EVERY),
+                )
+                for d in (df, ds.baseline)
+            ]
+            term = OETerm(windows, H48_STEPS)
+            train_desc = (
+                f"excitation and rule-based runs, July: {len(windows[0][1])} + {len(windows[1][1])} "
+                f"{H48_STEPS}-step free runs every {H48_EVERY} steps"
+            )
+            params, info = fit_arx_oe_blend([term], init, max_iter=max_iter, progress=progress)
+        else:
+            params, info = fit_arx_oe(runs, init, max_iter=max_iter, progress=progress)
         fit_info = info.to_dict()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     params.metrics, preds = score(params, ds)
@@ -182,7 +206,7 @@ def fit_rom(
         "weather_file": ds.meta.get("weather_file"),
         "train": train_desc,
         "method": method,
-        "fit": ROM_METHODS[method],
+        "fit": ALL_ROM_METHODS[method],
         "fit_wall_s": round(wall, 2),
         "fit_cpu_s": round(cpu, 2),
     }
@@ -223,8 +247,8 @@ def fit_all(
     (``method``, ``selection``; with closed-loop also ``closed_loop``: the plant
     record of :func:`~.selection.plant_costs` and the choice's reasons) and its ``stability``.
     """
-    if rom_method != "auto" and rom_method not in ROM_METHODS:
-        raise ValueError(f"unknown ROM method {rom_method!r}; choose auto or one of {sorted(ROM_METHODS)}")
+    if rom_method != "auto" and rom_method not in ALL_ROM_METHODS:
+        raise ValueError(f"unknown ROM method {rom_method!r}; choose auto or one of {sorted(ALL_ROM_METHODS)}")
     if select not in sel.SELECT_MODES:
         raise ValueError(f"unknown selection {select!r}; choose one of {list(sel.SELECT_MODES)}")
     closed_loop = rom_method == "auto" and select == "closed-loop"
@@ -233,8 +257,8 @@ def fit_all(
         sel.check_days(ds, opts.days)
         sel.plant_options(ds, opts.lead_days)
     fits = {"ls": fit_rom(ds, method="ls")}  # the reference and the output-error start
-    for m in ROM_METHODS:
-        if m != "ls" and rom_method in ("auto", m):
+    for m in ALL_ROM_METHODS:
+        if m != "ls" and (rom_method == m or (rom_method == "auto" and m in ROM_METHODS)):
             fits[m] = fit_rom(ds, method=m, init=fits["ls"][0], progress=progress, max_iter=max_iter)
     free_run_choice = choose_method({k: v[0] for k, v in fits.items()})
     record = None
@@ -311,7 +335,7 @@ def write_report(
         info = p.meta.get("fit_info")
         extra = f"; {info['iterations']} LM iterations, converged: {info['converged']}" if info else ""
         lines.append(
-            f"- `{name}`: {ROM_METHODS[name]}. Fit time {p.meta['fit_wall_s']:.1f} s wall, "
+            f"- `{name}`: {ALL_ROM_METHODS[name]}. Fit time {p.meta['fit_wall_s']:.1f} s wall, "
             f"{p.meta['fit_cpu_s']:.1f} s CPU{extra}."
         )
     tables = {
@@ -519,10 +543,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--rom-method",
         default="auto",
-        choices=["auto", *ROM_METHODS],
+        choices=["auto", *ALL_ROM_METHODS],
         help="which identified ROM goes into rom.json: "
-        + "; ".join(f"{k}: {v}" for k, v in ROM_METHODS.items())
-        + "; auto: the one --select picks (default: %(default)s)",
+        + "; ".join(f"{k}: {v}" for k, v in ALL_ROM_METHODS.items())
+        + "; auto: the one --select picks among "
+        + ", ".join(ROM_METHODS)
+        + " (default: %(default)s)",
     )
     ap.add_argument(
         "--select",
