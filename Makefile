@@ -160,6 +160,7 @@ reproduce: P_SCRATCH = ppo.actor_lr=3e-4 train.total_env_steps=100000000 train.m
 reproduce: install ipopt-or-ripopt
 	$(pipeline)
 	$(PY) -m analysis.report --eval $(EVAL)/$(RUN)-all
+	$(PY) -m analysis.training --two-stage outputs/two_stage/$(RUN)-s$(firstword $(SEEDS)) --dpc outputs/dpc/$(RUN)-dpc-s$(firstword $(SEEDS)) outputs/dpc/$(RUN)-dpcens-s$(firstword $(SEEDS))
 	$(PY) -m analysis.readme_tables
 
 # the same pipeline and report layout on reduced sizes (a few minutes): tiny ES/PPO/DPC budgets,

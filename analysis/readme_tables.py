@@ -20,6 +20,8 @@ name                    source                                         command t
 ``table_iii_rom``       ``analysis/results.json`` (``rom``)            ``python -m analysis.report --eval <run>``
 ``table_iii_energyplus`` ``analysis/results.json`` (``energyplus``)    ``python -m analysis.report --eval <run>``
 ``goals``               ``analysis/results.json``                      ``python -m analysis.report --eval <run>``
+``plant``               ``analysis/results.json`` (``energyplus``)     ``python -m analysis.report --eval <run>``
+``es_ray_scaling``      ``benchmarks/results/es_ray_scaling.json``     ``python benchmarks/es_ray_scaling.py``
 ======================  =============================================  ===========================================
 
 A missing source leaves a one-line "not measured yet: run <command>" note in its block.
@@ -284,6 +286,51 @@ def gen_goals(res: dict) -> str:
     )
 
 
+def gen_plant(res: dict) -> str:
+    """The ROM → EnergyPlus table and the best learner against the plant goals (as in the report)."""
+    from .plant import md_rom_to_plant, plant_goal_sentences
+    from .report import learners
+
+    plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
+    return (
+        md_rom_to_plant(plants)
+        + "\n"
+        + "\n".join(plant_goal_sentences(plants, learners(plants)))
+        + "\n"
+        + _src("analysis/results.json", _eval_runs(res))
+    )
+
+
+def gen_es_ray_scaling(d: dict) -> str:
+    k = int(d["max_actors"])
+
+    def eff(r: dict) -> float:  # JSON turned the actor counts into string keys
+        e = r["efficiency_per_actor"]
+        return float(e.get(str(k), e.get(k)))
+
+    rows = [
+        [f"{r['population']} × {r['episodes_per_member']}", f"{r['local_s']:.2f}"]
+        + [f"{r[f'ray{j}_s']:.2f}" for j in range(1, k + 1)]
+        + [f"{eff(r):.2f}"]
+        for r in d["rows"]
+    ]
+    hdr = ["population × days", "local [s]"] + [f"Ray, {j} actor{'s' * (j > 1)} [s]" for j in range(1, k + 1)]
+    hdr.append(f"efficiency per actor at {k}")
+    pays = d.get("population_where_actors_pay")
+    note = (
+        f"Adding actors pays (efficiency ≥ 0.8 at {k} actors) from population {pays} on"
+        if pays
+        else f"At no population measured does adding actors pay (efficiency ≥ 0.8 at {k} actors)"
+    )
+    return (
+        _table(hdr, rows)
+        + f"\nSeconds per ES generation (rollouts + update), best of the repeats, one torch thread{_load_avg(d)}. "
+        + note
+        + ".\n"
+        + _src("benchmarks/results/es_ray_scaling.json")
+    )
+
+
 def gen_training(d: dict) -> str:
     def f(x, fmt="{:,.1f}"):
         return "–" if x is None else fmt.format(x)
@@ -349,6 +396,13 @@ GENERATORS: dict[str, dict[str, Any]] = {
         "key": "rom",
         "command": "python -m analysis.report --eval outputs/evaluate/<run>",
         "render": gen_goals,
+    },
+    "es_ray_scaling": _bench("es_ray_scaling", gen_es_ray_scaling),
+    "plant": {
+        "source": "analysis/results.json",
+        "key": "energyplus",
+        "command": "python -m analysis.report --eval outputs/evaluate/<run> (evaluation with plant=both)",
+        "render": gen_plant,
     },
     "table_iii_energyplus": {
         "source": "analysis/results.json",

@@ -59,3 +59,39 @@ def test_classical_rows_are_not_learners(name):
 
     assert is_classical(name) and not is_classical("ES→DPC (ensemble)")
     assert learners({"energyplus": {name: {}, "ES→DPC (ensemble)": {}}}) == ("ES→DPC (ensemble)",)
+
+
+def test_readme_blocks_plant_and_ray_scaling():
+    import json
+
+    from analysis.readme_tables import gen_es_ray_scaling, gen_plant
+
+    block = gen_plant({**results(), "runs": {"evaluate": "e1"}})
+    assert "| ES→DPC | 80.00 |" in block and "best learner (ES→DPC) ≤ 0.90× MPC-ROM" in block and "`e1`" in block
+    bench = {
+        "max_actors": 2,
+        "population_where_actors_pay": 683,
+        "loadavg_start": [0.4, 0.5, 0.6],
+        "cpu_count": 2,
+        "rows": [
+            {
+                "population": 128,
+                "episodes_per_member": 2,
+                "local_s": 0.5,
+                "ray1_s": 0.6,
+                "ray2_s": 0.55,
+                "efficiency_per_actor": {"1": 1.0, "2": 0.545},
+            },
+            {
+                "population": 683,
+                "episodes_per_member": 1,
+                "local_s": 2.0,
+                "ray1_s": 2.1,
+                "ray2_s": 1.2,
+                "efficiency_per_actor": {"1": 1.0, "2": 0.875},
+            },
+        ],
+    }
+    md = gen_es_ray_scaling(json.loads(json.dumps(bench)))
+    assert "| 128 × 2 | 0.50 | 0.60 | 0.55 | 0.55 |" in md and "| 683 × 1 | 2.00 | 2.10 | 1.20 | 0.88 |" in md
+    assert "from population 683 on" in md and "load average at start 0.4 on 2 cores" in md
