@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from torchrl_bldg.cli import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,6 +78,9 @@ def collect(two_stage: Path, dpc: list[Path] = ()) -> dict[str, Any]:
             if "dpc" in init.lower()
             else ("DPC after ES" if init else "DPC from scratch")
         )
+        cfg = Path(d) / "config.yaml"
+        if cfg.is_file() and (yaml.safe_load(cfg.read_text()).get("task") or {}).get("rom_ensemble"):
+            label += " (ROM ensemble)"  # task.rom_ensemble: robust training
         rows.append(
             _row(
                 label,

@@ -98,8 +98,9 @@ def train(cfg: PPORecipeConfig, run_dir=None, resume=False, progress=True, stop_
 
         validation = make_validation(cfg.validation, make_env(cfg.task, cfg.seed))
         info = {"num_parameters": ac.num_parameters(), "frames_per_batch": p.frames_per_batch, "init": source}
+        tags = {"stage": "ppo", **info}  # the analysis finds the two-stage PPO child by its stage (Fig. 2)
         n_batches = -(-cfg.train.total_env_steps // p.frames_per_batch)
-        run.start(n_batches, validation, ac, state, tags=info, params=info, parent_run_id=parent_run_id)
+        run.start(n_batches, validation, ac, state, tags=tags, params=info, parent_run_id=parent_run_id)
         batches = iter(collector)
         try:
             for it in run.iterations("batch", progress, stop_after, show=["train/episode_cost", "ppo/kl"]):

@@ -294,6 +294,7 @@ def test_member_values_are_checked(building_dataset, building_rom, ensemble):
 def test_config_rom_ensemble_list_file_and_dataset(building_dataset, building_rom, ensemble, tmp_path):
     folder = tmp_path / "site"
     shutil.copytree(building_dataset.folder, folder)
+    (folder / "rom_ensemble.json").unlink(missing_ok=True)  # the shipped folder has one
     ds = BuildingDataset.load(folder)
     with pytest.raises(FileNotFoundError) as err:
         BuildingSim(2, dataset=ds, rom_ensemble="dataset")

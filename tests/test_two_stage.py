@@ -67,6 +67,12 @@ def test_two_stage_registry_handover_and_fresh_process_load(tmp_path):
         c.get_run(r).data.tags.get("mlflow.parentRunId") for r in (es_s["mlflow_run_id"], ppo_s["mlflow_run_id"])
     }
     assert children == {parent.info.run_id}
+    # the analysis finds both stages of the parent by their stage tags (Fig. 2's curves)
+    from analysis.sources import Runs
+
+    found = Runs(uri).two_stage()
+    assert found["parent"].info.run_id == parent.info.run_id
+    assert found["es"].info.run_id == es_s["mlflow_run_id"] and found["ppo"].info.run_id == ppo_s["mlflow_run_id"]
     for name in ("bldg-es", "bldg-ppo"):
         assert c.get_model_version_by_alias(name, "champion") and c.get_model_version_by_alias(name, "last")
 
