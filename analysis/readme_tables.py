@@ -76,12 +76,14 @@ def _load_avg(d: dict) -> str:
 # ============================================================================ generators (data → markdown)
 def gen_env_throughput(d: dict) -> str:
     rows = []
+    ens = any("lean_ens_sps" in r for r in d["results"])
     for r in d["results"]:
         rows.append(
             [
                 str(r["B"]),
                 _n(r["lean_sps"]),
                 _n(r.get("lean_sps_cpu_time")),
+                *([_n(r.get("lean_ens_sps")), _n(r.get("ens_over_single_cpu_time"), "{:.2f}×")] if ens else []),
                 _n(r["stored_sps"]),
                 _n(r.get("gym_sps")),
                 _n(r.get("lean_over_gym"), "{:.1f}×"),
@@ -94,12 +96,19 @@ def gen_env_throughput(d: dict) -> str:
             f"\nTargets: lean ≥ {t.get('lean_sps_target', 0):,} steps/s at the "
             f"largest B — **{'met' if t.get('lean_target_met') else 'not met'}**; "
             f"lean / gym ≥ {t.get('ratio_target', 0):.0f}× at B = 1024 — "
-            f"**{ {True: 'met', False: 'not met', None: 'not measured'}[t.get('ratio_target_met')] }**.\n"
+            f"**{ {True: 'met', False: 'not met', None: 'not measured'}[t.get('ratio_target_met')] }**"
         )
+        if "ens_target_met" in t:
+            note += (
+                f"; a {t.get('ensemble_members')}-member ROM ensemble ≥ {t.get('ens_ratio_target', 0):.1f}× the "
+                f"single-ROM throughput at the largest B (CPU time) — **{'met' if t['ens_target_met'] else 'not met'}**"
+            )
+        note += ".\n"
     hdr = [
         "B",
         "lean (`evaluate_policy`)",
         "lean per CPU-second",
+        *([f"lean, {t.get('ensemble_members', '?')}-ROM ensemble", "ensemble / single (CPU time)"] if ens else []),
         "stored (`env.rollout`)",
         "Gymnasium `SyncVectorEnv`",
         "lean / gym",

@@ -95,3 +95,16 @@ def test_readme_blocks_plant_and_ray_scaling():
     md = gen_es_ray_scaling(json.loads(json.dumps(bench)))
     assert "| 128 × 2 | 0.50 | 0.60 | 0.55 | 0.55 |" in md and "| 683 × 1 | 2.00 | 2.10 | 1.20 | 0.88 |" in md
     assert "from population 683 on" in md and "load average at start 0.4 on 2 cores" in md
+
+
+def test_env_block_shows_the_ensemble_column_when_measured():
+    from analysis.readme_tables import gen_env_throughput
+
+    row = {"B": 64, "lean_sps": 1000.0, "lean_sps_cpu_time": 1000.0, "stored_sps": 500.0}
+    d = {"results": [row], "targets": {"lean_sps_target": 10, "lean_target_met": True, "ratio_target": 100}}
+    assert "ensemble" not in gen_env_throughput(d).split("\n")[0]
+    d["results"] = [{**row, "lean_ens_sps": 900.0, "ens_over_single_cpu_time": 0.9}]
+    d["targets"] |= {"ensemble_members": 16, "ens_ratio_target": 0.8, "ens_target_met": True}
+    md = gen_env_throughput(d)
+    assert "lean, 16-ROM ensemble" in md and "| 64 | 1,000 | 1,000 | 900 | 0.90× | 500 |" in md
+    assert "16-member ROM ensemble ≥ 0.8× the single-ROM throughput at the largest B (CPU time) — **met**" in md
