@@ -304,16 +304,24 @@ class ARXModel(nn.Module):
         Returns:
             ``(..., 5)`` [°C].
         """
-        q_hvac = self.c_p * m_dot * (T - T_da.unsqueeze(-1))
-        return (
-            self.a * T
-            + self.b_out * T_out.unsqueeze(-1)
-            + self.b_hvac * q_hvac
-            + self.b_solar * Q_solar
-            + self.b_int * Q_int
-            + T @ self.coupling.T
-            + self.offset
-        )
+        return first_order_step(self._buffers, self.c_p, T @ self.coupling.T, T, m_dot, T_da, T_out, Q_solar, Q_int)
+
+
+def first_order_step(p, c_p, coupled, T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
+    """The first-order ARX step, the one implementation behind :meth:`ARXModel.forward` (shared
+    coefficients ``(5,)``) and :meth:`ARXEnsembleModel.step` (per-entry ``(n, 5)``): ``p`` holds
+    ``a, b_out, b_hvac, b_solar, b_int, offset``; ``coupled`` is the other zones' term
+    ``Σ_j c_ij T_j`` (the callers' matrix product); element-wise, in one fixed order."""
+    q_hvac = c_p * m_dot * (T - T_da.unsqueeze(-1))
+    return (
+        p["a"] * T
+        + p["b_out"] * T_out.unsqueeze(-1)
+        + p["b_hvac"] * q_hvac
+        + p["b_solar"] * Q_solar
+        + p["b_int"] * Q_int
+        + coupled
+        + p["offset"]
+    )
 
 
 class ARXEnsembleModel(nn.Module):
@@ -363,16 +371,8 @@ class ARXEnsembleModel(nn.Module):
         """Zone temperatures ``(n, 5)`` [°C] at the end of the interval, entry ``i`` under the
         parameters ``p[·][i]`` (:meth:`gather`); arguments as :meth:`ARXModel.forward` with
         leading shape ``(n,)``. Pure (no in-place op): autograd passes through it."""
-        q_hvac = p["c_p"] * m_dot * (T - T_da.unsqueeze(-1))
-        return (
-            p["a"] * T
-            + p["b_out"] * T_out.unsqueeze(-1)
-            + p["b_hvac"] * q_hvac
-            + p["b_solar"] * Q_solar
-            + p["b_int"] * Q_int
-            + torch.matmul(p["coupling"], T.unsqueeze(-1)).squeeze(-1)
-            + p["offset"]
-        )
+        coupled = torch.matmul(p["coupling"], T.unsqueeze(-1)).squeeze(-1)
+        return first_order_step(p, p["c_p"], coupled, T, m_dot, T_da, T_out, Q_solar, Q_int)
 
 
 # ---------------------------------------------------------------------------- ensemble file
