@@ -24,7 +24,7 @@ ifneq ($(origin PY),file)
 PY_ORIGIN := PY=$(PY) as given
 endif
 
-.PHONY: venv install install-ipopt ipopt-prereq ipopt-or-ripopt test data reproduce reproduce-quick
+.PHONY: venv install install-ipopt ipopt-prereq ipopt-or-ripopt test data reproduce reproduce-quick compute-curve compute-curve-runs
 .NOTPARALLEL:
 
 # create .venv when it is the interpreter in use and does not exist yet; say which Python runs
@@ -177,3 +177,41 @@ reproduce-quick: SCRATCH_ENVS = 2,8
 reproduce-quick: install ipopt-or-ripopt
 	$(pipeline)
 	$(PY) -m analysis.report --eval $(EVAL)/quick-$(RUN)-all --out $(EVAL)/quick-$(RUN)-all/analysis
+
+# quality vs compute (analysis.compute_curve): for each seed of CURVE_SEEDS and learner of CURVE_LEARNERS
+# one run of max(CURVE_FRACTIONS) x the default budget of its stage, the policy saved at each fraction
+# (train.snapshot_env_steps); then every snapshot on the test protocol on the ROM -> analysis/compute_curve.json,
+# the figure and the report's table. Default budgets (1x): ES 150 generations of 128 x 2 days (11,059,200 env
+# steps); PPO 5.6 M frames (the two-stage PPO stage); DPC 400 steps of 128 days (14,745,600). Learners: es
+# (RL-ES), ppo (ES->PPO, warm start from the es run's 1x snapshot, so es runs first), ppo-lr5e-6 (the same at
+# the paper's actor lr), dpc (ES->DPC, the same warm start), scratch (PPO from scratch, actor lr 3e-4),
+# es683 (ES at the paper's population 683, the same env-step budget). Runs in $(CURVE)/<learner>-s<seed>,
+# MLflow experiment bldg-curve, nothing registered. Cost on a quiet 2-core machine at 4x, one seed: es ~15 min,
+# ppo and scratch ~55 min each, dpc ~50 min, es683 ~10 min: about 4 h per seed, so run it once (the
+# runs of one seed and learner are independent make calls: CURVE_LEARNERS=... CURVE_SEEDS=...).
+CURVE_RUN ?= curve
+CURVE := outputs/curve/$(CURVE_RUN)
+CURVE_SEEDS ?= 0 1 2
+CURVE_FRACTIONS ?= 0.25 0.5 1 2 4
+CURVE_LEARNERS ?= es ppo dpc scratch es683 ppo-lr5e-6
+CURVE_ARGS = --no-progress output_dir=$(CURVE) tracking.experiment=bldg-curve tracking.register_name=null
+curve_max = $(shell echo "$(CURVE_FRACTIONS)" | tr ' ' '\n' | sort -g | tail -n 1)
+curve_snaps = "train.snapshot_env_steps=[$(shell echo "$(CURVE_FRACTIONS)" | awk -v u=$(1) '{for(i=1;i<=NF;i++) printf "%s%d", (i>1?",":""), $$i*u}')]"
+curve_int = $(shell awk 'BEGIN{x=$(1); printf "%d", (x==int(x))?x:int(x)+1}')
+
+compute-curve-runs: install
+	@set -e; set -x; for s in $(CURVE_SEEDS); do for l in $(CURVE_LEARNERS); do \
+	  init=$(CURVE)/es-s$$s/snapshots/steps11059200; \
+	  case $$l in \
+	    es) $(PY) recipes/es.py $(CURVE_ARGS) seed=$$s run_name=es-s$$s train.generations=$(call curve_int,150*$(curve_max)) $(call curve_snaps,11059200) ;; \
+	    es683) $(PY) recipes/es.py $(CURVE_ARGS) seed=$$s run_name=es683-s$$s es.population_size=683 train.generations=$(call curve_int,150*128*$(curve_max)/683) $(call curve_snaps,11059200) ;; \
+	    ppo) $(PY) recipes/ppo.py $(CURVE_ARGS) seed=$$s run_name=ppo-s$$s init_policy=$$init train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
+	    ppo-lr5e-6) $(PY) recipes/ppo.py $(CURVE_ARGS) seed=$$s run_name=ppo-lr5e-6-s$$s init_policy=$$init ppo.actor_lr=5e-6 train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
+	    dpc) $(PY) recipes/dpc.py $(CURVE_ARGS) seed=$$s run_name=dpc-s$$s init_policy=$$init dpc.steps=$(call curve_int,400*$(curve_max)) $(call curve_snaps,14745600) ;; \
+	    scratch) $(PY) recipes/ppo.py $(CURVE_ARGS) seed=$$s run_name=scratch-s$$s ppo.actor_lr=3e-4 train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
+	    *) echo "make: unknown CURVE_LEARNERS entry $$l (es es683 ppo ppo-lr5e-6 dpc scratch)" >&2; exit 2 ;; \
+	  esac; done; done
+
+compute-curve: compute-curve-runs
+	$(PY) -m analysis.compute_curve $(CURVE)
+	$(PY) -m analysis.report --eval "$$($(PY) -c "import json; print(json.load(open('analysis/results.json'))['source']['eval_dir'])")"

@@ -22,6 +22,7 @@ name                    source                                         command t
 ``goals``               ``analysis/results.json``                      ``python -m analysis.report --eval <run>``
 ``plant``               ``analysis/results.json`` (``energyplus``)     ``python -m analysis.report --eval <run>``
 ``es_ray_scaling``      ``benchmarks/results/es_ray_scaling.json``     ``python benchmarks/es_ray_scaling.py``
+``compute_curve``       ``analysis/compute_curve.json``                ``make compute-curve``
 ======================  =============================================  ===========================================
 
 A missing source leaves a one-line "not measured yet: run <command>" note in its block.
@@ -374,6 +375,19 @@ def gen_training(d: dict) -> str:
     )
 
 
+def gen_compute_curve(d: dict) -> str:
+    from .compute_curve import md_table
+
+    seeds = sorted({s for p in d["points"] for s in p["seeds"]})
+    return (
+        md_table(d["points"])
+        + "\n"
+        + "\n".join(d["findings"])
+        + f"\n\nSeeds {', '.join(map(str, seeds))}; test protocol on the ROM over MPC-ROM on the same cases.\n"
+        + _src("analysis/compute_curve.json", "; figure `analysis/figures/compute_curve.png`")
+    )
+
+
 def _bench(name: str, fn: Callable[[dict], str] | None = None, command: str | None = None):
     rel = f"benchmarks/results/{name}.json"
     return {
@@ -407,6 +421,12 @@ GENERATORS: dict[str, dict[str, Any]] = {
         "render": gen_goals,
     },
     "es_ray_scaling": _bench("es_ray_scaling", gen_es_ray_scaling),
+    "compute_curve": {
+        "source": "analysis/compute_curve.json",
+        "key": "points",
+        "command": "make compute-curve",
+        "render": gen_compute_curve,
+    },
     "plant": {
         "source": "analysis/results.json",
         "key": "energyplus",
@@ -430,8 +450,8 @@ def render_block(
     src = Path(g["source"])
     if src.parts[0] == "benchmarks" and results_dir is not None:
         path = Path(results_dir) / src.name
-    elif src.parts[0] == "analysis" and analysis_json is not None:
-        path = Path(analysis_json)
+    elif src.parts[0] == "analysis" and analysis_json is not None:  # results.json as given, the others beside it
+        path = Path(analysis_json) if src.name == "results.json" else Path(analysis_json).parent / src.name
     else:
         path = root / src
     if not path.is_file():
@@ -474,7 +494,11 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--readme", default=str(ROOT / "README.md"), help="markdown file to update (default: %(default)s)")
     ap.add_argument("--results", default=None, help="benchmark JSON folder (default: benchmarks/results)")
-    ap.add_argument("--analysis", default=None, help="evaluation results JSON (default: analysis/results.json)")
+    ap.add_argument(
+        "--analysis",
+        default=None,
+        help="evaluation results JSON (default: analysis/results.json); training.json and compute_curve.json beside it",
+    )
     ap.add_argument(
         "--check", action="store_true", help="write nothing; exit 1 when a block differs from what the sources give"
     )

@@ -34,6 +34,7 @@ import numpy as np
 
 from torchrl_bldg.cli import run_main
 
+from .compute_curve import md_section
 from .plant import md_rom_to_plant, plant_goal_sentences, plot_rounds
 from .sources import PLANT_LABEL, EvalRun, order_controllers, table_from_traces
 from .stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, goal_verdict, has_seeds, interval, seed_summary
@@ -476,6 +477,9 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
         + paper_sentences(comp, res)
         + [""]
     )
+    curve = out / "compute_curve.json"  # python -m analysis.compute_curve (make compute-curve)
+    if curve.is_file():
+        L += md_section(json.loads(curve.read_text()), "figures/compute_curve.png")
     kmd = ev.folder / "kpis.md"
     if kmd.is_file():
         L += ["## KPIs (mean per day; K·h, kWh, kW, s)", "", kmd.read_text(), ""]

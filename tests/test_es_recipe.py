@@ -197,6 +197,7 @@ def test_fine_tuning_ablation_is_a_hydra_sweep(tmp_path, capsys):
         ("es.population_size=1", "es.population_size=1: must be >= 2"),
         ("train.generations=0", "train.generations=0: must be a positive integer"),
         ("backend.name=slurm", "backend.name='slurm'"),
+        ("train.snapshot_env_steps=[100,0]", "snapshot_env_steps=[100, 0]: expected positive env-step counts"),
     ],
 )
 def test_config_errors_are_one_line_and_leave_no_folder(tmp_path, capsys, override, message):

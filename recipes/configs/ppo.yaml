@@ -50,6 +50,7 @@ train:
   keep_checkpoints: 3
   log_checkpoints: false    # also log each checkpoint to MLflow (6 MB each)
   env_steps_offset: null    # start the env-step axis here; null: where init_policy was saved (its meta env_steps; 0 from scratch), so the curves join (paper Fig. 2)
+  snapshot_env_steps: null  # [N, ...]: save the policy to snapshots/steps<N>/ when this run's env steps reach N (analysis.compute_curve)
 
 validation:                 # the ES protocol: fixed training days, each without DR and with one DR event (dr_seed)
   days: [[7, 2], [7, 7], [7, 10], [7, 14], [7, 17], [7, 21], [7, 24], [7, 29]]

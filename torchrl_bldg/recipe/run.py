@@ -79,6 +79,9 @@ class TrainConfig:
     keep_checkpoints: int = 3
     log_checkpoints: bool = True  # also log each checkpoint to MLflow
     env_steps_offset: Optional[int] = None  # start the env-step axis here; null: where init_policy was saved
+    # save the current policy to snapshots/steps<N>/ (with its env steps and wall time) each time this run's own
+    # env steps (after env_steps_offset) reach N: the quality-vs-compute curve (analysis.compute_curve)
+    snapshot_env_steps: Optional[list[int]] = None
 
     def __post_init__(self) -> None:
         for k in ("eval_every", "checkpoint_every", "keep_checkpoints"):
@@ -90,6 +93,8 @@ class TrainConfig:
             raise ValueError(f"max_wall_time_s={self.max_wall_time_s}: expected a positive number of seconds or null")
         if self.env_steps_offset is not None and self.env_steps_offset < 0:
             raise ValueError(f"env_steps_offset={self.env_steps_offset}: must be >= 0 or null")
+        if self.snapshot_env_steps is not None and not all(n > 0 for n in self.snapshot_env_steps):
+            raise ValueError(f"snapshot_env_steps={self.snapshot_env_steps}: expected positive env-step counts")
 
 
 @dataclass
@@ -389,6 +394,7 @@ class RecipeRun:
                     (self.env_steps - self.offset) // k > before // k if k else self.iteration % tr.eval_every == 0
                 ):
                     self.validate()
+                self._snapshots()
                 if last or self.iteration % tr.checkpoint_every == 0:
                     self.checkpoint()
                 bar.update(1)
@@ -402,6 +408,16 @@ class RecipeRun:
                     time.sleep(sleep)
         finally:
             bar.close()
+
+    def _snapshots(self) -> None:
+        """``snapshots/steps<N>/``: the policy at the first iteration boundary where this run's env steps
+        reach each ``train.snapshot_env_steps`` value N not saved yet (a resumed run keeps the ones it has)."""
+        done = self.env_steps - self.offset
+        for n in sorted(self.cfg.train.snapshot_env_steps or ()):
+            d = f"snapshots/steps{n}"
+            if n <= done and self._policy is not None and not (self.dir / d).is_dir():
+                meta = {"iteration": self.iteration, "env_steps": self.env_steps, "run_env_steps": done}
+                self.save_policy(self._policy, d, {**meta, "snapshot_env_steps": n, "wall_time_s": self.wall_time()})
 
     def checkpoint(self) -> Path:
         """Write ``checkpoints/ckpt_<iteration>.pt`` (+ checksum): the algorithm's ``state()`` plus

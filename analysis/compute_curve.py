@@ -1,0 +1,380 @@
+"""Quality vs compute: each learner's test cost on the ROM against its training budget.
+
+Usage (after ``make compute-curve-runs``; ``make compute-curve`` runs both)::
+
+    python -m analysis.compute_curve outputs/curve/curve [--reference outputs/evaluate/<run>] [--out analysis]
+
+The curve folder holds one run per learner and seed, ``<key>-s<seed>/`` (:data:`LEARNERS`), each of
+``max(CURVE_FRACTIONS)`` × its stage's default budget, with the policy saved at each fraction
+(``snapshots/steps<N>/``, ``train.snapshot_env_steps``). Every snapshot runs the test protocol on
+the ROM (``recipes/evaluate.py plant=rom`` on the reference evaluation's cases; one evaluation run
+``<curve>-eval``), and its cost is compared with MPC-ROM's on the same cases, taken from the
+reference evaluation (default: the one behind the committed ``analysis/results.json``; its
+``cases.json`` must equal the curve evaluation's). The budget axis of a warm-started learner
+(ES→PPO, ES→DPC) includes the ES stage it starts from (the ES run's 1× snapshot): env steps are the
+policy's env-step axis, wall time is the ES snapshot's plus the stage's own.
+
+A snapshot of a longer run is not a shorter run: schedules that span the run (DPC's cosine lr)
+are at a larger step size at the 1× snapshot than a 1× run ends with. With several seeds a point
+is the mean over seeds with the interval of :func:`analysis.stats.stratified_bootstrap_ci` (seeds
+and cases; one seed: cases only), and the ratio to MPC-ROM is paired by case.
+
+Writes ``compute_curve.json`` (points, runs, findings) and ``figures/compute_curve.png``;
+``analysis.report`` turns them into the report's "Quality vs compute" section.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from torchrl_bldg.cli import run_main
+
+from .sources import EvalRun, daily_costs
+from .stats import goal_verdict, stratified_bootstrap_ci
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_OUT = Path(__file__).resolve().parent
+#: run-folder key -> (curve label, env steps of its stage's default budget (1x), warm-started from the ES run)
+LEARNERS = {
+    "es": ("RL-ES", 150 * 128 * 2 * 288, False),
+    "es683": ("RL-ES (population 683)", 150 * 128 * 2 * 288, False),
+    "ppo": ("ES→PPO", 5_600_000, True),
+    "ppo-lr5e-6": ("ES→PPO (actor lr 5e-6)", 5_600_000, True),
+    "dpc": ("ES→DPC", 400 * 128 * 288, True),
+    "scratch": ("PPO from scratch", 5_600_000, False),
+}
+DAY_TYPES = (("dr", "DR", 1), ("non_dr", "non-DR", 0))
+PAPER_PPO = {"dr": 1.19, "non_dr": 1.08}  # the paper's RL-PPO / MPC-ROM
+DPC_GOAL = 1.05  # ES→DPC / MPC-ROM on DR days
+
+
+def _meta(policy_dir: Path) -> dict[str, Any]:
+    p = policy_dir / "policy.json"
+    if not p.is_file():
+        raise FileNotFoundError(f"{policy_dir}: no policy.json (not a saved policy)")
+    return json.loads(p.read_text()).get("meta") or {}
+
+
+def discover(curve: Path) -> list[dict[str, Any]]:
+    """Every snapshot of every run in ``curve`` with its learner, seed, fraction and budget axes."""
+    snaps = []
+    for run in sorted(p for p in curve.iterdir() if p.is_dir() and (p / "snapshots").is_dir()):
+        key, _, seed = run.name.rpartition("-s")
+        if key not in LEARNERS or not seed.isdigit():
+            raise ValueError(f"{run}: expected <learner>-s<seed> with learner in {sorted(LEARNERS)}")
+        label, unit, warm = LEARNERS[key]
+        cfg = yaml.safe_load((run / "config.yaml").read_text())
+        base_wall = 0.0
+        if warm:
+            init = cfg.get("init_policy")
+            if not init or not Path(init).is_dir():
+                raise ValueError(f"{run}: a warm-started curve run needs its init_policy folder (got {init!r})")
+            base_wall = float(_meta(Path(init)).get("wall_time_s") or 0.0)
+        summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
+        for d in sorted((run / "snapshots").iterdir()):
+            m = _meta(d)
+            snaps.append(
+                {
+                    "learner": label,
+                    "key": key,
+                    "seed": int(seed),
+                    "fraction": float(m["snapshot_env_steps"]) / unit,
+                    "env_steps": int(m["env_steps"]),
+                    "wall_time_s": base_wall + float(m["wall_time_s"]),
+                    "path": str(d),
+                    "run_dir": str(run),
+                    "mlflow_run_id": summary.get("mlflow_run_id"),
+                    "finished": summary.get("stopped") in ("completed", "max_wall_time"),
+                }
+            )
+    if not snaps:
+        raise FileNotFoundError(f"{curve}: no <learner>-s<seed>/snapshots/ (run `make compute-curve-runs` first)")
+    return snaps
+
+
+def entry_name(s: dict[str, Any]) -> str:
+    return f"{s['key']}@{s['fraction']:g}x#s{s['seed']}"
+
+
+def evaluate(snaps: list[dict[str, Any]], reference: Path, out_dir: Path, run_name: str) -> Path:
+    """Run the test protocol on the ROM for every snapshot (one ``recipes/evaluate.py`` run)."""
+    folder = out_dir / run_name
+    if (folder / "results.json").is_file():
+        done = json.loads((folder / "controllers.json").read_text())
+        if set(done) == {entry_name(s) for s in snaps}:
+            return folder  # the same snapshots, evaluated already
+    cfg = yaml.safe_load((reference / "config.yaml").read_text())
+    cases = cfg["cases"]
+    entries = [f"{entry_name(s)}={s['path']}" for s in snaps]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "evaluate.py"),
+        "--no-progress",
+        f"output_dir={out_dir}",
+        f"run_name={run_name}",
+        "plant=rom",
+        "force=true",
+        f"cases.days={json.dumps(cases['days']).replace(' ', '')}",
+        f"cases.dr_seed={cases['dr_seed']}",
+        f"controllers={json.dumps(entries, ensure_ascii=False).replace(', ', ',')}",
+        "tracking.experiment=bldg-curve",
+    ]
+    if cfg.get("env", {}).get("dataset"):
+        cmd.append(f"env.dataset={cfg['env']['dataset']}")
+    subprocess.run(cmd, check=True, cwd=ROOT)
+    return folder
+
+
+def points(snaps: list[dict[str, Any]], ev: Path, reference: Path) -> list[dict[str, Any]]:
+    """One point per learner and fraction: the mean over seeds, its interval and its ratio to MPC-ROM."""
+    ev_run, ref_run = EvalRun.load(ev), EvalRun.load(reference)
+    if ev_run.cases != ref_run.cases:
+        raise ValueError(f"{ev} and the reference {reference} ran different cases: the ratios would not pair")
+    d = daily_costs(ev_run.traces)
+    d = d[d["plant"] == "rom"]
+    r = daily_costs(ref_run.traces)
+    r = r[(r["plant"] == "rom") & (r["controller"] == "MPC-ROM")]
+    if r.empty:
+        raise ValueError(f"{reference}: no MPC-ROM on the ROM plant to compare with")
+    groups: dict[tuple[str, float], list[dict[str, Any]]] = {}
+    for s in snaps:
+        groups.setdefault((s["learner"], s["fraction"]), []).append(s)
+    out = []
+    for (learner, frac), g in sorted(groups.items()):
+        g = sorted(g, key=lambda s: s["seed"])
+        p: dict[str, Any] = {
+            "learner": learner,
+            "fraction": frac,
+            "seeds": [s["seed"] for s in g],
+            "env_steps": float(np.mean([s["env_steps"] for s in g])),
+            "wall_time_s": float(np.mean([s["wall_time_s"] for s in g])),
+            "ci95": {},
+            "ratio_to_mpc_rom": {"ci95": {}},
+            "per_seed": {},
+        }
+        for key, _, flag in DAY_TYPES:
+            ref = r[r["has_dr"] == flag].set_index("case")["cost"]
+            rows = []
+            for s in g:
+                x = d[(d["controller"] == entry_name(s)) & (d["has_dr"] == flag)].set_index("case")["cost"]
+                rows.append(x.reindex(ref.index).to_numpy())
+            m = np.vstack(rows)
+            if np.isnan(m).any():
+                raise ValueError(f"{ev}: {learner} at {frac:g}x lacks some of the reference's {key} cases")
+            p[key], ci = stratified_bootstrap_ci(m)
+            p["ci95"][key] = list(ci)
+            p["per_seed"][key] = [float(v) for v in m.mean(axis=1)]
+            rr, rci = stratified_bootstrap_ci(m, ref.to_numpy())
+            p["ratio_to_mpc_rom"][key], p["ratio_to_mpc_rom"]["ci95"][key] = rr, list(rci)
+        out.append(p)
+    return out
+
+
+def _series(pts: list[dict[str, Any]], learner: str) -> list[dict[str, Any]]:
+    return sorted((p for p in pts if p["learner"] == learner), key=lambda p: p["fraction"])
+
+
+def _fmt(p: dict[str, Any], key: str) -> str:
+    """``ratio× [lo–hi]`` of a point on one day type."""
+    r = p["ratio_to_mpc_rom"]
+    return f"{r[key]:.3f}× [{r['ci95'][key][0]:.3f}–{r['ci95'][key][1]:.3f}]"
+
+
+def _at(s: list[dict[str, Any]], frac: float) -> dict[str, Any]:
+    """The point of a series nearest to ``frac`` × the default budget."""
+    return min(s, key=lambda p: abs(math.log(p["fraction"] / frac)))
+
+
+def findings(pts: list[dict[str, Any]]) -> list[str]:
+    """The generated answers: does RL-PPO approach the paper's ratios as the budget grows (a compute
+    gap: it closes; a method gap: at the largest budget it keeps more than half of its gap at 1×),
+    and at which budget ES→DPC reaches ≤ 1.05× MPC-ROM on DR days."""
+    lines = []
+    for learner in ("ES→PPO", "ES→PPO (actor lr 5e-6)", "PPO from scratch"):
+        s = _series(pts, learner)
+        if not s:
+            continue
+        one, last = _at(s, 1.0), s[-1]
+        parts, kinds = [], []
+        for key, label, _ in DAY_TYPES:
+            paper = PAPER_PPO[key]
+            verdict = goal_verdict(last["ratio_to_mpc_rom"]["ci95"][key], upper=paper)
+            met = [p for p in s if goal_verdict(p["ratio_to_mpc_rom"]["ci95"][key], upper=paper) == "met"]
+            g1, gl = one["ratio_to_mpc_rom"][key] - paper, last["ratio_to_mpc_rom"][key] - paper
+            if met:
+                kind = f"reached at {met[0]['fraction']:g}×"
+            elif g1 > 0 and gl <= 0.5 * g1:
+                kind = f"gap to the paper {g1:+.3f} at {one['fraction']:g}× → {gl:+.3f}: narrowing, not closed"
+            else:
+                kind = f"gap to the paper {g1:+.3f} at {one['fraction']:g}× → {gl:+.3f}: not closing"
+            kinds.append("compute" if met else "narrowing" if "narrowing" in kind else "method")
+            parts.append(
+                f"{label} {_fmt(one, key)} at {one['fraction']:g}× → {_fmt(last, key)} at {last['fraction']:g}× "
+                f"(paper {paper:.2f}×: {verdict}; {kind})"
+            )
+        if learner == "ES→PPO":
+            word = (
+                "a compute gap (closes with budget)"
+                if set(kinds) == {"compute"}
+                else "a method gap at these settings (more budget does not close it)"
+                if set(kinds) == {"method"}
+                else "partly a compute gap ("
+                + ", ".join(f"{lab}: {k}" for (_, lab, _), k in zip(DAY_TYPES, kinds))
+                + ")"
+            )
+            parts.append(f"within {last['fraction']:g}× its default budget this is **{word}**")
+        lines.append(f"- {learner} / MPC-ROM on the ROM: " + "; ".join(parts) + ".")
+    s = _series(pts, "ES→DPC")
+    if s:
+        hit = [p for p in s if goal_verdict(p["ratio_to_mpc_rom"]["ci95"]["dr"], upper=DPC_GOAL) == "met"]
+        if hit:
+            p = hit[0]
+            lines.append(
+                f"- ES→DPC meets ≤ {DPC_GOAL:.2f}× MPC-ROM on DR days at **{p['fraction']:g}×** its default budget "
+                f"({_fmt(p, 'dr')}, {p['env_steps'] / 1e6:.1f} M env steps, {p['wall_time_s'] / 60:.0f} min)."
+            )
+        else:
+            b = min(s, key=lambda p: p["ratio_to_mpc_rom"]["dr"])
+            lines.append(
+                f"- ES→DPC does **not** meet ≤ {DPC_GOAL:.2f}× MPC-ROM on DR days within {s[-1]['fraction']:g}× its "
+                f"default budget: best {_fmt(b, 'dr')} at {b['fraction']:g}×."
+            )
+    return lines
+
+
+def md_table(pts: list[dict[str, Any]]) -> str:
+    """The curve as a markdown table (ratio to MPC-ROM on the ROM test cases, with intervals)."""
+    rows = [
+        "| learner | budget | seeds | env steps (M) | wall time (min) | DR / MPC-ROM | non-DR / MPC-ROM |",
+        "|---|---:|---|---:|---:|---:|---:|",
+    ]
+    for p in pts:
+        r = p["ratio_to_mpc_rom"]
+        cells = [f"{r[k]:.3f} [{r['ci95'][k][0]:.3f}–{r['ci95'][k][1]:.3f}]" for k in ("dr", "non_dr")]
+        rows.append(
+            f"| {p['learner']} | {p['fraction']:g}× | {','.join(map(str, p['seeds']))} | {p['env_steps'] / 1e6:.1f} | "
+            f"{p['wall_time_s'] / 60:.1f} | {cells[0]} | {cells[1]} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def plot(pts: list[dict[str, Any]], path: Path) -> Path:
+    """2 × 2: ratio to MPC-ROM (DR, non-DR) against env steps and against wall time, one line per learner."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharey="row")
+    for i, (key, label, _) in enumerate(DAY_TYPES):
+        for j, (x, xl) in enumerate((("env_steps", "env steps"), ("wall_time_s", "training wall time (min)"))):
+            ax = axes[i, j]
+            for learner in dict.fromkeys(p["learner"] for p in pts):
+                s = _series(pts, learner)
+                xs = np.array([p[x] for p in s]) / (60.0 if x == "wall_time_s" else 1.0)
+                y = np.array([p["ratio_to_mpc_rom"][key] for p in s])
+                lo = np.array([p["ratio_to_mpc_rom"]["ci95"][key][0] for p in s])
+                hi = np.array([p["ratio_to_mpc_rom"]["ci95"][key][1] for p in s])
+                (ln,) = ax.plot(xs, y, marker="o", label=learner)
+                ax.fill_between(xs, lo, hi, color=ln.get_color(), alpha=0.15)
+            ax.axhline(1.0, color="k", lw=0.8)
+            ax.axhline(PAPER_PPO[key], color="gray", ls="--", lw=0.8, label=f"paper RL-PPO {PAPER_PPO[key]:.2f}×")
+            if key == "dr":
+                ax.axhline(DPC_GOAL, color="gray", ls=":", lw=0.8, label=f"goal {DPC_GOAL:.2f}×")
+            ax.set_xscale("log")
+            ax.set_xlabel(xl)
+            ax.set_ylabel(f"{label} cost / MPC-ROM (ROM)")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Quality vs compute (test protocol on the ROM; band: 95 % interval)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def default_reference() -> Path:
+    src = json.loads((DEFAULT_OUT / "results.json").read_text()).get("source", {})
+    return Path(src.get("eval_dir", ""))
+
+
+def build(curve: Path, reference: Path, out: Path, eval_dir: Path) -> dict[str, Any]:
+    if not curve.is_dir():
+        raise FileNotFoundError(f"{curve}: not a curve folder (make compute-curve-runs writes outputs/curve/<run>)")
+    if not (reference / "cases.json").is_file():
+        raise FileNotFoundError(f"--reference {reference}: not an evaluation folder with MPC-ROM on the ROM")
+    snaps = discover(curve)
+    ev = evaluate(snaps, reference, eval_dir, f"{curve.name}-eval")
+    pts = points(snaps, ev, reference)
+    runs = {f"{s['key']}-s{s['seed']}": s["mlflow_run_id"] for s in snaps}
+    unfinished = sorted({Path(s["run_dir"]).name for s in snaps if not s["finished"]})
+    data = {
+        "curve_dir": str(curve),
+        "evaluation": str(ev),
+        "reference": str(reference),
+        "runs": runs,
+        "unfinished_runs": unfinished,
+        "budgets_1x_env_steps": {v[0]: v[1] for v in LEARNERS.values()},
+        "points": pts,
+    }
+    data["findings"] = findings(pts)
+    plot(pts, out / "figures" / "compute_curve.png")
+    (out / "compute_curve.json").write_text(json.dumps(data, indent=1, ensure_ascii=False) + "\n")
+    return data
+
+
+def md_section(data: dict[str, Any], fig_rel: str) -> list[str]:
+    """The report's "Quality vs compute" section from ``compute_curve.json``."""
+    seeds = sorted({s for p in data["points"] for s in p["seeds"]})
+    L = [
+        "## Quality vs compute",
+        "",
+        f"Generated by `python -m analysis.compute_curve {data['curve_dir']}`: every learner's policy saved at "
+        "fractions of its stage's default budget (one longer run per learner and seed, `make compute-curve-runs`), "
+        f"each on the test protocol on the ROM (evaluation `{data['evaluation']}`), over MPC-ROM on the same cases "
+        f"(`{data['reference']}`). Seeds: {', '.join(map(str, seeds))}; intervals over seeds and cases "
+        "(one seed: over cases only). Warm-started learners count the ES stage they start from.",
+        "",
+        f"![compute_curve]({fig_rel})",
+        "",
+        md_table(data["points"]),
+    ]
+    if data.get("unfinished_runs"):
+        L += [f"Runs stopped before their full budget: {', '.join(data['unfinished_runs'])}.", ""]
+    L += data["findings"] + [""]
+    L += ["MLflow runs (experiment `bldg-curve`): " + ", ".join(f"`{k}` {v}" for k, v in data["runs"].items()), ""]
+    return L
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m analysis.compute_curve", description=__doc__.split("\n\n")[0])
+    ap.add_argument("curve", help="the curve folder (outputs/curve/<run>) of make compute-curve-runs")
+    ap.add_argument(
+        "--reference",
+        default=None,
+        help="evaluation folder with MPC-ROM on the ROM, same cases (default: the one behind analysis/results.json)",
+    )
+    ap.add_argument(
+        "--out", default=str(DEFAULT_OUT), help="folder of compute_curve.json and figures/ (default: %(default)s)"
+    )
+    ap.add_argument("--eval-dir", default="outputs/evaluate", help="where the snapshots' evaluation run goes")
+    a = ap.parse_args(argv)
+    ref = Path(a.reference) if a.reference else default_reference()
+    data = build(Path(a.curve), ref, Path(a.out), Path(a.eval_dir))
+    print("\n".join(data["findings"]))
+    print(f"wrote {Path(a.out) / 'compute_curve.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_main(main))

@@ -1,0 +1,106 @@
+"""The quality-vs-compute curve end to end at tiny scale: ``train.snapshot_env_steps`` saves the
+policy at the first iteration boundary past each budget, and
+``analysis.compute_curve`` evaluates every snapshot on the reference evaluation's cases, with
+ratios that equal the two evaluations' own Table III numbers and budget axes read from the
+snapshots (a warm-started learner counting the ES stage it started from)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PER_GEN = 8 * 2 * 288  # ES population 8 x 2 days x 288 steps
+VAL = "validation.days=[[7,2]]"
+
+
+def _run(args: list[str], env: dict) -> None:
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+@pytest.fixture(scope="module")
+def curve(tmp_path_factory):
+    """A curve folder (ES 3 generations with 2 snapshots, DPC warm-started from the first) and a
+    reference evaluation with MPC-ROM on one test day."""
+    from torchrl_bldg.control.mpc import solver_available
+
+    tmp = tmp_path_factory.mktemp("curve")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MLFLOW_TRACKING_URI": f"sqlite:///{tmp / 'mlflow.db'}"}
+    c = tmp / "curve"
+    common = ["--no-progress", f"output_dir={c}", "tracking.register_name=null", VAL]
+    snaps = f"train.snapshot_env_steps=[{PER_GEN},{2 * PER_GEN + 1}]"
+    _run(["recipes/es.py", *common, "run_name=es-s0", "train.generations=3", "es.population_size=8", snaps], env)
+    init = c / "es-s0" / "snapshots" / f"steps{PER_GEN}"
+    dsnap = "train.snapshot_env_steps=[4608,9216]"  # DPC: 16 episodes x 288 per step
+    dpc = ["recipes/dpc.py", *common, "run_name=dpc-s0", f"init_policy={init}", "dpc.steps=2"]
+    _run([*dpc, "dpc.episodes_per_step=16", dsnap], env)
+    solver = "cyipopt" if solver_available("cyipopt") else "ripopt"
+    ref = ["recipes/evaluate.py", "--no-progress", "controllers=[mpc-rom]", "cases.days=[[8,2]]", "plant=rom"]
+    _run(
+        [*ref, f"output_dir={tmp}", "run_name=ref", "mpc.horizon=6", "mpc.resolve_every=48", f"mpc.solver={solver}"],
+        env,
+    )
+    return c, tmp / "ref", tmp, env
+
+
+def test_snapshots_at_the_first_boundary_past_each_budget(curve):
+    c, *_ = curve
+    got = {}
+    for d in sorted((c / "es-s0" / "snapshots").iterdir()):
+        meta = json.loads((d / "policy.json").read_text())["meta"]
+        got[d.name] = (meta["snapshot_env_steps"], meta["run_env_steps"], meta["iteration"])
+    # N = one generation: saved after generation 1; N = 2 generations + 1: after generation 3
+    assert got == {
+        f"steps{PER_GEN}": (PER_GEN, PER_GEN, 1),
+        f"steps{2 * PER_GEN + 1}": (2 * PER_GEN + 1, 3 * PER_GEN, 3),
+    }
+
+
+def test_curve_points_agree_with_the_evaluations(curve, monkeypatch):
+    from analysis import compute_curve as cc
+
+    c, ref, tmp, env = curve
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", env["MLFLOW_TRACKING_URI"])
+    data = cc.build(c, ref, tmp / "analysis", tmp / "evals")
+    snaps = {(s["key"], s["fraction"]): s for s in cc.discover(c)}
+    # fractions of the default budgets, env steps on the policy's axis, DPC's wall time includes ES's
+    es1 = snaps[("es", PER_GEN / cc.LEARNERS["es"][1])]
+    d1 = snaps[("dpc", 4608 / cc.LEARNERS["dpc"][1])]
+    assert es1["env_steps"] == PER_GEN and d1["env_steps"] == PER_GEN + 4608
+    assert d1["wall_time_s"] > es1["wall_time_s"]
+    # every point's ratio is its Table III cost over the reference's MPC-ROM cost
+    t3 = pd.read_csv(tmp / "evals" / "curve-eval" / "table_iii.csv").set_index("controller")
+    mpc = pd.read_csv(ref / "table_iii.csv").set_index("controller").loc["MPC-ROM"]
+    assert len(data["points"]) == 4
+    for p in data["points"]:
+        key = next(k for k, v in cc.LEARNERS.items() if v[0] == p["learner"])
+        row = t3.loc[cc.entry_name({"key": key, "fraction": p["fraction"], "seed": 0})]
+        for k in ("dr", "non_dr"):
+            assert p[k] == pytest.approx(row[k], rel=1e-9)
+            assert p["ratio_to_mpc_rom"][k] == pytest.approx(row[k] / mpc[k], rel=1e-9)
+    assert (tmp / "analysis" / "figures" / "compute_curve.png").stat().st_size > 10_000
+    assert any("ES→DPC" in line for line in data["findings"])
+    assert "## Quality vs compute" in cc.md_section(data, "figures/compute_curve.png")
+
+
+def test_reference_on_other_cases_is_refused(curve, monkeypatch, tmp_path):
+    from analysis import compute_curve as cc
+
+    c, ref, tmp, env = curve
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", env["MLFLOW_TRACKING_URI"])
+    other = tmp_path / "other"
+    other.mkdir()
+    for f in ref.iterdir():
+        if f.is_file():
+            (other / f.name).write_bytes(f.read_bytes())
+    cases = json.loads((other / "cases.json").read_text())
+    (other / "cases.json").write_text(json.dumps(cases[:1]))
+    with pytest.raises(ValueError, match="different cases"):
+        cc.build(c, other, tmp_path / "a", tmp / "evals")
