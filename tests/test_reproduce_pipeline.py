@@ -64,8 +64,13 @@ def test_all_stages_run_in_order_and_the_runs_are_merged(tmp_path):
     p, calls = run_pipeline(tmp_path)
     assert p.returncode == 0 and "PIPELINE-OK" in p.stdout, p.stderr[-2000:]
     per_seed = ["recipes/two_stage.py", "recipes/dpc.py", "recipes/dpc.py", "recipes/plant_refine.py"]
-    assert stages(calls) == [*per_seed, "recipes/es.py", "recipes/ppo.py", "-m", "recipes/evaluate.py", "-m"]
-    assert "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow --out outputs/evaluate/t-all" in calls[-1]
+    evals = ["recipes/evaluate.py", "recipes/evaluate.py"]  # the learners + classical; MPC on the refit ROM
+    assert stages(calls) == [*per_seed, "recipes/es.py", "recipes/ppo.py", "-m", *evals, "-m"]
+    refit = calls[-2]
+    assert "env.dataset=outputs/plant_refine/t-refine-s0/round1/data" in refit and "plant=energyplus" in refit
+    assert 'controllers=["MPC-ROM (refit 1)=mpc-rom","MPC-ROM-OF (refit 1)=mpc-rom-of"]' in refit
+    merge = "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow outputs/evaluate/t-refit"
+    assert f"{merge} --out outputs/evaluate/t-all" in calls[-1]
     assert "slow-done" in p.stdout  # the background run's log tail
 
 
