@@ -105,6 +105,17 @@ def entry_name(s: dict[str, Any]) -> str:
     return f"{s['key']}@{s['fraction']:g}x#s{s['seed']}"
 
 
+def _eval_config(folder: Path) -> dict[str, Any]:
+    """The ``recipes/evaluate.py`` config behind an evaluation folder (a merged folder,
+    :mod:`analysis.merge_eval`: the config of its first input that has one)."""
+    if (folder / "config.yaml").is_file():
+        return yaml.safe_load((folder / "config.yaml").read_text())
+    for src in json.loads((folder / "results.json").read_text()).get("merged_from") or []:
+        if Path(src).is_dir():
+            return _eval_config(Path(src))
+    raise FileNotFoundError(f"{folder}: no config.yaml (nor a merged input with one): its cases cannot be rerun")
+
+
 def evaluate(snaps: list[dict[str, Any]], reference: Path, out_dir: Path, run_name: str) -> Path:
     """Run the test protocol on the ROM for every snapshot (one ``recipes/evaluate.py`` run)."""
     folder = out_dir / run_name
@@ -112,7 +123,7 @@ def evaluate(snaps: list[dict[str, Any]], reference: Path, out_dir: Path, run_na
         done = json.loads((folder / "controllers.json").read_text())
         if set(done) == {entry_name(s) for s in snaps}:
             return folder  # the same snapshots, evaluated already
-    cfg = yaml.safe_load((reference / "config.yaml").read_text())
+    cfg = _eval_config(reference)
     cases = cfg["cases"]
     entries = [f"{entry_name(s)}={s['path']}" for s in snaps]
     cmd = [
