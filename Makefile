@@ -102,8 +102,10 @@ data: install
 # (SCRATCH_ENVS envs per batch, SCRATCH_BUDGET_S s each). Then the evaluation of every seed's best
 # policies (python -m torchrl_bldg.recipe.policies: <learner>#s<seed> entries) and of the classical
 # controllers on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README
-# tables. With the last re-identification round's ROM of the first seed (its round<k>/data), MPC-ROM and
-# MPC-ROM-OF run on the EnergyPlus plant too (rows "MPC-ROM (refit k)", "MPC-ROM-OF (refit k)"). SLOW_CONTROLLERS (MPC-LIN ~60 s per day, the oracle, the offset-free MPC with perfect and
+# tables. With the last re-identification round's ROM of the first seed (its round<k>/data), the MPCs of
+# REFIT_MPC run on the EnergyPlus plant too (rows "MPC-ROM (refit k)"; add mpc-rom-of for "MPC-ROM-OF (refit
+# k)": measured on the Tampa round-1 ROM, its NLP hits IPOPT's iteration cap at most steps of an afternoon,
+# hours per day, so it is not in the default). SLOW_CONTROLLERS (MPC-LIN ~60 s per day, the oracle, the offset-free MPC with perfect and
 # persistence forecasts) need no training: their evaluation on $(SLOW_PLANT) runs in the background
 # from the start, on one worker, while training uses one torch thread; analysis.merge_eval joins the
 # two evaluation runs (same cases). A failure of either stops the job (the other is stopped too) with
@@ -114,6 +116,7 @@ SEEDS ?= 0
 REFINE_ROUNDS ?= 1
 CLASSICAL ?= mpc-rom rule-based
 SLOW_CONTROLLERS ?= [mpc-lin,oracle,mpc-rom-of,mpc-rom-of-persistence]
+REFIT_MPC ?= mpc-rom
 SLOW_PLANT ?= both
 SCRATCH_ENVS ?= 1,8,64,512
 SCRATCH_BUDGET_S ?= 75
@@ -149,8 +152,9 @@ $(PY) recipes/es.py --no-progress -m es.lr=5e-6,1e-5,1e-6 seed=$$first init_poli
 $(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) seed=$$first 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); slow_status; \
 controllers=$$($(PY) -m torchrl_bldg.recipe.policies $(LEARNERS) --seeds $(SEEDS) --with $(CLASSICAL)); \
 $(PY) recipes/evaluate.py run_name=$(P_RUN) plant=both "controllers=$$controllers" $(P_EVAL); \
-refit=; if [ $(REFINE_ROUNDS) -gt 0 ]; then refit=$(EVAL)/$(P_RUN)-refit; \
-  $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-refit plant=energyplus env.dataset=outputs/plant_refine/$(P_RUN)-refine-s$$first/round$(REFINE_ROUNDS)/data 'controllers=["MPC-ROM (refit $(REFINE_ROUNDS))=mpc-rom","MPC-ROM-OF (refit $(REFINE_ROUNDS))=mpc-rom-of"]' $(P_EVAL); fi; \
+refit=; ctl=; for k in $(REFIT_MPC); do n=$$(echo $$k | tr a-z A-Z); ctl="$$ctl$${ctl:+,}\"$$n (refit $(REFINE_ROUNDS))=$$k\""; done; \
+if [ $(REFINE_ROUNDS) -gt 0 ] && [ -n "$$ctl" ]; then refit=$(EVAL)/$(P_RUN)-refit; \
+  $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-refit plant=energyplus env.dataset=outputs/plant_refine/$(P_RUN)-refine-s$$first/round$(REFINE_ROUNDS)/data "controllers=[$$ctl]" $(P_EVAL); fi; \
 { set +x; } 2>/dev/null; echo "make: waiting for the background evaluation ($$log)"; slow_status wait; \
 trap - EXIT; tail -n 2 $$log; set -x; \
 $(PY) -m analysis.merge_eval $(EVAL)/$(P_RUN) $(EVAL)/$(P_RUN)-slow $$refit --out $(EVAL)/$(P_RUN)-all

@@ -68,7 +68,7 @@ def test_all_stages_run_in_order_and_the_runs_are_merged(tmp_path):
     assert stages(calls) == [*per_seed, "recipes/es.py", "recipes/ppo.py", "-m", *evals, "-m"]
     refit = calls[-2]
     assert "env.dataset=outputs/plant_refine/t-refine-s0/round1/data" in refit and "plant=energyplus" in refit
-    assert 'controllers=["MPC-ROM (refit 1)=mpc-rom","MPC-ROM-OF (refit 1)=mpc-rom-of"]' in refit
+    assert 'controllers=["MPC-ROM (refit 1)=mpc-rom"]' in refit  # REFIT_MPC default
     merge = "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow outputs/evaluate/t-refit"
     assert f"{merge} --out outputs/evaluate/t-all" in calls[-1]
     assert "slow-done" in p.stdout  # the background run's log tail
