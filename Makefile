@@ -104,9 +104,9 @@ data: install
 # controllers on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README
 # tables. With the last re-identification round's ROM of the first seed (its round<k>/data), the MPCs of
 # REFIT_MPC run on the EnergyPlus plant too (rows "MPC-ROM (refit k)"; add mpc-rom-of for "MPC-ROM-OF (refit
-# k)": measured on the Tampa round-1 ROM, its NLP hits IPOPT's iteration cap at most steps of an afternoon,
-# hours per day, so it is not in the default). SLOW_CONTROLLERS (MPC-LIN ~60 s per day, the oracle, the offset-free MPC with perfect and
-# persistence forecasts) need no training: their evaluation on $(SLOW_PLANT) runs in the background
+# k)": on the Tampa round-1 ROM its NLP hit IPOPT's 500-iteration cap at 67 daytime steps of the first
+# test day, hours per day, so it is not in the default). SLOW_CONTROLLERS (MPC-LIN ~60 s per day, the
+# oracle, the offset-free MPC with perfect and persistence forecasts) need no training: their evaluation on $(SLOW_PLANT) runs in the background
 # from the start, on one worker, while training uses one torch thread; analysis.merge_eval joins the
 # two evaluation runs (same cases). A failure of either stops the job (the other is stopped too) with
 # a non-zero exit status; the background run's status is checked after every training stage, so its
