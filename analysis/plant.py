@@ -30,6 +30,8 @@ PLANT_GOALS = (
     ("plant cost ≤ 1.10× its own ROM cost", PLANT_OVER_ROM, 1.10),
 )
 ROUND = re.compile(r"^ES→DPC \(refit (?P<k>[0-9]+)\)$")
+#: an MPC on the re-identified ROM of round k (``make reproduce``'s REFIT_MPC evaluation)
+REFIT_MPC = re.compile(r"^(?P<mpc>MPC-ROM(?:-OF)?) \(refit (?P<k>[0-9]+)\)$")
 
 
 def _ratio(res: dict, name: str, key: str, ref: str) -> tuple[float | None, tuple[float, float] | None]:
@@ -93,6 +95,28 @@ def md_rom_to_plant(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def refit_mpc_sentences(res: dict) -> list[str]:
+    """For each MPC evaluated with a re-identified ROM (``MPC-ROM (refit k)``): its EnergyPlus cost
+    against the same MPC on the shipped ROM, and the round's learner ``ES→DPC (refit k)`` over it
+    (the comparison at equal model knowledge)."""
+    ep, out = res.get("energyplus", {}), []
+    for name in order_controllers(n for n in ep if REFIT_MPC.match(n)):
+        m = REFIT_MPC.match(name)
+        nominal, learner = ep.get(m["mpc"]), ep.get(f"ES→DPC (refit {m['k']})")
+        parts = []
+        for key, label in DAY_TYPES:
+            c = ep[name][key]
+            txt = f"{label} {c:.2f}"
+            if nominal:
+                change = 100 * (c / nominal[key] - 1)
+                txt += f" ({change:+.1f} % against {m['mpc']} on the shipped ROM, {nominal[key]:.2f})"
+            if learner:
+                txt += f", ES→DPC (refit {m['k']}) / {name} = {learner[key] / c:.3f}×"
+            parts.append(txt)
+        out.append(f"- {name} (the MPC on round {m['k']}'s re-identified ROM), EnergyPlus: " + "; ".join(parts) + ".")
+    return out
+
+
 def refit_rounds(res: dict) -> dict[int, str]:
     """``{round: row}``: 0 = ``ES→DPC``, k = ``ES→DPC (refit k)`` (rows on EnergyPlus)."""
     ep = res.get("energyplus", {})
@@ -133,4 +157,11 @@ def plot_rounds(res: dict, path: Path) -> dict[str, Any]:
     return {"path": str(path), "rounds": {k: rounds[k] for k in ks}}
 
 
-__all__ = ["PLANT_GOALS", "md_rom_to_plant", "plant_goal_sentences", "plot_rounds", "refit_rounds"]
+__all__ = [
+    "PLANT_GOALS",
+    "md_rom_to_plant",
+    "plant_goal_sentences",
+    "plot_rounds",
+    "refit_mpc_sentences",
+    "refit_rounds",
+]

@@ -298,14 +298,14 @@ def gen_goals(res: dict) -> str:
 
 def gen_plant(res: dict) -> str:
     """The ROM → EnergyPlus table and the best learner against the plant goals (as in the report)."""
-    from .plant import md_rom_to_plant, plant_goal_sentences
+    from .plant import md_rom_to_plant, plant_goal_sentences, refit_mpc_sentences
     from .report import learners
 
     plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
     return (
         md_rom_to_plant(plants)
         + "\n"
-        + "\n".join(plant_goal_sentences(plants, learners(plants)))
+        + "\n".join(plant_goal_sentences(plants, learners(plants)) + refit_mpc_sentences(plants))
         + "\n"
         + _src("analysis/results.json", _eval_runs(res))
     )

@@ -108,3 +108,18 @@ def test_env_block_shows_the_ensemble_column_when_measured():
     md = gen_env_throughput(d)
     assert "lean, 16-ROM ensemble" in md and "| 64 | 1,000 | 1,000 | 900 | 0.90× | 500 |" in md
     assert "16-member ROM ensemble ≥ 0.8× the single-ROM throughput at the largest B (CPU time) — **met**" in md
+
+
+def test_refit_mpc_sentences_compare_at_equal_model_knowledge():
+    from analysis.plant import refit_mpc_sentences
+
+    ep = {
+        "MPC-ROM": {"dr": 130.0, "non_dr": 160.0},
+        "MPC-ROM (refit 1)": {"dr": 117.0, "non_dr": 120.0},
+        "ES→DPC (refit 1)": {"dr": 105.3, "non_dr": 126.0},
+    }
+    (line,) = refit_mpc_sentences({"energyplus": ep})
+    assert line.startswith("- MPC-ROM (refit 1) (the MPC on round 1's re-identified ROM), EnergyPlus: DR 117.00")
+    assert "(-10.0 % against MPC-ROM on the shipped ROM, 130.00)" in line and "= 0.900×" in line  # 105.3 / 117
+    assert "(-25.0 % against MPC-ROM on the shipped ROM, 160.00)" in line and "= 1.050×" in line  # 126 / 120
+    assert refit_mpc_sentences({"energyplus": {"MPC-ROM": ep["MPC-ROM"]}}) == []
