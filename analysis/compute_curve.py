@@ -205,10 +205,31 @@ def _at(s: list[dict[str, Any]], frac: float) -> dict[str, Any]:
     return min(s, key=lambda p: abs(math.log(p["fraction"] / frac)))
 
 
+#: the share of its 1× gap to the paper a learner must close by its largest budget to count as closing
+CLOSING_SHARE = 0.25
+
+
+def _per_doubling(s: list[dict[str, Any]], key: str) -> float | None:
+    """The local rate: change of the ratio to MPC-ROM per doubling of the budget between the two
+    largest budgets of a series."""
+    if len(s) < 2:
+        return None
+    a, b = s[-2], s[-1]
+    return (b["ratio_to_mpc_rom"][key] - a["ratio_to_mpc_rom"][key]) / math.log2(b["fraction"] / a["fraction"])
+
+
 def findings(pts: list[dict[str, Any]]) -> list[str]:
-    """The generated answers: does RL-PPO approach the paper's ratios as the budget grows (a compute
-    gap: it closes; a method gap: at the largest budget it keeps more than half of its gap at 1×),
-    and at which budget ES→DPC reaches ≤ 1.05× MPC-ROM on DR days."""
+    """The generated answers: does RL-PPO approach the paper's ratios as the budget grows, and at
+    which budget ES→DPC reaches ≤ 1.05× MPC-ROM on DR days.
+
+    Per day type the gap to the paper's ratio at 1× and at the largest budget: **reached** where a
+    budget's interval is inside the paper's ratio; **closing** where the largest budget closes at
+    least :data:`CLOSING_SHARE` of the 1× gap (with the change per doubling between the two largest
+    budgets, and the budget at which that rate would reach the paper from the largest one: an
+    extrapolation, labelled so); **not closing** otherwise. For ES→PPO: a compute gap when every
+    day type is reached, closing (not closed) when every day type is reached or closing, a method
+    gap when none is.
+    """
     lines = []
     for learner in ("ES→PPO", "ES→PPO (actor lr 5e-6)", "PPO from scratch"):
         s = _series(pts, learner)
@@ -221,28 +242,34 @@ def findings(pts: list[dict[str, Any]]) -> list[str]:
             verdict = goal_verdict(last["ratio_to_mpc_rom"]["ci95"][key], upper=paper)
             met = [p for p in s if goal_verdict(p["ratio_to_mpc_rom"]["ci95"][key], upper=paper) == "met"]
             g1, gl = one["ratio_to_mpc_rom"][key] - paper, last["ratio_to_mpc_rom"][key] - paper
+            slope = _per_doubling(s, key)
             if met:
-                kind = f"reached at {met[0]['fraction']:g}×"
-            elif g1 > 0 and gl <= 0.5 * g1:
-                kind = f"gap to the paper {g1:+.3f} at {one['fraction']:g}× → {gl:+.3f}: narrowing, not closed"
+                kind, word = f"reached at {met[0]['fraction']:g}×", "reached"
+            elif g1 > 0 and last["fraction"] > one["fraction"] and (g1 - gl) >= CLOSING_SHARE * g1:
+                kind, word = f"{100 * (g1 - gl) / g1:.0f} % of the {one['fraction']:g}× gap closed", "closing"
+                if slope is not None and slope < 0:
+                    at = last["fraction"] * 2.0 ** (gl / -slope)
+                    kind += f", {slope:+.3f} per doubling at the end: the paper's ratio at ≈ {at:.0f}× if that held"
             else:
-                kind = f"gap to the paper {g1:+.3f} at {one['fraction']:g}× → {gl:+.3f}: not closing"
-            kinds.append("compute" if met else "narrowing" if "narrowing" in kind else "method")
+                kind, word = f"gap {g1:+.3f} at {one['fraction']:g}× → {gl:+.3f}", "not closing"
+            kinds.append(word)
             parts.append(
                 f"{label} {_fmt(one, key)} at {one['fraction']:g}× → {_fmt(last, key)} at {last['fraction']:g}× "
                 f"(paper {paper:.2f}×: {verdict}; {kind})"
             )
         if learner == "ES→PPO":
-            word = (
-                "a compute gap (closes with budget)"
-                if set(kinds) == {"compute"}
+            gap = (
+                "a compute gap (closed within the budgets measured)"
+                if set(kinds) == {"reached"}
+                else f"a compute gap so far: closing with budget, not closed within {last['fraction']:g}×"
+                if "not closing" not in kinds
                 else "a method gap at these settings (more budget does not close it)"
-                if set(kinds) == {"method"}
+                if set(kinds) == {"not closing"}
                 else "partly a compute gap ("
                 + ", ".join(f"{lab}: {k}" for (_, lab, _), k in zip(DAY_TYPES, kinds))
                 + ")"
             )
-            parts.append(f"within {last['fraction']:g}× its default budget this is **{word}**")
+            parts.append(f"within {last['fraction']:g}× its default budget this is **{gap}**")
         lines.append(f"- {learner} / MPC-ROM on the ROM: " + "; ".join(parts) + ".")
     s = _series(pts, "ES→DPC")
     if s:

@@ -104,3 +104,26 @@ def test_reference_on_other_cases_is_refused(curve, monkeypatch, tmp_path):
     (other / "cases.json").write_text(json.dumps(cases[:1]))
     with pytest.raises(ValueError, match="different cases"):
         cc.build(c, other, tmp_path / "a", tmp / "evals")
+
+
+def _pt(learner, frac, dr, non_dr, half=0.01):
+    r = {"dr": dr, "non_dr": non_dr, "ci95": {"dr": [dr - half, dr + half], "non_dr": [non_dr - half, non_dr + half]}}
+    return {"learner": learner, "fraction": frac, "seeds": [0], "env_steps": 1e6 * frac, "wall_time_s": 60.0 * frac,
+            "ratio_to_mpc_rom": r}  # fmt: skip
+
+
+def test_findings_classify_the_gap_from_the_numbers():
+    from analysis.compute_curve import findings
+
+    # DR: 1.59 -> 1.39 (1x -> 2x), -0.2 per doubling, gap 0.2 left: the paper's 1.19 at 2 * 2**1 = 4x;
+    # non-DR: 1.10 -> 1.099, not closing; ES->DPC meets 1.05 on DR days at 2x (interval 1.03-1.05)
+    pts = [_pt("ES→PPO", 1.0, 1.59, 1.10), _pt("ES→PPO", 2.0, 1.39, 1.099)]
+    pts += [_pt("ES→DPC", 1.0, 1.10, 1.0), _pt("ES→DPC", 2.0, 1.04, 1.0)]
+    lines = findings(pts)
+    ppo = next(line for line in lines if line.startswith("- ES→PPO"))
+    assert "50 % of the 1× gap closed, -0.200 per doubling at the end: the paper's ratio at ≈ 4×" in ppo
+    assert "non-DR" in ppo and "not closing" in ppo and "partly a compute gap (DR: closing, non-DR: not closing)" in ppo
+    assert any("ES→DPC meets ≤ 1.05× MPC-ROM on DR days at **2×**" in line for line in lines)
+    # the paper's ratios inside both intervals at 2x: a compute gap, closed
+    closed = findings([_pt("ES→PPO", 1.0, 1.5, 1.2), _pt("ES→PPO", 2.0, 1.15, 1.05)])
+    assert "**a compute gap (closed within the budgets measured)**" in closed[0] and "reached at 2×" in closed[0]
