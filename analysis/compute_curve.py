@@ -305,33 +305,51 @@ def md_table(pts: list[dict[str, Any]]) -> str:
     return "\n".join(rows) + "\n"
 
 
+#: the figure's ratio axis stops here; points above it are drawn on the edge as triangles with their value
+Y_MAX = 2.5
+
+
 def plot(pts: list[dict[str, Any]], path: Path) -> Path:
-    """2 × 2: ratio to MPC-ROM (DR, non-DR) against env steps and against wall time, one line per learner."""
+    """2 × 2: ratio to MPC-ROM (DR, non-DR) against env steps and against wall time, one line per
+    learner with its interval band; the ratio axis is cut at :data:`Y_MAX` (points above it: ▲ on
+    the edge, labelled with their value)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharey="row")
     for i, (key, label, _) in enumerate(DAY_TYPES):
-        for j, (x, xl) in enumerate((("env_steps", "env steps"), ("wall_time_s", "training wall time (min)"))):
+        for j, (x, xl, scale) in enumerate(
+            (("env_steps", "env steps (M)", 1e6), ("wall_time_s", "training wall time (min)", 60.0))
+        ):
             ax = axes[i, j]
             for learner in dict.fromkeys(p["learner"] for p in pts):
                 s = _series(pts, learner)
-                xs = np.array([p[x] for p in s]) / (60.0 if x == "wall_time_s" else 1.0)
+                xs = np.array([p[x] for p in s]) / scale
                 y = np.array([p["ratio_to_mpc_rom"][key] for p in s])
                 lo = np.array([p["ratio_to_mpc_rom"]["ci95"][key][0] for p in s])
                 hi = np.array([p["ratio_to_mpc_rom"]["ci95"][key][1] for p in s])
-                (ln,) = ax.plot(xs, y, marker="o", label=learner)
-                ax.fill_between(xs, lo, hi, color=ln.get_color(), alpha=0.15)
+                (ln,) = ax.plot(xs, np.minimum(y, Y_MAX), marker="o", label=learner)
+                ax.fill_between(xs, np.minimum(lo, Y_MAX), np.minimum(hi, Y_MAX), color=ln.get_color(), alpha=0.15)
+                for xv, yv in zip(xs, y):
+                    if yv > Y_MAX:
+                        ax.plot([xv], [Y_MAX], marker="^", color=ln.get_color(), ms=9)
+                        txt = f"{yv:,.0f}×" if yv >= 100 else f"{yv:.2f}×"
+                        kw = {"textcoords": "offset points", "xytext": (0, -14), "ha": "center", "fontsize": 7}
+                        ax.annotate(txt, (xv, Y_MAX), color=ln.get_color(), **kw)
             ax.axhline(1.0, color="k", lw=0.8)
             ax.axhline(PAPER_PPO[key], color="gray", ls="--", lw=0.8, label=f"paper RL-PPO {PAPER_PPO[key]:.2f}×")
             if key == "dr":
                 ax.axhline(DPC_GOAL, color="gray", ls=":", lw=0.8, label=f"goal {DPC_GOAL:.2f}×")
             ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_ylim(0.9, Y_MAX + 0.05)
             ax.set_xlabel(xl)
             ax.set_ylabel(f"{label} cost / MPC-ROM (ROM)")
-            ax.grid(alpha=0.3)
+            ax.grid(alpha=0.3, which="both")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("Quality vs compute (test protocol on the ROM; band: 95 % interval)")
     fig.tight_layout()
