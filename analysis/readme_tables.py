@@ -378,12 +378,12 @@ def gen_training(d: dict) -> str:
 def gen_compute_curve(d: dict) -> str:
     from .compute_curve import md_table
 
-    seeds = sorted({s for p in d["points"] for s in p["seeds"]})
     return (
         md_table(d["points"])
         + "\n"
         + "\n".join(d["findings"])
-        + f"\n\nSeeds {', '.join(map(str, seeds))}; test protocol on the ROM over MPC-ROM on the same cases.\n"
+        + "\n\nTest protocol on the ROM over MPC-ROM on the same cases; a row's interval is over its seeds and the"
+        " cases (one seed: over the cases).\n"
         + _src("analysis/compute_curve.json", "; figure `analysis/figures/compute_curve.png`")
     )
 

@@ -127,3 +127,6 @@ def test_findings_classify_the_gap_from_the_numbers():
     # the paper's ratios inside both intervals at 2x: a compute gap, closed
     closed = findings([_pt("ES→PPO", 1.0, 1.5, 1.2), _pt("ES→PPO", 2.0, 1.15, 1.05)])
     assert "**a compute gap (closed within the budgets measured)**" in closed[0] and "reached at 2×" in closed[0]
+    # ES->DPC's best mean inside the goal, its interval across it: undecided, not met
+    (dpc,) = findings([_pt("ES→DPC", 1.0, 1.10, 1.0), _pt("ES→DPC", 2.0, 1.045, 1.0, half=0.02)])
+    assert "best 1.045× [1.025–1.065] at 2× (**undecided**: the mean is inside the goal" in dpc
