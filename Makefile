@@ -195,7 +195,8 @@ reproduce-quick: install ipopt-or-ripopt
 # es683 (ES at the paper's population 683, the same env-step budget). Runs in $(CURVE)/<learner>-s<seed>,
 # MLflow experiment bldg-curve, nothing registered. Cost on a quiet 2-core machine at 4x, one seed: es ~15 min,
 # ppo and scratch ~55 min each, dpc ~50 min, es683 ~10 min: about 4 h per seed, so run it once (the
-# runs of one seed and learner are independent make calls: CURVE_LEARNERS=... CURVE_SEEDS=...).
+# runs of one seed and learner are independent make calls: CURVE_LEARNERS=... CURVE_SEEDS=...). A run that
+# completed is kept; one that was cut (its checkpoints/, no completed summary) is resumed (--resume).
 CURVE_RUN ?= curve
 CURVE := outputs/curve/$(CURVE_RUN)
 CURVE_SEEDS ?= 0 1 2
@@ -208,14 +209,16 @@ curve_int = $(shell awk 'BEGIN{x=$(1); printf "%d", (x==int(x))?x:int(x)+1}')
 
 compute-curve-runs: install
 	@set -e; set -x; for s in $(CURVE_SEEDS); do for l in $(CURVE_LEARNERS); do \
-	  init=$(CURVE)/es-s$$s/snapshots/steps11059200; \
+	  init=$(CURVE)/es-s$$s/snapshots/steps11059200; d=$(CURVE)/$$l-s$$s; res=; \
+	  if grep -qs '"stopped": "completed"' $$d/summary.json; then echo "make: $$d completed, kept"; continue; fi; \
+	  if [ -d $$d/checkpoints ]; then res="--resume $$d"; fi; \
 	  case $$l in \
-	    es) $(PY) recipes/es.py $(CURVE_ARGS) seed=$$s run_name=es-s$$s train.generations=$(call curve_int,150*$(curve_max)) $(call curve_snaps,11059200) ;; \
-	    es683) $(PY) recipes/es.py $(CURVE_ARGS) seed=$$s run_name=es683-s$$s es.population_size=683 train.generations=$(call curve_int,150*128*$(curve_max)/683) $(call curve_snaps,11059200) ;; \
-	    ppo) $(PY) recipes/ppo.py $(CURVE_ARGS) seed=$$s run_name=ppo-s$$s init_policy=$$init train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
-	    ppo-lr5e-6) $(PY) recipes/ppo.py $(CURVE_ARGS) seed=$$s run_name=ppo-lr5e-6-s$$s init_policy=$$init ppo.actor_lr=5e-6 train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
-	    dpc) $(PY) recipes/dpc.py $(CURVE_ARGS) seed=$$s run_name=dpc-s$$s init_policy=$$init dpc.steps=$(call curve_int,400*$(curve_max)) $(call curve_snaps,14745600) ;; \
-	    scratch) $(PY) recipes/ppo.py $(CURVE_ARGS) seed=$$s run_name=scratch-s$$s ppo.actor_lr=3e-4 train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
+	    es) $(PY) recipes/es.py $$res $(CURVE_ARGS) seed=$$s run_name=es-s$$s train.generations=$(call curve_int,150*$(curve_max)) $(call curve_snaps,11059200) ;; \
+	    es683) $(PY) recipes/es.py $$res $(CURVE_ARGS) seed=$$s run_name=es683-s$$s es.population_size=683 train.generations=$(call curve_int,150*128*$(curve_max)/683) $(call curve_snaps,11059200) ;; \
+	    ppo) $(PY) recipes/ppo.py $$res $(CURVE_ARGS) seed=$$s run_name=ppo-s$$s init_policy=$$init train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
+	    ppo-lr5e-6) $(PY) recipes/ppo.py $$res $(CURVE_ARGS) seed=$$s run_name=ppo-lr5e-6-s$$s init_policy=$$init ppo.actor_lr=5e-6 train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
+	    dpc) $(PY) recipes/dpc.py $$res $(CURVE_ARGS) seed=$$s run_name=dpc-s$$s init_policy=$$init dpc.steps=$(call curve_int,400*$(curve_max)) $(call curve_snaps,14745600) ;; \
+	    scratch) $(PY) recipes/ppo.py $$res $(CURVE_ARGS) seed=$$s run_name=scratch-s$$s ppo.actor_lr=3e-4 train.total_env_steps=$(call curve_int,5600000*$(curve_max)) train.eval_every_env_steps=368640 $(call curve_snaps,5600000) ;; \
 	    *) echo "make: unknown CURVE_LEARNERS entry $$l (es es683 ppo ppo-lr5e-6 dpc scratch)" >&2; exit 2 ;; \
 	  esac; done; done
 

@@ -117,29 +117,31 @@ def test_a_failed_foreground_stage_stops_the_job_and_the_background_run(tmp_path
 
 def test_compute_curve_runs_budgets_and_snapshots(tmp_path):
     """`make compute-curve-runs`: each learner's run is max(CURVE_FRACTIONS) x its stage's default
-    budget with a snapshot at every fraction, and the warm-started ones start from the ES run's 1x."""
+    budget with a snapshot at every fraction, the warm-started ones start from the ES run's 1x; a
+    completed run is kept, a cut one (checkpoints, no completed summary) resumed."""
     py = tmp_path / "fakepy"
     py.write_text('#!/bin/bash\necho "fake: $*" >> "$CALLS"\n')
     py.chmod(0o755)
-    calls = tmp_path / "calls.txt"
+    calls, curve = tmp_path / "calls.txt", tmp_path / "curve"
+    (curve / "es683-s1").mkdir(parents=True)
+    (curve / "es683-s1" / "summary.json").write_text('{\n "stopped": "completed"\n}')
+    (curve / "dpc-s1" / "checkpoints").mkdir(parents=True)
     parent = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
     # -o install: the set-up prerequisite is not remade
     args = ["make", "-s", "-f", str(ROOT / "Makefile"), "compute-curve-runs", f"PY={py}", "CURVE_SEEDS=0 1"]
-    args += ["CURVE_FRACTIONS=0.5 1 2", "CURVE_LEARNERS=es es683 ppo dpc", "-o", "install"]
+    args += [f"CURVE={curve}", "CURVE_FRACTIONS=0.5 1 2", "CURVE_LEARNERS=es es683 ppo dpc", "-o", "install"]
     p = subprocess.run(args, cwd=ROOT, env={**parent, "CALLS": str(calls)}, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     lines = calls.read_text().splitlines()
-    assert len(lines) == 8 and [ln.split("run_name=")[1].split()[0] for ln in lines[:4]] == [
-        "es-s0",
-        "es683-s0",
-        "ppo-s0",
-        "dpc-s0",
-    ]
+    names = [ln.split("run_name=")[1].split()[0] for ln in lines]
+    assert names == ["es-s0", "es683-s0", "ppo-s0", "dpc-s0", "es-s1", "ppo-s1", "dpc-s1"]  # es683-s1 kept
     es, es683, ppo, dpc = lines[:4]
     assert "train.generations=300 " in es and "train.snapshot_env_steps=[5529600,11059200,22118400]" in es
     assert "es.population_size=683 train.generations=57 " in es683  # ceil(150 * 128 * 2 / 683)
     assert "train.total_env_steps=11200000 " in ppo and "[2800000,5600000,11200000]" in ppo
     assert "dpc.steps=800 " in dpc and "[7372800,14745600,29491200]" in dpc
     for ln in (ppo, dpc):
-        assert "init_policy=outputs/curve/curve/es-s0/snapshots/steps11059200" in ln
+        assert f"init_policy={curve}/es-s0/snapshots/steps11059200" in ln
+    assert "--resume" not in " ".join(lines[:6]) and f"--resume {curve}/dpc-s1 " in lines[6]
     assert "seed=1" in lines[4] and "tracking.register_name=null" in lines[4]
+    assert f"{curve}/es683-s1 completed, kept" in p.stdout + p.stderr
