@@ -34,12 +34,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import yaml
 
 from torchrl_bldg.cli import run_main
+from torchrl_bldg.tracking.registry import load_policy_meta
 
-from .sources import EvalRun, daily_costs
-from .stats import goal_verdict, stratified_bootstrap_ci
+from .sources import EvalRun, daily_costs, seed_name
+from .stats import _case_matrix, goal_verdict, stratified_bootstrap_ci
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = Path(__file__).resolve().parent
@@ -57,13 +59,6 @@ PAPER_PPO = {"dr": 1.19, "non_dr": 1.08}  # the paper's RL-PPO / MPC-ROM
 DPC_GOAL = 1.05  # ES→DPC / MPC-ROM on DR days
 
 
-def _meta(policy_dir: Path) -> dict[str, Any]:
-    p = policy_dir / "policy.json"
-    if not p.is_file():
-        raise FileNotFoundError(f"{policy_dir}: no policy.json (not a saved policy)")
-    return json.loads(p.read_text()).get("meta") or {}
-
-
 def discover(curve: Path) -> list[dict[str, Any]]:
     """Every snapshot of every run in ``curve`` with its learner, seed, fraction and budget axes."""
     snaps = []
@@ -78,10 +73,10 @@ def discover(curve: Path) -> list[dict[str, Any]]:
             init = cfg.get("init_policy")
             if not init or not Path(init).is_dir():
                 raise ValueError(f"{run}: a warm-started curve run needs its init_policy folder (got {init!r})")
-            base_wall = float(_meta(Path(init)).get("wall_time_s") or 0.0)
+            base_wall = float(load_policy_meta(Path(init)).get("wall_time_s") or 0.0)
         summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
         for d in sorted((run / "snapshots").iterdir()):
-            m = _meta(d)
+            m = load_policy_meta(d)
             snaps.append(
                 {
                     "learner": label,
@@ -102,7 +97,8 @@ def discover(curve: Path) -> list[dict[str, Any]]:
 
 
 def entry_name(s: dict[str, Any]) -> str:
-    return f"{s['key']}@{s['fraction']:g}x#s{s['seed']}"
+    """The snapshot's controller name in the curve evaluation: ``<key>@<fraction>x#s<seed>``."""
+    return seed_name(f"{s['key']}@{s['fraction']:g}x", s["seed"])
 
 
 def _eval_config(folder: Path) -> dict[str, Any]:
@@ -151,11 +147,11 @@ def points(snaps: list[dict[str, Any]], ev: Path, reference: Path) -> list[dict[
     if ev_run.cases != ref_run.cases:
         raise ValueError(f"{ev} and the reference {reference} ran different cases: the ratios would not pair")
     d = daily_costs(ev_run.traces)
-    d = d[d["plant"] == "rom"]
     r = daily_costs(ref_run.traces)
     r = r[(r["plant"] == "rom") & (r["controller"] == "MPC-ROM")]
     if r.empty:
         raise ValueError(f"{reference}: no MPC-ROM on the ROM plant to compare with")
+    both = pd.concat([d[d["plant"] == "rom"], r], ignore_index=True)  # the snapshots and MPC-ROM, paired by case
     groups: dict[tuple[str, float], list[dict[str, Any]]] = {}
     for s in snaps:
         groups.setdefault((s["learner"], s["fraction"]), []).append(s)
@@ -173,18 +169,12 @@ def points(snaps: list[dict[str, Any]], ev: Path, reference: Path) -> list[dict[
             "per_seed": {},
         }
         for key, _, flag in DAY_TYPES:
-            ref = r[r["has_dr"] == flag].set_index("case")["cost"]
-            rows = []
-            for s in g:
-                x = d[(d["controller"] == entry_name(s)) & (d["has_dr"] == flag)].set_index("case")["cost"]
-                rows.append(x.reindex(ref.index).to_numpy())
-            m = np.vstack(rows)
-            if np.isnan(m).any():
-                raise ValueError(f"{ev}: {learner} at {frac:g}x lacks some of the reference's {key} cases")
+            mm = _case_matrix(both[both["has_dr"] == flag], [*map(entry_name, g), "MPC-ROM"], f"{learner} {frac:g}x")
+            m, ref = mm[:-1], mm[-1]
             p[key], ci = stratified_bootstrap_ci(m)
             p["ci95"][key] = list(ci)
             p["per_seed"][key] = [float(v) for v in m.mean(axis=1)]
-            rr, rci = stratified_bootstrap_ci(m, ref.to_numpy())
+            rr, rci = stratified_bootstrap_ci(m, ref)
             p["ratio_to_mpc_rom"][key], p["ratio_to_mpc_rom"]["ci95"][key] = rr, list(rci)
         out.append(p)
     return out

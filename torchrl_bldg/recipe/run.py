@@ -182,6 +182,7 @@ class RecipeRun:
         self._t0 = time.time()
         self._wall_offset = float((self.state or {}).get("wall_time_s", 0.0))
         self._last: dict[str, float] = {}
+        self._pending_snapshots: list[int] = []  # train.snapshot_env_steps not saved yet (ascending; set by start)
         self.total: int | None = None
         self._validation = self._policy = self._state_fn = None
 
@@ -280,6 +281,8 @@ class RecipeRun:
             return None
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "config.yaml").write_text(yaml.safe_dump(self.config, sort_keys=False))
+        snaps = sorted(set(self.cfg.train.snapshot_env_steps or ()))
+        self._pending_snapshots = [n for n in snaps if not (self.dir / f"snapshots/steps{n}").is_dir()]
         tc = self.cfg.tracking
         t = {
             "seed": str(self.cfg.seed),
@@ -411,13 +414,14 @@ class RecipeRun:
 
     def _snapshots(self) -> None:
         """``snapshots/steps<N>/``: the policy at the first iteration boundary where this run's env steps
-        reach each ``train.snapshot_env_steps`` value N not saved yet (a resumed run keeps the ones it has)."""
+        reach each pending ``train.snapshot_env_steps`` value N (:meth:`start` lists the ones not on disk,
+        so a resumed run keeps those it has)."""
         done = self.env_steps - self.offset
-        for n in sorted(self.cfg.train.snapshot_env_steps or ()):
-            d = f"snapshots/steps{n}"
-            if n <= done and self._policy is not None and not (self.dir / d).is_dir():
-                meta = {"iteration": self.iteration, "env_steps": self.env_steps, "run_env_steps": done}
-                self.save_policy(self._policy, d, {**meta, "snapshot_env_steps": n, "wall_time_s": self.wall_time()})
+        while self._pending_snapshots and self._pending_snapshots[0] <= done and self._policy is not None:
+            n = self._pending_snapshots.pop(0)
+            meta = {"iteration": self.iteration, "env_steps": self.env_steps, "run_env_steps": done}
+            meta |= {"snapshot_env_steps": n, "wall_time_s": self.wall_time()}
+            self.save_policy(self._policy, f"snapshots/steps{n}", meta)
 
     def checkpoint(self) -> Path:
         """Write ``checkpoints/ckpt_<iteration>.pt`` (+ checksum): the algorithm's ``state()`` plus
