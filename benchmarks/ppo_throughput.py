@@ -6,7 +6,7 @@ Frames per second of whole PPO iterations (collect one batch + update on it), fo
   :func:`torchrl_bldg.modules.make_ppo_actor_critic` (the from-scratch setup):
   ``recipes/ppo_utils.py``'s ``make_collector`` (a TorchRL ``Collector`` over ONE batched
   ``BuildingEnv`` of ``num_envs`` episodes, lean, ``RewardScaling`` transform) and ``make_loss``
-  (GAE, ``ClipPPOLoss``, one Adam with a group per network); the recipe's GAE once per batch
+  (GAE, ``ClipPPOLoss``, one fused Adam with a group per network); the recipe's GAE once per batch
   (one critic call over the batch's T+1 observations), then ``recipes/ppo.py``'s ``update``
   (``ClipPPOLoss`` epochs over random-permutation minibatches);
 * ``sb3`` — ``stable_baselines3.PPO("MlpPolicy")`` on the registered Gymnasium id
@@ -27,10 +27,11 @@ per batch ``num_envs × steps``; ``epochs``; ``minibatch`` size; γ, λ, clip 0.
 coefficient 1, no entropy bonus, grad-norm clip 0.5, advantage normalization per
 minibatch; GAE once per batch with the critic of the batch; one torch thread. What differs
 (each is the library's normal behaviour): the project clips the gradient norm per network
-(SB3: one clip over all parameters) and its Adam has a parameter group per network; weight
-init (normc vs orthogonal); the project's value network is the actor's architecture
-initialized from the same (ES) hidden layers in fine-tuning — here both are fresh, which
-costs the same. The project's value warm-up is off (``value_warmup_batches=0``) so that
+(SB3: one clip over all parameters) and its Adam (PyTorch's fused kernel; SB3: the default
+for-loop one) has a parameter group per network; weight init (normc vs orthogonal); the
+project's value network is the actor's architecture initialized from the same (ES) hidden
+layers in fine-tuning — here both are fresh, which costs the same. The project's value
+warm-up is off (``value_warmup_batches=0``) so that
 every timed batch updates actor and critic, as SB3.
 
 Protocol: one warm-up iteration per side (excluded), then ``--iters`` timed iterations

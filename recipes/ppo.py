@@ -58,8 +58,9 @@ def update(data, advantage, loss_fn, optim, p: PPOConfig, warmup: bool) -> dict[
                 advantage(data)
         if epoch == 0 or p.gae_every_epoch:
             flat = data.select(*keys).reshape(-1)  # only the keys the loss reads
-        for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
-            loss = loss_fn(flat[idx])
+        shuffled = flat[torch.randperm(flat.numel())]  # one gather per epoch; the minibatches are its slices
+        for mb in shuffled.split(p.minibatch_size):
+            loss = loss_fn(mb)
             total = loss["loss_critic"] if warmup else loss["loss_critic"] + loss["loss_objective"]
             if "loss_entropy" in loss.keys() and not warmup:
                 total = total + loss["loss_entropy"]

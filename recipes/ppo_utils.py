@@ -6,7 +6,7 @@
 * :func:`make_actor_critic` — the :class:`~torchrl_bldg.modules.ppo.PPOActorCritic`: a warm
   start from ``init_policy`` (an ES/DPC ``PolicyMLP``: exact copy; a PPO policy: continued), the
   checkpoint's architecture on resume, or fresh from ``model`` (PPO from scratch, paper Fig. 3);
-* :func:`make_loss` — ``GAE``, ``ClipPPOLoss`` and one Adam with a parameter group per network.
+* :func:`make_loss` — ``GAE`` (:class:`BatchGAE`), ``ClipPPOLoss`` and one Adam with a parameter group per network.
 """
 
 from __future__ import annotations
@@ -42,7 +42,9 @@ def make_collector(cfg: Any, ac):
     kw["postproc"] = RewardScaling(loc=0.0, scale=p.reward_scale, in_keys=[("next", "reward")])
     if p.num_workers == 1:
         env = factories[0]()
-        return Collector(env, ac.actor, auto_register_policy_transforms=False, **kw), env
+        # one device for env, policy and storage: no per-step cast of the carrier
+        kw |= dict(device=env.device, track_traj_ids=False, auto_register_policy_transforms=False)
+        return Collector(env, ac.actor, **kw), env
     return MultiSyncCollector(factories, ac.actor, cat_results="stack", **kw), None
 
 
@@ -72,12 +74,12 @@ def make_actor_critic(cfg: Any, checkpoint: dict | None = None):
 
 def make_loss(ac, p):
     """``(advantage, loss, optimizer)``: GAE(γ, λ) on the critic, ClipPPOLoss, and Adam with the
-    actor (loc network + log σ) and the critic as two parameter groups (``actor_lr``, ``critic_lr``)."""
+    actor (loc network + log σ) and the critic as two parameter groups (``actor_lr``, ``critic_lr``);
+    PyTorch's fused Adam kernel (the same update as the ``foreach`` one up to float rounding, a sixth
+    of its time per step)."""
     from torchrl.objectives import ClipPPOLoss
-    from torchrl.objectives.value import GAE
 
-    # shifted: V(s_t) and V(s_t+1) of a batch in one critic call over its T+1 observations
-    advantage = GAE(gamma=p.gamma, lmbda=p.gae_lambda, value_network=ac.critic, average_gae=False, shifted=True)
+    advantage = BatchGAE(ac.critic, gamma=p.gamma, lmbda=p.gae_lambda)
     loss = ClipPPOLoss(
         ac.actor,
         ac.critic,
@@ -94,7 +96,36 @@ def make_loss(ac, p):
         {"params": actor_params, "lr": p.actor_lr},
         {"params": list(ac.value_net.parameters()), "lr": p.critic_lr},
     ]
-    return advantage, loss, torch.optim.Adam(groups, eps=p.adam_eps, foreach=True)
+    return advantage, loss, torch.optim.Adam(groups, eps=p.adam_eps, fused=True)
+
+
+class BatchGAE:
+    """``gae(data)``: TorchRL's ``GAE`` on a batch ``[n, T]`` (writes ``advantage``, ``value_target``).
+
+    V(s_t) and V(s_t+1) come from one critic call over each row's T+1 observations (the
+    ``T`` observations and the last next one), valid when no episode ends before the
+    batch's last step: the recipe's batches (whole days or day prefixes, reset every
+    batch). Otherwise TorchRL's own shifted path, which inserts the reset observations.
+    Both give the same values; this one skips that path's scatter (a third of GAE's time).
+    """
+
+    def __init__(self, critic, gamma: float, lmbda: float) -> None:
+        from torchrl.objectives.value import GAE
+
+        self.critic = critic
+        self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=None, average_gae=False)  # reads the values
+        self.general = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False, shifted=True)
+
+    def __call__(self, data):
+        if data.ndim != 2 or bool(data["next", "done"][:, :-1].any()):
+            return self.general(data)
+        from tensordict import TensorDict
+
+        n, T = data.shape
+        obs = {k: torch.cat([data[k], data["next", k][:, -1:]], dim=1) for k in self.critic.in_keys}
+        v = self.critic(TensorDict(obs, batch_size=[n, T + 1]))["state_value"]
+        data["state_value"], data["next", "state_value"] = v[:, :-1], v[:, 1:]
+        return self.gae(data)
 
 
 def clip_grad_norms(optimizer, max_norm: float) -> list[float]:

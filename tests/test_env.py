@@ -402,6 +402,24 @@ def test_sub_batch_reset(make_env):
     assert ro2["next", "step_of_day"][:, -1].tolist() == [10, 20, 10, 20]
 
 
+def test_lean_lockstep_path_equals_the_general_one_to_the_bit(make_env):
+    """A lean env (``physical_pieces=False``) whose episodes are in lockstep steps and
+    observes through the scalar-step fast path; the physical env always through the
+    per-episode one. Same draws, same actions: bit-equal observations and costs, also
+    after a sub-batch reset takes the lean env out of lockstep."""
+    envs = [make_env(4, seed=5), make_env(4, seed=5, physical_pieces=False)]
+    pol = lambda td: td.set("action", torch.tanh(td["observation"][:, 6:12] * 3))  # noqa: E731
+    outs = [e.rollout(30, pol) for e in envs]
+    mask = torch.tensor([False, True, True, False]).unsqueeze(-1)
+    for i, e in enumerate(envs):
+        td = outs[i][:, -1]["next"].clone().set("_reset", mask)
+        outs[i] = (outs[i], e.rollout(40, pol, auto_reset=False, tensordict=e.reset(td)))
+    assert envs[1]._t_common is None and outs[1][1]["next", "step_of_day"][:, -1].tolist() == [70, 40, 40, 70]
+    for a, b in zip(outs[0], outs[1]):
+        for k in ("observation", ("next", "observation"), ("next", "cost"), ("next", "dr_violation")):
+            assert torch.equal(a[k], b[k]), k
+
+
 def test_pinned_and_partial_pinned_reset(make_env):
     env = make_env(3, dtype=torch.float64)
     specs = [EpisodeSpec(7, 5), EpisodeSpec(7, 6, DR_EVENT), EpisodeSpec(8, 2)]

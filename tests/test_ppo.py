@@ -84,6 +84,42 @@ def test_gae_equals_the_hand_computed_recursion(done_at_end):
         assert not torch.allclose(other(data.clone())["advantage"], out["advantage"])
 
 
+@pytest.mark.parametrize("reset_inside", [False, True])
+def test_the_one_call_gae_equals_torchrls_shifted_gae(reset_inside):
+    """The recipe's GAE (one critic call over each row's T+1 observations) gives TorchRL's
+    shifted-GAE values to the bit; a batch with an episode cut inside a row (a time-limit
+    truncation, where the T+1 trick would bootstrap from the wrong state) goes through
+    TorchRL's own path and still agrees."""
+    from torchrl.objectives.value import GAE
+
+    ac = make_ppo_actor_critic(None, hidden=(8,), seed=0)
+    p = PPOConfig(gamma=0.9, gae_lambda=0.7)
+    advantage, _, _ = make_loss(ac, p)
+    g = torch.Generator().manual_seed(5)
+    n, T = 3, 11
+    obs = torch.randn(n, T + 1, 108, generator=g)
+    nxt_obs = obs[:, 1:].clone()
+    done = torch.zeros(n, T, 1, dtype=torch.bool)
+    done[:, -1] = True
+    terminated = done.clone()
+    if reset_inside:  # row 1's episode is cut (not terminated) at step 4; step 5 starts a fresh one
+        done[1, 4] = True
+        nxt_obs[1, 4] = torch.randn(108, generator=g)
+    nxt = {"observation": nxt_obs, "reward": torch.randn(n, T, 1, generator=g), "done": done}
+    nxt["terminated"] = terminated
+    data = TensorDict({"observation": obs[:, :-1], "next": TensorDict(nxt, [n, T])}, [n, T])
+    ref = GAE(gamma=p.gamma, lmbda=p.gae_lambda, value_network=ac.critic, average_gae=False, shifted=True)
+    with torch.no_grad():
+        want, got = ref(data.clone()), advantage(data.clone())
+        for k in ("advantage", "value_target", "state_value", ("next", "state_value")):
+            assert torch.equal(got[k], want[k]), k
+        if reset_inside:  # the check can fail: the T+1 trick on this batch gives other advantages
+            d = data.clone()
+            v = ac.critic(TensorDict({"observation": obs}, [n, T + 1]))["state_value"]
+            d["state_value"], d["next", "state_value"] = v[:, :-1], v[:, 1:]
+            assert not torch.equal(advantage.gae(d)["advantage"], want["advantage"])
+
+
 @pytest.mark.parametrize("normalize", [True, False])
 def test_the_clip_objective_normalizes_the_advantage_per_minibatch(normalize):
     """At ratio 1 (the data's log-probabilities are the policy's) the clipped objective is

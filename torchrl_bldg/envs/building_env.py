@@ -236,6 +236,7 @@ class BuildingEnv(EnvBase):
         self._ep: _Episodes | None = None
         self._T: torch.Tensor | None = None
         self._t: torch.Tensor | None = None
+        self._t_common: int | None = None  # the step of every episode while they are in lockstep (a fast path)
         self._make_specs()
 
     # ------------------------------------------------------------------ the sim's settings
@@ -343,10 +344,12 @@ class BuildingEnv(EnvBase):
                 self._ep = ep
                 self._T = ep.T_init.clone()
                 self._t = torch.zeros(B, dtype=torch.long, device=self.device)
+                self._t_common = 0
             else:
                 self._ep.assign(mask, ep)
                 self._T = torch.where(mask.unsqueeze(-1), self._ep.T_init, self._T)
                 self._t = torch.where(mask, torch.zeros_like(self._t), self._t)
+                self._t_common = None  # sub-batch reset: episodes at different steps
         out = self._observation_td()
         zeros = torch.zeros(B, dtype=self.dtype, device=self.device)
         for k in INFO_KEYS:
@@ -364,10 +367,13 @@ class BuildingEnv(EnvBase):
 
     def _observation_td(self) -> TensorDict:
         core, ep, t = self._core, self._ep, self._t
-        pieces = core.pieces(self._T, t, ep)
-        data: dict[str, torch.Tensor] = {"observation": normalize_observation(pieces)}
-        if self.physical_pieces:
-            data.update(pieces)
+        if self._t_common is not None and not self.physical_pieces:  # lockstep, lean: the one vector writer
+            data: dict[str, torch.Tensor] = {"observation": core.observation(self._T, self._t_common, ep)}
+        else:
+            pieces = core.pieces(self._T, t, ep)
+            data = {"observation": normalize_observation(pieces)}
+            if self.physical_pieces:
+                data.update(pieces)
         data["step_of_day"] = t.clone()
         data["month"] = core.row_month[ep.row0]
         data["day"] = core.row_day[ep.row0]
@@ -406,9 +412,12 @@ class BuildingEnv(EnvBase):
                 "reset them first (a '_reset' mask resets a sub-batch)"
             )
         a_phys = self._core.physical_action(self._action_of(tensordict))
-        s = self._core.advance(self._T, a_phys, self._t, self._ep)
+        t = self._t if self._t_common is None else self._t_common  # an int: all episodes at the same step
+        s = self._core.advance(self._T, a_phys, t, self._ep)
         self._T = s.T_next
         self._t = self._t + 1
+        if self._t_common is not None:
+            self._t_common += 1
         out = self._observation_td()
         out.update(
             {
