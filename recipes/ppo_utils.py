@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from tensordict import TensorDict
 from utils import load_init_policy, make_env_factory  # recipes/utils.py (on sys.path like in the recipes)
 
 #: ClipPPOLoss outputs -> MLflow names (ppo/<name>)
@@ -119,12 +120,11 @@ class BatchGAE:
     def __call__(self, data):
         if data.ndim != 2 or bool(data["next", "done"][:, :-1].any()):
             return self.general(data)
-        from tensordict import TensorDict
-
         n, T = data.shape
         obs = {k: torch.cat([data[k], data["next", k][:, -1:]], dim=1) for k in self.critic.in_keys}
-        v = self.critic(TensorDict(obs, batch_size=[n, T + 1]))["state_value"]
-        data["state_value"], data["next", "state_value"] = v[:, :-1], v[:, 1:]
+        key = self.gae.tensor_keys.value  # the critic's output key, where GAE reads V
+        v = self.critic(TensorDict(obs, batch_size=[n, T + 1]))[key]
+        data[key], data["next", key] = v[:, :-1], v[:, 1:]
         return self.gae(data)
 
 

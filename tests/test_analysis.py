@@ -319,3 +319,27 @@ def test_merged_evaluation_folders_report_as_one_run(eval_run, tmp_path):
     (b / "cases.json").write_text(json.dumps(cases))
     with pytest.raises(ValueError, match="cases differ"):
         merge([a, b], tmp_path / "m3")
+
+
+def test_the_report_header_names_the_run_selection_it_was_built_with():
+    """The command in the report's first line regenerates it: the run ids given to the figures are
+    in it as the options that select them (parsed back to the same ids), the defaults are not."""
+    import argparse
+    import shlex
+
+    from analysis.figures import add_common_args
+    from analysis.report import _command
+
+    kw = {"two_stage_run": ["p0", "p1"], "dpc_runs": ["d0"], "es_finetune_runs": None, "controller": "RL-ES"}
+    cmd = _command("outputs/evaluate/x", kw)
+    assert cmd == "python -m analysis.report --eval outputs/evaluate/x --two-stage-run p0 p1 --dpc-runs d0"
+    ap = argparse.ArgumentParser()
+    add_common_args(ap)
+    a = ap.parse_args(shlex.split(cmd)[3:])
+    assert (a.eval, a.two_stage_run, a.dpc_runs, a.es_finetune_runs) == (
+        "outputs/evaluate/x",
+        ["p0", "p1"],
+        ["d0"],
+        None,
+    )
+    assert _command("e", None) == "python -m analysis.report --eval e"
