@@ -208,6 +208,21 @@ def _per_doubling(s: list[dict[str, Any]], key: str) -> float | None:
     return (b["ratio_to_mpc_rom"][key] - a["ratio_to_mpc_rom"][key]) / math.log2(b["fraction"] / a["fraction"])
 
 
+def _short_series(learner: str, s: list[dict[str, Any]], ref: list[dict[str, Any]]) -> str:
+    """A series that ends at or below 1×: its last point against the paper, and how it compares with
+    ``ref`` (ES→PPO at the default settings) at the budgets both measured."""
+    last, parts = s[-1], []
+    for key, label, _ in DAY_TYPES:
+        verdict = goal_verdict(last["ratio_to_mpc_rom"]["ci95"][key], upper=PAPER_PPO[key])
+        text = f"{label} {_fmt(last, key)} at {last['fraction']:g}× (paper {PAPER_PPO[key]:.2f}×: {verdict})"
+        by_frac = {p["fraction"]: p["ratio_to_mpc_rom"][key] for p in ref}
+        diffs = [p["ratio_to_mpc_rom"][key] - by_frac[p["fraction"]] for p in s if p["fraction"] in by_frac]
+        if diffs:
+            text += f", above ES→PPO's mean at {sum(d > 0 for d in diffs)} of the {len(diffs)} budgets both measured"
+        parts.append(text)
+    return f"- {learner} / MPC-ROM on the ROM, measured to {last['fraction']:g}× only: " + "; ".join(parts) + "."
+
+
 def findings(pts: list[dict[str, Any]]) -> list[str]:
     """The generated answers: does RL-PPO approach the paper's ratios as the budget grows, and at
     which budget ES→DPC reaches ≤ 1.05× MPC-ROM on DR days.
@@ -226,6 +241,9 @@ def findings(pts: list[dict[str, Any]]) -> list[str]:
         if not s:
             continue
         one, last = _at(s, 1.0), s[-1]
+        if last["fraction"] <= one["fraction"]:  # nothing past 1x: no trend to state, only the points
+            lines.append(_short_series(learner, s, _series(pts, "ES→PPO") if learner != "ES→PPO" else []))
+            continue
         parts, kinds = [], []
         for key, label, _ in DAY_TYPES:
             paper = PAPER_PPO[key]
@@ -236,7 +254,8 @@ def findings(pts: list[dict[str, Any]]) -> list[str]:
             if met:
                 kind, word = f"reached at {met[0]['fraction']:g}×", "reached"
             elif g1 > 0 and last["fraction"] > one["fraction"] and (g1 - gl) >= CLOSING_SHARE * g1:
-                kind, word = f"{100 * (g1 - gl) / g1:.0f} % of the {one['fraction']:g}× gap closed", "closing"
+                share = math.floor(100 * (g1 - gl) / g1)  # floor: 99.9 % of a gap closed is not 100 %
+                kind, word = f"{share} % of the {one['fraction']:g}× gap closed", "closing"
                 if slope is not None and slope < 0:
                     at = last["fraction"] * 2.0 ** (gl / -slope)
                     kind += f", {slope:+.3f} per doubling at the end: the paper's ratio at ≈ {at:.0f}× if that held"

@@ -130,3 +130,15 @@ def test_findings_classify_the_gap_from_the_numbers():
     # ES->DPC's best mean inside the goal, its interval across it: undecided, not met
     (dpc,) = findings([_pt("ES→DPC", 1.0, 1.10, 1.0), _pt("ES→DPC", 2.0, 1.045, 1.0, half=0.02)])
     assert "best 1.045× [1.025–1.065] at 2× (**undecided**: the mean is inside the goal" in dpc
+    # a variant measured only to 1x states its points, no trend, and compares with ES->PPO where both measured
+    lr = [_pt("ES→PPO (actor lr 5e-6)", f, 1.7, 1.21) for f in (0.5, 1.0)]
+    ref = [_pt("ES→PPO", f, 1.6, r) for f, r in ((0.5, 1.25), (1.0, 1.20), (2.0, 1.1))]
+    short = next(line for line in findings(lr + ref) if "lr 5e-6" in line)
+    assert "measured to 1× only" in short and " → " not in short and "per doubling" not in short
+    assert "DR 1.700× [1.690–1.710] at 1× (paper 1.19×: not met), above ES→PPO's mean at 2 of the 2 budgets" in short
+    assert (
+        "non-DR 1.210× [1.200–1.220] at 1× (paper 1.08×: not met), above ES→PPO's mean at 1 of the 2 budgets" in short
+    )
+    # a gap closed all but a sliver is not reported as 100 % closed
+    near = findings([_pt("PPO from scratch", 1.0, 700.0, 40.0), _pt("PPO from scratch", 2.0, 1.5, 1.2)])[0]
+    assert "99 % of the 1× gap closed" in near and "100 %" not in near
