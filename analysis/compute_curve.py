@@ -253,7 +253,7 @@ def findings(pts: list[dict[str, Any]]) -> list[str]:
             slope = _per_doubling(s, key)
             if met:
                 kind, word = f"reached at {met[0]['fraction']:g}×", "reached"
-            elif g1 > 0 and last["fraction"] > one["fraction"] and (g1 - gl) >= CLOSING_SHARE * g1:
+            elif g1 > 0 and (g1 - gl) >= CLOSING_SHARE * g1:  # last is past 1x here (short series went above)
                 share = math.floor(100 * (g1 - gl) / g1)  # floor: 99.9 % of a gap closed is not 100 %
                 kind, word = f"{share} % of the {one['fraction']:g}× gap closed", "closing"
                 if slope is not None and slope < 0:
