@@ -32,6 +32,8 @@ PLANT_GOALS = (
 ROUND = re.compile(r"^ES→DPC \(refit (?P<k>[0-9]+)\)$")
 #: an MPC on the re-identified ROM of round k (``make reproduce``'s REFIT_MPC evaluation)
 REFIT_MPC = re.compile(r"^(?P<mpc>MPC-ROM(?:-OF)?) \(refit (?P<k>[0-9]+)\)$")
+#: MPC-ROM planning with a least-squares ROM (``mpc.rom=``, the fits of ``python -m analysis.rom_orders``)
+STRUCTURE_MPC = re.compile(r"^MPC-ROM \(ls(?: (?P<na>[0-9]+),(?P<nb>[0-9]+))?\)$")
 
 
 def _ratio(res: dict, name: str, key: str, ref: str) -> tuple[float | None, tuple[float, float] | None]:
@@ -117,6 +119,44 @@ def refit_mpc_sentences(res: dict) -> list[str]:
     return out
 
 
+def structure_mpc_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
+    """For each MPC-ROM planning with a least-squares ROM (``MPC-ROM (ls)``, ``MPC-ROM (ls n_a,n_b)``):
+    its EnergyPlus cost against MPC-ROM on the shipped ROM and the best learner over it; then
+    the ROM criterion of the plant goals (the shipped ROM at least as good for MPC on the plant
+    as the first-order least-squares ROM), judged on these test days."""
+    ep, out = res.get("energyplus", {}), []
+    nominal = ep.get("MPC-ROM")
+    present = [n for n in learners if n in ep]
+    for name in order_controllers(n for n in ep if STRUCTURE_MPC.match(n)):
+        m = STRUCTURE_MPC.match(name)
+        what = "first-order" if m["na"] is None else f"n_a = {m['na']}, n_b = {m['nb']}"
+        parts = []
+        for key, label in DAY_TYPES:
+            c = ep[name][key]
+            txt = f"{label} {c:.2f}"
+            if nominal:
+                txt += (
+                    f" ({100 * (c / nominal[key] - 1):+.1f} % against MPC-ROM on the shipped ROM, {nominal[key]:.2f})"
+                )
+            if present:
+                best = min(present, key=lambda n: ep[n][key])
+                txt += f", {best} / {name} = {ep[best][key] / c:.3f}×"
+            parts.append(txt)
+        out.append(
+            f"- {name} (MPC-ROM planning with the {what} least-squares ROM), EnergyPlus: " + "; ".join(parts) + "."
+        )
+    ls = ep.get("MPC-ROM (ls)")
+    if nominal and ls:
+        worse = [label for key, label in DAY_TYPES if nominal[key] > ls[key]]
+        verdict = "met" if not worse else "not met on " + " and ".join(worse) + " days"
+        nums = "; ".join(f"{label} {nominal[key]:.2f} vs {ls[key]:.2f}" for key, label in DAY_TYPES)
+        out.append(
+            "- ROM criterion (MPC-ROM on the shipped ROM at least as good on the plant as MPC-ROM on the first-order "
+            f"least-squares ROM): **{verdict}** ({nums})."
+        )
+    return out
+
+
 def refit_rounds(res: dict) -> dict[int, str]:
     """``{round: row}``: 0 = ``ES→DPC``, k = ``ES→DPC (refit k)`` (rows on EnergyPlus)."""
     ep = res.get("energyplus", {})
@@ -163,5 +203,6 @@ __all__ = [
     "plant_goal_sentences",
     "plot_rounds",
     "refit_mpc_sentences",
+    "structure_mpc_sentences",
     "refit_rounds",
 ]

@@ -298,14 +298,18 @@ def gen_goals(res: dict) -> str:
 
 def gen_plant(res: dict) -> str:
     """The ROM → EnergyPlus table and the best learner against the plant goals (as in the report)."""
-    from .plant import md_rom_to_plant, plant_goal_sentences, refit_mpc_sentences
+    from .plant import md_rom_to_plant, plant_goal_sentences, refit_mpc_sentences, structure_mpc_sentences
     from .report import learners
 
     plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
     return (
         md_rom_to_plant(plants)
         + "\n"
-        + "\n".join(plant_goal_sentences(plants, learners(plants)) + refit_mpc_sentences(plants))
+        + "\n".join(
+            plant_goal_sentences(plants, learners(plants))
+            + refit_mpc_sentences(plants)
+            + structure_mpc_sentences(plants, learners(plants))
+        )
         + "\n"
         + _src("analysis/results.json", _eval_runs(res))
     )
@@ -388,6 +392,19 @@ def gen_compute_curve(d: dict) -> str:
     )
 
 
+def gen_rom_orders(d: dict) -> str:
+    from .rom_orders import md_table
+
+    sel = d["selection"]
+    return (
+        md_table(d)
+        + f"\n{d['verdict']}\n\nController: {sel['controller']}; solver {sel['solver']}. EnergyPlus plant, July "
+        f"training days {', '.join(sel['days'])}, each without DR and with a DR event of seed {sel['dr_seed']}; "
+        f"{sel['lead_days']} lead days under the rule-based controller; free runs: 24 h on the validation days "
+        "Aug 1–10 of the excitation run.\n" + _src("analysis/rom_orders.json")
+    )
+
+
 def _bench(name: str, fn: Callable[[dict], str] | None = None, command: str | None = None):
     rel = f"benchmarks/results/{name}.json"
     return {
@@ -426,6 +443,12 @@ GENERATORS: dict[str, dict[str, Any]] = {
         "key": "points",
         "command": "make compute-curve",
         "render": gen_compute_curve,
+    },
+    "rom_orders": {
+        "source": "analysis/rom_orders.json",
+        "key": "rows",
+        "command": "python -m analysis.rom_orders",
+        "render": gen_rom_orders,
     },
     "plant": {
         "source": "analysis/results.json",

@@ -35,7 +35,13 @@ import numpy as np
 from torchrl_bldg.cli import run_main
 
 from .compute_curve import md_section
-from .plant import md_rom_to_plant, plant_goal_sentences, plot_rounds, refit_mpc_sentences
+from .plant import (
+    md_rom_to_plant,
+    plant_goal_sentences,
+    plot_rounds,
+    refit_mpc_sentences,
+    structure_mpc_sentences,
+)
 from .sources import PLANT_LABEL, EvalRun, order_controllers, table_from_traces
 from .stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, goal_verdict, has_seeds, interval, seed_summary
 
@@ -473,7 +479,8 @@ def build(eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwa
     L += goal_sentences(res, comp)
     L.append("")
     L += ["## On the EnergyPlus plant: the best learner against the plant goals", ""]
-    L += plant_goal_sentences(res, learners(res)) + refit_mpc_sentences(res) + [""]
+    L += plant_goal_sentences(res, learners(res)) + refit_mpc_sentences(res)
+    L += structure_mpc_sentences(res, learners(res)) + [""]
     if "rom" in res and "energyplus" in res:
         L += ["## ROM → EnergyPlus (each controller's plant cost over its ROM cost, same cases)", ""]
         L += [md_rom_to_plant(res)]

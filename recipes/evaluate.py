@@ -63,17 +63,22 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True) -> dict[str, Any]:
     from torchrl_bldg.envs import BuildingSim
     from torchrl_bldg.evaluation.energyplus import PlantOptions
     from torchrl_bldg.evaluation.outputs import write_outputs, write_results_json
-    from torchrl_bldg.evaluation.protocol import build_controllers, run_protocol
+    from torchrl_bldg.evaluation.protocol import build_controllers, plan_with_rom, run_protocol
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     # ------------------------------------------------------------ every input, before anything is written
     load = functools.partial(load_policy_record, tracking_uri=cfg.tracking.tracking_uri)
-    specs, records = build_controllers(
-        cfg.controllers, {k: v for k, v in as_dict(cfg.mpc).items() if v is not None}, load
-    )
+    mpc = {k: v for k, v in as_dict(cfg.mpc).items() if v is not None}
+    rom_file = mpc.pop("rom", None)
+    specs, records = build_controllers(cfg.controllers, mpc, load)
     cases = evaluation_cases(days=[tuple(d) for d in cfg.cases.days], seed=cfg.cases.dr_seed)
     dataset = BuildingDataset.load(cfg.env.dataset) if cfg.env.dataset else BuildingDataset.default()
+    if rom_file:
+        try:
+            plan_with_rom(specs, records, rom_file, dataset)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"mpc.rom={rom_file}: {e}") from None
     BuildingSim(len(cases), mode="eval", cases=cases, dataset=dataset)  # the days exist in the dataset
     plants, e = PLANT_CHOICES[cfg.plant], cfg.energyplus
     plant = (

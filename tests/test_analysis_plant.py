@@ -123,3 +123,43 @@ def test_refit_mpc_sentences_compare_at_equal_model_knowledge():
     assert "(-10.0 % against MPC-ROM on the shipped ROM, 130.00)" in line and "= 0.900×" in line  # 105.3 / 117
     assert "(-25.0 % against MPC-ROM on the shipped ROM, 160.00)" in line and "= 1.050×" in line  # 126 / 120
     assert refit_mpc_sentences({"energyplus": {"MPC-ROM": ep["MPC-ROM"]}}) == []
+
+
+def test_structure_mpc_rows_and_the_rom_criterion_come_from_the_numbers():
+    from analysis.plant import structure_mpc_sentences
+
+    res = results()
+    assert structure_mpc_sentences(res, ("ES→DPC",)) == []  # no such rows: nothing said
+    res["energyplus"]["MPC-ROM (ls)"] = {"dr": 110.0, "non_dr": 105.0}
+    res["energyplus"]["MPC-ROM (ls 3,3)"] = {"dr": 100.0, "non_dr": 90.0}
+    lines = structure_mpc_sentences(res, ("ES→DPC", "ES→DPC (refit 1)"))
+    assert len(lines) == 3
+    ls = next(s for s in lines if s.startswith("- MPC-ROM (ls) "))
+    assert "first-order least-squares ROM" in ls and "DR 110.00 (-12.0 % against MPC-ROM on the shipped ROM" in ls
+    o33 = next(s for s in lines if s.startswith("- MPC-ROM (ls 3,3)"))
+    assert "n_a = 3, n_b = 3" in o33 and "ES→DPC / MPC-ROM (ls 3,3) = 1.000×" in o33  # DR: 100 / 100
+    # shipped MPC-ROM 125 > 110 on DR days, 100 <= 105 on non-DR days
+    assert lines[-1].startswith("- ROM criterion") and "**not met on DR days**" in lines[-1]
+    res["energyplus"]["MPC-ROM"] = {"dr": 105.0, "non_dr": 100.0}
+    assert "**met**" in structure_mpc_sentences(res, ("ES→DPC",))[-1]
+
+
+def test_rom_orders_verdict_and_table():
+    from analysis.rom_orders import md_table, parse_orders, rom_file_name, verdict
+
+    rows = {
+        "shipped (oe)": {"n_a": 1, "n_b": 1, "meets_target": True, "mean_cost": 180.0},
+        "ls": {"n_a": 1, "n_b": 1, "meets_target": False, "mean_cost": 160.0},
+        "ls 2,2": {"n_a": 2, "n_b": 2, "meets_target": True, "mean_cost": float("nan")},  # its plant runs failed
+    }
+    assert "`shipped (oe)` controls the plant best" in verdict(rows, 0.5) and "worse than" in verdict(rows, 0.5)
+    rows["ls 3,3"] = {"n_a": 3, "n_b": 3, "meets_target": True, "mean_cost": 136.0}
+    v = verdict(rows, 0.5)
+    assert "`ls 3,3`" in v and "-15.0 %" in v and "at least as good as" in v
+    for r in rows.values():
+        r |= {"free_run_24h_rmse_K": [0.4] * 5, "cases": {"a": r["mean_cost"]}, "mpc_fallbacks": 0}
+    table = md_table({"rows": rows, "selection": {"cases": ["a"]}, "reference": "ls", "target_K": 0.5})
+    assert "| `ls 3,3` | 3, 3 |" in table and "| 136.00 | 0.850× |" in table and "| — | — | nan |" not in table
+    assert parse_orders(["2,2", "3, 1"]) == [(2, 2), (3, 1)] and rom_file_name("ls 3,3") == "ls-3-3.json"
+    with pytest.raises(SystemExit, match="not 1,1"):
+        parse_orders(["1,1"])

@@ -41,6 +41,8 @@ mpc:                        # options of MPC-ROM / MPC-ROM-OF / MPC-LIN / oracle
     Q_rel_std: 0.2          # relative: Q * max(0, 1 + error), Q_solar and Q_int
     ar: 0.95                # AR coefficient per 5-min step (0.54 after an hour)
   forecast_seed: 0          # the noisy error of a day is drawn from (forecast_seed, month, day): the same for every controller
+  rom: null                 # a ROM file (rom.json layout, any n_a, n_b; fitted on this dataset, checked) every MPC entry plans with
+                            # instead of the dataset's; a higher order takes mpc-rom only, e.g. the fits of `python -m analysis.rom_orders`
 
 energyplus:                 # closed loop on the plant
   lead_days: 4              # days under the rule-based controller before each test day (4: the test day starts

@@ -306,6 +306,7 @@ class MPCOptions:
     forecast: str = "perfect"  # perfect | persistence | noisy
     forecast_noise: ForecastNoise = field(default_factory=ForecastNoise)  # the noisy mode's error (its own checks)
     forecast_seed: int = 0  # the noisy mode's seed (with the day)
+    rom: Optional[str] = None  # a ROM file (any order) the MPC entries plan with instead of the dataset's
 
     def __post_init__(self) -> None:
         for k in ("horizon", "resolve_every", "oracle_resolve_every"):

@@ -21,6 +21,7 @@ import pyomo.environ as pyo
 from ..building import constants as C
 from ..building.costs import hvac_power_np, stage_costs_np
 from ..building.rom import ARXParams, RomNumpy
+from ..building.rom_lagged import IntervalHistory, LaggedRom, Stepper
 from ..data.dataset import ExogenousSeries
 from ..data.dr import EpisodeSpec
 from .disturbance import DEFAULT_GAIN, DisturbanceEstimator
@@ -57,7 +58,13 @@ class MPCController:
     (the day is then assumed to have no DR event).
 
     Args:
-        params: the ROM (n_a = n_b = 1); the model the MPC plans with.
+        params: the ROM; the model the MPC plans with. A first-order ROM (n_a = n_b = 1) for
+            every variant; a higher order (``L = max(n_a, n_b) > 1`` lags) for MPC-ROM only: it
+            plans after the last ``L - 1`` intervals it saw (their measured start temperatures,
+            its own actions, the actual exogenous inputs, :mod:`~torchrl_bldg.building.rom_lagged`);
+            at its first step, or after a step it did not see, it assumes those intervals were
+            like the current one (the measured temperatures, the fallback's action, the last
+            interval's exogenous inputs).
         exogenous: exogenous series: the day as it happens (rows ``r0..r0+287``), the source
             of every forecast mode.
         horizon: look-ahead in steps (default 48 = the DR notice); ``None`` = shrinking
@@ -134,6 +141,12 @@ class MPCController:
             raise ValueError(f"horizon must be in 1..{C.STEPS_PER_DAY} or None, got {horizon}")
         if resolve_every < 1:
             raise ValueError("resolve_every must be >= 1")
+        self.lags = max(params.n_a, params.n_b)
+        if self.lags > 1 and (linearized or offset_free):
+            raise ValueError(
+                f"a ROM with n_a={params.n_a}, n_b={params.n_b}: MPC-LIN and the offset-free MPC take a "
+                "first-order ROM; use MPC-ROM (linearized=False, offset_free=False)"
+            )
         self.params = params
         self.exogenous = exogenous
         self.horizon = None if horizon is None else int(horizon)
@@ -154,7 +167,7 @@ class MPCController:
         self.safeguard = (not self.linearized) if safeguard is None else bool(safeguard)
         self.resolve_every = int(resolve_every)
         self.occupied_hours = occupied_hours
-        self.rom = RomNumpy(params)
+        self.rom = RomNumpy(params) if self.lags == 1 else LaggedRom(params)
         self.forecaster = Forecaster(forecast, forecast_noise, forecast_seed)
         self.offset_free = bool(offset_free)
         self.disturbance = DisturbanceEstimator(params, disturbance_gain) if self.offset_free else None
@@ -200,6 +213,10 @@ class MPCController:
         self.ep_actual: EpisodeArrays | None = None
         self._pred_rom = self.rom  # the model of the predictions (ROM + d when offset-free)
         self._step_ctx: tuple[int, np.ndarray] | None = None  # (t, T) of the decision being made
+        # higher-order ROM: the intervals before the decision being made, and the step of the last one
+        self._past: IntervalHistory | None = None
+        self._past_t = -2
+        self._past_now: IntervalHistory | None = None
         if self.disturbance is not None:
             self.disturbance.reset()
         if spec is not None:
@@ -222,6 +239,8 @@ class MPCController:
                     self.disturbance.forget()
                 else:
                     self.disturbance.record(*self._step_ctx, action)
+            if self.lags > 1:
+                self._remember(action)
             return action
         finally:
             self.solve_times.append(time.perf_counter() - t0)
@@ -332,6 +351,7 @@ class MPCController:
             if 0 <= off < len(plan):
                 n_prev = min(n, len(plan) - off)
                 acts[:n_prev] = plan[off : off + n_prev]
+        stepper = Stepper(self._pred_rom, T, self._past_now) if self.lags > 1 else None
         for k in range(n):
             tk = t + k
             if k >= n_prev:
@@ -340,9 +360,12 @@ class MPCController:
                 # with rule-based actions (full flow, P ≈ 130–160 kW > P̄) made a warm start
                 # 100× costlier than the optimum and doubled IPOPT's iterations.
                 acts[k] = acts[n_prev - 1] if n_prev > 0 else self._rule_action(tk, states[k])
-            states[k + 1] = self._pred_rom.step(
-                states[k], acts[k, :5], acts[k, 5], ep.T_out[tk], ep.Q_solar[tk], ep.Q_int[tk]
-            )
+            if stepper is not None:
+                states[k + 1] = stepper.advance(acts[k], ep.T_out[tk], ep.Q_solar[tk], ep.Q_int[tk])
+            else:
+                states[k + 1] = self._pred_rom.step(
+                    states[k], acts[k, :5], acts[k, 5], ep.T_out[tk], ep.Q_solar[tk], ep.Q_int[tk]
+                )
         return acts, states
 
     def _iterate_plan(self, n: int) -> np.ndarray | None:
@@ -357,12 +380,13 @@ class MPCController:
 
     def plan_cost(self, t: int, T: np.ndarray, actions: np.ndarray) -> float:
         """Exact-ROM cost of applying ``actions (n, 6)`` from state ``T`` at step ``t`` (steps
-        t..t+n-1) under the forecast (offset-free: the ROM plus the disturbance estimate)."""
+        t..t+n-1) under the forecast (offset-free: the ROM plus the disturbance estimate; a
+        higher-order ROM: after the intervals before step ``t``)."""
         ep = self.ep
         assert ep is not None
         n = actions.shape[0]
         sl = slice(t, t + n)
-        states = self._pred_rom.rollout(T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl])
+        states = self._rollout(t, T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl])
         return float(
             stage_costs_np(
                 states[1:], actions, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]
@@ -385,7 +409,9 @@ class MPCController:
         T_out, Qs, Qi = pad(ep.T_out[sl]), pad(ep.Q_solar[sl]), pad(ep.Q_int[sl])
         acts_f = pad(acts)
         states_f = states
-        if n < N:  # tail states: the ROM under the frozen actions
+        if n < N and self.lags > 1:  # the whole plan again: the tail's states need the plan's own history
+            states_f = self._rollout(t, T, acts_f, T_out, Qs, Qi)
+        elif n < N:  # tail states: the ROM under the frozen actions
             states_f = np.concatenate(
                 [states, self._pred_rom.rollout(states[-1], acts_f[n:], T_out[n:], Qs[n:], Qi[n:])[1:]]
             )
@@ -402,6 +428,8 @@ class MPCController:
         extra = dict(m_bar=acts_f[:, :5], T_da_bar=acts_f[:, 5], T_bar=states_f[:-1]) if self.linearized else {}
         if self.disturbance is not None:
             extra["d"] = self.disturbance.d.copy()
+        if self.lags > 1:
+            extra["hist"] = self.rom.history_terms(self._past_now)[: self._h.n_hist if self._h else None]
         return ProblemData(
             n=n, T0=T, T_out=T_out, Q_solar=Qs, Q_int=Qi, T_low=T_low, T_high=T_high, w=w, P_bar=P_bar,
             m_dot=acts_f[:, :5], T_da=acts_f[:, 5], T=Tn, v=np.minimum(dev, 1.0), u=np.maximum(dev - 1.0, 0.0),
@@ -421,6 +449,8 @@ class MPCController:
         self._step_ctx = (t, T)
         if self.disturbance is not None:
             self._estimate(t, T)
+        if self.lags > 1:
+            self._past_now = self._history(t, T)
         # follow the current plan between re-solves
         if self.resolve_every > 1 and self._plan is not None:
             off = t - self._plan_t0
@@ -472,6 +502,36 @@ class MPCController:
         self.last_plan, self.last_predicted_cost = plan, predicted
         self.prediction_log.append((t, predicted))
         return plan[0].copy()
+
+    def _rollout(self, t: int, T: np.ndarray, actions: np.ndarray, T_out, Q_solar, Q_int) -> np.ndarray:
+        """States ``(n+1, 5)`` of the prediction model from ``T`` at step ``t`` (a higher-order ROM:
+        after the intervals before ``t``)."""
+        if self.lags > 1:
+            return self._pred_rom.rollout(T, actions, T_out, Q_solar, Q_int, self._past_now)
+        return self._pred_rom.rollout(T, actions, T_out, Q_solar, Q_int)
+
+    def _history(self, t: int, T: np.ndarray) -> IntervalHistory:
+        """The ``L - 1`` intervals before step ``t``: those this controller saw, or (first step,
+        or a step it did not see) the steady assumption of the class docstring."""
+        if self._past is not None and self._past_t == t - 1:
+            return self._past
+        ea = self.ep_actual
+        assert ea is not None
+        k = max(t - 1, 0)
+        return IntervalHistory.steady(
+            self.lags - 1, T, self._rule_action(t, T), ea.T_out[k], ea.Q_solar[k], ea.Q_int[k]
+        )
+
+    def _remember(self, action: np.ndarray) -> None:
+        """Append the interval just decided (its start temperatures, the action, the actual
+        exogenous inputs) to the history; a step without a context (no day) clears it."""
+        ctx, ea = self._step_ctx, self.ep_actual
+        if ctx is None or ea is None or self._past_now is None:
+            self._past, self._past_t = None, -2
+            return
+        t, T = ctx
+        self._past = self._past_now.then(T, action, ea.T_out[t], ea.Q_solar[t], ea.Q_int[t])
+        self._past_t = t
 
     def _estimate(self, t: int, T: np.ndarray) -> None:
         """Offset-free MPC: filter in the one-step prediction error of the previous step (its

@@ -16,6 +16,12 @@ per-zone disturbance estimate [K per step], added to every predicted step of the
 other data, so the model is still built once. Without it the model is exactly the one
 MPC-ROM / MPC-LIN always had.
 
+A ROM of ``L = max(n_a, n_b) > 1`` lags (MPC-ROM only): the prediction at the end of step ``k``
+is the sum of the contributions ``c_j`` of the steps ``k+1-j ≥ 0`` of the plan
+(:mod:`torchrl_bldg.building.rom_lagged`) plus the data variable ``hist[k, i]`` (``k < L - 1``):
+what the measured intervals before the plan contribute
+(:meth:`~torchrl_bldg.building.rom_lagged.LaggedRom.history_terms`).
+
 The structure never changes within a controller's life: near the end of the day the
 horizon shrinks from ``n_model`` to ``n < n_model`` steps by *freezing* the tail steps
 ``k >= n`` (their actions and slacks fixed, weights 0, comfort band ±1e3 °C, P̄ = 1e6 kW):
@@ -32,6 +38,7 @@ import pyomo.environ as pyo
 
 from ..building import constants as C
 from ..building.rom import ARXParams
+from ..building.rom_lagged import LaggedRom
 
 #: names of the data variables (fixed in Pyomo; pinned by bounds in the PyNumero path)
 DATA_VARS: tuple[str, ...] = ("T0", "T_out", "Q_solar", "Q_int", "T_low", "T_high", "w1", "w2", "w3", "P_bar")
@@ -39,6 +46,8 @@ DATA_VARS: tuple[str, ...] = ("T0", "T_out", "Q_solar", "Q_int", "T_low", "T_hig
 LIN_DATA_VARS: tuple[str, ...] = ("m_bar", "T_da_bar", "T_bar")
 #: extra data variable of the offset-free MPC: the per-zone disturbance estimate ``d[i]``
 DIST_DATA_VARS: tuple[str, ...] = ("d",)
+#: extra data variable of a higher-order ROM: the history's part of the first ``L - 1`` predictions
+HIST_DATA_VARS: tuple[str, ...] = ("hist",)
 #: decision variables indexed by step ``k = 0..n-1`` (``T[k+1, i]`` for the states)
 STEP_VARS: tuple[str, ...] = ("m_dot", "T_da", "T", "v", "u", "e", "P")
 #: decision variables frozen (fixed) on tail steps; ``T`` and ``P`` stay free there
@@ -64,7 +73,13 @@ def build_mpc_model(
     ``e[k]`` ≥ 0, power ``P[k]``. Objective ``obj`` = predicted cost of the plan (the env's
     stage cost, :func:`~torchrl_bldg.building.costs.stage_costs_np`).
     """
-    p = params.first_order()
+    lags = max(params.n_a, params.n_b)
+    if lags > 1 and (linearized or disturbance):
+        raise ValueError(
+            f"a ROM with n_a={params.n_a}, n_b={params.n_b} is planned with by MPC-ROM only (exact model, no "
+            "disturbance estimate); MPC-LIN and the offset-free MPC take a first-order ROM"
+        )
+    p = params.first_order() if lags == 1 else None
     nz = params.n_zones
     cp = float(params.c_p)
     m = pyo.ConcreteModel(name="mpc_lin" if linearized else "mpc_rom")
@@ -87,6 +102,10 @@ def build_mpc_model(
     m.P_bar = data(m.K, init=C.P_BAR_NORMAL)
     if disturbance:
         m.d = data(m.Z, init=0.0)
+    n_hist = min(lags - 1, n_steps)
+    if n_hist:
+        m.H = pyo.RangeSet(0, n_hist - 1)
+        m.hist = data(m.H, m.Z, init=0.0)
 
     lo, hi = C.M_DOT_MIN, C.M_DOT_MAX
     m.m_dot = pyo.Var(m.K, m.Z, bounds=lambda _, k, i: (lo[i], hi[i]), initialize=lambda _, k, i: lo[i])
@@ -113,6 +132,15 @@ def build_mpc_model(
         def hvac(k: int, i: int):
             return m.m_dot[k, i] * (T_start(k, i) - m.T_da[k])
 
+    def lagged_rule(_, k, i):  # L > 1: the plan's own steps' contributions, then the history's
+        f = 0.0
+        for j in range(1, min(lags, k + 1) + 1):
+            s, A = k + 1 - j, lag.A[j - 1]
+            f += sum(A[i, z] * T_start(s, z) for z in range(nz) if A[i, z] != 0.0)
+            f += lag.bh[j - 1, i] * hvac(s, i) + lag.bo[j - 1, i] * m.T_out[s]
+            f += lag.bs[j - 1, i] * m.Q_solar[s, i] + lag.bi[j - 1, i] * m.Q_int[s, i]
+        return f + lag.offset[i] + (m.hist[k, i] if k < n_hist else 0.0)
+
     def rhs_rule(_, k, i):
         coupled = sum(p["coupling"][i, j] * T_start(k, j) for j in range(nz) if j != i and p["coupling"][i, j] != 0.0)
         f = (
@@ -127,7 +155,8 @@ def build_mpc_model(
         return f + m.d[i] if disturbance else f
 
     #: F[k, i]: the (exact or linearized) ROM's prediction of zone i at the end of step k
-    m.F = pyo.Expression(m.K, m.Z, rule=rhs_rule)
+    lag = LaggedRom(params) if lags > 1 else None
+    m.F = pyo.Expression(m.K, m.Z, rule=rhs_rule if lags == 1 else lagged_rule)
     m.dyn = pyo.Constraint(m.K, m.Z, rule=lambda _, k, i: m.T[k + 1, i] == m.F[k, i])
     # distance outside the band δ = v + u (v ∈ [0, 1] the linear part, u ≥ 0 the part beyond 1 K)
     m.dev_hi = pyo.Constraint(m.K, m.Z, rule=lambda _, k, i: m.v[k, i] + m.u[k, i] >= m.T[k + 1, i] - m.T_high[k])
@@ -151,11 +180,13 @@ def build_mpc_model(
 
     m.stage_cost = pyo.Expression(m.K, rule=stage)
     m.obj = pyo.Objective(expr=sum(m.stage_cost[k] for k in m.K), sense=pyo.minimize)
-    for name in DATA_VARS + (LIN_DATA_VARS if linearized else ()) + (DIST_DATA_VARS if disturbance else ()):
+    extra = (LIN_DATA_VARS if linearized else ()) + (DIST_DATA_VARS if disturbance else ())
+    for name in DATA_VARS + extra + (HIST_DATA_VARS if n_hist else ()):
         getattr(m, name).fix()
     m._n_steps = n_steps
     m._linearized = bool(linearized)
     m._disturbance = bool(disturbance)
+    m._n_hist = n_hist
     return m
 
 
@@ -176,6 +207,8 @@ class ProblemData:
         m_bar, T_bar: ``(N, 5)``, T_da_bar ``(N,)``: MPC-LIN expansion point (``T_bar[k]`` the
             state at the start of step k); None for MPC-ROM.
         d: ``(5,)`` disturbance estimate of the offset-free MPC [K per step]; None without.
+        hist: ``(min(L - 1, N), 5)`` the history's part of the first predictions of a ROM of
+            ``L > 1`` lags [°C]; None for a first-order ROM.
     """
 
     n: int
@@ -198,6 +231,7 @@ class ProblemData:
     T_da_bar: np.ndarray | None = None
     T_bar: np.ndarray | None = None
     d: np.ndarray | None = None
+    hist: np.ndarray | None = None
 
     def data_values(self) -> dict[str, np.ndarray]:
         """Values of every data variable, keyed as :data:`DATA_VARS` (+ LIN)."""
@@ -217,6 +251,8 @@ class ProblemData:
             d.update(m_bar=self.m_bar, T_da_bar=self.T_da_bar, T_bar=self.T_bar)
         if self.d is not None:
             d["d"] = self.d
+        if self.hist is not None:
+            d["hist"] = self.hist
         return d
 
     def step_values(self) -> dict[str, np.ndarray]:
@@ -242,6 +278,9 @@ class ModelHandles:
         self.var: dict[str, list] = {"T0": [m.T0[i] for i in Z]}
         if self.disturbance:
             self.var["d"] = [m.d[i] for i in Z]
+        self.n_hist = int(getattr(m, "_n_hist", 0))
+        if self.n_hist:
+            self.var["hist"] = [[m.hist[k, i] for i in Z] for k in range(self.n_hist)]
         names = DATA_VARS[1:] + (LIN_DATA_VARS if self.linearized else ()) + STEP_VARS
         for name in names:
             comp = getattr(m, name)
@@ -260,7 +299,12 @@ class ModelHandles:
         self._n_active = n
 
     def data_names(self) -> tuple[str, ...]:
-        return DATA_VARS + (LIN_DATA_VARS if self.linearized else ()) + (DIST_DATA_VARS if self.disturbance else ())
+        return (
+            DATA_VARS
+            + (LIN_DATA_VARS if self.linearized else ())
+            + (DIST_DATA_VARS if self.disturbance else ())
+            + (HIST_DATA_VARS if self.n_hist else ())
+        )
 
     def flat(self, name: str) -> list:
         """Component data of variable ``name`` in row-major ``(k, i)`` order."""

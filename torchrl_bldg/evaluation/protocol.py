@@ -80,6 +80,8 @@ class ControllerSpec:
         options: ``MPCController`` / ``RuleBasedController`` keyword arguments.
         policy: the policy module or callable (kind ``policy``).
         source: where it came from (a ``models:/…`` URI, a path), for the records.
+        rom: the ROM an MPC plans with when it is not the env's (kind ``mpc``; e.g. a
+            higher-order ROM, which only MPC-ROM takes, on the EnergyPlus plant).
     """
 
     name: str
@@ -87,6 +89,7 @@ class ControllerSpec:
     options: dict[str, Any] = field(default_factory=dict)
     policy: Any = None
     source: str | None = None
+    rom: Any = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -114,7 +117,8 @@ class ControllerSpec:
         MPC = mpc_controller_class()
         kw = dict(self.options)
         kw.setdefault("occupied_hours", env.occupied_hours)
-        ctls = [MPC(env.rom_params, env_exogenous(env), **kw) for _ in range(n_entries)]
+        rom = env.rom_params if self.rom is None else self.rom
+        ctls = [MPC(rom, env_exogenous(env), **kw) for _ in range(n_entries)]
         return ControllerActor(ctls, self.name)
 
 
@@ -225,6 +229,40 @@ def build_controllers(
         specs.append(spec)
         records[spec.name] = rec
     return specs, records
+
+
+def plan_with_rom(specs: Sequence[ControllerSpec], records: dict[str, dict[str, Any]], path: str, dataset: Any) -> None:
+    """Every MPC entry of ``specs`` plans with the ROM file ``path`` (``rom.json`` layout, any
+    order) instead of the env's; its record says which (path, orders, SHA-256). The file is checked
+    on load (:meth:`~torchrl_bldg.building.rom.ARXParams.load`: shapes, finite values) and must be
+    fitted on ``dataset`` (its ``meta.dataset_values_sha256``, when it records one, is the dataset's
+    excitation trace digest); a higher order takes MPC-ROM only (an MPC-LIN / MPC-ROM-OF entry is
+    refused here, before anything runs). Raises ``ValueError`` / ``OSError`` with one line."""
+    from pathlib import Path
+
+    from ..building.rom import ARXParams
+    from ..data.dataset import file_sha256
+
+    f = Path(path)
+    if not f.is_file():
+        raise FileNotFoundError(f"no ROM file {f}")
+    try:
+        params = ARXParams.load(f)
+    except (ValueError, KeyError, TypeError) as e:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"not a valid ROM file ({type(e).__name__}: {e})") from None
+    want = dataset.meta.get("traces", {}).get("excitation", {}).get("values_sha256")
+    got = params.meta.get("dataset_values_sha256")
+    if want and got and got != want:
+        raise ValueError(f"fitted on another dataset (excitation digest {got[:12]}…, this dataset's {want[:12]}…)")
+    mpcs = [s for s in specs if s.kind == "mpc"]
+    if not mpcs:
+        raise ValueError("no MPC entry in controllers to plan with it")
+    lags = max(params.n_a, params.n_b)
+    for s in mpcs:
+        if lags > 1 and (s.options.get("linearized") or s.options.get("offset_free")):
+            raise ValueError(f"{s.name}: a ROM with n_a={params.n_a}, n_b={params.n_b} is planned with by MPC-ROM only")
+        s.rom = params
+        records[s.name]["rom"] = {"path": str(f), "n_a": params.n_a, "n_b": params.n_b, "sha256": file_sha256(f)}
 
 
 # ----------------------------------------------------------------------------- work items

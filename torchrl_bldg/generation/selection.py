@@ -14,11 +14,13 @@ shipped ROM is the cheapest on the plant among the candidates that meet the free
 the cheapest on the plant, with a warning (:func:`choose_closed_loop`).
 
 The higher-order least-squares fits the report measures are not candidates
-(:data:`HIGHER_ORDERS_NOTE`).
+(:data:`HIGHER_ORDERS_NOTE`); :func:`plant_costs` scores them all the same (MPC-ROM plans with
+any order), which ``python -m analysis.rom_orders`` does.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Mapping, Sequence
@@ -51,9 +53,9 @@ CLOSED_LOOP_RULE = (
     "when none meets the target, the lowest plant cost, with a warning"
 )
 HIGHER_ORDERS_NOTE = (
-    "The higher orders are not candidates for rom.json: the env's observation, the policies and the MPC carry "
-    "one temperature per zone as the state (n_a = n_b = 1), so a higher order would need lagged temperatures and "
-    "inputs in the state and a changed MPC model."
+    "The higher orders are not candidates for rom.json: the env's observation, the policies, MPC-LIN and the "
+    "offset-free MPC carry one temperature per zone as the state (n_a = n_b = 1). MPC-ROM plans with any order: "
+    "`python -m analysis.rom_orders` runs each order's MPC-ROM on the plant over these selection cases."
 )
 
 
@@ -172,11 +174,15 @@ def plant_costs(
     plant = plant_options(ds, opt.lead_days)
     spec = standard_controller(SELECT_CONTROLLER, dict(opt.mpc_options) or None)
     names = list(candidates)
-    items = [
-        WorkItem(spec, [case], "energyplus", {"dataset": ds, "rom": candidates[n]}, plant)
-        for n in names
-        for case in cases
-    ]
+
+    def item(n: str, case: EpisodeSpec) -> WorkItem:
+        p = candidates[n]
+        if p.n_a == p.n_b == 1:  # the env (exogenous series, costs) on the candidate, as always
+            return WorkItem(spec, [case], "energyplus", {"dataset": ds, "rom": p}, plant)
+        # a higher order: the env is first-order (the dataset's ROM, no part of the plant); the MPC plans with p
+        return WorkItem(dataclasses.replace(spec, rom=p), [case], "energyplus", {"dataset": ds}, plant)
+
+    items = [item(n, case) for n in names for case in cases]
     t0 = time.perf_counter()
 
     def postfix(r: dict[str, Any]) -> str:

@@ -1,0 +1,196 @@
+"""The ROM of any order with its interval history (numpy float64): what a higher-order MPC plans with.
+
+:class:`~.rom.RomNumpy` is the first-order step (``n_a = n_b = 1``: the state is the five zone
+temperatures). With ``L = max(n_a, n_b) > 1`` the ARX of :mod:`.rom` reads, for the interval
+``k`` ending at ``T[k]``::
+
+    T[k] = offset + Σ_{j=1..L} c_j(k - j + 1)
+    c_j(s) = A_j T[s-1] + bh_j ṁ[s] (T[s-1] - T_da[s]) + bo_j T_out[s] + bs_j Q_solar[s] + bi_j Q_int[s]
+
+with ``A_j = diag(a_j) + coupling_j`` (``a_j = 0`` for ``j > n_a``; the coupling, ``bh_j = c_p b_j^hvac``,
+``bo_j``, ``bs_j``, ``bi_j`` from ``b_j``, zero for ``j > n_b``): each interval ``s`` contributes to
+the ``L`` temperatures that follow it through numbers known once the interval starts (its start
+temperature, its action, its exogenous inputs). So the state of the model is the last ``L - 1``
+intervals (:class:`IntervalHistory`), and their part of the next ``L - 1`` predictions,
+:meth:`LaggedRom.history_terms`, is all a plan needs of the past — the MPC model takes it as data
+(``control/mpc_model.py``). With ``L = 1`` the history is empty and the rollout is
+:class:`~.rom.RomNumpy`'s (``tests/test_rom_lagged.py``, which also checks the rollout against
+the identification's free run, :func:`~.sysid.simulate`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rom import ARXParams, other_zones
+
+
+@dataclass
+class IntervalHistory:
+    """The intervals before a step, oldest first: their start temperatures ``T (P, 5)`` [°C],
+    actions ``(P, 6)`` (physical ``[ṁ1..ṁ5 kg/s, T_da °C]``), ``T_out (P,)`` [°C], ``Q_solar``,
+    ``Q_int (P, 5)`` [kW]. ``P = L - 1`` for a ROM of ``L`` lags."""
+
+    T: np.ndarray
+    actions: np.ndarray
+    T_out: np.ndarray
+    Q_solar: np.ndarray
+    Q_int: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.T = np.asarray(self.T, dtype=np.float64)
+        if self.T.ndim != 2:
+            raise ValueError(f"IntervalHistory.T must be (intervals, zones), got shape {self.T.shape}")
+        p, nz = self.T.shape
+        self.actions = np.asarray(self.actions, dtype=np.float64).reshape(p, nz + 1)
+        self.T_out = np.asarray(self.T_out, dtype=np.float64).reshape(p)
+        self.Q_solar = np.asarray(self.Q_solar, dtype=np.float64).reshape(p, nz)
+        self.Q_int = np.asarray(self.Q_int, dtype=np.float64).reshape(p, nz)
+        for name in ("T", "actions", "T_out", "Q_solar", "Q_int"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"IntervalHistory.{name} contains NaN/inf")
+
+    def __len__(self) -> int:
+        return int(self.T.shape[0])
+
+    @classmethod
+    def steady(cls, n: int, T, action, T_out: float, Q_solar, Q_int) -> "IntervalHistory":
+        """``n`` identical intervals: the assumption of a controller that starts without a history."""
+        T, action = np.asarray(T, dtype=np.float64), np.asarray(action, dtype=np.float64)
+        return cls(
+            np.tile(T, (n, 1)),
+            np.tile(action, (n, 1)),
+            np.full(n, float(T_out)),
+            np.tile(np.asarray(Q_solar, dtype=np.float64), (n, 1)),
+            np.tile(np.asarray(Q_int, dtype=np.float64), (n, 1)),
+        )
+
+    def then(self, T, actions, T_out, Q_solar, Q_int) -> "IntervalHistory":
+        """The history after the intervals given (start temperatures ``(m, 5)``, actions ``(m, 6)``,
+        exogenous ``(m,)`` / ``(m, 5)``; or one interval, unbatched): the last ``len(self)`` of both."""
+        p = len(self)
+        nz = self.T.shape[1]
+
+        def cat(old: np.ndarray, new, shape: tuple[int, ...]) -> np.ndarray:
+            return np.concatenate([old, np.asarray(new, dtype=np.float64).reshape(-1, *shape)])[-p:] if p else old
+
+        return IntervalHistory(
+            cat(self.T, T, (nz,)),
+            cat(self.actions, actions, (nz + 1,)),
+            cat(self.T_out, T_out, ()),
+            cat(self.Q_solar, Q_solar, (nz,)),
+            cat(self.Q_int, Q_int, (nz,)),
+        )
+
+
+class LaggedRom:
+    """The ARX of :mod:`.rom` of any order as per-interval contributions (module docstring).
+
+    Args:
+        params: the ROM (any ``n_a``, ``n_b``).
+
+    Attributes:
+        lags: ``L = max(n_a, n_b)``; a history has ``L - 1`` intervals.
+        A: ``(L, 5, 5)``; bh, bo, bs, bi: ``(L, 5)``; offset: ``(5,)``.
+    """
+
+    def __init__(self, params: ARXParams) -> None:
+        self.params = params
+        nz, L = params.n_zones, max(params.n_a, params.n_b)
+        self.lags = L
+        self.A = np.zeros((L, nz, nz))
+        self.bh, self.bo, self.bs, self.bi = (np.zeros((L, nz)) for _ in range(4))
+        for j in range(L):
+            if j < params.n_a:
+                self.A[j][np.diag_indices(nz)] = params.a[:, j]
+            if j < params.n_b:
+                b = params.b[:, j, :]
+                for i in range(nz):
+                    self.A[j, i, other_zones(i, nz)] += b[i, 4:]
+                self.bo[j], self.bh[j], self.bs[j], self.bi[j] = b[:, 0], b[:, 1] * params.c_p, b[:, 2], b[:, 3]
+        self.offset = params.offset.copy()
+
+    def empty_history(self) -> IntervalHistory:
+        nz = self.offset.shape[0]
+        return IntervalHistory(
+            np.zeros((0, nz)), np.zeros((0, nz + 1)), np.zeros(0), np.zeros((0, nz)), np.zeros((0, nz))
+        )
+
+    def contributions(self, T, action, T_out, Q_solar, Q_int) -> np.ndarray:
+        """``c_j(s)`` for ``j = 1..L`` of intervals with start temperatures ``T (..., 5)``, actions
+        ``(..., 6)``, ``T_out (...)``, gains ``(..., 5)``: shape ``(..., L, 5)``."""
+        T = np.asarray(T, dtype=np.float64)
+        action = np.asarray(action, dtype=np.float64)
+        m, T_da = action[..., None, :-1], action[..., None, -1:]
+        Ts = T[..., None, :]
+        return (
+            np.einsum("lij,...j->...li", self.A, T)
+            + self.bh * m * (Ts - T_da)
+            + self.bo * np.asarray(T_out, dtype=np.float64)[..., None, None]
+            + self.bs * np.asarray(Q_solar, dtype=np.float64)[..., None, :]
+            + self.bi * np.asarray(Q_int, dtype=np.float64)[..., None, :]
+        )
+
+    def check_history(self, past: IntervalHistory | None) -> IntervalHistory:
+        if past is None:
+            if self.lags > 1:
+                raise ValueError(f"a ROM of {self.lags} lags needs the {self.lags - 1} intervals before the step")
+            return self.empty_history()
+        if len(past) != self.lags - 1:
+            raise ValueError(f"history of {len(past)} intervals; a ROM of {self.lags} lags takes {self.lags - 1}")
+        return past
+
+    def history_terms(self, past: IntervalHistory | None) -> np.ndarray:
+        """``(L - 1, 5)``: row ``k`` is the history's part of the prediction at the end of the
+        ``k``-th interval from now, ``Σ_{j ≥ k+2} c_j(k + 1 - j)`` (the offset not included)."""
+        past = self.check_history(past)
+        P, nz = self.lags - 1, self.offset.shape[0]
+        out = np.zeros((P, nz))
+        if P == 0:
+            return out
+        c = self.contributions(past.T, past.actions, past.T_out, past.Q_solar, past.Q_int)  # (P, L, 5)
+        for q in range(P):  # past interval q (0 = oldest) is P - q intervals before now
+            back = P - q
+            for k in range(P):
+                j = k + back + 1  # lag (1-based) at which interval q reaches the end of interval k
+                if j <= self.lags:
+                    out[k] += c[q, j - 1]
+        return out
+
+    def rollout(self, T0, actions, T_out, Q_solar, Q_int, past: IntervalHistory | None = None) -> np.ndarray:
+        """States ``(n+1, 5)`` [°C] from ``T0 (5,)`` after ``past`` under ``actions (n, 6)`` with
+        exogenous ``T_out (n,)``, ``Q_solar, Q_int (n, 5)``."""
+        actions = np.asarray(actions, dtype=np.float64)
+        stepper = Stepper(self, T0, past)
+        T = np.empty((actions.shape[0] + 1, np.shape(T0)[-1]))
+        T[0] = T0
+        for k in range(actions.shape[0]):
+            T[k + 1] = stepper.advance(actions[k], T_out[k], Q_solar[k], Q_int[k])
+        return T
+
+
+class Stepper:
+    """Step-by-step rollout of a :class:`LaggedRom` (each interval's contributions computed once,
+    when it starts), for closed-loop completions where the next action depends on the state."""
+
+    def __init__(self, rom: LaggedRom, T0, past: IntervalHistory | None = None) -> None:
+        self.rom = rom
+        L = rom.lags
+        # pending[k]: what the intervals so far contribute to the end of the k-th next interval
+        self.pending = np.zeros((L, rom.offset.shape[0]))
+        self.pending[: L - 1] = rom.history_terms(past)
+        self.T = np.asarray(T0, dtype=np.float64).copy()
+
+    def advance(self, action, T_out, Q_solar, Q_int) -> np.ndarray:
+        """The zone temperatures at the end of the next interval under ``action`` (6,)."""
+        c = self.rom.contributions(self.T, action, T_out, Q_solar, Q_int)  # (L, 5)
+        self.pending += c
+        T_next = self.pending[0] + self.rom.offset
+        self.pending = np.concatenate([self.pending[1:], np.zeros_like(self.pending[:1])])
+        self.T = T_next
+        return T_next.copy()
+
+
+__all__ = ["IntervalHistory", "LaggedRom", "Stepper"]
