@@ -416,7 +416,7 @@ def fig_rom_vs_energyplus(ev: EvalRun, out: Path) -> tuple[Path | None, dict[str
     both = [c for c in ev.controller_names() if set(t3[t3["controller"] == c]["plant"]) >= {"rom", "energyplus"}]
     rows = by_learner(both)  # a learner with seeds: the seed mean, min–max error bar
     ctls = list(rows)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.5))
     x = np.arange(len(ctls))
     for ax, col, title in zip(axes, ("dr", "non_dr"), ("DR days", "non-DR days")):
         vals = []
@@ -433,7 +433,7 @@ def fig_rom_vs_energyplus(ev: EvalRun, out: Path) -> tuple[Path | None, dict[str
             vals += y.tolist()
             seeded = any(len(rows[c]) > 1 for c in ctls)
             ax.bar(x + (k - 0.5) * 0.38, y, 0.38, yerr=err if seeded else None, capsize=2, label=PLANT_LABEL[plant])
-        ax.set_xticks(x, [_row_label(c, rows[c]) for c in ctls], rotation=20)
+        ax.set_xticks(x, [_row_label(c, rows[c]) for c in ctls], rotation=40, ha="right", rotation_mode="anchor")
         ax.set_ylabel("mean daily cost [cost units / day]")
         ax.set_xlabel("controller")
         ax.set_title(title)

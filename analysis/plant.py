@@ -59,6 +59,17 @@ def _fmt(r: float, ci: tuple[float, float] | None) -> str:
     return f"{r:.3f}×" + (f" [{ci[0]:.3f}–{ci[1]:.3f}]" if ci else "")
 
 
+#: learners trained on another ROM than the dataset's (re-identified rounds, a higher-order fit)
+OTHER_ROM = re.compile(r"\((refit [0-9]+|ls( [0-9]+,[0-9]+)?)\)$")
+
+
+def _rom_reference(res: dict, name: str) -> str:
+    """Which ROM a learner's plant/ROM ratio divides by: ``"own ROM"`` (the one it was trained on,
+    ``analysis.report --own-rom``) or ``"shipped ROM"`` (Table III's ROM plant)."""
+    row = (res.get("energyplus") or {}).get(name) or {}
+    return (row.get(PLANT_OVER_ROM) or {}).get("reference", "shipped ROM")
+
+
 def plant_goal_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
     """One sentence per plant goal and day type for the best learner on EnergyPlus (its mean)."""
     ep = res.get("energyplus")
@@ -78,7 +89,12 @@ def plant_goal_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
                 continue
             verdict = goal_verdict(ci or r, upper=upper)
             miss = "" if verdict == "met" else f"; {100 * (r / upper - 1):+.1f} % against the goal"
-            lines.append(f"- {label} days, best learner ({best}) {goal} — **{verdict}: {_fmt(r, ci)}**{miss}.")
+            note = ""
+            if ref == PLANT_OVER_ROM and _rom_reference(res, best) == "own ROM":
+                note = " (on the ROM it was trained on)"
+            elif ref == PLANT_OVER_ROM and OTHER_ROM.search(best):
+                note = " (against the shipped ROM: the ROM it was trained on was not evaluated)"
+            lines.append(f"- {label} days, best learner ({best}) {goal}{note} — **{verdict}: {_fmt(r, ci)}**{miss}.")
     return lines
 
 
@@ -88,13 +104,22 @@ def md_rom_to_plant(res: dict) -> str:
     names = order_controllers(n for n in ep if n in rom)
     head = ["controller", "DR ROM", "DR EnergyPlus", "DR EP/ROM", "non-DR ROM", "non-DR EnergyPlus", "non-DR EP/ROM"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    own_rows = res.get("own_rom") or {}
     for n in names:
-        cells = [n]
+        own = _rom_reference(res, n) == "own ROM" and n in own_rows
+        cells = [n + (" (own ROM)" if own else "")]
         for key, _ in DAY_TYPES:
             r, ci = _ratio(res, n, key, PLANT_OVER_ROM)
-            cells += [f"{rom[n][key]:.2f}", f"{ep[n][key]:.2f}", "–" if r is None else _fmt(r, ci)]
+            base = own_rows[n][key] if own else rom[n][key]
+            cells += [f"{base:.2f}", f"{ep[n][key]:.2f}", "–" if r is None else _fmt(r, ci)]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    note = (
+        "\n(own ROM): the ROM columns are the cost on the ROM the learner was trained on (its dataset's "
+        "`rom.json`, `analysis.report --own-rom`), not on Table III's ROM plant.\n"
+        if any(_rom_reference(res, n) == "own ROM" for n in names)
+        else ""
+    )
+    return "\n".join(lines) + "\n" + note
 
 
 def refit_mpc_sentences(res: dict) -> list[str]:

@@ -301,7 +301,7 @@ def gen_plant(res: dict) -> str:
     from .plant import md_rom_to_plant, plant_goal_sentences, refit_mpc_sentences, structure_mpc_sentences
     from .report import learners
 
-    plants = {p: res[p] for p in ("rom", "energyplus") if p in res}
+    plants = {p: res[p] for p in ("rom", "energyplus", "own_rom") if p in res}
     return (
         md_rom_to_plant(plants)
         + "\n"

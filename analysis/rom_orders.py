@@ -79,6 +79,25 @@ def verdict(rows: dict[str, dict[str, Any]], target: float) -> str:
     )
 
 
+def save_rom(ds, params, path: Path) -> dict[str, str]:
+    """Write ``params`` as ``path`` (``mpc.rom=`` of an evaluation) and as the ``rom.json`` of a
+    dataset folder beside it (``path`` without ``.json``: ``task.dataset=`` / ``env.dataset=`` of
+    any recipe, e.g. to train on that ROM). An existing folder is kept when its ROM is the same fit
+    (a rerun), refused otherwise."""
+    from torchrl_bldg.building.rom import ARXParams
+    from torchrl_bldg.generation.refine import write_with_rom
+
+    params.save(path)
+    folder = path.with_suffix("")
+    if (folder / "rom.json").is_file():
+        old = ARXParams.load(folder / "rom.json")
+        if not all(np.array_equal(getattr(old, k), getattr(params, k)) for k in ("a", "b", "offset")):
+            raise FileExistsError(f"{folder} holds another ROM; remove it to write this fit")
+    else:
+        write_with_rom(ds, params, folder)
+    return {"rom_file": str(path), "dataset": str(folder)}
+
+
 def rom_file_name(name: str) -> str:
     """``"ls 3,3"`` → ``"ls-3-3.json"``."""
     return name.replace(" ", "-").replace(",", "-") + ".json"
@@ -98,8 +117,7 @@ def run(
         Path(rom_dir).mkdir(parents=True, exist_ok=True)
         for name, p in cands.items():
             if not name.startswith("shipped"):
-                p.save(Path(rom_dir) / rom_file_name(name))
-                saved[name] = str(Path(rom_dir) / rom_file_name(name))
+                saved[name] = save_rom(ds, p, Path(rom_dir) / rom_file_name(name))
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
     record = sel.plant_costs(ds, cands, sel.SelectOptions(days=days, workers=workers), progress=progress)
@@ -118,7 +136,7 @@ def run(
             "errors": c["errors"],
             "mpc_fallbacks": c["mpc_fallbacks"],
             "wall_s": c["wall_s"],
-            **({"rom_file": saved[name]} if name in saved else {}),
+            **saved.get(name, {}),
         }
     return {
         "what": "MPC-ROM of each ROM structure on the EnergyPlus plant over the closed-loop selection cases",

@@ -185,7 +185,10 @@ def seed_groups(names) -> dict[str, list[tuple[int | None, str]]]:
 
 
 def seed_summary(
-    traces: pd.DataFrame, single: dict[str, dict[str, dict[str, float]]], **bootstrap_kw: Any
+    traces: pd.DataFrame,
+    single: dict[str, dict[str, dict[str, float]]],
+    own_rom_traces: pd.DataFrame | None = None,
+    **bootstrap_kw: Any,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """``{plant: {row: {...}}}``, one row per learner and per controller without seeds.
 
@@ -198,11 +201,16 @@ def seed_summary(
          "ci95": {"non_dr": [lo, hi], "dr": [lo, hi]},
          "ratio_to_mpc_rom": {"non_dr": ratio of means, "dr": …, "ci95": {"non_dr": [lo, hi], "dr": …}},
          "ratio_to_mpc_lin": {…}, "ratio_to_mpc_rom_of": {…},  # each MPC evaluated on the plant
-         "ratio_energyplus_to_rom": {…}}   # EnergyPlus rows: the same seeds' cost on the ROM as reference
+         "ratio_energyplus_to_rom": {…, "reference": "shipped ROM" | "own ROM"}}
+             # EnergyPlus rows: the same seeds' cost on the ROM as reference
 
-    with the intervals of :func:`stratified_bootstrap_ci` (``bootstrap_kw``: its keywords).
+    with the intervals of :func:`stratified_bootstrap_ci` (``bootstrap_kw``: its keywords). The ROM
+    reference of a learner is its cost on Table III's ROM plant (the dataset's ROM), or, when
+    ``own_rom_traces`` (ROM-plant traces of evaluations on other ROMs, the same cases) have every
+    seed of it, its cost on the ROM it was trained on ("own ROM").
     """
     d = daily_costs(traces)
+    d_own = daily_costs(own_rom_traces) if own_rom_traces is not None and len(own_rom_traces) else None
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for plant, rows in single.items():
         dp = d[d["plant"] == plant]
@@ -232,8 +240,9 @@ def seed_summary(
                         ratios.setdefault(key, {"ci95": {}})
                         ratios[key][k] = r
                         ratios[key]["ci95"][k] = list(rci)
-            if plant == "energyplus" and "rom" in single:  # the same policies on the ROM, same cases
-                dr_ = d[d["plant"] == "rom"]
+            own = d_own is not None and all(n in set(d_own["controller"]) for n in names)
+            if plant == "energyplus" and ("rom" in single or own):  # the same policies on a ROM, same cases
+                dr_ = d_own[d_own["plant"] == "rom"] if own else d[d["plant"] == "rom"]
                 for k, flag in DAY_TYPE_FLAG.items():
                     dk, rk = dp[dp["has_dr"] == flag], dr_[dr_["has_dr"] == flag]
                     if dk.empty or rk.empty or not all(n in set(rk["controller"]) for n in names):
@@ -246,6 +255,8 @@ def seed_summary(
             for key in (*REFERENCES, PLANT_OVER_ROM):  # key order: non_dr, dr, ci95
                 if key in ratios:
                     row[key] = {k: ratios[key].get(k, math.nan) for k in DAY_TYPE_FLAG} | {"ci95": ratios[key]["ci95"]}
+            if PLANT_OVER_ROM in row:
+                row[PLANT_OVER_ROM]["reference"] = "own ROM" if own else "shipped ROM"
             p[learner] = row
         out[plant] = p
     return out

@@ -514,3 +514,38 @@ def test_fig2_groups_the_seeds_of_one_configuration(seed_runs, tmp_path):
     es_runs = runs.experiment_runs("bldg-es")
     groups = [sorted(r.info.run_id for r in g) for g in group_seeds(es_runs)]
     assert sorted(ids["es"].values()) in groups and sorted(ids["ft"]) in groups and len(groups) == 3
+
+
+def test_own_rom_runs_replace_the_rom_reference_of_their_learners(seeds_eval, tmp_path):
+    """``--own-rom``: a learner evaluated on the ROM it was trained on (a run on the same cases)
+    divides its plant cost by that cost, paired by seed and case; the others keep the ROM plant."""
+    from analysis.plant import md_rom_to_plant, plant_goal_sentences
+    from analysis.report import build
+    from analysis.stats import stratified_bootstrap_ci
+
+    costs = synthetic_costs(("rom", "energyplus"))  # the fixture's costs
+    own = {
+        k: {d: [0.5 * v for v in vals] for d, vals in c.items()}
+        for k, c in costs.items()
+        if k[0] == "rom" and "RL-PPO" in k[1]
+    }
+    own_dir = write_eval(tmp_path / "own", own)
+    (own_dir / "config.yaml").write_text("env:\n  dataset: some/other/rom\n")
+    res = build(seeds_eval, tmp_path / "out", figures=False, own_rom=[own_dir])
+    ppo, es = res["energyplus"]["RL-PPO"], res["energyplus"]["RL-ES"]
+    ep_x = np.array([costs[("energyplus", f"RL-PPO#s{s}")]["dr"] for s in (0, 1, 2)])
+    own_x = np.array([own[("rom", f"RL-PPO#s{s}")]["dr"] for s in (0, 1, 2)])
+    assert ppo["ratio_energyplus_to_rom"]["reference"] == "own ROM"
+    assert ppo["ratio_energyplus_to_rom"]["dr"] == pytest.approx(ep_x.mean() / own_x.mean(), rel=1e-9)
+    assert ppo["ratio_energyplus_to_rom"]["ci95"]["dr"] == pytest.approx(list(stratified_bootstrap_ci(ep_x, own_x)[1]))
+    assert res["own_rom"]["RL-PPO"]["dataset"] == ["some/other/rom"] and res["own_rom"]["RL-PPO"]["seeds"] == [0, 1, 2]
+    assert "ratio_energyplus_to_rom" not in es  # one row without seeds: as before
+    table = md_rom_to_plant(res)
+    assert f"| RL-PPO (own ROM) | {own_x.mean():.2f} |" in table and "(own ROM): the ROM columns" in table
+    assert any("(on the ROM it was trained on)" in s for s in plant_goal_sentences(res, ("RL-PPO",)))
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert f"--own-rom {own_dir}" in report.splitlines()[2]
+    bad = write_eval(tmp_path / "bad", own)
+    (bad / "cases.json").write_text(json.dumps(json.loads((bad / "cases.json").read_text())[:-1]))
+    with pytest.raises(ValueError, match="cases differ"):
+        build(seeds_eval, tmp_path / "out2", figures=False, own_rom=[bad])

@@ -13,7 +13,8 @@ the ``L`` temperatures that follow it through numbers known once the interval st
 temperature, its action, its exogenous inputs). So the state of the model is the last ``L - 1``
 intervals (:class:`IntervalHistory`), and their part of the next ``L - 1`` predictions,
 :meth:`LaggedRom.history_terms`, is all a plan needs of the past — the MPC model takes it as data
-(``control/mpc_model.py``). With ``L = 1`` the history is empty and the rollout is
+(``control/mpc_model.py``); :class:`LaggedARXModel` is the torch twin the env steps, with the
+history terms as part of its state. With ``L = 1`` the history is empty and the rollout is
 :class:`~.rom.RomNumpy`'s (``tests/test_rom_lagged.py``, which also checks the rollout against
 the identification's free run, :func:`~.sysid.simulate`).
 """
@@ -23,6 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
+from torch import nn
 
 from .rom import ARXParams, other_zones
 
@@ -193,4 +196,52 @@ class Stepper:
         return T_next.copy()
 
 
-__all__ = ["IntervalHistory", "LaggedRom", "Stepper"]
+class LaggedARXModel(nn.Module):
+    """The torch twin of :class:`LaggedRom` (batched, differentiable): the env's ROM of ``L > 1``
+    lags, whose state is the zone temperatures ``T (n, 5)`` and the ``pending (n, L - 1, 5)``
+    contributions of the last ``L - 1`` intervals to the next predictions (the history terms).
+
+    Args:
+        params: the ROM (any order); dtype: float dtype of the buffers.
+    """
+
+    def __init__(self, params: ARXParams, dtype: torch.dtype = torch.float32) -> None:
+        super().__init__()
+        lag = LaggedRom(params)
+        self.params, self.lags = params, lag.lags
+        for k in ("A", "bh", "bo", "bs", "bi", "offset"):
+            self.register_buffer(k, torch.as_tensor(getattr(lag, k), dtype=dtype))
+
+    def contributions(self, T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
+        """``c_j`` of intervals with start temperatures ``T (..., 5)``: ``(..., L, 5)``."""
+        Ts = T.unsqueeze(-2)
+        return (
+            torch.einsum("lij,...j->...li", self.A, T)
+            + self.bh * m_dot.unsqueeze(-2) * (Ts - T_da[..., None, None])
+            + self.bo * T_out[..., None, None]
+            + self.bs * Q_solar.unsqueeze(-2)
+            + self.bi * Q_int.unsqueeze(-2)
+        )
+
+    def history_terms(self, T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
+        """``pending (n, L - 1, 5)`` after the ``L - 1`` intervals given oldest first (``T, m_dot,
+        Q_solar, Q_int (n, L - 1, 5)``, ``T_da, T_out (n, L - 1)``): :meth:`LaggedRom.history_terms`."""
+        P = self.lags - 1
+        c = self.contributions(T, m_dot, T_da, T_out, Q_solar, Q_int)  # (n, P, L, 5)
+        out = torch.zeros(c.shape[0], P, c.shape[-1], dtype=c.dtype, device=c.device)
+        for q in range(P):
+            back = P - q
+            for k in range(P):
+                j = k + back + 1
+                if j <= self.lags:
+                    out[:, k] += c[:, q, j - 1]
+        return out
+
+    def step(self, T, pending, m_dot, T_da, T_out, Q_solar, Q_int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(T_next (n, 5), pending_next (n, L - 1, 5))`` after one interval (pure: autograd passes)."""
+        c = self.contributions(T, m_dot, T_da, T_out, Q_solar, Q_int)  # (n, L, 5)
+        total = c + torch.cat([pending, torch.zeros_like(c[..., :1, :])], dim=-2)
+        return total[..., 0, :] + self.offset, total[..., 1:, :]
+
+
+__all__ = ["IntervalHistory", "LaggedARXModel", "LaggedRom", "Stepper"]

@@ -235,6 +235,7 @@ class BuildingEnv(EnvBase):
         self.physical_pieces = bool(physical_pieces)
         self._ep: _Episodes | None = None
         self._T: torch.Tensor | None = None
+        self._pending: torch.Tensor | None = None  # a ROM of L > 1 lags: its history terms (n, L - 1, 5)
         self._t: torch.Tensor | None = None
         self._t_common: int | None = None  # the step of every episode while they are in lockstep (a fast path)
         self._make_specs()
@@ -343,11 +344,14 @@ class BuildingEnv(EnvBase):
             if mask is None:
                 self._ep = ep
                 self._T = ep.T_init.clone()
+                self._pending = None if ep.pending0 is None else ep.pending0.clone()
                 self._t = torch.zeros(B, dtype=torch.long, device=self.device)
                 self._t_common = 0
             else:
                 self._ep.assign(mask, ep)
                 self._T = torch.where(mask.unsqueeze(-1), self._ep.T_init, self._T)
+                if self._pending is not None:
+                    self._pending = torch.where(mask[:, None, None], self._ep.pending0, self._pending)
                 self._t = torch.where(mask, torch.zeros_like(self._t), self._t)
                 self._t_common = None  # sub-batch reset: episodes at different steps
         out = self._observation_td()
@@ -413,8 +417,8 @@ class BuildingEnv(EnvBase):
             )
         a_phys = self._core.physical_action(self._action_of(tensordict))
         t = self._t if self._t_common is None else self._t_common  # an int: all episodes at the same step
-        s = self._core.advance(self._T, a_phys, t, self._ep)
-        self._T = s.T_next
+        s = self._core.advance(self._T, a_phys, t, self._ep, self._pending)
+        self._T, self._pending = s.T_next, s.pending
         self._t = self._t + 1
         if self._t_common is not None:
             self._t_common += 1

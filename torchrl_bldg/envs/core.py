@@ -33,6 +33,7 @@ from ..building import constants as C
 from ..building.actions import to_physical
 from ..building.costs import comfort_band, discomfort, dr_violation, energy, hvac_power, stage_cost
 from ..building.rom import ARXEnsembleModel, ARXModel, ARXParams
+from ..building.rom_lagged import LaggedARXModel
 from ..data.dataset import BuildingDataset, DayError, ExogenousSeries
 from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
 from .config import EnvConfig, default_dataset
@@ -78,6 +79,8 @@ class StepTerms(NamedTuple):
     comfort_low: torch.Tensor  #: band of step t [°C]
     comfort_high: torch.Tensor  #: band of step t [°C]
     p_bar_now: torch.Tensor  #: P̄_t [kW]
+    #: a ROM of L > 1 lags: the last L - 1 intervals' part of the next predictions (n, L - 1, 5); else None
+    pending: torch.Tensor | None = None
 
 
 @dataclass
@@ -98,6 +101,8 @@ class _Episodes:
     p_bar_n: torch.Tensor  # normalized
     rom_member: torch.Tensor  # (n,) long, ROM ensemble member (-1 = nominal)
     rom: dict[str, torch.Tensor] | None = None  # with an ensemble: per-entry ARX parameters (ARXEnsembleModel.gather)
+    # a ROM of L > 1 lags: the history terms at 00:00 (n, L - 1, 5), from the baseline run's last intervals
+    pending0: torch.Tensor | None = None
 
     def assign(self, mask: torch.Tensor, other: "_Episodes") -> None:
         """Overwrite the entries ``mask`` (bool (n,)) with ``other`` (``mask.sum()`` episodes)."""
@@ -160,7 +165,20 @@ class _Core:
                 f"no usable days of months {self.train_months} in the dataset (has {min(s.days)}..{max(s.days)})"
             )
         self.train_rows = torch.tensor(train, dtype=torch.long, device=dev)
-        self.rom = ARXModel(rom, dtype=dtype).to(dev)
+        #: L = max(n_a, n_b): a ROM of L > 1 lags carries the history terms as state (LaggedARXModel)
+        self.lags = max(rom.n_a, rom.n_b)
+        if self.lags > 1:
+            if self.rom_members:
+                raise ValueError(
+                    f"a ROM with n_a={rom.n_a}, n_b={rom.n_b} runs without a ROM ensemble (ensembles are first-order)"
+                )
+            self.rom = LaggedARXModel(rom, dtype=dtype).to(dev)
+            self.m_dot_row = torch.as_tensor(
+                b[[f"m_dot_{i + 1}" for i in range(C.N_ZONES)]].to_numpy(copy=True), dtype=dtype, device=dev
+            )
+            self.T_da_row = torch.as_tensor(b["T_da"].to_numpy(copy=True), dtype=dtype, device=dev)
+        else:
+            self.rom = ARXModel(rom, dtype=dtype).to(dev)
         # row 0: the nominal ROM, row k + 1: member k (None: the single-ROM path)
         self.rom_stack = ARXEnsembleModel([rom, *self.rom_members], dtype=dtype).to(dev) if self.rom_members else None
         # per-step tables, index t = 0 … 288
@@ -301,6 +319,21 @@ class _Core:
             p_bar_n=(p_bar - P_BAR_LOC) / P_BAR_SCALE,
             rom_member=member,
             rom=None if self.rom_stack is None else self.rom_stack.gather(member + 1),
+            pending0=self.history_at(row0) if self.lags > 1 else None,
+        )
+
+    def history_at(self, row0: torch.Tensor) -> torch.Tensor:
+        """A ROM of L > 1 lags: the history terms ``(n, L - 1, 5)`` of the baseline run's last
+        ``L - 1`` intervals before rows ``row0`` (their measured start temperatures, the
+        rule-based actions and the exogenous inputs: the plant's own past)."""
+        rows = row0.unsqueeze(-1) - (self.lags - 1) + torch.arange(self.lags - 1, device=row0.device)  # (n, L-1)
+        return self.rom.history_terms(
+            self.T_init_row[rows - 1],
+            self.m_dot_row[rows],
+            self.T_da_row[rows],
+            self.T_out[rows],
+            self.Q_solar[rows],
+            self.Q_int[rows],
         )
 
     # ------------------------------------------------------------------ dynamics
@@ -334,12 +367,20 @@ class _Core:
         """Clip to [-1, 1] and apply the ``actions.to_physical`` affine map (no checks)."""
         return torch.addcmul(self.act_offset, a_norm.to(self.dtype).clamp(-1.0, 1.0), self.act_scale)
 
-    def advance(self, T: torch.Tensor, a_phys: torch.Tensor, t: int | torch.Tensor, ep: _Episodes) -> StepTerms:
+    def advance(
+        self,
+        T: torch.Tensor,
+        a_phys: torch.Tensor,
+        t: int | torch.Tensor,
+        ep: _Episodes,
+        pending: torch.Tensor | None = None,
+    ) -> StepTerms:
         """One step of all episodes: ``T_{t+1}`` and the step-``t`` terms (DESIGN.md stage cost).
 
         ``t`` is a Python int (all episodes at the same step: rollouts, Gymnasium) or a
         ``(n,)`` long tensor (TorchRL env after sub-batch resets). Pure function of its
-        inputs (no in-place ops), so autograd passes through it.
+        inputs (no in-place ops), so autograd passes through it. A ROM of ``L > 1`` lags also
+        takes and returns the history terms (``pending``; ``ep.pending0`` at 00:00).
         """
         wd = ep.weekday_idx
         if isinstance(t, int):
@@ -359,7 +400,12 @@ class _Core:
         m_dot, T_da = a_phys[:, : C.N_ZONES], a_phys[:, C.N_ZONES]
         power = hvac_power(m_dot, T_da, T_out)
         e = energy(power)
-        if ep.rom is None:
+        pending_next = None
+        if self.lags > 1:
+            if pending is None:
+                raise ValueError(f"a ROM of {self.lags} lags steps with its history terms (pending)")
+            T_next, pending_next = self.rom.step(T, pending, m_dot, T_da, T_out, Q_solar, Q_int)
+        elif ep.rom is None:
             T_next = self.rom(T, m_dot, T_da, T_out, Q_solar, Q_int)
         else:
             T_next = ARXEnsembleModel.step(ep.rom, T, m_dot, T_da, T_out, Q_solar, Q_int)
@@ -367,7 +413,7 @@ class _Core:
         v = dr_violation(power, p_now)
         w = self.w_tab.index_select(0, in_dr.long())
         cost = stage_cost(w, d, e, v)
-        return StepTerms(T_next, power, e, d, v, cost, low, high, p_now)
+        return StepTerms(T_next, power, e, d, v, cost, low, high, p_now, pending_next)
 
     def pieces(self, T: torch.Tensor, t: torch.Tensor, ep: _Episodes) -> dict[str, torch.Tensor]:
         """Physical observation pieces (keys ``OBS_SLICES``) at per-episode steps ``t`` ((n,) long).

@@ -103,6 +103,7 @@ class FiveZoneGymEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(C.ACTION_DIM,), dtype=np.float32)
         self._ep = None
         self._T: torch.Tensor | None = None
+        self._pending: torch.Tensor | None = None
         self._t = 0
         self._buf = torch.empty(1, OBS_DIM, dtype=dtype)
 
@@ -135,6 +136,7 @@ class FiveZoneGymEnv(gym.Env):
             cases = self._core.sample_cases(1, self._gen, self.init_noise_std)
         self._ep = self._core.episodes(cases)
         self._T = self._ep.T_init.clone()
+        self._pending = self._ep.pending0  # a ROM of L > 1 lags: its history terms (else None)
         self._t = 0
         r0 = int(self._ep.row0[0])
         self._month, self._day = int(self._core.row_month[r0]), int(self._core.row_day[r0])
@@ -146,8 +148,8 @@ class FiveZoneGymEnv(gym.Env):
         if self._t >= T_STEPS:
             raise RuntimeError("episode finished (288 steps); call reset()")
         a_phys = self._core.physical_action(_action_array(action))
-        s = self._core.advance(self._T, a_phys, self._t, self._ep)
-        self._T = s.T_next
+        s = self._core.advance(self._T, a_phys, self._t, self._ep, self._pending)
+        self._T, self._pending = s.T_next, s.pending
         self._t += 1
         info = self._info()
         vals = torch.cat(

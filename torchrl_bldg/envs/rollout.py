@@ -53,6 +53,7 @@ def rollout_sums(
         dt, dev = core.dtype, core.device
         obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)
         T = ep.T_init.clone()
+        pending = ep.pending0  # a ROM of L > 1 lags: its history terms (else None)
         acc = torch.zeros(4, n, dtype=dt, device=dev)  # cost, ΣD, E, V
         peak = torch.full((n,), -math.inf, dtype=dt, device=dev)
         for t in range(T_STEPS):
@@ -66,13 +67,14 @@ def rollout_sums(
                 )
             check_action_dtype(a, "evaluate_policy: the policy's action")
             a_phys = core.physical_action(a) if check_finite else core.to_physical_clipped(a)
-            s = core.advance(T, a_phys, t, ep)
-            T = s.T_next
+            s = core.advance(T, a_phys, t, ep, pending)
+            T, pending = s.T_next, s.pending
             if differentiable:
                 acc = acc + torch.stack((s.cost, s.discomfort, s.energy, s.dr_violation))
                 peak = torch.maximum(peak, s.power)
                 if k and (t + 1) % k == 0:
                     T = T.detach()
+                    pending = None if pending is None else pending.detach()
             else:
                 acc[0] += s.cost
                 acc[1] += s.discomfort

@@ -77,17 +77,25 @@ def refit_rom(
     return params
 
 
-def write_round(ds: BuildingDataset, params: ARXParams, traces: Sequence[pd.DataFrame], folder: str | Path) -> Path:
-    """A dataset folder for ``params``: the dataset's files (verified on load as always), the new
-    ``rom.json``, and the closed-loop traces it was fitted on. Returns the folder."""
+def write_with_rom(ds: BuildingDataset, params: ARXParams, folder: str | Path) -> Path:
+    """A dataset folder for ``params``: the dataset's files (verified on load as always) and
+    ``params`` as its ``rom.json`` (any order: e.g. a higher-order ROM to train on). The folder
+    must be new or empty (written once). Returns the folder."""
     folder = Path(folder)
     if folder.exists() and any(folder.iterdir()):
-        raise FileExistsError(f"{folder} is not empty: a round folder is written once")
+        raise FileExistsError(f"{folder} is not empty: a dataset folder is written once")
     folder.mkdir(parents=True, exist_ok=True)
     for name in ("baseline.csv.gz", "excitation.csv.gz", "dataset.json"):  # dataset.json last: a complete folder
         shutil.copy2(Path(ds.folder) / name, folder / name)
-    pd.concat(list(traces), ignore_index=True).to_csv(folder / CLOSED_LOOP_FILE, index=False)
     params.save(folder / "rom.json")
+    return folder
+
+
+def write_round(ds: BuildingDataset, params: ARXParams, traces: Sequence[pd.DataFrame], folder: str | Path) -> Path:
+    """A dataset folder for ``params`` (:func:`write_with_rom`) with the closed-loop traces it
+    was fitted on. Returns the folder."""
+    folder = write_with_rom(ds, params, folder)
+    pd.concat(list(traces), ignore_index=True).to_csv(folder / CLOSED_LOOP_FILE, index=False)
     return folder
 
 
