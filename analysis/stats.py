@@ -28,7 +28,13 @@ N_RESAMPLES = 9999
 BOOTSTRAP_SEED = 0  # fixed: the interval is reproducible
 DAY_TYPE_FLAG = {"non_dr": 0, "dr": 1}
 #: the deterministic references each learner is divided by (results.json key → controller)
-REFERENCES = {"ratio_to_mpc_rom": "MPC-ROM", "ratio_to_mpc_lin": "MPC-LIN", "ratio_to_mpc_rom_of": "MPC-ROM-OF"}
+REFERENCES = {
+    "ratio_to_mpc_rom": "MPC-ROM",
+    "ratio_to_mpc_lin": "MPC-LIN",
+    "ratio_to_mpc_rom_of": "MPC-ROM-OF",
+    # MPC-ROM with the (3,3) least-squares ROM, the structure that meets the ROM criterion (make rom-orders)
+    "ratio_to_mpc_rom_ls33": "MPC-ROM (ls 3,3)",
+}
 #: results.json key of a learner's EnergyPlus cost over its own ROM cost (same seeds, same cases)
 PLANT_OVER_ROM = "ratio_energyplus_to_rom"
 
