@@ -64,11 +64,15 @@ def test_all_stages_run_in_order_and_the_runs_are_merged(tmp_path):
     p, calls = run_pipeline(tmp_path)
     assert p.returncode == 0 and "PIPELINE-OK" in p.stdout, p.stderr[-2000:]
     per_seed = ["recipes/two_stage.py", "recipes/dpc.py", "recipes/dpc.py", "recipes/plant_refine.py"]
-    evals = ["recipes/evaluate.py", "recipes/evaluate.py"]  # the learners + classical; MPC on the refit ROM
+    # the learners + classical; MPC on the refit ROM; the refit policy on its own ROM
+    evals = ["recipes/evaluate.py"] * 3
     assert stages(calls) == [*per_seed, "recipes/es.py", "recipes/ppo.py", "-m", *evals, "-m"]
-    refit = calls[-2]
+    refit, own = calls[-3], calls[-2]
     assert "env.dataset=outputs/plant_refine/t-refine-s0/round1/data" in refit and "plant=energyplus" in refit
     assert 'controllers=["MPC-ROM (refit 1)=mpc-rom"]' in refit  # REFIT_MPC default
+    assert "run_name=t-own-refit1-s0 plant=rom env.dataset=outputs/plant_refine/t-refine-s0/round1/data" in own
+    assert 'controllers=["ES→DPC (refit 1)#s0=outputs/plant_refine/t-refine-s0/round1/dpc/policy_best"]' in own
+    assert (tmp_path / "outputs/evaluate/t-own-rom.txt").read_text().split() == ["outputs/evaluate/t-own-refit1-s0"]
     merge = "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow outputs/evaluate/t-refit"
     assert f"{merge} --out outputs/evaluate/t-all" in calls[-1]
     assert "slow-done" in p.stdout  # the background run's log tail
