@@ -31,12 +31,13 @@ PLANT_GOALS = (
     # the first goal with MPC-ROM on a ROM that meets the ROM criterion (at least as good on the plant as the
     # least-squares ROM, and the free-run target): the (3,3) least-squares fit (`make rom-orders`)
     ("≤ 0.90× MPC-ROM (ls 3,3), the MPC on a ROM that meets the ROM criterion", "MPC-ROM (ls 3,3)", 0.90),
+    ("no more than MPC-ROM-OF (ls 3,3), the offset-free MPC on that ROM", "MPC-ROM-OF (ls 3,3)", 1.0),
 )
 ROUND = re.compile(r"^ES→DPC \(refit (?P<k>[0-9]+)\)$")
 #: an MPC on the re-identified ROM of round k (``make reproduce``'s REFIT_MPC evaluation)
 REFIT_MPC = re.compile(r"^(?P<mpc>MPC-ROM(?:-OF)?) \(refit (?P<k>[0-9]+)\)$")
 #: MPC-ROM planning with a least-squares ROM (``mpc.rom=``, the fits of ``python -m analysis.rom_orders``)
-STRUCTURE_MPC = re.compile(r"^MPC-ROM \(ls(?: (?P<na>[0-9]+),(?P<nb>[0-9]+))?\)$")
+STRUCTURE_MPC = re.compile(r"^(?P<mpc>MPC-ROM(?:-OF)?) \(ls(?: (?P<na>[0-9]+),(?P<nb>[0-9]+))?\)$")
 
 
 def _ratio(res: dict, name: str, key: str, ref: str) -> tuple[float | None, tuple[float, float] | None]:
@@ -149,8 +150,9 @@ def refit_mpc_sentences(res: dict) -> list[str]:
 
 
 def structure_mpc_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
-    """For each MPC-ROM planning with a least-squares ROM (``MPC-ROM (ls)``, ``MPC-ROM (ls n_a,n_b)``):
-    its EnergyPlus cost against MPC-ROM on the shipped ROM and the best learner over it; then
+    """For each MPC-ROM / MPC-ROM-OF planning with a least-squares ROM (``MPC-ROM (ls)``,
+    ``MPC-ROM (ls n_a,n_b)``, ``MPC-ROM-OF (ls n_a,n_b)``): its EnergyPlus cost against the same MPC
+    on the shipped ROM and the best learner over it; then
     the ROM criterion of the plant goals (the shipped ROM at least as good for MPC on the plant
     as the first-order least-squares ROM), judged on these test days."""
     ep, out = res.get("energyplus", {}), []
@@ -159,20 +161,19 @@ def structure_mpc_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
     for name in order_controllers(n for n in ep if STRUCTURE_MPC.match(n)):
         m = STRUCTURE_MPC.match(name)
         what = "first-order" if m["na"] is None else f"n_a = {m['na']}, n_b = {m['nb']}"
+        same = ep.get(m["mpc"])  # the same MPC on the shipped ROM
         parts = []
         for key, label in DAY_TYPES:
             c = ep[name][key]
             txt = f"{label} {c:.2f}"
-            if nominal:
-                txt += (
-                    f" ({100 * (c / nominal[key] - 1):+.1f} % against MPC-ROM on the shipped ROM, {nominal[key]:.2f})"
-                )
+            if same:
+                txt += f" ({100 * (c / same[key] - 1):+.1f} % against {m['mpc']} on the shipped ROM, {same[key]:.2f})"
             if present:
                 best = min(present, key=lambda n: ep[n][key])
                 txt += f", {best} / {name} = {ep[best][key] / c:.3f}×"
             parts.append(txt)
         out.append(
-            f"- {name} (MPC-ROM planning with the {what} least-squares ROM), EnergyPlus: " + "; ".join(parts) + "."
+            f"- {name} ({m['mpc']} planning with the {what} least-squares ROM), EnergyPlus: " + "; ".join(parts) + "."
         )
     ls = ep.get("MPC-ROM (ls)")
     if nominal and ls:

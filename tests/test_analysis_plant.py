@@ -32,10 +32,11 @@ def results():
 
 def test_best_learner_goal_verdicts_follow_the_intervals():
     lines = plant_goal_sentences(results(), ("ES→DPC", "ES→DPC (refit 1)"))
-    dr, nodr = lines[:4], lines[4:]
+    dr, nodr = lines[:5], lines[5:]
     assert all("best learner (ES→DPC)" in s for s in lines)  # the lowest EnergyPlus mean on both day types
     # the goal against MPC-ROM on the ROM that meets the ROM criterion: not evaluated here, and said so
     assert "**not measured** (needs MPC-ROM (ls 3,3); `make rom-orders` evaluates it)" in dr[3]
+    assert "**not measured** (needs MPC-ROM-OF (ls 3,3); `make rom-orders` evaluates it)" in dr[4]
     assert "**met: 0.800× [0.760–0.840]**" in dr[0]  # ≤ 0.90× MPC-ROM: the whole interval inside
     assert "**undecided: 1.000× [0.970–1.040]**" in dr[1]  # vs MPC-ROM-OF: straddles 1
     assert "**not met: 1.250× [1.200–1.300]**; +13.6 % against the goal" in dr[2]  # ≤ 1.10× its ROM cost

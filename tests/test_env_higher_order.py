@@ -107,3 +107,11 @@ def test_a_higher_order_rom_refuses_an_ensemble(lagged, building_data):
     ds, _ = lagged
     with pytest.raises(ValueError, match="ensembles are first-order"):
         BuildingSim(2, dataset=ds, rom_ensemble=site_dir() / "rom_ensemble.json")
+
+
+def test_re_identification_refuses_a_higher_order_rom(lagged):
+    from torchrl_bldg.generation.refine import refit_rom
+
+    ds, rom = lagged
+    with pytest.raises(ValueError, match="refits the first-order ROM"):
+        refit_rom(ds, [], init=rom, provenance={})

@@ -30,12 +30,12 @@ def test_model_carries_the_history_only_for_a_higher_order(building_data, rom22)
     assert not hasattr(build_mpc_model(building_data[1], 4), "hist")
     m = build_mpc_model(rom22, 4)
     assert m._n_hist == 1 and len(m.hist) == 5 and all(v.fixed for v in m.hist.values())
-    with pytest.raises(ValueError, match="MPC-ROM only"):
+    with pytest.raises(ValueError, match="MPC-ROM and MPC-ROM-OF only"):
         build_mpc_model(rom22, 4, linearized=True)
+    assert build_mpc_model(rom22, 4, disturbance=True).d[0].fixed  # the offset-free MPC takes it
     exo = exogenous_of(building_data[0])
-    for kw in ({"linearized": True}, {"offset_free": True}):
-        with pytest.raises(ValueError, match="first-order ROM"):
-            MPCController(rom22, exo, horizon=4, **kw)
+    with pytest.raises(ValueError, match="MPC-LIN takes a first-order ROM"):
+        MPCController(rom22, exo, horizon=4, linearized=True)
 
 
 def test_predictions_follow_a_plant_that_is_the_higher_order_rom(building_data, rom22):
@@ -63,6 +63,39 @@ def test_predictions_follow_a_plant_that_is_the_higher_order_rom(building_data, 
     np.testing.assert_allclose(ctl._past.actions, past.actions, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("delta", [0.0, 0.03], ids=["same plant", "offset error"])
+def test_offset_free_estimate_on_a_higher_order_plant(building_data, rom22, delta):
+    """MPC-ROM-OF with a (2,2) ROM: on a plant that is that ROM its estimate stays zero and it acts
+    as MPC-ROM; on the ROM with its offsets shifted by ``delta`` the one-step error is exactly
+    ``delta`` (the history is the plant's), so ``d`` follows the filter ``d <- (1 - L) d + L delta``."""
+    import dataclasses
+
+    exo = exogenous_of(building_data[0])
+    of = MPCController(rom22, exo, horizon=6, solver=SOLVER, offset_free=True, disturbance_gain=0.5)
+    ref = MPCController(rom22, exo, horizon=6, solver=SOLVER)
+    for c in (of, ref):
+        c.reset(CASE)
+    plant = LaggedRom(dataclasses.replace(rom22, offset=rom22.offset + delta))
+    t0, T = 110, np.array([25.6, 25.9, 25.3, 26.0, 25.7])
+    ea = of.ep_actual
+    past = IntervalHistory.steady(
+        1, T, RuleBasedController()(of._fallback_obs(t0, T)), ea.T_out[t0 - 1], ea.Q_solar[t0 - 1], ea.Q_int[t0 - 1]
+    )
+    d_ref = np.zeros(5)
+    for k, t in enumerate(range(t0, t0 + 5)):
+        obs = obs_at(exo, CASE, t, T)
+        a = of(obs)
+        if k > 0:
+            d_ref = 0.5 * d_ref + 0.5 * delta
+        np.testing.assert_allclose(of.disturbance.d, d_ref, rtol=0, atol=1e-12)
+        if delta == 0.0:
+            np.testing.assert_allclose(a, ref(obs), rtol=0, atol=1e-6)
+        T_next = plant.rollout(T, a[None], ea.T_out[t : t + 1], ea.Q_solar[t : t + 1], ea.Q_int[t : t + 1], past)[1]
+        past = past.then(T, a, ea.T_out[t], ea.Q_solar[t], ea.Q_int[t])
+        T = T_next
+    assert of.fallback_count == 0
+
+
 def test_objective_is_the_numpy_cost_of_the_plan(building_data, rom22):
     exo = exogenous_of(building_data[0])
     ctl = MPCController(rom22, exo, horizon=6, solver=SOLVER, safeguard=False)
@@ -85,7 +118,7 @@ def test_an_evaluation_plans_with_a_rom_file_checked_on_load(building_data, rom2
     specs, records = build_controllers(["mpc-rom", "rule-based"], {"horizon": 6}, load=None)
     plan_with_rom(specs, records, str(f), ds)
     assert specs[0].rom.n_a == 2 and records["MPC-ROM"]["rom"]["n_b"] == 2 and specs[1].rom is None
-    with pytest.raises(ValueError, match="MPC-ROM only"):
+    with pytest.raises(ValueError, match="MPC-ROM and MPC-ROM-OF only"):
         plan_with_rom(*build_controllers(["mpc-lin"], {}, load=None), str(f), ds)
     with pytest.raises(FileNotFoundError, match="no ROM file"):
         plan_with_rom(specs, records, str(tmp_path / "none.json"), ds)

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from ..building.rom import ARXParams, RomNumpy
+from ..building.rom_lagged import IntervalHistory, LaggedRom
 
 #: default filter gain L of the estimate (``mpc.disturbance_gain``)
 DEFAULT_GAIN = 0.5
@@ -48,7 +49,8 @@ class DisturbanceEstimator:
     (:meth:`forget` when the step has none, e.g. a warm-up step).
 
     Args:
-        params: the ROM the MPC plans with (the nominal model).
+        params: the ROM the MPC plans with (the nominal model), any order: a ROM of ``L > 1``
+            lags predicts after the intervals before the recorded step (``record(..., past)``).
         gain: the filter gain ``L`` in (0, 1].
 
     Attributes:
@@ -61,7 +63,8 @@ class DisturbanceEstimator:
             raise ValueError(f"disturbance_gain={gain}: must be in (0, 1]")
         self.params = params
         self.gain = gain
-        self.rom = RomNumpy(params)
+        self.lags = max(params.n_a, params.n_b)
+        self.rom = RomNumpy(params) if self.lags == 1 else LaggedRom(params)
         self.n_zones = params.n_zones
         self.reset()
         self.reset_stats()
@@ -69,8 +72,8 @@ class DisturbanceEstimator:
     def reset(self) -> None:
         """New episode: ``d = 0`` and no previous step."""
         self.d = np.zeros(self.n_zones)
-        self._prev: tuple[int, np.ndarray, np.ndarray] | None = None
-        self._pred_rom: RomNumpy | None = None
+        self._prev: tuple[int, np.ndarray, np.ndarray, IntervalHistory | None] | None = None
+        self._pred_rom: RomNumpy | LaggedRom | None = None
 
     def reset_stats(self) -> None:
         self._d_abs = np.zeros(self.n_zones)
@@ -88,8 +91,13 @@ class DisturbanceEstimator:
         the actual exogenous inputs of that interval; returns the error ``e`` (zones,) [K]."""
         if self._prev is None:
             raise RuntimeError("DisturbanceEstimator.update without a recorded previous step")
-        _, T_prev, a = self._prev
-        e = np.asarray(T, dtype=np.float64) - self.rom.step(T_prev, a[:5], a[5], T_out, Q_solar, Q_int)
+        _, T_prev, a, past = self._prev
+        if self.lags > 1:
+            exo = (np.array([T_out], dtype=np.float64), np.asarray(Q_solar)[None], np.asarray(Q_int)[None])
+            pred = self.rom.rollout(T_prev, a[None], *exo, past)[1]
+        else:
+            pred = self.rom.step(T_prev, a[:5], a[5], T_out, Q_solar, Q_int)
+        e = np.asarray(T, dtype=np.float64) - pred
         self._e_abs += np.abs(e)
         self._r_abs += np.abs(e - self.d)  # the one-step error of the model with the estimate (ROM + d)
         self.updates += 1
@@ -97,9 +105,12 @@ class DisturbanceEstimator:
         self._pred_rom = None
         return e
 
-    def record(self, t: int, T: np.ndarray, action: np.ndarray) -> None:
-        """The decision of step ``t``: measured ``T`` and the action applied (physical (6,))."""
-        self._prev = (int(t), np.array(T, dtype=np.float64), np.array(action, dtype=np.float64))
+    def record(self, t: int, T: np.ndarray, action: np.ndarray, past: IntervalHistory | None = None) -> None:
+        """The decision of step ``t``: measured ``T``, the action applied (physical (6,)) and, for
+        a ROM of ``L > 1`` lags, the ``L - 1`` intervals before it."""
+        if self.lags > 1 and past is None:
+            raise ValueError(f"a ROM of {self.lags} lags: record() needs the intervals before step {t} (past)")
+        self._prev = (int(t), np.array(T, dtype=np.float64), np.array(action, dtype=np.float64), past)
         self._d_abs += np.abs(self.d)
         self.decisions += 1
 
@@ -107,11 +118,11 @@ class DisturbanceEstimator:
         """A step without a usable record: the next step has no error to filter in (``d`` is kept)."""
         self._prev = None
 
-    def prediction_rom(self) -> RomNumpy:
+    def prediction_rom(self) -> RomNumpy | LaggedRom:
         """The model of the predictions: the ROM with offset ``offset + d`` (cached until ``d`` changes)."""
         if self._pred_rom is None:
-            p = self.params
-            self._pred_rom = RomNumpy(dataclasses.replace(p, offset=p.offset + self.d))
+            p = dataclasses.replace(self.params, offset=self.params.offset + self.d)
+            self._pred_rom = RomNumpy(p) if self.lags == 1 else LaggedRom(p)
         return self._pred_rom
 
     def stats(self) -> dict[str, Any]:

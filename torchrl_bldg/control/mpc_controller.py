@@ -59,7 +59,8 @@ class MPCController:
 
     Args:
         params: the ROM; the model the MPC plans with. A first-order ROM (n_a = n_b = 1) for
-            every variant; a higher order (``L = max(n_a, n_b) > 1`` lags) for MPC-ROM only: it
+            every variant; a higher order (``L = max(n_a, n_b) > 1`` lags) for MPC-ROM and
+            MPC-ROM-OF: it
             plans after the last ``L - 1`` intervals it saw (their measured start temperatures,
             its own actions, the actual exogenous inputs, :mod:`~torchrl_bldg.building.rom_lagged`);
             at its first step, or after a step it did not see, it assumes those intervals were
@@ -142,10 +143,10 @@ class MPCController:
         if resolve_every < 1:
             raise ValueError("resolve_every must be >= 1")
         self.lags = max(params.n_a, params.n_b)
-        if self.lags > 1 and (linearized or offset_free):
+        if self.lags > 1 and linearized:
             raise ValueError(
-                f"a ROM with n_a={params.n_a}, n_b={params.n_b}: MPC-LIN and the offset-free MPC take a "
-                "first-order ROM; use MPC-ROM (linearized=False, offset_free=False)"
+                f"a ROM with n_a={params.n_a}, n_b={params.n_b}: MPC-LIN takes a first-order ROM; use MPC-ROM "
+                "or MPC-ROM-OF (linearized=False)"
             )
         self.params = params
         self.exogenous = exogenous
@@ -238,7 +239,7 @@ class MPCController:
                 if self._step_ctx is None:
                     self.disturbance.forget()
                 else:
-                    self.disturbance.record(*self._step_ctx, action)
+                    self.disturbance.record(*self._step_ctx, action, self._past_now if self.lags > 1 else None)
             if self.lags > 1:
                 self._remember(action)
             return action
@@ -381,7 +382,8 @@ class MPCController:
     def plan_cost(self, t: int, T: np.ndarray, actions: np.ndarray) -> float:
         """Exact-ROM cost of applying ``actions (n, 6)`` from state ``T`` at step ``t`` (steps
         t..t+n-1) under the forecast (offset-free: the ROM plus the disturbance estimate; a
-        higher-order ROM: after the intervals before step ``t``)."""
+        higher-order ROM: after the intervals before the latest decision, i.e. call it for the
+        step just decided)."""
         ep = self.ep
         assert ep is not None
         n = actions.shape[0]

@@ -16,7 +16,7 @@ per-zone disturbance estimate [K per step], added to every predicted step of the
 other data, so the model is still built once. Without it the model is exactly the one
 MPC-ROM / MPC-LIN always had.
 
-A ROM of ``L = max(n_a, n_b) > 1`` lags (MPC-ROM only): the prediction at the end of step ``k``
+A ROM of ``L = max(n_a, n_b) > 1`` lags (MPC-ROM and MPC-ROM-OF): the prediction at the end of step ``k``
 is the sum of the contributions ``c_j`` of the steps ``k+1-j ≥ 0`` of the plan
 (:mod:`torchrl_bldg.building.rom_lagged`) plus the data variable ``hist[k, i]`` (``k < L - 1``):
 what the measured intervals before the plan contribute
@@ -74,10 +74,10 @@ def build_mpc_model(
     stage cost, :func:`~torchrl_bldg.building.costs.stage_costs_np`).
     """
     lags = max(params.n_a, params.n_b)
-    if lags > 1 and (linearized or disturbance):
+    if lags > 1 and linearized:
         raise ValueError(
-            f"a ROM with n_a={params.n_a}, n_b={params.n_b} is planned with by MPC-ROM only (exact model, no "
-            "disturbance estimate); MPC-LIN and the offset-free MPC take a first-order ROM"
+            f"a ROM with n_a={params.n_a}, n_b={params.n_b} is planned with by MPC-ROM and MPC-ROM-OF only "
+            "(the exact model); MPC-LIN takes a first-order ROM"
         )
     p = params.first_order() if lags == 1 else None
     nz = params.n_zones
@@ -139,7 +139,8 @@ def build_mpc_model(
             f += sum(A[i, z] * T_start(s, z) for z in range(nz) if A[i, z] != 0.0)
             f += lag.bh[j - 1, i] * hvac(s, i) + lag.bo[j - 1, i] * m.T_out[s]
             f += lag.bs[j - 1, i] * m.Q_solar[s, i] + lag.bi[j - 1, i] * m.Q_int[s, i]
-        return f + lag.offset[i] + (m.hist[k, i] if k < n_hist else 0.0)
+        f = f + lag.offset[i] + (m.hist[k, i] if k < n_hist else 0.0)
+        return f + m.d[i] if disturbance else f
 
     def rhs_rule(_, k, i):
         coupled = sum(p["coupling"][i, j] * T_start(k, j) for j in range(nz) if j != i and p["coupling"][i, j] != 0.0)

@@ -236,8 +236,8 @@ def plan_with_rom(specs: Sequence[ControllerSpec], records: dict[str, dict[str, 
     order) instead of the env's; its record says which (path, orders, SHA-256). The file is checked
     on load (:meth:`~torchrl_bldg.building.rom.ARXParams.load`: shapes, finite values) and must be
     fitted on ``dataset`` (its ``meta.dataset_values_sha256``, when it records one, is the dataset's
-    excitation trace digest); a higher order takes MPC-ROM only (an MPC-LIN / MPC-ROM-OF entry is
-    refused here, before anything runs). Raises ``ValueError`` / ``OSError`` with one line."""
+    excitation trace digest); a higher order takes MPC-ROM and MPC-ROM-OF only (an MPC-LIN entry
+    is refused here, before anything runs). Raises ``ValueError`` / ``OSError`` with one line."""
     from pathlib import Path
 
     from ..building.rom import ARXParams
@@ -259,8 +259,11 @@ def plan_with_rom(specs: Sequence[ControllerSpec], records: dict[str, dict[str, 
         raise ValueError("no MPC entry in controllers to plan with it")
     lags = max(params.n_a, params.n_b)
     for s in mpcs:
-        if lags > 1 and (s.options.get("linearized") or s.options.get("offset_free")):
-            raise ValueError(f"{s.name}: a ROM with n_a={params.n_a}, n_b={params.n_b} is planned with by MPC-ROM only")
+        if lags > 1 and s.options.get("linearized"):
+            raise ValueError(
+                f"{s.name}: a ROM with n_a={params.n_a}, n_b={params.n_b} "
+                "is planned with by MPC-ROM and MPC-ROM-OF only"
+            )
         s.rom = params
         records[s.name]["rom"] = {"path": str(f), "n_a": params.n_a, "n_b": params.n_b, "sha256": file_sha256(f)}
 

@@ -58,6 +58,11 @@ def refit_rom(
     """The output-error ROM of the dataset's July days plus the closed-loop ``traces``, started
     from ``init`` (e.g. the current ROM). ``provenance`` (the policy that produced the traces, the
     round) goes into ``meta`` with the digests of every piece of data the fit saw."""
+    if max(init.n_a, init.n_b) > 1:
+        raise ValueError(
+            f"closed-loop re-identification refits the first-order ROM (output error); this dataset's ROM has "
+            f"n_a={init.n_a}, n_b={init.n_b}"
+        )
     days = [check_closed_loop_day(df) for df in traces]
     runs = [(Signals.from_trace(ds.excitation), day_rows(ds.excitation, train_days(ds.excitation)))]
     runs.append((Signals.from_trace(ds.baseline), day_rows(ds.baseline, train_days(ds.baseline))))
