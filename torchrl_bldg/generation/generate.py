@@ -399,7 +399,7 @@ def write_report(
         f"{st['spectral_radius_min_flow']:.3f} at minimum and "
         f"{st['spectral_radius_max_flow']:.3f} at maximum supply flow.",
         "",
-        f"Higher orders (least squares, same data, same validation; not used by the env/MPC). {sel.HIGHER_ORDERS_NOTE}",
+        f"Higher orders (least squares, same data, same validation; not the shipped ROM). {sel.HIGHER_ORDERS_NOTE}",
         "",
         "| n_a, n_b | free-run RMSE per zone [K] | on baseline run [K] |",
         "|---|---|---|",

@@ -53,9 +53,9 @@ CLOSED_LOOP_RULE = (
     "when none meets the target, the lowest plant cost, with a warning"
 )
 HIGHER_ORDERS_NOTE = (
-    "The higher orders are not candidates for rom.json: the env's observation, the policies, MPC-LIN and the "
-    "offset-free MPC carry one temperature per zone as the state (n_a = n_b = 1). MPC-ROM plans with any order: "
-    "`python -m analysis.rom_orders` runs each order's MPC-ROM on the plant over these selection cases."
+    "The higher orders are not candidates for rom.json: the ROM ensemble, the closed-loop re-identification and "
+    "MPC-LIN are first-order only. MPC-ROM, MPC-ROM-OF and the env take any order: `python -m analysis.rom_orders` "
+    "runs each order's MPC-ROM on the plant over these selection cases."
 )
 
 
