@@ -42,7 +42,7 @@ from .plant import (
     refit_mpc_sentences,
     structure_mpc_sentences,
 )
-from .sources import PLANT_LABEL, EvalRun, order_controllers, split_seed, table_from_traces
+from .sources import PLANT_LABEL, EvalRun, order_controllers, own_rom_traces, split_seed, table_from_traces
 from .stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, goal_verdict, has_seeds, interval, seed_summary
 
 DEFAULT_OUT = Path(__file__).resolve().parent
@@ -415,29 +415,6 @@ def _command(eval_dir, figure_kwargs: dict[str, Any] | None, own_rom: list | Non
         if ids:
             parts.append(f"{opt} {' '.join(ids) if isinstance(ids, (list, tuple)) else ids}")
     return " ".join(parts)
-
-
-def own_rom_traces(ev: EvalRun, folders) -> tuple[Any, dict[str, str]]:
-    """The ROM-plant traces of evaluation runs on other ROMs (``--own-rom``: each learner on the ROM it
-    was trained on, e.g. ``env.dataset=<round folder>``), checked to have ``ev``'s cases; and
-    ``{controller: dataset}``."""
-    import pandas as pd
-    import yaml
-
-    frames, where = [], {}
-    for f in folders or ():
-        o = EvalRun.load(f)
-        if sorted(map(str, o.cases)) != sorted(map(str, ev.cases)):
-            raise ValueError(
-                f"--own-rom {f}: its cases differ from the evaluation's ({len(o.cases)} vs {len(ev.cases)})"
-            )
-        t = o.traces[o.traces["plant"] == "rom"]
-        if t.empty:
-            raise ValueError(f"--own-rom {f}: no ROM-plant traces (run it with plant=rom)")
-        ds = (yaml.safe_load((Path(f) / "config.yaml").read_text()).get("env") or {}).get("dataset")
-        where |= {c: str(ds) for c in t["controller"].unique()}
-        frames.append(t)
-    return (pd.concat(frames, ignore_index=True) if frames else None), where
 
 
 def build(

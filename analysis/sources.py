@@ -308,3 +308,25 @@ def group_seeds(runs) -> list[list]:
 
 def run_label(run) -> str:
     return f"{run.info.run_name or run.info.run_id[:8]} ({run.info.run_id[:8]})"
+
+
+def own_rom_traces(ev: EvalRun, folders) -> tuple[Any, dict[str, str]]:
+    """The ROM-plant traces of evaluation runs on other ROMs (``--own-rom``: each learner on the ROM it
+    was trained on, e.g. ``env.dataset=<round folder>``), checked to have ``ev``'s cases; and
+    ``{controller: dataset}``."""
+    import yaml
+
+    frames, where = [], {}
+    for f in folders or ():
+        o = EvalRun.load(f)
+        if sorted(map(str, o.cases)) != sorted(map(str, ev.cases)):
+            raise ValueError(
+                f"--own-rom {f}: its cases differ from the evaluation's ({len(o.cases)} vs {len(ev.cases)})"
+            )
+        t = o.traces[o.traces["plant"] == "rom"]
+        if t.empty:
+            raise ValueError(f"--own-rom {f}: no ROM-plant traces (run it with plant=rom)")
+        ds = (yaml.safe_load((Path(f) / "config.yaml").read_text()).get("env") or {}).get("dataset")
+        where |= {c: str(ds) for c in t["controller"].unique()}
+        frames.append(t)
+    return (pd.concat(frames, ignore_index=True) if frames else None), where

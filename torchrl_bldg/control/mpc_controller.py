@@ -60,9 +60,8 @@ class MPCController:
     Args:
         params: the ROM; the model the MPC plans with. A first-order ROM (n_a = n_b = 1) for
             every variant; a higher order (``L = max(n_a, n_b) > 1`` lags) for MPC-ROM and
-            MPC-ROM-OF: it
-            plans after the last ``L - 1`` intervals it saw (their measured start temperatures,
-            its own actions, the actual exogenous inputs, :mod:`~torchrl_bldg.building.rom_lagged`);
+            MPC-ROM-OF: it plans after the last ``L - 1`` intervals it saw (their measured start
+            temperatures, its own actions, the actual exogenous inputs, :mod:`~torchrl_bldg.building.rom_lagged`);
             at its first step, or after a step it did not see, it assumes those intervals were
             like the current one (the measured temperatures, the fallback's action, the last
             interval's exogenous inputs).
