@@ -235,11 +235,13 @@ compute-curve: compute-curve-runs
 # which ROM structure controls the plant, and training on it (analysis/rom_orders.py): each order's
 # MPC-ROM on the plant over the closed-loop selection cases (July training days; writes the fitted ROMs
 # and a dataset folder per order to outputs/rom_orders/), then on the test days of Table III the MPC-ROM of
-# the first-order least-squares ROM and of each higher order (rows "MPC-ROM (ls)", "MPC-ROM (ls N,N)"),
+# the first-order least-squares ROM and of each higher order (rows "MPC-ROM (ls)", "MPC-ROM (ls N,N)"), the
+# offset-free MPC on ORDERS_TRAIN's ROM (row "MPC-ROM-OF (ls N,N)"),
 # ES -> DPC fine-tuned on ORDERS_TRAIN's ROM from each seed's ES policy of ORDERS_ES (row
 # "ES->DPC (ls N,N)", nothing registered), evaluated on both plants and on its own ROM; then
 # analysis.merge_eval joins the rows to ORDERS_BASE (the committed evaluation) and the report and README
-# are regenerated. About 3 min + 3 x 2 min + ~9 min per seed + ~15 min of evaluations on 2 cores.
+# are regenerated. On 2 cores: about 4 min (structures) + 3 x 2 min (MPC-ROM rows) + ~8 min (MPC-ROM-OF on
+# the ROM trained on) + ~9 min per seed (DPC) + ~6 min (the learner on both plants and on its own ROM).
 ORDERS_SEEDS ?= 0 1 2
 ORDERS_TRAIN ?= ls-3-3
 ORDERS_ES ?= outputs/two_stage/reproduce-20261217-155226-s{seed}/es/policy_best
