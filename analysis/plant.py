@@ -127,6 +127,23 @@ def md_rom_to_plant(res: dict) -> str:
     return "\n".join(lines) + "\n" + note
 
 
+def _mpc_on_another_rom(ep: dict, name: str, mpc: str, learner_of) -> str:
+    """``"DR c (±x % against <mpc> on the shipped ROM, c0), <learner> / <name> = r×; non-DR …"``:
+    an MPC row planning with another ROM against the same MPC on the shipped ROM, and the learner
+    ``learner_of(day type)`` (a row name or None) over it."""
+    same, parts = ep.get(mpc), []
+    for key, label in DAY_TYPES:
+        c = ep[name][key]
+        txt = f"{label} {c:.2f}"
+        if same:
+            txt += f" ({100 * (c / same[key] - 1):+.1f} % against {mpc} on the shipped ROM, {same[key]:.2f})"
+        learner = learner_of(key)
+        if learner in ep:
+            txt += f", {learner} / {name} = {ep[learner][key] / c:.3f}×"
+        parts.append(txt)
+    return "; ".join(parts)
+
+
 def refit_mpc_sentences(res: dict) -> list[str]:
     """For each MPC evaluated with a re-identified ROM (``MPC-ROM (refit k)``): its EnergyPlus cost
     against the same MPC on the shipped ROM, and the round's learner ``ES→DPC (refit k)`` over it
@@ -134,47 +151,29 @@ def refit_mpc_sentences(res: dict) -> list[str]:
     ep, out = res.get("energyplus", {}), []
     for name in order_controllers(n for n in ep if REFIT_MPC.match(n)):
         m = REFIT_MPC.match(name)
-        nominal, learner = ep.get(m["mpc"]), ep.get(f"ES→DPC (refit {m['k']})")
-        parts = []
-        for key, label in DAY_TYPES:
-            c = ep[name][key]
-            txt = f"{label} {c:.2f}"
-            if nominal:
-                change = 100 * (c / nominal[key] - 1)
-                txt += f" ({change:+.1f} % against {m['mpc']} on the shipped ROM, {nominal[key]:.2f})"
-            if learner:
-                txt += f", ES→DPC (refit {m['k']}) / {name} = {learner[key] / c:.3f}×"
-            parts.append(txt)
-        out.append(f"- {name} (the MPC on round {m['k']}'s re-identified ROM), EnergyPlus: " + "; ".join(parts) + ".")
+        txt = _mpc_on_another_rom(ep, name, m["mpc"], lambda _, k=m["k"]: f"ES→DPC (refit {k})")
+        out.append(f"- {name} (the MPC on round {m['k']}'s re-identified ROM), EnergyPlus: {txt}.")
     return out
 
 
 def structure_mpc_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
     """For each MPC-ROM / MPC-ROM-OF planning with a least-squares ROM (``MPC-ROM (ls)``,
     ``MPC-ROM (ls n_a,n_b)``, ``MPC-ROM-OF (ls n_a,n_b)``): its EnergyPlus cost against the same MPC
-    on the shipped ROM and the best learner over it; then
-    the ROM criterion of the plant goals (the shipped ROM at least as good for MPC on the plant
-    as the first-order least-squares ROM), judged on these test days."""
+    on the shipped ROM and the best learner over it; then the ROM criterion of the plant goals (the
+    shipped ROM at least as good for MPC on the plant as the first-order least-squares ROM), judged
+    on these test days."""
     ep, out = res.get("energyplus", {}), []
     nominal = ep.get("MPC-ROM")
     present = [n for n in learners if n in ep]
+
+    def best(key: str) -> str | None:
+        return min(present, key=lambda n: ep[n][key]) if present else None
+
     for name in order_controllers(n for n in ep if STRUCTURE_MPC.match(n)):
         m = STRUCTURE_MPC.match(name)
         what = "first-order" if m["na"] is None else f"n_a = {m['na']}, n_b = {m['nb']}"
-        same = ep.get(m["mpc"])  # the same MPC on the shipped ROM
-        parts = []
-        for key, label in DAY_TYPES:
-            c = ep[name][key]
-            txt = f"{label} {c:.2f}"
-            if same:
-                txt += f" ({100 * (c / same[key] - 1):+.1f} % against {m['mpc']} on the shipped ROM, {same[key]:.2f})"
-            if present:
-                best = min(present, key=lambda n: ep[n][key])
-                txt += f", {best} / {name} = {ep[best][key] / c:.3f}×"
-            parts.append(txt)
-        out.append(
-            f"- {name} ({m['mpc']} planning with the {what} least-squares ROM), EnergyPlus: " + "; ".join(parts) + "."
-        )
+        txt = _mpc_on_another_rom(ep, name, m["mpc"], best)
+        out.append(f"- {name} ({m['mpc']} planning with the {what} least-squares ROM), EnergyPlus: {txt}.")
     ls = ep.get("MPC-ROM (ls)")
     if nominal and ls:
         worse = [label for key, label in DAY_TYPES if nominal[key] > ls[key]]

@@ -129,3 +129,23 @@ def test_an_evaluation_plans_with_a_rom_file_checked_on_load(building_data, rom2
     rom22.save(f)
     with pytest.raises(ValueError, match="fitted on another dataset"):
         plan_with_rom(specs, records, str(f), ds)
+
+
+def test_tail_states_at_the_end_of_the_day_continue_the_plan(building_data, rom22):
+    """Near midnight (n < N active steps) the frozen tail's warm-start states continue the plan's
+    own intervals: they equal one rollout of the padded plan from the measured state."""
+    exo = exogenous_of(building_data[0])
+    ctl = MPCController(rom22, exo, horizon=6, solver=SOLVER)
+    ctl.reset(CASE)
+    T, t = np.array([24.1, 24.3, 23.9, 24.4, 24.0]), 284
+    ctl(obs_at(exo, CASE, t - 1, T))  # a decision before: the history is the controller's own
+    past = ctl._history(t, T)
+    ctl._past_now = past
+    n = 288 - t
+    acts, states = ctl._candidate(t, T, n)
+    data = ctl._problem_data(t, T, n, acts, states)
+    ep = ctl.ep
+    pad = np.concatenate([acts, np.repeat(acts[-1:], 6 - n, axis=0)])
+    sl = np.minimum(np.arange(t, t + 6), 287)
+    ref = LaggedRom(rom22).rollout(T, pad, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl], past)
+    np.testing.assert_allclose(data.T, ref[1:], rtol=0, atol=1e-9)

@@ -88,6 +88,16 @@ class IntervalHistory:
         )
 
 
+def carry(pending, c):
+    """One interval's contributions ``c (..., L, 5)`` added to what is ``pending (..., L - 1, 5)``
+    for the next ends: ``(..., L, 5)``, row 0 the prediction at this interval's end (less the
+    offset), rows 1… the new pending. numpy or torch (the one recurrence of :class:`Stepper`,
+    :meth:`LaggedRom.history_terms` and :class:`LaggedARXModel`)."""
+    if isinstance(c, torch.Tensor):
+        return c + torch.cat([pending, torch.zeros_like(c[..., :1, :])], dim=-2)
+    return c + np.concatenate([pending, np.zeros_like(c[..., :1, :])], axis=-2)
+
+
 class LaggedRom:
     """The ARX of :mod:`.rom` of any order as per-interval contributions (module docstring).
 
@@ -147,20 +157,14 @@ class LaggedRom:
 
     def history_terms(self, past: IntervalHistory | None) -> np.ndarray:
         """``(L - 1, 5)``: row ``k`` is the history's part of the prediction at the end of the
-        ``k``-th interval from now, ``Σ_{j ≥ k+2} c_j(k + 1 - j)`` (the offset not included)."""
+        ``k``-th interval from now, ``Σ_{j ≥ k+2} c_j(k + 1 - j)`` (the offset not included): the
+        past intervals carried through :func:`carry`, oldest first, from nothing pending."""
         past = self.check_history(past)
-        P, nz = self.lags - 1, self.offset.shape[0]
-        out = np.zeros((P, nz))
-        if P == 0:
-            return out
+        pending = np.zeros((self.lags - 1, self.offset.shape[0]))
         c = self.contributions(past.T, past.actions, past.T_out, past.Q_solar, past.Q_int)  # (P, L, 5)
-        for q in range(P):  # past interval q (0 = oldest) is P - q intervals before now
-            back = P - q
-            for k in range(P):
-                j = k + back + 1  # lag (1-based) at which interval q reaches the end of interval k
-                if j <= self.lags:
-                    out[k] += c[q, j - 1]
-        return out
+        for cq in c:
+            pending = carry(pending, cq)[1:]
+        return pending
 
     def rollout(self, T0, actions, T_out, Q_solar, Q_int, past: IntervalHistory | None = None) -> np.ndarray:
         """States ``(n+1, 5)`` [°C] from ``T0 (5,)`` after ``past`` under ``actions (n, 6)`` with
@@ -180,20 +184,15 @@ class Stepper:
 
     def __init__(self, rom: LaggedRom, T0, past: IntervalHistory | None = None) -> None:
         self.rom = rom
-        L = rom.lags
         # pending[k]: what the intervals so far contribute to the end of the k-th next interval
-        self.pending = np.zeros((L, rom.offset.shape[0]))
-        self.pending[: L - 1] = rom.history_terms(past)
+        self.pending = rom.history_terms(past)
         self.T = np.asarray(T0, dtype=np.float64).copy()
 
     def advance(self, action, T_out, Q_solar, Q_int) -> np.ndarray:
         """The zone temperatures at the end of the next interval under ``action`` (6,)."""
-        c = self.rom.contributions(self.T, action, T_out, Q_solar, Q_int)  # (L, 5)
-        self.pending += c
-        T_next = self.pending[0] + self.rom.offset
-        self.pending = np.concatenate([self.pending[1:], np.zeros_like(self.pending[:1])])
-        self.T = T_next
-        return T_next.copy()
+        total = carry(self.pending, self.rom.contributions(self.T, action, T_out, Q_solar, Q_int))
+        self.T, self.pending = total[0] + self.rom.offset, total[1:]
+        return self.T.copy()
 
 
 class LaggedARXModel(nn.Module):
@@ -226,22 +225,16 @@ class LaggedARXModel(nn.Module):
     def history_terms(self, T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
         """``pending (n, L - 1, 5)`` after the ``L - 1`` intervals given oldest first (``T, m_dot,
         Q_solar, Q_int (n, L - 1, 5)``, ``T_da, T_out (n, L - 1)``): :meth:`LaggedRom.history_terms`."""
-        P = self.lags - 1
         c = self.contributions(T, m_dot, T_da, T_out, Q_solar, Q_int)  # (n, P, L, 5)
-        out = torch.zeros(c.shape[0], P, c.shape[-1], dtype=c.dtype, device=c.device)
-        for q in range(P):
-            back = P - q
-            for k in range(P):
-                j = k + back + 1
-                if j <= self.lags:
-                    out[:, k] += c[:, q, j - 1]
-        return out
+        pending = torch.zeros(c.shape[0], self.lags - 1, c.shape[-1], dtype=c.dtype, device=c.device)
+        for q in range(c.shape[1]):
+            pending = carry(pending, c[:, q])[:, 1:]
+        return pending
 
     def step(self, T, pending, m_dot, T_da, T_out, Q_solar, Q_int) -> tuple[torch.Tensor, torch.Tensor]:
         """``(T_next (n, 5), pending_next (n, L - 1, 5))`` after one interval (pure: autograd passes)."""
-        c = self.contributions(T, m_dot, T_da, T_out, Q_solar, Q_int)  # (n, L, 5)
-        total = c + torch.cat([pending, torch.zeros_like(c[..., :1, :])], dim=-2)
+        total = carry(pending, self.contributions(T, m_dot, T_da, T_out, Q_solar, Q_int))
         return total[..., 0, :] + self.offset, total[..., 1:, :]
 
 
-__all__ = ["IntervalHistory", "LaggedARXModel", "LaggedRom", "Stepper"]
+__all__ = ["IntervalHistory", "LaggedARXModel", "LaggedRom", "Stepper", "carry"]

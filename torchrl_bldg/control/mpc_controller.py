@@ -387,7 +387,7 @@ class MPCController:
         assert ep is not None
         n = actions.shape[0]
         sl = slice(t, t + n)
-        states = self._rollout(t, T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl])
+        states = self._rollout(T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl], self._past_now)
         return float(
             stage_costs_np(
                 states[1:], actions, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]
@@ -410,11 +410,10 @@ class MPCController:
         T_out, Qs, Qi = pad(ep.T_out[sl]), pad(ep.Q_solar[sl]), pad(ep.Q_int[sl])
         acts_f = pad(acts)
         states_f = states
-        if n < N and self.lags > 1:  # the whole plan again: the tail's states need the plan's own history
-            states_f = self._rollout(t, T, acts_f, T_out, Qs, Qi)
-        elif n < N:  # tail states: the ROM under the frozen actions
+        if n < N:  # tail states: the ROM under the frozen actions (a higher order: after the plan's own intervals)
+            past = self._past_now.then(states[:-1], acts, T_out[:n], Qs[:n], Qi[:n]) if self.lags > 1 else None
             states_f = np.concatenate(
-                [states, self._pred_rom.rollout(states[-1], acts_f[n:], T_out[n:], Qs[n:], Qi[n:])[1:]]
+                [states, self._rollout(states[-1], acts_f[n:], T_out[n:], Qs[n:], Qi[n:], past)[1:]]
             )
         T_low, T_high, w, P_bar = (
             pad(ep.T_low[sl]).copy(),
@@ -504,11 +503,13 @@ class MPCController:
         self.prediction_log.append((t, predicted))
         return plan[0].copy()
 
-    def _rollout(self, t: int, T: np.ndarray, actions: np.ndarray, T_out, Q_solar, Q_int) -> np.ndarray:
-        """States ``(n+1, 5)`` of the prediction model from ``T`` at step ``t`` (a higher-order ROM:
-        after the intervals before ``t``)."""
+    def _rollout(
+        self, T: np.ndarray, actions: np.ndarray, T_out, Q_solar, Q_int, past: IntervalHistory | None
+    ) -> np.ndarray:
+        """States ``(n+1, 5)`` of the prediction model from ``T`` (a higher-order ROM: after the
+        intervals ``past``; a first-order one ignores it)."""
         if self.lags > 1:
-            return self._pred_rom.rollout(T, actions, T_out, Q_solar, Q_int, self._past_now)
+            return self._pred_rom.rollout(T, actions, T_out, Q_solar, Q_int, past)
         return self._pred_rom.rollout(T, actions, T_out, Q_solar, Q_int)
 
     def _history(self, t: int, T: np.ndarray) -> IntervalHistory:

@@ -80,6 +80,7 @@ def build_mpc_model(
             "(the exact model); MPC-LIN takes a first-order ROM"
         )
     p = params.first_order() if lags == 1 else None
+    lag = LaggedRom(params) if lags > 1 else None
     nz = params.n_zones
     cp = float(params.c_p)
     m = pyo.ConcreteModel(name="mpc_lin" if linearized else "mpc_rom")
@@ -156,7 +157,6 @@ def build_mpc_model(
         return f + m.d[i] if disturbance else f
 
     #: F[k, i]: the (exact or linearized) ROM's prediction of zone i at the end of step k
-    lag = LaggedRom(params) if lags > 1 else None
     m.F = pyo.Expression(m.K, m.Z, rule=rhs_rule if lags == 1 else lagged_rule)
     m.dyn = pyo.Constraint(m.K, m.Z, rule=lambda _, k, i: m.T[k + 1, i] == m.F[k, i])
     # distance outside the band δ = v + u (v ∈ [0, 1] the linear part, u ≥ 0 the part beyond 1 K)

@@ -20,7 +20,6 @@ any order), which ``python -m analysis.rom_orders`` does.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 from collections.abc import Mapping, Sequence
@@ -174,15 +173,11 @@ def plant_costs(
     plant = plant_options(ds, opt.lead_days)
     spec = standard_controller(SELECT_CONTROLLER, dict(opt.mpc_options) or None)
     names = list(candidates)
-
-    def item(n: str, case: EpisodeSpec) -> WorkItem:
-        p = candidates[n]
-        if p.n_a == p.n_b == 1:  # the env (exogenous series, costs) on the candidate, as always
-            return WorkItem(spec, [case], "energyplus", {"dataset": ds, "rom": p}, plant)
-        # a higher order: the env is first-order (the dataset's ROM, no part of the plant); the MPC plans with p
-        return WorkItem(dataclasses.replace(spec, rom=p), [case], "energyplus", {"dataset": ds}, plant)
-
-    items = [item(n, case) for n in names for case in cases]
+    items = [
+        WorkItem(spec, [case], "energyplus", {"dataset": ds, "rom": candidates[n]}, plant)
+        for n in names
+        for case in cases
+    ]
     t0 = time.perf_counter()
 
     def postfix(r: dict[str, Any]) -> str:
