@@ -326,8 +326,10 @@ def test_config_rom_ensemble_list_file_and_dataset(building_dataset, building_ro
     with pytest.raises(TypeError, match="member 1"):
         EnvConfig(rom_ensemble=[building_rom, "rom.json"])
     higher = ARXParams(a=np.zeros((5, 2)), b=np.zeros((5, 1, 8)), offset=np.zeros(5))
-    with pytest.raises(ValueError, match="member 0 has order n_a=2"):
-        EnvConfig(rom_ensemble=[higher])
+    with pytest.raises(ValueError, match="member 1 has order n_a=2, n_b=1; members must have n_a=1, n_b=1"):
+        EnvConfig(rom_ensemble=[building_rom, higher])  # one order per ensemble
+    with pytest.raises(ValueError, match="member 0 has order n_a=2, n_b=1; members must have n_a=1, n_b=1"):
+        BuildingSim(2, dataset=ds, rom_ensemble=[higher])  # ... the nominal ROM's
     with pytest.raises(ValueError, match="pass either config"):
         BuildingSim(2, config=cfg, rom_ensemble=ensemble)
     (folder / "rom_ensemble.json").write_text((folder / "rom_ensemble.json").read_text()[:-200])

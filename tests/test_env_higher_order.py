@@ -1,7 +1,8 @@
 """The env on a ROM of several lags (n_a, n_b > 1): its state carries the history terms, the
 day starts after the baseline run's own last intervals, and a day under the baseline run's
 actions is the identification's free run of that day (two independent codings); the TorchRL,
-lean, differentiable and Gymnasium faces step the same way; the observation is unchanged."""
+lean, differentiable and Gymnasium faces step the same way; the observation is unchanged; a ROM
+ensemble of that order runs each entry on its member."""
 
 from __future__ import annotations
 
@@ -41,6 +42,17 @@ def _baseline_actions(ds, spec) -> torch.Tensor:
     return to_normalized(torch.as_tensor(a, dtype=torch.float64)), int(r0)
 
 
+def _torchrl_day(env, td, policy):
+    """A day of ``env.step`` from the reset ``td`` under ``policy``: ``(last td, summed cost (n,))``."""
+    cost = torch.zeros(td.shape[0], dtype=torch.float64)
+    with torch.no_grad():
+        for _ in range(288):
+            td["action"] = policy(td["observation"])
+            td = env.step(td)["next"]
+            cost += td["cost"].reshape(-1)
+    return td, cost
+
+
 def test_a_day_under_the_baseline_actions_is_the_identification_free_run(lagged):
     ds, rom = lagged
     env = BuildingEnv(len(DAYS), mode="eval", cases=DAYS, dataset=ds, dtype=torch.float64)
@@ -75,12 +87,7 @@ def test_lean_differentiable_and_gymnasium_faces_agree(lagged):
     diff["cost"].sum().backward()
     assert W.grad is not None and torch.isfinite(W.grad).all() and W.grad.abs().sum() > 0
     env = BuildingEnv(len(DAYS), mode="eval", cases=DAYS, dataset=ds, dtype=torch.float64)
-    td, cost = env.reset(), torch.zeros(len(DAYS), dtype=torch.float64)
-    with torch.no_grad():
-        for _ in range(288):
-            td["action"] = policy(td["observation"])
-            td = env.step(td)["next"]
-            cost += td["cost"].reshape(-1)
+    td, cost = _torchrl_day(env, env.reset(), policy)
     np.testing.assert_allclose(cost.numpy(), lean["cost"].numpy(), rtol=1e-9)
     # a sub-batch reset restarts the history terms of its entries only
     td = env.reset()
@@ -101,11 +108,65 @@ def test_lean_differentiable_and_gymnasium_faces_agree(lagged):
     assert total == pytest.approx(float(lean["cost"][0]), rel=1e-6)
 
 
-def test_a_higher_order_rom_refuses_an_ensemble(lagged, building_data):
+def _perturbed(rom, k: int):
+    """Member ``k`` of a test ensemble of ``rom``'s order: its a, HVAC gains and offset moved slightly."""
+    import dataclasses
+
+    b = rom.b.copy()
+    b[:, :, 1] *= 1.0 - 0.05 * (k + 1)
+    return dataclasses.replace(rom, a=rom.a * (1.0 - 0.002 * (k + 1)), b=b, offset=rom.offset + 0.02 * (k + 1))
+
+
+def test_an_ensemble_of_the_same_order_equals_each_member_alone(lagged):
+    """A ROM ensemble of a higher order: each entry steps its own member (history terms at 00:00 under
+    that member too), so the lean, differentiable and TorchRL runs of a batch equal each member's
+    single-ROM run; a sub-batch reset restarts an entry's history under its own member."""
+    ds, rom = lagged
+    members = [_perturbed(rom, k) for k in range(3)]
+    specs = [DAYS[0], DAYS[1], DAYS[0], DAYS[1], DAYS[0]]
+    which = [0, 1, 2, -1, 1]
+    sim = BuildingSim(len(specs), dataset=ds, rom_ensemble=members, dtype=torch.float64)
+    torch.manual_seed(1)
+    W = torch.randn(OBS_DIM, C.ACTION_DIM, dtype=torch.float64) * 0.05
+
+    def policy(obs):
+        return torch.tanh(obs @ W)
+
+    cases = sim.cases_to_td(specs, rom_member=which)
+    lean = sim.evaluate_policy(policy, cases)
+    for i, k in enumerate(which):
+        one = BuildingSim(1, dataset=ds, rom=rom if k == -1 else members[k], dtype=torch.float64)
+        ref = one.evaluate_policy(policy, one.cases_to_td(specs[i : i + 1]))
+        for key in ("cost", "discomfort", "energy"):
+            np.testing.assert_allclose(lean[key][i].numpy(), ref[key][0].numpy(), rtol=1e-12, err_msg=f"entry {i}")
+    assert len({round(float(c), 9) for c in lean["cost"][[0, 2]]}) == 2  # the members really differ
+    W.requires_grad_(True)
+    diff = sim.evaluate_policy(policy, cases, differentiable=True)
+    np.testing.assert_allclose(diff["cost"].detach().numpy(), lean["cost"].numpy(), rtol=1e-12)
+    diff["cost"].sum().backward()
+    assert torch.isfinite(W.grad).all() and W.grad.abs().sum() > 0
+    env = BuildingEnv(len(specs), dataset=ds, rom_ensemble=members, dtype=torch.float64)
+    td, cost = _torchrl_day(env, env.reset(cases.clone()), policy)
+    np.testing.assert_allclose(cost.numpy(), lean["cost"].numpy(), rtol=1e-9)
+    with torch.no_grad():
+        mask = torch.tensor([True, False, True, False, False])
+        env.reset(td.set("_reset", mask.unsqueeze(-1)))
+    ep = env._ep  # the reset entries drew a day and a member (train mode)
+    np.testing.assert_array_equal(env._pending[mask].numpy(), ep.pending0[mask].numpy())
+    for i in mask.nonzero().squeeze(-1).tolist():
+        k = int(ep.rom_member[i])
+        one = BuildingSim(1, dataset=ds, rom=rom if k == -1 else members[k], dtype=torch.float64)
+        np.testing.assert_allclose(ep.pending0[i], one._core.history_at(ep.row0[i : i + 1])[0], rtol=1e-12, atol=1e-12)
+    core = sim._core  # same day, another member: another history
+    h1, h2 = (core.history_at(ep.row0[:1], core.rom_stack.gather(torch.tensor([k]))) for k in (1, 2))
+    assert not torch.equal(h1, h2)
+
+
+def test_an_ensemble_of_another_order_is_refused(lagged, building_data):
     from torchrl_bldg.data.dataset import site_dir
 
     ds, _ = lagged
-    with pytest.raises(ValueError, match="ensembles are first-order"):
+    with pytest.raises(ValueError, match="members must have n_a=[23], n_b=[23]"):
         BuildingSim(2, dataset=ds, rom_ensemble=site_dir() / "rom_ensemble.json")
 
 

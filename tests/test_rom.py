@@ -192,7 +192,8 @@ def test_ensemble_file_refuses_a_damaged_file_in_one_line(building_rom, tmp_path
 
 
 def test_ensemble_file_refuses_other_orders_and_input_layouts(building_rom, tmp_path):
-    """Members of another order or input layout are refused even with a valid digest."""
+    """Members of several orders or another input layout are refused even with a valid digest; one
+    higher order throughout is a valid ensemble."""
     from torchrl_bldg.building.rom import load_rom_ensemble, members_digest, save_rom_ensemble
 
     path = tmp_path / "rom_ensemble.json"
@@ -210,7 +211,10 @@ def test_ensemble_file_refuses_other_orders_and_input_layouts(building_rom, tmp_
         return f
 
     for edit, message in [
-        (lambda d: d["members"][0].update(n_a=2, a=[[0.4, 0.1]] * 5), "member 0 has order n_a=2"),
+        (
+            lambda d: d["members"][0].update(n_a=2, a=[[0.4, 0.1]] * 5),
+            "member 1 has order n_a=1, n_b=1; members must have n_a=2",
+        ),
         (lambda d: d["members"][1].__setitem__("inputs", ["T_out"] * 8), "member 1 is not a valid ARX model.*inputs"),
         (lambda d: d["members"][1].pop("offset"), "member 1 is not a valid ARX model"),
     ]:
@@ -221,3 +225,5 @@ def test_ensemble_file_refuses_other_orders_and_input_layouts(building_rom, tmp_
         assert str(err.value).startswith(f"ROM ensemble file {path}: ") and "\n" not in str(err.value)
     with pytest.raises(FileNotFoundError, match="no ROM ensemble file"):
         load_rom_ensemble(tmp_path / "missing.json")
+    save_rom_ensemble([second, second], path)
+    assert [m.n_a for m in load_rom_ensemble(path)[0]] == [2, 2]

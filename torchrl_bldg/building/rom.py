@@ -345,7 +345,7 @@ class ARXEnsembleModel(nn.Module):
         super().__init__()
         if not members:
             raise ValueError("ARXEnsembleModel needs at least one member")
-        check_first_order(members)
+        check_members(members, order=(1, 1))
         orders = [m.first_order() for m in members]
         for k in self.KEYS[:-1]:
             self.register_buffer(k, torch.as_tensor(np.stack([o[k] for o in orders]), dtype=dtype))
@@ -381,18 +381,26 @@ ENSEMBLE_FORMAT: str = "torchrl_bldg.rom_ensemble"
 ENSEMBLE_VERSION: int = 1
 
 
-def check_first_order(members: list[ARXParams] | tuple[ARXParams, ...], what: str = "ROM ensemble") -> None:
-    """Refuse members that are not :class:`ARXParams` of order ``n_a = n_b = 1`` over the
-    :data:`INPUT_NAMES` layout and ``C.N_ZONES`` zones (``ValueError`` naming the member)."""
+def check_members(
+    members: list[ARXParams] | tuple[ARXParams, ...],
+    what: str = "ROM ensemble",
+    order: tuple[int, int] | None = None,
+) -> None:
+    """Refuse members that are not :class:`ARXParams` over the :data:`INPUT_NAMES` layout and
+    ``C.N_ZONES`` zones, or not all of one order ``(n_a, n_b)``: ``order`` when given, else the
+    first member's (``ValueError`` naming the member)."""
     for k, m in enumerate(members):
         if not isinstance(m, ARXParams):
             raise TypeError(f"{what}: member {k} is a {type(m).__name__}, not ARXParams")
-        if m.n_a != 1 or m.n_b != 1:
-            raise ValueError(f"{what}: member {k} has order n_a={m.n_a}, n_b={m.n_b}; members must have n_a = n_b = 1")
         if m.n_zones != C.N_ZONES or m.b.shape[2] != N_INPUTS:
             raise ValueError(
                 f"{what}: member {k} has {m.n_zones} zones and {m.b.shape[2]} inputs; "
                 f"members must have {C.N_ZONES} zones and the inputs {list(INPUT_NAMES)}"
+            )
+        want = order if order is not None else (members[0].n_a, members[0].n_b)
+        if (m.n_a, m.n_b) != tuple(want):
+            raise ValueError(
+                f"{what}: member {k} has order n_a={m.n_a}, n_b={m.n_b}; members must have n_a={want[0]}, n_b={want[1]}"
             )
 
 
@@ -412,17 +420,17 @@ def save_rom_ensemble(
     members_digest(members)>, "meta": meta, "members": [ARXParams.to_dict(), ...]}``.
 
     Args:
-        members: ``M ≥ 1`` first-order ROMs (numbered 0 … M-1 in that order).
+        members: ``M ≥ 1`` ROMs of one order (numbered 0 … M-1 in that order).
         path: the file (``rom_ensemble.json`` beside a dataset's ``rom.json`` by convention).
         meta: free-form JSON provenance (how the members were fitted, the dataset digests).
     Raises:
-        ValueError/TypeError: no members, a member not first order / of another layout,
+        ValueError/TypeError: no members, members of several orders / of another layout,
             ``meta`` not a dict or not JSON-serializable.
     """
     members = list(members)
     if not members:
         raise ValueError("save_rom_ensemble: no members")
-    check_first_order(members)
+    check_members(members)
     meta = {} if meta is None else meta
     if not isinstance(meta, dict):
         raise TypeError(f"save_rom_ensemble: meta must be a dict, got {type(meta).__name__}")
@@ -448,7 +456,7 @@ def load_rom_ensemble(path: str | Path) -> tuple[list[ARXParams], dict[str, Any]
 
     The members' SHA-256 is recomputed and must equal the recorded one. A missing file is a
     ``FileNotFoundError``; a truncated, edited or malformed file, another format version, or
-    a member of another input layout or order than ``n_a = n_b = 1`` is a one-line
+    members of another input layout or of several orders is a one-line
     ``ValueError`` naming the path and what is wrong.
     """
     path = Path(path)
@@ -484,14 +492,12 @@ def load_rom_ensemble(path: str | Path) -> tuple[list[ARXParams], dict[str, Any]
         )
     members = []
     for k, r in enumerate(records):
-        if r.get("n_a", 1) != 1 or r.get("n_b", 1) != 1:
-            raise bad(f"member {k} has order n_a={r.get('n_a')}, n_b={r.get('n_b')}; members must have n_a = n_b = 1")
         try:
             members.append(ARXParams.from_dict(r))
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise bad(f"member {k} is not a valid ARX model ({type(e).__name__}: {e})") from None
     try:
-        check_first_order(members)
+        check_members(members)
     except (TypeError, ValueError) as e:
         raise bad(str(e)) from None
     return members, meta

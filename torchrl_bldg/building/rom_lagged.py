@@ -14,9 +14,11 @@ temperature, its action, its exogenous inputs). So the state of the model is the
 intervals (:class:`IntervalHistory`), and their part of the next ``L - 1`` predictions,
 :meth:`LaggedRom.history_terms`, is all a plan needs of the past — the MPC model takes it as data
 (``control/mpc_model.py``); :class:`LaggedARXModel` is the torch twin the env steps, with the
-history terms as part of its state. With ``L = 1`` the history is empty and the rollout is
-:class:`~.rom.RomNumpy`'s (``tests/test_rom_lagged.py``, which also checks the rollout against
-the identification's free run, :func:`~.sysid.simulate`).
+history terms as part of its state, and :class:`LaggedEnsembleModel` the same step with per-entry
+parameters (an env whose episodes carry their own member of a ROM ensemble of that order). With
+``L = 1`` the history is empty and the rollout is :class:`~.rom.RomNumpy`'s
+(``tests/test_rom_lagged.py``, which also checks the rollout against the identification's free
+run, :func:`~.sysid.simulate`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .rom import ARXParams, other_zones
+from .rom import ARXParams, check_members, other_zones
 
 
 @dataclass
@@ -237,4 +239,68 @@ class LaggedARXModel(nn.Module):
         return total[..., 0, :] + self.offset, total[..., 1:, :]
 
 
-__all__ = ["IntervalHistory", "LaggedARXModel", "LaggedRom", "Stepper", "carry"]
+class LaggedEnsembleModel(nn.Module):
+    """Stacked ROMs of one order ``L > 1`` and their per-entry step: :class:`LaggedARXModel` with
+    each entry's own ``A (L, 5, 5)``, ``bh, bo, bs, bi (L, 5)`` and ``offset (5,)`` (buffers of
+    the ``M`` members stacked once; :meth:`gather` picks ``n`` entries' parameters once per
+    episode set). An entry's result equals :class:`LaggedARXModel` of its member to round-off
+    (the same terms; ``A T`` as a batched product over the entries' matrices).
+
+    Args:
+        members: ``M ≥ 1`` ROMs of one order; dtype: float dtype of the buffers.
+    """
+
+    KEYS: tuple[str, ...] = ("A", "bh", "bo", "bs", "bi", "offset")
+
+    def __init__(self, members: list[ARXParams] | tuple[ARXParams, ...], dtype: torch.dtype = torch.float32) -> None:
+        super().__init__()
+        if not members:
+            raise ValueError("LaggedEnsembleModel needs at least one member")
+        check_members(members)
+        lags = [LaggedRom(m) for m in members]
+        self.lags, self.n_members = lags[0].lags, len(members)
+        for k in self.KEYS:
+            self.register_buffer(k, torch.as_tensor(np.stack([getattr(g, k) for g in lags]), dtype=dtype))
+
+    def gather(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-entry parameters of members ``index`` (``(n,)`` long, 0 … M-1): ``A (n, L, 5, 5)``,
+        ``bh, bo, bs, bi (n, L, 5)``, ``offset (n, 5)``, fresh and contiguous."""
+        index = index.to(device=self.A.device, dtype=torch.long)
+        return {k: getattr(self, k).index_select(0, index) for k in self.KEYS}
+
+    @staticmethod
+    def contributions(p: dict[str, torch.Tensor], T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
+        """``c_j`` of one interval per entry (``T, m_dot, Q_solar, Q_int (n, 5)``, ``T_da, T_out (n,)``)
+        under the entries' parameters ``p`` (:meth:`gather`): ``(n, L, 5)``."""
+        return (
+            torch.matmul(p["A"], T[:, None, :, None]).squeeze(-1)
+            + p["bh"] * m_dot.unsqueeze(-2) * (T.unsqueeze(-2) - T_da[:, None, None])
+            + p["bo"] * T_out[:, None, None]
+            + p["bs"] * Q_solar.unsqueeze(-2)
+            + p["bi"] * Q_int.unsqueeze(-2)
+        )
+
+    @staticmethod
+    def history_terms(p: dict[str, torch.Tensor], T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
+        """:meth:`LaggedARXModel.history_terms` under per-entry parameters: ``pending (n, L - 1, 5)``
+        after the ``L - 1`` intervals given oldest first (``T, m_dot, Q_solar, Q_int (n, L - 1, 5)``,
+        ``T_da, T_out (n, L - 1)``)."""
+        n, P, nz = T.shape
+        pending = torch.zeros(n, P, nz, dtype=T.dtype, device=T.device)
+        for q in range(P):
+            c = LaggedEnsembleModel.contributions(
+                p, T[:, q], m_dot[:, q], T_da[:, q], T_out[:, q], Q_solar[:, q], Q_int[:, q]
+            )
+            pending = carry(pending, c)[:, 1:]
+        return pending
+
+    @staticmethod
+    def step(
+        p: dict[str, torch.Tensor], T, pending, m_dot, T_da, T_out, Q_solar, Q_int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`LaggedARXModel.step` of each entry under its parameters ``p`` (pure: autograd passes)."""
+        total = carry(pending, LaggedEnsembleModel.contributions(p, T, m_dot, T_da, T_out, Q_solar, Q_int))
+        return total[..., 0, :] + p["offset"], total[..., 1:, :]
+
+
+__all__ = ["IntervalHistory", "LaggedARXModel", "LaggedEnsembleModel", "LaggedRom", "Stepper", "carry"]

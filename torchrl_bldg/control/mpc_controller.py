@@ -58,13 +58,13 @@ class MPCController:
     (the day is then assumed to have no DR event).
 
     Args:
-        params: the ROM; the model the MPC plans with. A first-order ROM (n_a = n_b = 1) for
-            every variant; a higher order (``L = max(n_a, n_b) > 1`` lags) for MPC-ROM and
-            MPC-ROM-OF: it plans after the last ``L - 1`` intervals it saw (their measured start
-            temperatures, its own actions, the actual exogenous inputs, :mod:`~torchrl_bldg.building.rom_lagged`);
-            at its first step, or after a step it did not see, it assumes those intervals were
-            like the current one (the measured temperatures, the fallback's action, the last
-            interval's exogenous inputs).
+        params: the ROM; the model the MPC plans with, of any order. With a higher order
+            (``L = max(n_a, n_b) > 1`` lags) every variant plans after the last ``L - 1``
+            intervals it saw (their measured start temperatures, its own actions, the actual
+            exogenous inputs, :mod:`~torchrl_bldg.building.rom_lagged`); at its first step, or
+            after a step it did not see, it assumes those intervals were like the current one
+            (the measured temperatures, the fallback's action, the last interval's exogenous
+            inputs).
         exogenous: exogenous series: the day as it happens (rows ``r0..r0+287``), the source
             of every forecast mode.
         horizon: look-ahead in steps (default 48 = the DR notice); ``None`` = shrinking
@@ -142,11 +142,6 @@ class MPCController:
         if resolve_every < 1:
             raise ValueError("resolve_every must be >= 1")
         self.lags = max(params.n_a, params.n_b)
-        if self.lags > 1 and linearized:
-            raise ValueError(
-                f"a ROM with n_a={params.n_a}, n_b={params.n_b}: MPC-LIN takes a first-order ROM; use MPC-ROM "
-                "or MPC-ROM-OF (linearized=False)"
-            )
         self.params = params
         self.exogenous = exogenous
         self.horizon = None if horizon is None else int(horizon)

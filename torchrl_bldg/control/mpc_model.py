@@ -16,11 +16,13 @@ per-zone disturbance estimate [K per step], added to every predicted step of the
 other data, so the model is still built once. Without it the model is exactly the one
 MPC-ROM / MPC-LIN always had.
 
-A ROM of ``L = max(n_a, n_b) > 1`` lags (MPC-ROM and MPC-ROM-OF): the prediction at the end of step ``k``
+A ROM of ``L = max(n_a, n_b) > 1`` lags (every variant): the prediction at the end of step ``k``
 is the sum of the contributions ``c_j`` of the steps ``k+1-j ≥ 0`` of the plan
 (:mod:`torchrl_bldg.building.rom_lagged`) plus the data variable ``hist[k, i]`` (``k < L - 1``):
 what the measured intervals before the plan contribute
-(:meth:`~torchrl_bldg.building.rom_lagged.LaggedRom.history_terms`).
+(:meth:`~torchrl_bldg.building.rom_lagged.LaggedRom.history_terms`). MPC-LIN linearizes each
+step's bilinear term ``ṁ (T - T_da)`` around its expansion point wherever that step contributes;
+the history's terms are measured, so they stay exact.
 
 The structure never changes within a controller's life: near the end of the day the
 horizon shrinks from ``n_model`` to ``n < n_model`` steps by *freezing* the tail steps
@@ -74,11 +76,6 @@ def build_mpc_model(
     stage cost, :func:`~torchrl_bldg.building.costs.stage_costs_np`).
     """
     lags = max(params.n_a, params.n_b)
-    if lags > 1 and linearized:
-        raise ValueError(
-            f"a ROM with n_a={params.n_a}, n_b={params.n_b} is planned with by MPC-ROM and MPC-ROM-OF only "
-            "(the exact model); MPC-LIN takes a first-order ROM"
-        )
     p = params.first_order() if lags == 1 else None
     lag = LaggedRom(params) if lags > 1 else None
     nz = params.n_zones

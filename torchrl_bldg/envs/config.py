@@ -28,7 +28,7 @@ from typing import Any, Union
 import torch
 
 from ..building import constants as C
-from ..building.rom import ARXParams, check_first_order, load_rom_ensemble
+from ..building.rom import ARXParams, check_members, load_rom_ensemble
 from ..data.dataset import BuildingDataset
 
 __all__ = [
@@ -196,7 +196,7 @@ class EnvConfig:
             ens = tuple(ens)
             if not ens:
                 raise ValueError("rom_ensemble: an empty sequence (pass None for no ensemble)")
-            check_first_order(ens, "rom_ensemble")
+            check_members(ens, "rom_ensemble")
             object.__setattr__(self, "rom_ensemble", ens)
 
     def resolved_dataset(self) -> BuildingDataset:

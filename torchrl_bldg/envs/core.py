@@ -11,11 +11,14 @@
   (:func:`get_core`).
 
 ROM ensemble: without one, the step runs :class:`~torchrl_bldg.building.rom.ARXModel` of
-the nominal ROM (the single-ROM code path, unchanged). With ``M`` members, every episode
-has a member (cases key ``"rom_member"``, -1 = nominal), its parameters are gathered once
-when the episodes are built (row ``member + 1`` of an
-:class:`~torchrl_bldg.building.rom.ARXEnsembleModel` of ``[nominal, *members]``) and the
-step is one batched program over the per-entry parameters.
+the nominal ROM (the single-ROM code path, unchanged; a ROM of ``L > 1`` lags:
+:class:`~torchrl_bldg.building.rom_lagged.LaggedARXModel`). With ``M`` members (of the nominal
+ROM's order), every episode has a member (cases key ``"rom_member"``, -1 = nominal), its
+parameters are gathered once when the episodes are built (row ``member + 1`` of an
+:class:`~torchrl_bldg.building.rom.ARXEnsembleModel`, or for ``L > 1`` a
+:class:`~torchrl_bldg.building.rom_lagged.LaggedEnsembleModel`, of ``[nominal, *members]``; the
+history terms at 00:00 under each entry's member) and the step is one batched program over the
+per-entry parameters.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -32,8 +36,8 @@ from tensordict import TensorDict, TensorDictBase
 from ..building import constants as C
 from ..building.actions import to_physical
 from ..building.costs import comfort_band, discomfort, dr_violation, energy, hvac_power, stage_cost
-from ..building.rom import ARXEnsembleModel, ARXModel, ARXParams
-from ..building.rom_lagged import LaggedARXModel
+from ..building.rom import ARXEnsembleModel, ARXModel, ARXParams, check_members
+from ..building.rom_lagged import LaggedARXModel, LaggedEnsembleModel
 from ..data.dataset import BuildingDataset, DayError, ExogenousSeries
 from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
 from .config import EnvConfig, default_dataset
@@ -167,11 +171,8 @@ class _Core:
         self.train_rows = torch.tensor(train, dtype=torch.long, device=dev)
         #: L = max(n_a, n_b): a ROM of L > 1 lags carries the history terms as state (LaggedARXModel)
         self.lags = max(rom.n_a, rom.n_b)
+        check_members(self.rom_members, "rom_ensemble", order=(rom.n_a, rom.n_b))  # the nominal ROM's order
         if self.lags > 1:
-            if self.rom_members:
-                raise ValueError(
-                    f"a ROM with n_a={rom.n_a}, n_b={rom.n_b} runs without a ROM ensemble (ensembles are first-order)"
-                )
             self.rom = LaggedARXModel(rom, dtype=dtype).to(dev)
             self.m_dot_row = torch.as_tensor(
                 b[[f"m_dot_{i + 1}" for i in range(C.N_ZONES)]].to_numpy(copy=True), dtype=dtype, device=dev
@@ -180,7 +181,8 @@ class _Core:
         else:
             self.rom = ARXModel(rom, dtype=dtype).to(dev)
         # row 0: the nominal ROM, row k + 1: member k (None: the single-ROM path)
-        self.rom_stack = ARXEnsembleModel([rom, *self.rom_members], dtype=dtype).to(dev) if self.rom_members else None
+        stack = ARXEnsembleModel if self.lags == 1 else LaggedEnsembleModel
+        self.rom_stack = stack([rom, *self.rom_members], dtype=dtype).to(dev) if self.rom_members else None
         # per-step tables, index t = 0 … 288
         t = torch.arange(T_STEPS + 1, dtype=torch.float64)
         ang = 2.0 * math.pi * t / T_STEPS
@@ -304,6 +306,7 @@ class _Core:
         in_dr = (steps >= start.unsqueeze(-1)) & (steps < end.unsqueeze(-1))
         p_bar = torch.where(in_dr, limit.unsqueeze(-1), torch.full_like(T_out_win, C.P_BAR_NORMAL))
         member = self.rom_member_of(cases, n)
+        rom = None if self.rom_stack is None else self.rom_stack.gather(member + 1)
         return _Episodes(
             row0=row0,
             weekday=self.weekday_row[row0],
@@ -318,16 +321,18 @@ class _Core:
             p_bar=p_bar,
             p_bar_n=(p_bar - P_BAR_LOC) / P_BAR_SCALE,
             rom_member=member,
-            rom=None if self.rom_stack is None else self.rom_stack.gather(member + 1),
-            pending0=self.history_at(row0) if self.lags > 1 else None,
+            rom=rom,
+            pending0=self.history_at(row0, rom) if self.lags > 1 else None,
         )
 
-    def history_at(self, row0: torch.Tensor) -> torch.Tensor:
+    def history_at(self, row0: torch.Tensor, rom: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
         """A ROM of L > 1 lags: the history terms ``(n, L - 1, 5)`` of the baseline run's last
         ``L - 1`` intervals before rows ``row0`` (their measured start temperatures, the
-        rule-based actions and the exogenous inputs: the plant's own past)."""
+        rule-based actions and the exogenous inputs: the plant's own past), under the nominal
+        ROM or, with an ensemble, each entry's member (``rom``: :meth:`LaggedEnsembleModel.gather`)."""
         rows = row0.unsqueeze(-1) - (self.lags - 1) + torch.arange(self.lags - 1, device=row0.device)  # (n, L-1)
-        return self.rom.history_terms(
+        terms = self.rom.history_terms if rom is None else partial(LaggedEnsembleModel.history_terms, rom)
+        return terms(
             self.T_init_row[rows - 1],
             self.m_dot_row[rows],
             self.T_da_row[rows],
@@ -404,7 +409,10 @@ class _Core:
         if self.lags > 1:
             if pending is None:
                 raise ValueError(f"a ROM of {self.lags} lags steps with its history terms (pending)")
-            T_next, pending_next = self.rom.step(T, pending, m_dot, T_da, T_out, Q_solar, Q_int)
+            if ep.rom is None:
+                T_next, pending_next = self.rom.step(T, pending, m_dot, T_da, T_out, Q_solar, Q_int)
+            else:
+                T_next, pending_next = LaggedEnsembleModel.step(ep.rom, T, pending, m_dot, T_da, T_out, Q_solar, Q_int)
         elif ep.rom is None:
             T_next = self.rom(T, m_dot, T_da, T_out, Q_solar, Q_int)
         else:

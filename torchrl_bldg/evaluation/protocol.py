@@ -257,13 +257,7 @@ def plan_with_rom(specs: Sequence[ControllerSpec], records: dict[str, dict[str, 
     mpcs = [s for s in specs if s.kind == "mpc"]
     if not mpcs:
         raise ValueError("no MPC entry in controllers to plan with it")
-    lags = max(params.n_a, params.n_b)
     for s in mpcs:
-        if lags > 1 and s.options.get("linearized"):
-            raise ValueError(
-                f"{s.name}: a ROM with n_a={params.n_a}, n_b={params.n_b} "
-                "is planned with by MPC-ROM and MPC-ROM-OF only"
-            )
         s.rom = params
         records[s.name]["rom"] = {"path": str(f), "n_a": params.n_a, "n_b": params.n_b, "sha256": file_sha256(f)}
 
