@@ -236,8 +236,7 @@ def plan_with_rom(specs: Sequence[ControllerSpec], records: dict[str, dict[str, 
     order) instead of the env's; its record says which (path, orders, SHA-256). The file is checked
     on load (:meth:`~torchrl_bldg.building.rom.ARXParams.load`: shapes, finite values) and must be
     fitted on ``dataset`` (its ``meta.dataset_values_sha256``, when it records one, is the dataset's
-    excitation trace digest); a higher order takes MPC-ROM and MPC-ROM-OF only (an MPC-LIN entry
-    is refused here, before anything runs). Raises ``ValueError`` / ``OSError`` with one line."""
+    excitation trace digest); every MPC variant takes any order. Raises ``ValueError`` / ``OSError`` with one line."""
     from pathlib import Path
 
     from ..building.rom import ARXParams
