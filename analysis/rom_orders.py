@@ -2,9 +2,9 @@
 least-squares ROM and the higher-order least-squares fits, on the EnergyPlus plant, on the July
 selection cases of the generator's closed-loop selection (never a test day).
 
-The generator measures the higher orders' free runs only (they are not candidates for
-``rom.json``: the env, the policies and MPC-LIN / MPC-ROM-OF carry one temperature per zone as the
-state). MPC-ROM plans with any order (:mod:`torchrl_bldg.building.rom_lagged`), so this runs each
+The generator measures the higher orders' free runs (they are candidates for ``rom.json`` only
+with ``--higher-orders``: the shipped ROM and every committed learner are first-order). MPC-ROM
+plans with any order (:mod:`torchrl_bldg.building.rom_lagged`), so this runs each
 structure's MPC-ROM on the plant, with the cases, controller and scoring of
 :func:`torchrl_bldg.generation.selection.plant_costs`, and says whether a structure that meets
 the free-run target also controls the plant at least as well as the first-order least-squares

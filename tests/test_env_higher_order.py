@@ -168,11 +168,3 @@ def test_an_ensemble_of_another_order_is_refused(lagged, building_data):
     ds, _ = lagged
     with pytest.raises(ValueError, match="members must have n_a=[23], n_b=[23]"):
         BuildingSim(2, dataset=ds, rom_ensemble=site_dir() / "rom_ensemble.json")
-
-
-def test_re_identification_refuses_a_higher_order_rom(lagged):
-    from torchrl_bldg.generation.refine import refit_rom
-
-    ds, rom = lagged
-    with pytest.raises(ValueError, match="refits the first-order ROM"):
-        refit_rom(ds, [], init=rom, provenance={})

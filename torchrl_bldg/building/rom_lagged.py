@@ -127,6 +127,18 @@ class LaggedRom:
                 self.bo[j], self.bh[j], self.bs[j], self.bi[j] = b[:, 0], b[:, 1] * params.c_p, b[:, 2], b[:, 3]
         self.offset = params.offset.copy()
 
+    def state_matrix(self, m_dot) -> np.ndarray:
+        """The ``(5 L, 5 L)`` companion matrix of the roll-out at constant supply flows ``m_dot (5,)``
+        [kg/s]: the state ``[T[k], T[k-1], …, T[k-L+1]]`` maps to the next one through the block row
+        ``M_j = A_j + diag(bh_j ṁ)`` (``∂T[k+1]/∂T[k+1-j]``) and the shift below it. The roll-out
+        settles at constant inputs when its spectral radius is < 1 (first order: ``M_1`` alone)."""
+        L, nz = self.lags, self.offset.shape[0]
+        M = self.A + self.bh[:, :, None] * np.eye(nz) * np.asarray(m_dot, dtype=np.float64)[None, None, :]
+        Phi = np.zeros((L * nz, L * nz))
+        Phi[:nz] = np.concatenate(list(M), axis=1)
+        Phi[nz:, : (L - 1) * nz] = np.eye((L - 1) * nz)
+        return Phi
+
     def empty_history(self) -> IntervalHistory:
         nz = self.offset.shape[0]
         return IntervalHistory(

@@ -11,6 +11,7 @@ driven by the measured actions and gains of that day).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,12 +76,21 @@ def regression(sig: Signals, rows: np.ndarray, i: int, n_a: int, n_b: int) -> tu
 
 def fit_arx(sig: Signals, train_rows: np.ndarray, n_a: int = 1, n_b: int = 1) -> ARXParams:
     """Least-squares ARX fit per zone on ``train_rows`` (numpy ``lstsq``, float64)."""
+    return fit_arx_runs([(sig, train_rows)], n_a, n_b)
+
+
+def fit_arx_runs(runs: Sequence[tuple[Signals, np.ndarray]], n_a: int = 1, n_b: int = 1) -> ARXParams:
+    """:func:`fit_arx` on the rows of several traces at once: ``runs`` = ``[(signals, rows), ...]``,
+    every run's regression rows stacked into one least-squares problem per zone."""
     nz = C.N_ZONES
     a = np.zeros((nz, n_a))
     b = np.zeros((nz, n_b, N_INPUTS))
     off = np.zeros(nz)
     for i in range(nz):
-        X, y = regression(sig, train_rows, i, n_a, n_b)
+        parts = [regression(sig, rows, i, n_a, n_b) for sig, rows in runs]
+        X, y = (
+            parts[0] if len(parts) == 1 else (np.vstack([x for x, _ in parts]), np.concatenate([t for _, t in parts]))
+        )
         # regressors that are identically zero (e.g. solar on the windowless core zone) carry
         # no information: their coefficients are exactly 0 rather than lstsq round-off
         keep = np.any(X != 0.0, axis=0)

@@ -40,6 +40,7 @@ from torch.func import functional_call
 
 from . import constants as C
 from .rom import N_INPUTS, ARXModel, ARXParams, other_zones
+from .rom_lagged import LaggedRom
 from .sysid import Signals
 
 #: per-zone parameter vector layout: [alpha (a = A_MAX tanh alpha), b (N_INPUTS), offset]
@@ -416,11 +417,10 @@ def _lm(
 
 
 def spectral_radius(params: ARXParams, m_dot: np.ndarray) -> float:
-    """Spectral radius of the 5-zone state matrix ``∂T[k]/∂T[k-1]`` at supply flows ``m_dot (5,)``
-    [kg/s] (the roll-out is stable at a constant flow when this is < 1)."""
-    p = params.first_order()
-    A = np.diag(p["a"] + p["b_hvac"] * params.c_p * np.asarray(m_dot, dtype=np.float64)) + p["coupling"]
-    return float(np.max(np.abs(np.linalg.eigvals(A))))
+    """Spectral radius of the ROM's state matrix at supply flows ``m_dot (5,)`` [kg/s] (the roll-out
+    is stable at a constant flow when this is < 1): ``∂T[k]/∂T[k-1]`` for the first order, the
+    companion matrix of :meth:`~.rom_lagged.LaggedRom.state_matrix` for any order."""
+    return float(np.max(np.abs(np.linalg.eigvals(LaggedRom(params).state_matrix(m_dot)))))
 
 
 __all__ = [

@@ -4,16 +4,17 @@
 fits ``N`` members and writes them beside ``rom.json`` as ``rom_ensemble.json``
 (:func:`torchrl_bldg.building.rom.save_rom_ensemble`); the fit report shows their spread.
 
-**Members.** Every member has the shipped ROM's structure (first-order ARX, n_a = n_b = 1, the
-Table I inputs, an offset) and is identified by the shipped ROM's output-error method
-(``oe`` of :data:`.generate.ROM_METHODS`: least squares on the excitation run's rows as the start,
-then Levenberg–Marquardt on the 24-h free runs of the excitation *and* rule-based runs,
-:func:`~torchrl_bldg.building.sysid_oe.fit_arx_oe`), on its own *bootstrap resample of the July
-days*: from each run's July days (31 per run), as many days as the run has are drawn with
-replacement (a stratified bootstrap: the two operating regimes keep their equal weight; a day
-drawn twice counts twice in the least-squares rows and in the free-run cost). Draw ``k`` uses
-``numpy.random.default_rng([seed, k])``, so a member does not depend on ``N`` (the first 4 of
-an ensemble of 16 are an ensemble of 4).
+**Members.** Every member has the shipped ROM's structure (its order ``(n_a, n_b)``, the Table I
+inputs, an offset). A first-order member is identified by the output-error method (``oe`` of
+:data:`.generate.ROM_METHODS`: least squares on the excitation run's rows as the start, then
+Levenberg–Marquardt on the 24-h free runs of the excitation *and* rule-based runs,
+:func:`~torchrl_bldg.building.sysid_oe.fit_arx_oe`); a member of a higher order, like the
+higher-order ROMs, by least squares on the excitation run's rows (:data:`LS_ENSEMBLE_FIT`). Each member is
+fitted on its own *bootstrap resample of the July days*: from each run's July days (31 per run), as
+many days as the run has are drawn with replacement (a stratified bootstrap: the two operating
+regimes keep their equal weight; a day drawn twice counts twice in the least-squares rows and in the
+free-run cost). Draw ``k`` uses ``numpy.random.default_rng([seed, k])``, so a member does not depend
+on ``N`` (the first 4 of an ensemble of 16 are an ensemble of 4).
 
 **Perturbation** (``--ensemble-perturbation σ``, default 0): on top of the fit, every coefficient
 ``θ_j`` (``a``, ``b``, ``offset``) of a member gets ``σ · |θ_j| · ε_j`` added, ``ε_j ~ N(0, 1)``
@@ -46,6 +47,7 @@ import numpy as np
 
 from ..building import constants as C
 from ..building.rom import ARXParams, load_rom_ensemble, save_rom_ensemble
+from ..building.rom_lagged import LaggedRom
 from ..building.sysid import Signals, fit_arx
 from ..building.sysid_oe import fit_arx_oe
 from ..data.dataset import BuildingDataset, day_index
@@ -54,11 +56,20 @@ from .fitting import FREE_RUN_TARGET_K, TRAIN_MONTH, VALIDATION_DAYS, max_spectr
 #: file name of a dataset folder's ROM ensemble (beside ``rom.json``)
 ENSEMBLE_FILE = "rom_ensemble.json"
 ENSEMBLE_METHOD = "oe-bootstrap"
+#: the method of the members of a higher-order ensemble
+LS_ENSEMBLE_METHOD = "ls-bootstrap"
 ENSEMBLE_FIT = (
     "the shipped structure (n_a = n_b = 1, Table I inputs, offset) identified by the `oe` method (least squares on "
     "the resampled excitation days as the start, then Levenberg–Marquardt on the 24-h free runs of the resampled "
     f"days of both runs) on a stratified bootstrap of the month-{TRAIN_MONTH} days: per run (excitation, rule-based) "
     "as many days as it has, drawn with replacement; draw k uses numpy.random.default_rng([seed, k])"
+)
+LS_ENSEMBLE_FIT = (
+    "the shipped structure (its order n_a, n_b; Table I inputs, offset) identified by least squares per zone on "
+    "the resampled excitation days' rows (numpy.linalg.lstsq, float64; the rule-based days are drawn too, as for "
+    f"the first order, and not used) on a stratified bootstrap of the month-{TRAIN_MONTH} days: per run "
+    "(excitation, rule-based) as many days as it has, drawn with replacement; draw k uses "
+    "numpy.random.default_rng([seed, k])"
 )
 PERTURBATION_RULE = (
     "every coefficient theta_j (a, b, offset) + sigma * |theta_j| * eps_j, eps_j ~ N(0, 1) independent "
@@ -122,6 +133,12 @@ class MemberTask:
     starts: dict[str, list[int]]
     perturbation: float
     max_iter: int
+    order: tuple[int, int] = (1, 1)
+
+
+def method_of(order: tuple[int, int]) -> tuple[str, str]:
+    """``(method, description)`` of the members of an ensemble of ``order``."""
+    return (ENSEMBLE_METHOD, ENSEMBLE_FIT) if tuple(order) == (1, 1) else (LS_ENSEMBLE_METHOD, LS_ENSEMBLE_FIT)
 
 
 @dataclass
@@ -143,18 +160,22 @@ class MemberFit:
 
 
 def fit_member(task: MemberTask) -> MemberFit:
-    """Fit one member (the ``oe`` method on the task's days, then the perturbation); a fit that
-    raises gives ``status="fit failed"`` with the error as the reason (never raises)."""
+    """Fit one member (:func:`method_of` its order on the task's days, then the perturbation); a
+    fit that raises gives ``status="fit failed"`` with the error as the reason (never raises)."""
     t0, c0 = time.perf_counter(), time.process_time()
     S = C.STEPS_PER_DAY
     try:
         sig_e, sig_b = task.signals["excitation"], task.signals["baseline"]
         rows = np.concatenate([np.arange(r, r + S) for r in task.starts["excitation"]])
-        init = fit_arx(sig_e, rows)
-        params, info = fit_arx_oe(
-            [(sig_e, task.starts["excitation"]), (sig_b, task.starts["baseline"])], init, max_iter=task.max_iter
-        )
-        fit_info = info.to_dict()
+        if tuple(task.order) == (1, 1):
+            init = fit_arx(sig_e, rows)
+            params, info = fit_arx_oe(
+                [(sig_e, task.starts["excitation"]), (sig_b, task.starts["baseline"])], init, max_iter=task.max_iter
+            )
+            fit_info = info.to_dict()
+        else:
+            params = fit_arx(sig_e, rows, *task.order)
+            fit_info = {"method": "least squares", "rows": int(len(rows))}
         if task.perturbation > 0.0:
             params = perturb(params, task.perturbation, np.random.default_rng([task.seed, task.draw, 1]))
     except Exception as e:  # noqa: BLE001 - a failed member is reported and left out, never shipped
@@ -185,7 +206,8 @@ def _run_tasks(tasks: Sequence[MemberTask], workers: int, progress: bool) -> lis
     from tqdm import tqdm
 
     out: dict[int, MemberFit] = {}
-    bar = tqdm(total=len(tasks), desc="ROM ensemble (OE fits)", unit="member", disable=not progress)
+    kind = "OE" if not tasks or tuple(tasks[0].order) == (1, 1) else "LS"
+    bar = tqdm(total=len(tasks), desc=f"ROM ensemble ({kind} fits)", unit="member", disable=not progress)
 
     def finish(f: MemberFit) -> None:
         out[f.draw] = f
@@ -249,6 +271,7 @@ def fit_ensemble(
     max_iter: int = 200,
     workers: int = 1,
     progress: bool = True,
+    order: tuple[int, int] = (1, 1),
 ) -> Ensemble:
     """Fit ``n`` members (module docstring), check and score them.
 
@@ -257,9 +280,11 @@ def fit_ensemble(
         n: number of draws (≥ 2).
         seed: bootstrap (and perturbation) seed.
         perturbation: σ of :data:`PERTURBATION_RULE` (≥ 0; 0 = none).
-        max_iter: Levenberg–Marquardt iteration cap of each member's fit (the shipped fit's: 200).
+        max_iter: Levenberg–Marquardt iteration cap of each member's fit (the shipped fit's: 200;
+            first order only).
         workers: processes fitting members in parallel (1 = in this process).
         progress: tqdm bar over the members.
+        order: ``(n_a, n_b)`` of the members: the shipped ROM's (:func:`method_of` fits them).
     Raises:
         ValueError: ``n < 2``, a negative or non-finite ``perturbation``, no July days.
         EnsembleError: fewer than 2 members survive (fit failures, spectral radius ≥ 1).
@@ -285,12 +310,14 @@ def fit_ensemble(
             {run: [index[run][d] for d in draw[run]] for run in RUNS},
             perturbation,
             int(max_iter),
+            (int(order[0]), int(order[1])),
         )
         for k, draw in enumerate(draws)
     ]
     fits = _run_tasks(tasks, workers, progress)
     members: list[ARXParams] = []
     digests = dataset_digests(ds)
+    method, fit_desc = method_of(order)
     for f in fits:
         if f.params is None:
             continue
@@ -308,8 +335,8 @@ def fit_ensemble(
         p.metrics, _ = score(p, ds)
         p.metrics["stability"] = stability(p) | {"max_spectral_radius_flow_box": rho}
         p.meta = {
-            "method": ENSEMBLE_METHOD,
-            "fit": ENSEMBLE_FIT,
+            "method": method,
+            "fit": fit_desc,
             "draw": f.draw,
             "seed": int(seed),
             "days": f.days_labels(),
@@ -329,8 +356,9 @@ def fit_ensemble(
             f"{why or 'none left out'}"
         )
     meta = {
-        "method": ENSEMBLE_METHOD,
-        "fit": ENSEMBLE_FIT,
+        "method": method,
+        "fit": fit_desc,
+        "order": [int(order[0]), int(order[1])],
         "seed": int(seed),
         "n_requested": n,
         "n_members": len(members),
@@ -367,34 +395,43 @@ def operating_point(ds: BuildingDataset) -> dict[str, Any]:
 
 
 def _affine(params: ARXParams, op: dict[str, Any], m_dot: np.ndarray, T_out: float) -> tuple[np.ndarray, np.ndarray]:
-    """``T[k] = A T[k-1] + c`` of the first-order ROM at constant inputs."""
-    p = params.first_order()
-    q = params.c_p * m_dot
-    A = np.diag(p["a"] + p["b_hvac"] * q) + p["coupling"]
-    c = (
-        p["b_out"] * T_out
-        - p["b_hvac"] * q * op["T_da"]
-        + p["b_solar"] * np.asarray(op["Q_solar"])
-        + p["b_int"] * np.asarray(op["Q_int"])
-        + p["offset"]
-    )
-    return A, c
+    """``x[k+1] = Φ x[k] + γ`` of the ROM (any order) at constant inputs, ``x = [T[k], …, T[k-L+1]]``:
+    ``Φ`` the companion matrix (:meth:`~torchrl_bldg.building.rom_lagged.LaggedRom.state_matrix`),
+    ``γ`` the constant part of every lag's contribution in the first block (first order: ``T[k] = A T[k-1] + c``)."""
+    lag = LaggedRom(params)
+    m_dot = np.asarray(m_dot, dtype=np.float64)
+    c = lag.offset + (
+        -lag.bh * m_dot * op["T_da"]
+        + lag.bo * T_out
+        + lag.bs * np.asarray(op["Q_solar"])
+        + lag.bi * np.asarray(op["Q_int"])
+    ).sum(0)
+    gamma = np.zeros(lag.lags * len(c))
+    gamma[: len(c)] = c
+    return lag.state_matrix(m_dot), gamma
+
+
+def _steady(Phi: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+    """The steady state ``x = Φ x + γ`` (every block the same zone temperatures)."""
+    return np.linalg.solve(np.eye(len(gamma)) - Phi, gamma)
 
 
 def _time_constant_h(A: np.ndarray, c: np.ndarray, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
-    """Per zone the time [h] the free response from ``T0`` under ``(A, c)`` takes to cover 63.2 % of
-    the way to its steady state ``T1`` (linear interpolation between steps; NaN if never within
-    :data:`STEP_HORIZON` or when the zone does not move)."""
+    """Per zone the time [h] the free response from the steady state ``T0`` (stacked, ``(5 L,)``)
+    under ``(A, c)`` (:func:`_affine`) takes to cover 63.2 % of the way to its steady state ``T1``
+    (stacked; linear interpolation between steps; NaN if never within :data:`STEP_HORIZON` or when
+    the zone does not move). The zone temperatures are the first block."""
     thr = 1.0 - np.exp(-1.0)
-    d_final = T1 - T0
-    tau = np.full(len(T0), np.nan)
+    nz = C.N_ZONES
+    d_final = (T1 - T0)[:nz]
+    tau = np.full(nz, np.nan)
     todo = np.abs(d_final) > 1e-12
-    x, y_prev = T0.copy(), np.zeros(len(T0))
+    x, y_prev = T0.copy(), np.zeros(nz)
     for k in range(1, STEP_HORIZON + 1):
         if not todo.any():
             break
         x = A @ x + c
-        y = np.divide(x - T0, d_final, out=np.zeros_like(x), where=np.abs(d_final) > 1e-12)
+        y = np.divide(x[:nz] - T0[:nz], d_final, out=np.zeros(nz), where=np.abs(d_final) > 1e-12)
         hit = todo & (y >= thr)
         if hit.any():
             frac = (thr - y_prev[hit]) / np.maximum(y[hit] - y_prev[hit], 1e-300)
@@ -408,25 +445,25 @@ def step_responses(params: ARXParams, op: dict[str, Any]) -> dict[str, np.ndarra
     """Per zone (arrays ``(5,)``): ``gain_m_dot`` [K per kg/s] and ``tau_m_dot_h`` [h] of a
     :data:`STEP_M_DOT` step of the zone's own supply flow (the other flows held), ``gain_T_out``
     [K/K] and ``tau_T_out_h`` [h] of a :data:`STEP_T_OUT` step of the outdoor temperature, each
-    from the steady state at ``op`` (:func:`operating_point`). The ROM must be stable at ``op``."""
+    from the steady state at ``op`` (:func:`operating_point`). The ROM (any order) must be stable at ``op``."""
     m0 = np.asarray(op["m_dot"], dtype=np.float64)
+    nz = len(m0)
     A0, c0 = _affine(params, op, m0, op["T_out"])
-    eye = np.eye(len(m0))
-    T0 = np.linalg.solve(eye - A0, c0)
-    gain_m, tau_m = np.zeros(len(m0)), np.zeros(len(m0))
-    for i in range(len(m0)):
+    T0 = _steady(A0, c0)
+    gain_m, tau_m = np.zeros(nz), np.zeros(nz)
+    for i in range(nz):
         m1 = m0.copy()
         m1[i] += STEP_M_DOT
         A1, c1 = _affine(params, op, m1, op["T_out"])
-        T1 = np.linalg.solve(eye - A1, c1)
+        T1 = _steady(A1, c1)
         gain_m[i] = (T1[i] - T0[i]) / STEP_M_DOT
         tau_m[i] = _time_constant_h(A1, c1, T0, T1)[i]
     A1, c1 = _affine(params, op, m0, op["T_out"] + STEP_T_OUT)
-    T1 = np.linalg.solve(eye - A1, c1)
+    T1 = _steady(A1, c1)
     return {
         "gain_m_dot": gain_m,
         "tau_m_dot_h": tau_m,
-        "gain_T_out": (T1 - T0) / STEP_T_OUT,
+        "gain_T_out": (T1 - T0)[:nz] / STEP_T_OUT,
         "tau_T_out_h": _time_constant_h(A1, c1, T0, T1),
     }
 
@@ -456,8 +493,8 @@ def report_lines(ens: Ensemble, shipped: ARXParams, op: dict[str, Any], file_nam
         "",
         f"## ROM ensemble (`{file_name}`)",
         "",
-        f"{meta['n_members']} of {meta['n_requested']} members written (seed {meta['seed']}): {ENSEMBLE_FIT}; "
-        f"each fit capped at {meta['max_iter']} LM iterations. "
+        f"{meta['n_members']} of {meta['n_requested']} members written (seed {meta['seed']}): {meta['fit']}"
+        + (f"; each fit capped at {meta['max_iter']} LM iterations. " if meta["method"] == ENSEMBLE_METHOD else ". ")
         + (
             f"Perturbation σ = {pert:g} on top: {PERTURBATION_RULE}. "
             if pert > 0
@@ -561,12 +598,14 @@ def existing_ensemble_note(folder: Path, ds: BuildingDataset) -> tuple[str | Non
 __all__ = [
     "ENSEMBLE_FILE",
     "ENSEMBLE_METHOD",
+    "LS_ENSEMBLE_METHOD",
     "Ensemble",
     "EnsembleError",
     "MemberFit",
     "existing_ensemble_note",
     "fit_ensemble",
     "fit_member",
+    "method_of",
     "operating_point",
     "perturb",
     "report_lines",

@@ -57,13 +57,13 @@ def score(params, ds: BuildingDataset) -> tuple[dict[str, Any], dict[int, np.nda
 
 
 def stability(params) -> dict[str, float]:
-    """``max |a_i|`` and the spectral radius of the 5-zone state matrix at the minimum and
-    maximum supply flows (all < 1 for a ROM that settles)."""
+    """``max |a_i|`` and the spectral radius of the state matrix (any order: the companion matrix)
+    at the minimum and maximum supply flows (all < 1 for a ROM that settles)."""
     lo, hi = np.asarray(C.M_DOT_MIN, dtype=float), np.asarray(C.M_DOT_MAX, dtype=float)
     return {
         "max_abs_a": float(np.max(np.abs(params.a))),
-        "spectral_radius_min_flow": spectral_radius(params, lo) if params.n_a == params.n_b == 1 else float("nan"),
-        "spectral_radius_max_flow": spectral_radius(params, hi) if params.n_a == params.n_b == 1 else float("nan"),
+        "spectral_radius_min_flow": spectral_radius(params, lo),
+        "spectral_radius_max_flow": spectral_radius(params, hi),
     }
 
 

@@ -70,7 +70,24 @@ EXTRA_ROM_METHODS: dict[str, str] = {
 }
 #: horizon and start spacing [steps] of ``oe-h48``'s free runs
 H48_STEPS, H48_EVERY = 48, 12
-ALL_ROM_METHODS = {**ROM_METHODS, **EXTRA_ROM_METHODS}
+#: the higher-order least-squares fits as methods (``ls-<n_a>-<n_b>``): named by ``--rom-method``,
+#: or ``auto`` candidates with ``--higher-orders``
+HIGHER_ORDER_METHODS: dict[str, str] = {
+    f"ls-{na}-{nb}": f"least squares (one-step error) of the ARX with n_a = {na}, n_b = {nb} per zone on the "
+    "excitation run's July rows (numpy.linalg.lstsq, float64)"
+    for na, nb in HIGHER_ORDERS
+}
+ALL_ROM_METHODS = {**ROM_METHODS, **EXTRA_ROM_METHODS, **HIGHER_ORDER_METHODS}
+
+
+def method_order(method: str) -> tuple[int, int]:
+    """``(n_a, n_b)`` a method fits: ``ls-<n_a>-<n_b>`` its order, every other method the first order."""
+    if method in HIGHER_ORDER_METHODS:
+        na, nb = method.split("-")[1:]
+        return int(na), int(nb)
+    return 1, 1
+
+
 SELECTION_RULE = (
     "auto: among the methods whose free-run RMSE on the rule-based "
     "run is, in every zone, no worse than least squares', "
@@ -162,13 +179,17 @@ def fit_rom(
     """
     if method not in ALL_ROM_METHODS:
         raise ValueError(f"unknown ROM method {method!r}; choose one of {sorted(ALL_ROM_METHODS)}")
+    if method in HIGHER_ORDER_METHODS:
+        if (n_a, n_b) not in ((1, 1), method_order(method)):
+            raise ValueError(f"ROM method {method!r} fits n_a, n_b = {method_order(method)}, not {(n_a, n_b)}")
+        n_a, n_b = method_order(method)
     df = ds.excitation
     sig = Signals.from_trace(df)
     train = np.flatnonzero(df["month"].to_numpy() == TRAIN_MONTH)
     train = train[train >= max(n_a, n_b)]
     t0, c0 = time.perf_counter(), time.process_time()
     fit_info: dict[str, Any] = {}
-    if method == "ls":
+    if method == "ls" or method in HIGHER_ORDER_METHODS:
         params = fit_arx(sig, train, n_a, n_b)
         train_desc = f"excitation run, month {TRAIN_MONTH} ({len(train)} rows)"
     else:
@@ -234,9 +255,11 @@ def fit_all(
     select: str = "closed-loop",
     select_options: sel.SelectOptions | None = None,
     max_iter: int = OE_MAX_ITER,
+    higher_orders: bool = False,
 ):
     """Fit the methods of :data:`ROM_METHODS` (all for ``"auto"``, else least squares and
-    ``rom_method``) and the higher LS orders; pick the shipped one.
+    ``rom_method``) and the higher LS orders; pick the shipped one. With ``higher_orders``,
+    ``auto``'s candidates also include the higher LS orders (:data:`HIGHER_ORDER_METHODS`).
 
     With ``rom_method="auto"`` the pick is ``select``'s: ``"closed-loop"``
     (:data:`~.selection.CLOSED_LOOP_RULE`, MPC-ROM of each method on the EnergyPlus plant,
@@ -257,8 +280,9 @@ def fit_all(
         sel.check_days(ds, opts.days)
         sel.plant_options(ds, opts.lead_days)
     fits = {"ls": fit_rom(ds, method="ls")}  # the reference and the output-error start
+    candidates = {**ROM_METHODS, **(HIGHER_ORDER_METHODS if higher_orders else {})}
     for m in ALL_ROM_METHODS:
-        if m != "ls" and (rom_method == m or (rom_method == "auto" and m in ROM_METHODS)):
+        if m != "ls" and (rom_method == m or (rom_method == "auto" and m in candidates)):
             fits[m] = fit_rom(ds, method=m, init=fits["ls"][0], progress=progress, max_iter=max_iter)
     free_run_choice = choose_method({k: v[0] for k, v in fits.items()})
     record = None
@@ -273,7 +297,8 @@ def fit_all(
         chosen = free_run_choice if rom_method == "auto" else rom_method
     orders = {}
     for na, nb in HIGHER_ORDERS:
-        p, _ = fit_rom(ds, na, nb, "ls")
+        m = f"ls-{na}-{nb}"
+        p = fits[m][0] if m in fits else fit_rom(ds, na, nb, "ls")[0]
         orders[(na, nb)] = (p.metrics["free_run_24h_rmse_K"], p.metrics["free_run_24h_rmse_baseline_run_K"])
     params = fits[chosen][0]
     keys = ("one_step_rmse_K", "free_run_24h_rmse_K", "free_run_24h_rmse_baseline_run_K")
@@ -320,7 +345,8 @@ def write_report(
     lines = [
         f"# ROM fit report — {ds.meta.get('weather_file')}",
         "",
-        "First-order ARX (n_a = n_b = 1, Table I inputs, offset), identified by each method below on July and "
+        "ARX (first order, n_a = n_b = 1, unless the method names another order: `ls-<n_a>-<n_b>`; Table I inputs, "
+        "offset), identified by each method below on July and "
         "scored on Aug 1–10 (24-hour free runs from the measured midnight state, all zones together, driven by the "
         "measured actions and gains): one-step and free-run RMSE on the excitation run, and free-run RMSE on the "
         "rule-based (baseline) run, the operating regime of the controllers.",
@@ -395,11 +421,13 @@ def write_report(
     lines += [
         "",
         f"Shipped: `{chosen}` ({m['selection']}). {basis}" + (f" Not shipped: {'; '.join(why)}." if why else ""),
-        f"Stability of the shipped ROM: max |a_i| = {st['max_abs_a']:.3f}; spectral radius of the 5-zone state matrix "
+        f"Stability of the shipped ROM: max |a_i| = {st['max_abs_a']:.3f}; spectral radius of the state matrix "
         f"{st['spectral_radius_min_flow']:.3f} at minimum and "
         f"{st['spectral_radius_max_flow']:.3f} at maximum supply flow.",
         "",
-        f"Higher orders (least squares, same data, same validation; not the shipped ROM). {sel.HIGHER_ORDERS_NOTE}",
+        f"Higher orders (least squares, same data, same validation; "
+        f"{'the shipped ROM is `' + chosen + '`' if chosen in HIGHER_ORDER_METHODS else 'not the shipped ROM'}). "
+        f"{sel.HIGHER_ORDERS_NOTE}",
         "",
         "| n_a, n_b | free-run RMSE per zone [K] | on baseline run [K] |",
         "|---|---|---|",
@@ -459,6 +487,7 @@ def fit_and_report(
     perturbation: float = 0.0,
     workers: int = 1,
     max_iter: int = OE_MAX_ITER,
+    higher_orders: bool = False,
 ) -> Path:
     """Fit the ROM on the dataset in ``folder`` and write ``rom.json`` + the report there.
 
@@ -467,7 +496,8 @@ def fit_and_report(
     written as ``rom_ensemble.json``; without one, an ensemble file of other traces is removed
     (one of these traces is kept and mentioned in the report). ``workers``: processes for the
     ensemble's fits (and, unless ``select_options`` says otherwise, the plant cases). Nothing is
-    written when a fit or the ensemble fails.
+    written when a fit or the ensemble fails. The ensemble's members have the shipped ROM's order
+    (:func:`~.ensemble.fit_ensemble`). ``higher_orders``: :func:`fit_all`'s.
     """
     folder = Path(folder)
     ds = BuildingDataset.load(folder)
@@ -475,13 +505,15 @@ def fit_and_report(
         raise ValueError(f"--ensemble: an ensemble needs at least 2 members, got {ensemble}")
     opts = select_options or sel.SelectOptions(workers=workers)
     params, fits, orders = fit_all(
-        ds, rom_method, progress=progress, select=select, select_options=opts, max_iter=max_iter
-    )
+        ds, rom_method, progress=progress, select=select, select_options=opts, max_iter=max_iter,
+        higher_orders=higher_orders,
+    )  # fmt: skip
     fitted = None
     notes: list[str] = []
     path = folder / ens.ENSEMBLE_FILE
     if ensemble:
-        fitted = ens.fit_ensemble(ds, int(ensemble), seed, perturbation, max_iter, workers, progress)
+        order = (params.n_a, params.n_b)
+        fitted = ens.fit_ensemble(ds, int(ensemble), seed, perturbation, max_iter, workers, progress, order=order)
     else:
         note, stale = ens.existing_ensemble_note(folder, ds)
         if stale:
@@ -548,7 +580,17 @@ def _parser() -> argparse.ArgumentParser:
         + "; ".join(f"{k}: {v}" for k, v in ALL_ROM_METHODS.items())
         + "; auto: the one --select picks among "
         + ", ".join(ROM_METHODS)
-        + " (default: %(default)s)",
+        + " (and with --higher-orders "
+        + ", ".join(HIGHER_ORDER_METHODS)
+        + ") (default: %(default)s)",
+    )
+    ap.add_argument(
+        "--higher-orders",
+        action="store_true",
+        help="`--rom-method auto` also considers the higher-order least-squares ROMs ("
+        + ", ".join(HIGHER_ORDER_METHODS)
+        + "); the env, every MPC, the ensemble (least-squares members of that order) and the re-identification "
+        "take any order. Not the default yet: the shipped rom.json and every committed result are first-order",
     )
     ap.add_argument(
         "--select",
@@ -571,9 +613,10 @@ def _parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         metavar="N",
-        help="also fit N >= 2 members of the shipped structure (the `oe` method on bootstrap resamples of both runs' "
-        f"July days, seeded by --seed) and write them beside rom.json as {ens.ENSEMBLE_FILE}; the report shows their "
-        "spread; unstable or failed members are reported and left out (default: %(default)s = none)",
+        help="also fit N >= 2 members of the shipped structure (its order: the `oe` method for the first order, least "
+        "squares for a higher one, on bootstrap resamples of both runs' July days, seeded by --seed) and write them "
+        f"beside rom.json as {ens.ENSEMBLE_FILE}; the report shows their spread; unstable or failed members are "
+        "reported and left out (default: %(default)s = none)",
     )
     ap.add_argument(
         "--ensemble-perturbation",
@@ -643,6 +686,7 @@ def main(argv: list[str] | None = None) -> int:
         "perturbation": args.ensemble_perturbation,
         "workers": args.workers,
         "max_iter": args.oe_max_iter,
+        "higher_orders": args.higher_orders,
     }
     t0 = time.perf_counter()
     if args.fit_only:

@@ -2,8 +2,11 @@
 
 A controller's own days on the plant are data the ROM should fit: :func:`refit_rom` adds closed-loop
 plant traces (one July *training* day each — never a test day) to the open-loop fit data of the
-dataset (the July days of its excitation and rule-based runs) and refits the first-order ROM with
-the output-error method the shipped ROM uses (24-h free runs from each day's first state), scored
+dataset and refits the ROM by its own method: a first-order ROM by the output-error method the
+shipped first-order ROM uses (24-h free runs from each day's first state, on the July days of the
+excitation and rule-based runs plus the closed-loop days), a higher-order ROM by the least squares
+the higher orders are fitted with (:data:`~.generate.HIGHER_ORDER_METHODS`: the excitation run's
+July rows plus the closed-loop days' rows that have the order's history inside the trace); scored
 on Aug 1–10 like every ROM. :func:`write_round` writes a dataset folder for the new ROM (the
 dataset's traces, the new ``rom.json`` with its provenance, the closed-loop traces beside them)
 that any recipe takes as ``task.dataset`` / ``env.dataset``.
@@ -22,7 +25,7 @@ import pandas as pd
 
 from ..building import constants as C
 from ..building.rom import ARXParams
-from ..building.sysid import Signals
+from ..building.sysid import Signals, fit_arx_runs
 from ..building.sysid_oe import fit_arx_oe
 from ..data.dataset import BuildingDataset
 from .fitting import TRAIN_MONTH, day_rows, score, train_days
@@ -55,28 +58,41 @@ def refit_rom(
     provenance: Mapping[str, Any],
     max_iter: int = 200,
 ) -> ARXParams:
-    """The output-error ROM of the dataset's July days plus the closed-loop ``traces``, started
-    from ``init`` (e.g. the current ROM). ``provenance`` (the policy that produced the traces, the
-    round) goes into ``meta`` with the digests of every piece of data the fit saw."""
-    if max(init.n_a, init.n_b) > 1:
-        raise ValueError(
-            f"closed-loop re-identification refits the first-order ROM (output error); this dataset's ROM has "
-            f"n_a={init.n_a}, n_b={init.n_b}"
-        )
+    """The ROM of the dataset's July days plus the closed-loop ``traces`` (module docstring), of
+    ``init``'s order: the first order by output error started from ``init`` (e.g. the current ROM),
+    a higher order by least squares (``init`` gives the order). ``provenance`` (the policy that
+    produced the traces, the round) goes into ``meta`` with the digests of every piece of data the
+    fit saw."""
     days = [check_closed_loop_day(df) for df in traces]
-    runs = [(Signals.from_trace(ds.excitation), day_rows(ds.excitation, train_days(ds.excitation)))]
-    runs.append((Signals.from_trace(ds.baseline), day_rows(ds.baseline, train_days(ds.baseline))))
-    runs += [(Signals.from_trace(df), [1]) for df in traces]
-    params, info = fit_arx_oe(runs, init, max_iter=max_iter)
+    ex = Signals.from_trace(ds.excitation)
+    lags = max(init.n_a, init.n_b)
+    if lags == 1:
+        runs = [(ex, day_rows(ds.excitation, train_days(ds.excitation)))]
+        runs.append((Signals.from_trace(ds.baseline), day_rows(ds.baseline, train_days(ds.baseline))))
+        runs += [(Signals.from_trace(df), [1]) for df in traces]
+        params, info = fit_arx_oe(runs, init, max_iter=max_iter)
+        method, fit_info = "oe-closed-loop", info.to_dict()
+        train = f"excitation and rule-based July days + {len(traces)} closed-loop plant days (24-h free runs)"
+    else:
+        rows = np.flatnonzero(ds.excitation["month"].to_numpy() == TRAIN_MONTH)
+        rows = rows[rows >= lags]
+        runs = [(ex, rows)] + [(Signals.from_trace(df), np.arange(lags, len(df))) for df in traces]
+        params = fit_arx_runs(runs, init.n_a, init.n_b)
+        n_rows = sum(len(r) for _, r in runs)
+        method, fit_info = "ls-closed-loop", {"method": "least squares", "rows": int(n_rows)}
+        train = (
+            f"excitation run's July rows + {len(traces)} closed-loop plant days (least squares, n_a={init.n_a}, "
+            f"n_b={init.n_b}; {n_rows} rows)"
+        )
     params.metrics, _ = score(params, ds)
     params.meta = {
-        "method": "oe-closed-loop",
-        "train": f"excitation and rule-based July days + {len(traces)} closed-loop plant days (24-h free runs)",
+        "method": method,
+        "train": train,
         "closed_loop_days": [f"{m:02d}-{d:02d}" for m, d in days],
         "dataset_values_sha256": {k: v["values_sha256"] for k, v in ds.meta["traces"].items()},
         "closed_loop_values_sha256": [trace_digest(df) for df in traces],
         "weather_file": ds.meta.get("weather_file"),
-        "fit_info": info.to_dict(),
+        "fit_info": fit_info,
         **dict(provenance),
     }
     return params

@@ -13,9 +13,9 @@ shipped ROM is the cheapest on the plant among the candidates that meet the free
 (:data:`~.fitting.FREE_RUN_TARGET_K` per zone on the validation days), or, when none meets it,
 the cheapest on the plant, with a warning (:func:`choose_closed_loop`).
 
-The higher-order least-squares fits the report measures are not candidates
-(:data:`HIGHER_ORDERS_NOTE`); :func:`plant_costs` scores them all the same (MPC-ROM plans with
-any order), which ``python -m analysis.rom_orders`` does.
+The higher-order least-squares fits the report measures are candidates only with
+``--higher-orders`` (:data:`HIGHER_ORDERS_NOTE`); :func:`plant_costs` scores any order (MPC-ROM
+plans with any order), which ``python -m analysis.rom_orders`` does too.
 """
 
 from __future__ import annotations
@@ -52,9 +52,12 @@ CLOSED_LOOP_RULE = (
     "when none meets the target, the lowest plant cost, with a warning"
 )
 HIGHER_ORDERS_NOTE = (
-    "The higher orders are not candidates for rom.json: the ROM ensemble, the closed-loop re-identification and "
-    "MPC-LIN are first-order only. MPC-ROM, MPC-ROM-OF and the env take any order: `python -m analysis.rom_orders` "
-    "runs each order's MPC-ROM on the plant over these selection cases."
+    "The higher orders are not candidates for rom.json unless `--higher-orders` is given (then `auto` weighs them "
+    "like the first-order methods; `--rom-method ls-N-N` ships one). The env, every MPC (MPC-LIN too), the ROM "
+    "ensemble (least-squares members of the shipped order) and the closed-loop re-identification (a least-squares "
+    "refit of that order) take any order; the shipped rom.json stays first-order until every learner is retrained "
+    "on its successor. `python -m analysis.rom_orders` runs each order's MPC-ROM on the plant over these selection "
+    "cases."
 )
 
 
