@@ -75,7 +75,7 @@ def _load_avg(d: dict) -> str:
 
 
 # ============================================================================ generators (data → markdown)
-def gen_env_throughput(d: dict) -> str:
+def gen_env_throughput(d: dict, source: str = "benchmarks/results/env_throughput.json") -> str:
     rows = []
     ens = any("lean_ens_sps" in r for r in d["results"])
     for r in d["results"]:
@@ -118,7 +118,7 @@ def gen_env_throughput(d: dict) -> str:
         _table(hdr, rows)
         + note
         + _src(
-            "benchmarks/results/env_throughput.json",
+            source,
             f"; {d.get('data', '?')} data, {d.get('dtype', '?')}, "
             f"{d.get('torch_threads', '?')} torch thread(s){_load_avg(d)}",
         )
@@ -416,6 +416,11 @@ def _bench(name: str, fn: Callable[[dict], str] | None = None, command: str | No
 
 GENERATORS: dict[str, dict[str, Any]] = {
     "env_throughput": _bench("env_throughput", gen_env_throughput),
+    "env_throughput_ls33": _bench(
+        "env_throughput_ls33",
+        lambda d: gen_env_throughput(d, "benchmarks/results/env_throughput_ls33.json"),
+        "python benchmarks/env_throughput.py --rom-order 3,3",
+    ),
     "mpc_solve_time": _bench("mpc_solve_time", gen_mpc_solve_time),
     "es_generation": _bench("es_generation", gen_es_generation),
     "ppo_throughput": _bench("ppo_throughput", gen_ppo_throughput),

@@ -31,8 +31,15 @@ the last line a JSON object with every figure, also written to
 ``benchmarks/results/env_throughput.json`` (``--out``). Data: the shipped dataset when
 complete, else the synthetic stand-in (``torchrl_bldg.generation.synthetic``), reported in the JSON.
 
+``--rom-order N,M`` runs every column on the least-squares ROM of that order fitted on the dataset
+(``ls-N-M`` of the generator) instead of the shipped ``rom.json``: a ROM of ``L > 1`` lags carries
+its history terms as state (``LaggedARXModel``; the ensemble: ``LaggedEnsembleModel``), so this
+measures what training on a higher-order ROM costs per step. Its JSON goes to
+``benchmarks/results/env_throughput_lsNM.json``.
+
     python benchmarks/env_throughput.py                 # full table (~3 min on 2 cores)
     python benchmarks/env_throughput.py --sizes 1,1024 --repeats 1 --threads 1
+    python benchmarks/env_throughput.py --rom-order 3,3  # the (3,3) least-squares ROM
 """
 
 from __future__ import annotations
@@ -208,8 +215,28 @@ def main(argv: list[str] | None = None) -> dict:
     )
     ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic dataset even if assets exist")
-    ap.add_argument("--out", default=str(DEFAULT_OUT), help="where to write the JSON result (default: %(default)s)")
+    ap.add_argument(
+        "--rom-order",
+        default="1,1",
+        help="N,M: run on the least-squares ROM of n_a = N, n_b = M fitted on the dataset (generator method "
+        "ls-N-M) instead of the shipped rom.json (default: %(default)s = the shipped ROM)",
+    )
+    ap.add_argument(
+        "--out",
+        default=None,
+        help=f"where to write the JSON result (default: {DEFAULT_OUT}, or env_throughput_lsNM.json beside it)",
+    )
     args = ap.parse_args(argv)
+    try:
+        order = tuple(int(x) for x in args.rom_order.split(","))
+        if len(order) != 2 or min(order) < 1:
+            raise ValueError
+    except ValueError:
+        ap.error(f"--rom-order must be N,M with N, M >= 1, got {args.rom_order!r}")
+    if args.out is None:
+        args.out = str(
+            DEFAULT_OUT if order == (1, 1) else DEFAULT_OUT.with_name(f"env_throughput_ls{order[0]}{order[1]}.json")
+        )
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -218,6 +245,11 @@ def main(argv: list[str] | None = None) -> dict:
     from torchrl_bldg.envs import BuildingEnv
 
     ds, rom, data_tag = _data(args.synthetic)
+    if order != (1, 1):
+        from torchrl_bldg.generation.generate import fit_rom
+
+        rom = fit_rom(ds, method=f"ls-{order[0]}-{order[1]}")[0]
+        data_tag += f", ls {order[0]},{order[1]} ROM"
     members = _ensemble(rom, args.ensemble) if args.ensemble > 0 else None
     load_start = os.getloadavg()[0]
     rows = []
@@ -319,6 +351,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = {
         "benchmark": "env_throughput",
         "data": data_tag,
+        "rom_order": list(order),
         "dtype": args.dtype,
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),

@@ -9,10 +9,15 @@ from pathlib import Path
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "env_throughput.py"
 
 
-def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
+def _module():
     spec = importlib.util.spec_from_file_location("env_throughput", SCRIPT)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
+    mod = _module()
     mod.main(
         [
             "--sizes",
@@ -42,3 +47,17 @@ def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
     assert any("lean/gym" in line for line in lines[:-1])
     assert set(result["targets"]) >= {"lean_target_met", "ratio_target_met"}
     assert json.loads((tmp_path / "r.json").read_text()) == result
+
+
+def test_benchmark_on_a_higher_order_rom(capsys, tmp_path):
+    """``--rom-order 2,2`` runs the columns on the (2,2) least-squares ROM and says so in the JSON."""
+    import pytest
+
+    mod = _module()
+    out = tmp_path / "r22.json"
+    argv = ["--sizes", "4", "--repeats", "1", "--gym-max-b", "0", "--ensemble", "2", "--rom-order", "2,2"]
+    result = mod.main([*argv, "--out", str(out)])
+    assert result["rom_order"] == [2, 2] and "ls 2,2 ROM" in result["data"]
+    assert result["results"][0]["lean_ens_sps"] > 0 and json.loads(out.read_text()) == result
+    with pytest.raises(SystemExit):
+        mod.main(["--rom-order", "3"])
