@@ -88,9 +88,12 @@ test: install-ipopt
 	$(PY) -m ruff check .
 	TORCHRL_BLDG_REQUIRE_IPOPT=1 $(PY) -m pytest -q
 
-# regenerate the package's shipped Tampa assets (dataset, ROM chosen on the plant, its 16-member ensemble, fit report) from EnergyPlus
+# regenerate the package's shipped Tampa assets (dataset, ROM chosen on the plant, its 16-member ensemble, fit report) from EnergyPlus;
+# DATA_ARGS adds generator options, e.g. DATA_ARGS="--fit-only --higher-orders" (refit only; the higher-order
+# least-squares ROMs become candidates of the closed-loop choice, the ensemble takes the chosen order)
+DATA_ARGS ?=
 data: install
-	$(PY) -m torchrl_bldg.generation.generate --shipped --ensemble 16
+	$(PY) -m torchrl_bldg.generation.generate --shipped --ensemble 16 $(DATA_ARGS)
 
 # main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow,
 # for each training seed of SEEDS (default one: 0; `make reproduce SEEDS="0 1 2"` for intervals over
