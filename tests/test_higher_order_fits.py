@@ -143,5 +143,6 @@ def test_the_generator_ships_a_higher_order_by_name_and_weighs_them_with_higher_
     assert main([*base, "--select", "free-run", "--oe-max-iter", "2", "--higher-orders"]) == 0
     methods = load_rom(folder).metrics["methods"]
     assert set(HIGHER_ORDER_METHODS) <= set(methods) and {"ls", "oe", "oe-excitation"} <= set(methods)
+    assert "were candidates for rom.json here" in (folder / "fit_report.md").read_text()
     assert main([*base, "--select", "free-run", "--oe-max-iter", "2"]) == 0
     assert not set(HIGHER_ORDER_METHODS) & set(load_rom(folder).metrics["methods"])

@@ -427,7 +427,7 @@ def write_report(
         "",
         f"Higher orders (least squares, same data, same validation; "
         f"{'the shipped ROM is `' + chosen + '`' if chosen in HIGHER_ORDER_METHODS else 'not the shipped ROM'}). "
-        f"{sel.HIGHER_ORDERS_NOTE}",
+        + sel.higher_orders_note(any(k in HIGHER_ORDER_METHODS for k in fits)),
         "",
         "| n_a, n_b | free-run RMSE per zone [K] | on baseline run [K] |",
         "|---|---|---|",

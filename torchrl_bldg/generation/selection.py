@@ -52,13 +52,22 @@ CLOSED_LOOP_RULE = (
     "when none meets the target, the lowest plant cost, with a warning"
 )
 HIGHER_ORDERS_NOTE = (
-    "The higher orders are not candidates for rom.json unless `--higher-orders` is given (then `auto` weighs them "
-    "like the first-order methods; `--rom-method ls-N-N` ships one). The env, every MPC (MPC-LIN too), the ROM "
-    "ensemble (least-squares members of the shipped order) and the closed-loop re-identification (a least-squares "
-    "refit of that order) take any order; the shipped rom.json stays first-order until every learner is retrained "
-    "on its successor. `python -m analysis.rom_orders` runs each order's MPC-ROM on the plant over these selection "
-    "cases."
+    "The env, every MPC (MPC-LIN too), the ROM ensemble (least-squares members of the shipped order) and the "
+    "closed-loop re-identification (a least-squares refit of that order) take any order. `python -m "
+    "analysis.rom_orders` runs each order's MPC-ROM on the plant over these selection cases."
 )
+
+
+def higher_orders_note(candidates: bool) -> str:
+    """The fit report's sentence on the higher orders: whether they were ``auto`` candidates here
+    (``--higher-orders``), then :data:`HIGHER_ORDERS_NOTE`."""
+    first = (
+        "The higher orders were candidates for rom.json here (`--higher-orders`)."
+        if candidates
+        else "The higher orders are not candidates for rom.json unless `--higher-orders` is given "
+        "(`--rom-method ls-N-N` ships one by name)."
+    )
+    return f"{first} {HIGHER_ORDERS_NOTE}"
 
 
 def parse_days(text: str) -> list[tuple[int, int]]:
@@ -337,6 +346,7 @@ __all__ = [
     "Choice",
     "DEFAULT_SELECT_DAYS",
     "HIGHER_ORDERS_NOTE",
+    "higher_orders_note",
     "SELECT_DR_SEED",
     "SELECT_MODES",
     "SelectOptions",
