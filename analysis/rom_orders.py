@@ -53,7 +53,7 @@ def parse_orders(items: list[str]) -> list[tuple[int, int]]:
 def candidates(ds, orders: list[tuple[int, int]]) -> dict[str, Any]:
     """``{name: ARXParams}``: the shipped ROM, the first-order LS fit and the LS fit of each order."""
     from torchrl_bldg.building.rom import ARXParams
-    from torchrl_bldg.generation.generate import fit_rom
+    from torchrl_bldg.generation.identify import fit_rom
 
     shipped = ARXParams.load(Path(ds.folder) / "rom.json")
     out = {f"shipped ({shipped.metrics.get('method', '?')})": shipped, REFERENCE: fit_rom(ds, method="ls")[0]}

@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     ds, rom, data_tag = _data(args.synthetic)
     if order != (1, 1):
-        from torchrl_bldg.generation.generate import fit_rom
+        from torchrl_bldg.generation.identify import fit_rom
 
         rom = fit_rom(ds, method=f"ls-{order[0]}-{order[1]}")[0]
         data_tag += f", ls {order[0]},{order[1]} ROM"

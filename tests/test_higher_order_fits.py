@@ -21,8 +21,10 @@ from torchrl_bldg.building.sysid import Signals, fit_arx, fit_arx_runs, regressi
 from torchrl_bldg.building.sysid_oe import spectral_radius
 from torchrl_bldg.data.dataset import day_index, load_rom
 from torchrl_bldg.generation import ensemble as ens
+from torchrl_bldg.generation import responses
 from torchrl_bldg.generation.fitting import TRAIN_MONTH, max_spectral_radius
-from torchrl_bldg.generation.generate import HIGHER_ORDER_METHODS, fit_rom, main, method_order
+from torchrl_bldg.generation.generate import main
+from torchrl_bldg.generation.identify import HIGHER_ORDER_METHODS, fit_rom, method_order
 from torchrl_bldg.generation.refine import refit_rom
 from torchrl_bldg.generation.synthetic import write_synthetic_dataset
 
@@ -77,10 +79,10 @@ def test_companion_spectral_radius_and_step_responses_of_a_lagged_decoupled_mode
     roots = np.roots([1.0, -(a1 + bh * m), -a2])
     assert spectral_radius(p, np.full(5, m)) == pytest.approx(np.abs(roots).max(), rel=1e-12)
     op = {"T_out": 30.0, "m_dot": np.full(5, m), "T_da": 13.0, "Q_solar": np.zeros(5), "Q_int": np.zeros(5)}
-    r = ens.step_responses(p, op)
+    r = responses.step_responses(p, op)
     np.testing.assert_allclose(r["gain_T_out"], bo / (1 - a1 - a2 - bh * m), rtol=1e-9)
     T = lambda mm: (bo * 30 - bh * mm * 13) / (1 - a1 - a2 - bh * mm)  # noqa: E731  (steady state)
-    np.testing.assert_allclose(r["gain_m_dot"], (T(m + ens.STEP_M_DOT) - T(m)) / ens.STEP_M_DOT, rtol=1e-9)
+    np.testing.assert_allclose(r["gain_m_dot"], (T(m + responses.STEP_M_DOT) - T(m)) / responses.STEP_M_DOT, rtol=1e-9)
     assert np.all(np.isfinite(r["tau_T_out_h"])) and np.all(r["tau_T_out_h"] > 0)
     first = ARXParams(np.full((5, 1), 0.9), b, np.zeros(5))
     fo = first.first_order()
@@ -101,7 +103,7 @@ def test_a_higher_order_ensemble_is_least_squares_of_that_order_on_each_draw(noi
             np.testing.assert_allclose(getattr(p, name), getattr(ref, name), rtol=0, atol=1e-12)
     assert not np.allclose(e.members[0].b, e.members[1].b)
     shipped = fit_rom(noisy, method="ls-2-2")[0]
-    lines = "\n".join(ens.report_lines(e, shipped, ens.operating_point(noisy)))
+    lines = "\n".join(ens.report_lines(e, shipped, responses.operating_point(noisy)))
     assert "least squares per zone" in lines and "capped at" not in lines
     for j in range(3):
         assert f"| {j} ({e.members[j].meta['draw']}) |" in lines

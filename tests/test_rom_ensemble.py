@@ -22,6 +22,7 @@ from torchrl_bldg.building.sysid import Signals, fit_arx
 from torchrl_bldg.building.sysid_oe import OEFitInfo, fit_arx_oe
 from torchrl_bldg.data.dataset import BuildingDataset, day_index
 from torchrl_bldg.generation import ensemble as ens
+from torchrl_bldg.generation import responses
 from torchrl_bldg.generation.fitting import TRAIN_MONTH, max_spectral_radius
 from torchrl_bldg.generation.generate import main
 from torchrl_bldg.generation.synthetic import synthetic_rom, write_synthetic_dataset
@@ -104,7 +105,7 @@ def test_unstable_and_failed_members_are_left_out_and_reported(noisy, monkeypatc
     assert [(x["draw"], x["status"]) for x in e.meta["left_out"]] == [(1, "unstable"), (2, "fit failed")]
     assert all(len(x["days"]["excitation"]) == 31 for x in e.meta["left_out"])  # their days are on record too
     assert e.meta["n_requested"] == 4 and e.meta["n_members"] == 2
-    text = "\n".join(ens.report_lines(e, scored_rom(noisy), ens.operating_point(noisy)))
+    text = "\n".join(ens.report_lines(e, scored_rom(noisy), responses.operating_point(noisy)))
     assert "- draw 1: unstable" in text and "- draw 2: fit failed — FloatingPointError: the fit diverged" in text
     assert "2 of 4 members written" in text
 
@@ -170,14 +171,16 @@ def test_step_responses_of_a_decoupled_model():
     b[:, 0, 1] = -0.01  # Q_hvac
     p = ARXParams(np.full((5, 1), 0.9), b, np.zeros(5))
     op = {"T_out": 30.0, "m_dot": np.full(5, 1.0), "T_da": 13.0, "Q_solar": np.zeros(5), "Q_int": np.zeros(5)}
-    r = ens.step_responses(p, op)
+    r = responses.step_responses(p, op)
     a_eff = 0.9 - 0.01 * 1.0  # a + b_hvac c_p ṁ
     np.testing.assert_allclose(r["gain_T_out"], 0.05 / (1 - a_eff), rtol=1e-9)
     tau = -C.DT_HOURS / np.log(a_eff)  # continuous-time equivalent; the step crossing is interpolated
     np.testing.assert_allclose(r["tau_T_out_h"], tau, rtol=0.03)
     # ṁ step: steady state T* = (0.05 T_out + 0.01 ṁ T_da) / (1 - 0.9 + 0.01 ṁ): finite difference
     T = lambda m: (0.05 * 30 + 0.01 * m * 13) / (0.1 + 0.01 * m)  # noqa: E731
-    np.testing.assert_allclose(r["gain_m_dot"], (T(1.0 + ens.STEP_M_DOT) - T(1.0)) / ens.STEP_M_DOT, rtol=1e-9)
+    np.testing.assert_allclose(
+        r["gain_m_dot"], (T(1.0 + responses.STEP_M_DOT) - T(1.0)) / responses.STEP_M_DOT, rtol=1e-9
+    )
     assert np.all(r["gain_m_dot"] < 0) and np.all(r["tau_m_dot_h"] > 0)
 
 

@@ -12,6 +12,7 @@ import pytest
 
 from torchrl_bldg.building.rom import ARXParams
 from torchrl_bldg.generation import generate as gen
+from torchrl_bldg.generation import identify
 from torchrl_bldg.generation import selection as sel
 from torchrl_bldg.generation.synthetic import write_synthetic_dataset
 
@@ -75,7 +76,7 @@ def test_closed_loop_choice_is_wired_into_the_generator(synthetic_folder, monkey
     """fit_all/--select closed-loop: the plant record goes into rom.json and the report, the
     choice follows the plant costs (stubbed) among the methods that meet the target."""
     folder = synthetic_folder
-    monkeypatch.setattr(gen, "HIGHER_ORDERS", [])  # not what this test is about
+    monkeypatch.setattr(identify, "HIGHER_ORDERS", [])  # not what this test is about
     seen = {}
 
     def fake_costs(ds_, candidates, options, progress=True):
@@ -130,7 +131,7 @@ def test_closed_loop_choice_is_wired_into_the_generator(synthetic_folder, monkey
     monkeypatch.setattr(sel, "plant_costs", lambda *a, **k: pytest.fail("no plant run with --select free-run"))
     gen.fit_and_report(folder, progress=False, select="free-run", max_iter=2)
     rom = ARXParams.load(folder / "rom.json")
-    assert "closed_loop" not in rom.metrics and rom.metrics["selection"] == gen.SELECTION_RULE
+    assert "closed_loop" not in rom.metrics and rom.metrics["selection"] == identify.SELECTION_RULE
     assert rom.metrics["method"] == cl["free_run_rule_choice"]
 
 
@@ -139,9 +140,9 @@ def test_closed_loop_needs_the_plant_s_weather_file(synthetic_folder):
 
     ds = BuildingDataset.load(synthetic_folder)
     with pytest.raises(ValueError, match="--select free-run"):
-        gen.fit_all(ds, select="closed-loop")  # fails before any fit: the synthetic dataset has no weather file
+        identify.fit_all(ds, select="closed-loop")  # fails before any fit: the synthetic dataset has no weather file
     with pytest.raises(ValueError, match="unknown selection"):
-        gen.fit_all(ds, select="best")
+        identify.fit_all(ds, select="best")
 
 
 @pytest.mark.slow
@@ -179,18 +180,18 @@ def test_the_mpc_horizon_fit_is_named_explicitly_and_minimizes_its_own_criterion
     assert rom.metrics["selection"] == "--rom-method oe-h48" and "48-step free runs every 12" in rom.meta["train"]
     assert "`oe-h48`" in (folder / "fit_report.md").read_text()
     ds = BuildingDataset.load(folder)
-    oe, _ = gen.fit_rom(ds, method="oe", max_iter=12)
+    oe, _ = identify.fit_rom(ds, method="oe", max_iter=12)
 
     def h48_mse(p):
         sq = []
         for d in (ds.excitation, ds.baseline):
             sig = Signals.from_trace(d)
-            st = window_starts(np.flatnonzero(d["month"].to_numpy() == 7), gen.H48_STEPS, gen.H48_EVERY)
-            pred = simulate_days(p, sig, st, gen.H48_STEPS)
-            sq.append((pred - sig.T[np.asarray(st)[:, None] + np.arange(gen.H48_STEPS)]) ** 2)
+            st = window_starts(np.flatnonzero(d["month"].to_numpy() == 7), identify.H48_STEPS, identify.H48_EVERY)
+            pred = simulate_days(p, sig, st, identify.H48_STEPS)
+            sq.append((pred - sig.T[np.asarray(st)[:, None] + np.arange(identify.H48_STEPS)]) ** 2)
         return float(np.concatenate([s.reshape(-1) for s in sq]).mean())
 
-    ls = gen.fit_rom(ds, method="ls")[0]
+    ls = identify.fit_rom(ds, method="ls")[0]
     assert h48_mse(rom) <= min(h48_mse(ls), h48_mse(oe)) + 1e-12
     with pytest.raises(SystemExit):
         gen.parse_args(["--rom-method", "oe-h96"])

@@ -5,7 +5,7 @@ plant traces (one July *training* day each — never a test day) to the open-loo
 dataset and refits the ROM by its own method: a first-order ROM by the output-error method the
 shipped first-order ROM uses (24-h free runs from each day's first state, on the July days of the
 excitation and rule-based runs plus the closed-loop days), a higher-order ROM by the least squares
-the higher orders are fitted with (:data:`~.generate.HIGHER_ORDER_METHODS`: the excitation run's
+the higher orders are fitted with (:data:`~.identify.HIGHER_ORDER_METHODS`: the excitation run's
 July rows plus the closed-loop days' rows that have the order's history inside the trace); scored
 on Aug 1–10 like every ROM. :func:`write_round` writes a dataset folder for the new ROM (the
 dataset's traces, the new ``rom.json`` with its provenance, the closed-loop traces beside them)

@@ -1,7 +1,7 @@
 """Model selection for control: which identified ROM controls the EnergyPlus plant best (PROBLEM.md §2).
 
 A ROM is a means to control. The generator's ``auto`` choice among the first-order candidates
-(:data:`.generate.ROM_METHODS`: ``ls``, ``oe-excitation``, ``oe``) is, with ``--select closed-loop``
+(:data:`.identify.ROM_METHODS`: ``ls``, ``oe-excitation``, ``oe``) is, with ``--select closed-loop``
 (the default), :data:`CLOSED_LOOP_RULE`: each candidate's MPC-ROM (exact ROM, horizon 48, perfect
 forecasts from the dataset's baseline trace: :func:`~torchrl_bldg.evaluation.protocol.standard_controller`
 ``"mpc-rom"``) runs on the EnergyPlus plant (:func:`~torchrl_bldg.evaluation.energyplus.run_plant_case`,
