@@ -54,12 +54,35 @@ def building_rom(building_data) -> ARXParams:
     return building_data[1]
 
 
-@pytest.fixture
-def make_env(building_data) -> Callable:
-    """Factory ``make_env(batch_size, **kwargs) -> BuildingEnv`` on the test building."""
-    from torchrl_bldg.envs import BuildingEnv
-
+@pytest.fixture(scope="session")
+def first_order_data(building_data, tmp_path_factory) -> tuple[BuildingDataset, ARXParams]:
+    """``(dataset, rom)`` with a first-order ROM (n_a = n_b = 1), for the tests whose subject is the
+    first-order step (``RomNumpy``, ``ARXModel``, MPC-LIN's Taylor expansion, the first-order
+    ensemble): the test building itself while its ROM is first order (the shipped one is), else
+    the same traces with the first-order least-squares ROM in a dataset folder of their own, so
+    the suite holds whichever order the shipped ``rom.json`` has."""
     ds, rom = building_data
+    if rom.n_a == rom.n_b == 1:
+        return ds, rom
+    from torchrl_bldg.generation.identify import fit_rom
+    from torchrl_bldg.generation.refine import write_with_rom
+
+    rom1 = fit_rom(ds, method="ls")[0]
+    return BuildingDataset.load(write_with_rom(ds, rom1, tmp_path_factory.mktemp("first_order") / "data")), rom1
+
+
+@pytest.fixture(scope="session")
+def first_order_dataset(first_order_data) -> BuildingDataset:
+    return first_order_data[0]
+
+
+@pytest.fixture(scope="session")
+def first_order_rom(first_order_data) -> ARXParams:
+    return first_order_data[1]
+
+
+def _env_factory(ds: BuildingDataset, rom: ARXParams) -> Callable:
+    from torchrl_bldg.envs import BuildingEnv
 
     def factory(batch_size: int, **kwargs) -> BuildingEnv:
         kwargs.setdefault("dataset", ds)
@@ -67,3 +90,15 @@ def make_env(building_data) -> Callable:
         return BuildingEnv(batch_size, **kwargs)
 
     return factory
+
+
+@pytest.fixture
+def make_env1(first_order_data) -> Callable:
+    """:func:`make_env` on :func:`first_order_data`."""
+    return _env_factory(*first_order_data)
+
+
+@pytest.fixture
+def make_env(building_data) -> Callable:
+    """Factory ``make_env(batch_size, **kwargs) -> BuildingEnv`` on the test building."""
+    return _env_factory(*building_data)

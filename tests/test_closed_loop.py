@@ -31,8 +31,8 @@ CASES = [c for c in evaluation_cases() if (c.month, c.day) == (8, 2)]
 
 
 @pytest.fixture(scope="module")
-def env_kwargs(building_data):
-    ds, rom = building_data
+def env_kwargs(first_order_data):
+    ds, rom = first_order_data
     return {"dataset": ds, "rom": rom, "dtype": torch.float64}
 
 
@@ -100,8 +100,8 @@ def check_trace(trace: pd.DataFrame, spec: EpisodeSpec, rom, exo: ExogenousSerie
     assert tot["cost"] == pytest.approx(ref["cost"].sum(), rel=1e-12)
 
 
-def test_rule_based_closed_loop_batched_and_serial_agree(building_data, env_kwargs):
-    ds, rom = building_data
+def test_rule_based_closed_loop_batched_and_serial_agree(first_order_data, env_kwargs):
+    ds, rom = first_order_data
     exo = ExogenousSeries.from_trace(ds.baseline, dtype=torch.float64)
     env = make_eval_env(CASES, env_kwargs)  # all cases in one env, one shared (stateless) controller
     batched = run_cases(ControllerActor(RuleBasedFactory()(env)), CASES, env=env)
@@ -120,7 +120,7 @@ def test_rule_based_closed_loop_batched_and_serial_agree(building_data, env_kwar
     assert list(df["has_dr"]) == [False, True] and np.all(df["cost"] > 0)
 
 
-def test_env_forecast_is_the_mpc_forecast(building_data, env_kwargs):
+def test_env_forecast_is_the_mpc_forecast(first_order_data, env_kwargs):
     """What the MPC plans with (EpisodeArrays from the env's exogenous series) is exactly
     the env's perfect forecast of the episode."""
     from torchrl_bldg.evaluation.closed_loop import _make_env
@@ -141,11 +141,11 @@ def test_env_forecast_is_the_mpc_forecast(building_data, env_kwargs):
         np.testing.assert_allclose(ep.T0, f["T_init"], atol=1e-12)
 
 
-def test_mpc_closed_loop_on_env_costs_recompute_from_trajectory(building_data, env_kwargs):
+def test_mpc_closed_loop_on_env_costs_recompute_from_trajectory(first_order_data, env_kwargs):
     """Closed-loop MPC-ROM (H = 12) on the env: the env's per-step costs equal the costs
     recomputed from the trajectory; with the exact model the last step's plan predicts the
     realized stage cost; MPC beats the rule-based controller on the DR day."""
-    ds, rom = building_data
+    ds, rom = first_order_data
     exo = ExogenousSeries.from_trace(ds.baseline, dtype=torch.float64)
     spec = CASES[1]
     (res,) = one_by_one(MPCFactory({"horizon": 12}), [spec], env_kwargs)
@@ -160,10 +160,10 @@ def test_mpc_closed_loop_on_env_costs_recompute_from_trajectory(building_data, e
     assert res.totals["dr_energy_above_limit_kwh"] <= rb.totals["dr_energy_above_limit_kwh"] + 1e-9
 
 
-def test_mpc_prediction_equals_env_outcome_with_exact_model(building_data, env_kwargs):
+def test_mpc_prediction_equals_env_outcome_with_exact_model(first_order_data, env_kwargs):
     """Shrinking horizon from 23:00 (60 steps): the plan's predicted cost at 23:00 is what the
     env then charges for steps 276..287 when the plan is followed (exact model)."""
-    ds, rom = building_data
+    ds, rom = first_order_data
     from torchrl_bldg.evaluation.closed_loop import _make_env
 
     spec = EpisodeSpec(8, 2, DREvent(start=278, duration=6, p_limit=30.0))

@@ -61,10 +61,10 @@ def plain_rom_day(ds, rom, month, day, actions_fn):
 
 
 # ----------------------------------------------------------------------------- ROM fidelity
-def test_rule_based_rollout_matches_plain_rom(make_env, building_data):
+def test_rule_based_rollout_matches_plain_rom(make_env1, first_order_data):
     """Done-criterion: batched rule-based rollout == plain ROM simulation, step for step (1e-5 °C)."""
-    ds, rom = building_data
-    env = make_env(len(CASES), mode="eval", cases=CASES, dtype=torch.float64)
+    ds, rom = first_order_data
+    env = make_env1(len(CASES), mode="eval", cases=CASES, dtype=torch.float64)
     ctrl = RuleBasedController()
     ro = env.rollout(400, ControllerActor(ctrl), break_when_any_done=True)
     assert ro.shape == (len(CASES), C.STEPS_PER_DAY)
@@ -78,14 +78,14 @@ def test_rule_based_rollout_matches_plain_rom(make_env, building_data):
         assert ro["next", "cost"][b].sum().item() == pytest.approx(-ro["next", "reward"][b].sum().item(), rel=1e-12)
 
 
-def test_float32_env_replays_plain_rom(make_env, building_data):
+def test_float32_env_replays_plain_rom(make_env1, first_order_data):
     """float32 env: temperatures match the float64 plain ROM fed the env's own actions.
 
     (The rule-based closed loop itself is not a float32 check: its proportional band makes
     the loop gain > 1 between the flow limits, so rounding differences grow to ~1e-3 K.)
     """
-    ds, rom = building_data
-    env = make_env(len(CASES), mode="eval", cases=CASES, dtype=torch.float32)
+    ds, rom = first_order_data
+    env = make_env1(len(CASES), mode="eval", cases=CASES, dtype=torch.float32)
     ro = env.rollout(288, ControllerActor(RuleBasedController()))
     for b, case in enumerate(CASES):
         acts = ro["next", "action_physical"][b].double().numpy()
@@ -94,10 +94,10 @@ def test_float32_env_replays_plain_rom(make_env, building_data):
         assert np.abs(T_env - ref_T).max() < 1e-4
 
 
-def test_temperature_and_action_trajectories_step_for_step_with_arbitrary_actions(make_env, building_data):
+def test_temperature_and_action_trajectories_step_for_step_with_arbitrary_actions(make_env1, first_order_data):
     """Open-loop random actions (incl. out-of-bound values) drive env and plain ROM alike."""
-    ds, rom = building_data
-    env = make_env(1, mode="eval", cases=[CASES[1]], dtype=torch.float64)
+    ds, rom = first_order_data
+    env = make_env1(1, mode="eval", cases=[CASES[1]], dtype=torch.float64)
     g = torch.Generator().manual_seed(3)
     a_norm = torch.rand(C.STEPS_PER_DAY, 6, generator=g, dtype=torch.float64) * 2.4 - 1.2
     env.reset()
@@ -187,15 +187,15 @@ def _hand_costs(T_next, m, T_da, T_out, band, p_bar, w):
     return D, E, V, P, w[0] * D + w[1] * E + w[2] * V
 
 
-def test_reward_is_minus_weighted_cost_on_hand_computed_cases(make_env, building_data):
-    ds, rom = building_data
+def test_reward_is_minus_weighted_cost_on_hand_computed_cases(make_env1, first_order_data):
+    ds, rom = first_order_data
     b, days = baseline_frame(ds)
     specs = [
         EpisodeSpec(8, 4, None),  # normal weights, P̄ = 80
         EpisodeSpec(8, 4, DREvent(start=0, duration=24, p_limit=30.0)),  # DR at step 0, P > P̄
         EpisodeSpec(8, 4, DREvent(start=0, duration=24, p_limit=30.0)),  # DR, low power: V = 0
     ]
-    env = make_env(3, dtype=torch.float64)
+    env = make_env1(3, dtype=torch.float64)
     cases = env.cases_to_td(specs)
     # zone temperatures spanning: quadratic below / linear below / inside / linear above / quadratic above
     cases["T_init"] = torch.tensor([[18.0, 21.6, 25.0, 28.4, 33.0]] * 3, dtype=torch.float64)

@@ -283,7 +283,7 @@ def test_advance_returns_named_step_terms(make_env):
     env = make_env(2, mode="eval", cases=CASES, dtype=torch.float64)
     env.reset()
     core, ep = env._core, env._ep
-    s = core.advance(ep.T_init, core.to_physical_clipped(torch.zeros(2, 6, dtype=torch.float64)), 0, ep)
+    s = core.advance(ep.T_init, core.to_physical_clipped(torch.zeros(2, 6, dtype=torch.float64)), 0, ep, ep.pending0)
     assert isinstance(s, StepTerms) and s.T_next.shape == (2, C.N_ZONES)
     torch.testing.assert_close(s.energy, s.power * C.DT_HOURS)
     torch.testing.assert_close(s.p_bar_now, torch.full((2,), C.P_BAR_NORMAL, dtype=torch.float64))

@@ -5,7 +5,8 @@ nominal ROM) in one tensor program per step. Checked here against single-ROM env
 ``rom`` is that member — lean, differentiable (values and gradients) and TorchRL stepping
 (``env.rollout``, sub-batch resets) — plus the member draws of train mode, the member
 validation, the env TensorDict key, ``EnvConfig.rom_ensemble`` resolution (list, file,
-``"dataset"``) and the Gymnasium face. The ensemble step's products differ from the
+``"dataset"``) and the Gymnasium face. The ensemble here is first-order (the ``first_order_data``
+building; a higher-order ensemble: ``tests/test_env_higher_order.py``). The ensemble step's products differ from the
 single-ROM GEMM only in summation order, so results agree to round-off (a whole day's
 sums: float64 to 1e-12 relative, ~3e-16 measured; float32 to 1e-4, ~2e-7 measured), not
 bit for bit (a GEMM's bits even depend on the batch size).
@@ -60,8 +61,8 @@ def one_thread():
 
 
 @pytest.fixture(scope="module")
-def ensemble(building_rom) -> list[ARXParams]:
-    members = [perturbed(building_rom, k) for k in range(4)]
+def ensemble(first_order_rom) -> list[ARXParams]:
+    members = [perturbed(first_order_rom, k) for k in range(4)]
     for m in members:  # stable, and different from the nominal ROM
         fo = m.first_order()
         assert np.abs(np.linalg.eigvals(np.diag(fo["a"]) + fo["coupling"])).max() < 1.0
@@ -74,41 +75,41 @@ def make_policy(dtype: torch.dtype, seed: int = 0) -> torch.nn.Module:
     return net.to(dtype)
 
 
-def single_sim(building_dataset, rom: ARXParams, dtype: torch.dtype) -> BuildingSim:
-    return BuildingSim(1, dataset=building_dataset, rom=rom, dtype=dtype)
+def single_sim(first_order_dataset, rom: ARXParams, dtype: torch.dtype) -> BuildingSim:
+    return BuildingSim(1, dataset=first_order_dataset, rom=rom, dtype=dtype)
 
 
-def by_member(ens_out: TensorDict, building_dataset, building_rom, ensemble, dtype, run) -> None:
+def by_member(ens_out: TensorDict, first_order_dataset, first_order_rom, ensemble, dtype, run) -> None:
     """Each member's cases run on a single-ROM sim of that member give the ensemble's sums."""
     members = torch.tensor(MEMBERS)
     for k in (-1, 0, 1, 2, 3):
-        rom = building_rom if k == -1 else ensemble[k]
+        rom = first_order_rom if k == -1 else ensemble[k]
         idx = (members == k).nonzero().squeeze(-1).tolist()
-        ref = run(single_sim(building_dataset, rom, dtype), [SPECS[i] for i in idx])
+        ref = run(single_sim(first_order_dataset, rom, dtype), [SPECS[i] for i in idx])
         for key in ("cost", "discomfort", "energy", "dr_violation", "peak_power"):
             torch.testing.assert_close(ens_out[key][idx], ref[key], **TOL[dtype], msg=f"member {k}, {key}")
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_lean_rollout_equals_each_member_alone(building_dataset, building_rom, ensemble, dtype):
-    sim = BuildingSim(len(SPECS), dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble, dtype=dtype)
+def test_lean_rollout_equals_each_member_alone(first_order_dataset, first_order_rom, ensemble, dtype):
+    sim = BuildingSim(len(SPECS), dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble, dtype=dtype)
     policy = make_policy(dtype)
     cases = sim.cases_to_td(SPECS, rom_member=MEMBERS)
     assert cases[ROM_MEMBER_KEY].dtype == torch.int64 and cases[ROM_MEMBER_KEY].tolist() == MEMBERS
     with torch.no_grad():
         out = sim.evaluate_policy(policy, cases)
-        by_member(out, building_dataset, building_rom, ensemble, dtype, lambda s, c: s.evaluate_policy(policy, c))
+        by_member(out, first_order_dataset, first_order_rom, ensemble, dtype, lambda s, c: s.evaluate_policy(policy, c))
     # the members really differ (same day 08-03 without DR: case 0 on member 0, ...)
     same_case = [sim.evaluate_policy(policy, sim.cases_to_td(SPECS[:1], rom_member=k))["cost"] for k in (-1, 0, 3)]
     assert len({float(c) for c in same_case}) == 3
 
 
 def test_member_minus_one_equals_the_nominal_env_and_missing_key_means_minus_one(
-    building_dataset, building_rom, ensemble
+    first_order_dataset, first_order_rom, ensemble
 ):
     dt = torch.float64
-    ens = BuildingSim(len(SPECS), dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble, dtype=dt)
-    nominal = BuildingSim(len(SPECS), dataset=building_dataset, rom=building_rom, dtype=dt)
+    ens = BuildingSim(len(SPECS), dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble, dtype=dt)
+    nominal = BuildingSim(len(SPECS), dataset=first_order_dataset, rom=first_order_rom, dtype=dt)
     policy = make_policy(dt, seed=1)
     with torch.no_grad():
         ref = nominal.evaluate_policy(policy, SPECS)
@@ -118,8 +119,8 @@ def test_member_minus_one_equals_the_nominal_env_and_missing_key_means_minus_one
             out = ens.evaluate_policy(policy, c)
             for key in ("cost", "energy", "peak_power"):
                 torch.testing.assert_close(out[key], ref[key], **TOL[dt])
-    assert ens.rom_params is building_rom and nominal.rom_params is building_rom
-    assert ens.rom_member_params(-1) is building_rom and ens.rom_member_params(2) is ensemble[2]
+    assert ens.rom_params is first_order_rom and nominal.rom_params is first_order_rom
+    assert ens.rom_member_params(-1) is first_order_rom and ens.rom_member_params(2) is ensemble[2]
     assert ens.rom_ensemble == tuple(ensemble) and nominal.rom_ensemble == ()
     with pytest.raises(IndexError, match="0..3"):
         ens.rom_member_params(4)
@@ -127,9 +128,11 @@ def test_member_minus_one_equals_the_nominal_env_and_missing_key_means_minus_one
         nominal.rom_member_params(0)
 
 
-def test_differentiable_rollout_values_and_gradients_equal_each_member_alone(building_dataset, building_rom, ensemble):
+def test_differentiable_rollout_values_and_gradients_equal_each_member_alone(
+    first_order_dataset, first_order_rom, ensemble
+):
     dt = torch.float64
-    sim = BuildingSim(len(SPECS), dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble, dtype=dt)
+    sim = BuildingSim(len(SPECS), dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble, dtype=dt)
     policy = make_policy(dt, seed=2)
     out = sim.evaluate_policy(policy, sim.cases_to_td(SPECS, rom_member=MEMBERS), differentiable=True)
     grad = torch.autograd.grad(out["cost"].sum(), list(policy.parameters()))
@@ -141,7 +144,7 @@ def test_differentiable_rollout_values_and_gradients_equal_each_member_alone(bui
             acc += g
         return r.detach()
 
-    by_member(out.detach(), building_dataset, building_rom, ensemble, dt, run)
+    by_member(out.detach(), first_order_dataset, first_order_rom, ensemble, dt, run)
     for g, r in zip(grad, ref_grad):
         torch.testing.assert_close(g, r, rtol=1e-8, atol=1e-8)
     lean = sim.evaluate_policy(policy, sim.cases_to_td(SPECS, rom_member=MEMBERS))
@@ -156,16 +159,16 @@ def _policy_td(net):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_torchrl_rollout_equals_each_member_alone(building_dataset, building_rom, ensemble, dtype):
+def test_torchrl_rollout_equals_each_member_alone(first_order_dataset, first_order_rom, ensemble, dtype):
     net = make_policy(dtype, seed=3)
     env = BuildingEnv(
         len(SPECS),
         mode="eval",
         cases=BuildingSim(
-            1, dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble, dtype=dtype
+            1, dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble, dtype=dtype
         ).cases_to_td(SPECS, rom_member=MEMBERS),
-        dataset=building_dataset,
-        rom=building_rom,
+        dataset=first_order_dataset,
+        rom=first_order_rom,
         rom_ensemble=ensemble,
         dtype=dtype,
         physical_pieces=False,
@@ -198,17 +201,17 @@ def test_torchrl_rollout_equals_each_member_alone(building_dataset, building_rom
         }
 
     with torch.no_grad():
-        by_member(ens, building_dataset, building_rom, ensemble, dtype, run)
+        by_member(ens, first_order_dataset, first_order_rom, ensemble, dtype, run)
         lean = env.evaluate_policy(net)
     torch.testing.assert_close(lean["cost"], ens["cost"], **TOL[dtype])
 
 
-def test_sub_batch_reset_switches_the_members_of_the_reset_entries(building_dataset, building_rom, ensemble):
+def test_sub_batch_reset_switches_the_members_of_the_reset_entries(first_order_dataset, first_order_rom, ensemble):
     """Entries 0 and 2 are pinned to new cases (new members) after 10 steps; their 278 steps
     equal a fresh single-ROM env of the new member; entries 1 and 3 continue unchanged."""
     dt = torch.float64
     net = make_policy(dt, seed=4)
-    env = BuildingEnv(4, dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble, dtype=dt, seed=1)
+    env = BuildingEnv(4, dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble, dtype=dt, seed=1)
     first = env.cases_to_td(SPECS[:4], rom_member=[0, 1, 2, 3])
     td = env.reset(first.clone())  # (reset updates its input in place)
     with torch.no_grad():
@@ -222,22 +225,22 @@ def test_sub_batch_reset_switches_the_members_of_the_reset_entries(building_data
         ro = env.rollout(278, _policy_td(net), auto_reset=False, tensordict=td)
     assert ro["next", ROM_MEMBER_KEY][:, -1].tolist() == [3, 1, -1, 3]
     cost = ro["next", "cost"].sum(1)
-    for i, (spec, rom) in {0: (SPECS[5], ensemble[3]), 2: (SPECS[6], building_rom)}.items():
-        single = BuildingEnv(1, mode="eval", cases=[spec], dataset=building_dataset, rom=rom, dtype=dt)
+    for i, (spec, rom) in {0: (SPECS[5], ensemble[3]), 2: (SPECS[6], first_order_rom)}.items():
+        single = BuildingEnv(1, mode="eval", cases=[spec], dataset=first_order_dataset, rom=rom, dtype=dt)
         with torch.no_grad():
             ref = single.rollout(278, _policy_td(net), break_when_any_done=False)["next", "cost"].sum()
         torch.testing.assert_close(cost[i], ref, **TOL[dt])
     # entry 1 went on: its steps 10 … 287 equal those of a single-ROM day of its member
     with torch.no_grad():
-        ref_env = BuildingEnv(1, mode="eval", cases=[SPECS[1]], dataset=building_dataset, rom=ensemble[1], dtype=dt)
+        ref_env = BuildingEnv(1, mode="eval", cases=[SPECS[1]], dataset=first_order_dataset, rom=ensemble[1], dtype=dt)
         ref = ref_env.rollout(288, _policy_td(net), break_when_any_done=False)["next", "cost"][0, 10:].sum()
     torch.testing.assert_close(cost[1], ref, **TOL[dt])
 
 
 def test_train_draws_are_reproducible_cover_the_members_and_leave_single_rom_draws_unchanged(
-    building_dataset, building_rom, ensemble
+    first_order_dataset, first_order_rom, ensemble
 ):
-    kw = dict(dataset=building_dataset, rom=building_rom, init_noise_std=0.2)
+    kw = dict(dataset=first_order_dataset, rom=first_order_rom, init_noise_std=0.2)
     a = BuildingSim(8, rom_ensemble=ensemble, seed=11, **kw).sample_cases(400)
     b = BuildingSim(8, rom_ensemble=ensemble, seed=11, **kw).sample_cases(400)
     c = BuildingSim(8, rom_ensemble=ensemble, seed=12, **kw).sample_cases(400)
@@ -255,31 +258,31 @@ def test_train_draws_are_reproducible_cover_the_members_and_leave_single_rom_dra
     g = torch.Generator().manual_seed(5)
     torch.randint(0, len(single._core.train_rows), (6,), generator=g)
     sample_dr_batch(g, 6)
-    fresh = BuildingSim(8, seed=5, dataset=building_dataset, rom=building_rom)
+    fresh = BuildingSim(8, seed=5, dataset=first_order_dataset, rom=first_order_rom)
     fresh.sample_cases(6)
     assert torch.equal(fresh.generator.get_state(), g.get_state())
 
 
-def test_train_mode_resets_and_default_runs_draw_members(building_dataset, building_rom, ensemble):
-    env = BuildingEnv(64, dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble, seed=3)
+def test_train_mode_resets_and_default_runs_draw_members(first_order_dataset, first_order_rom, ensemble):
+    env = BuildingEnv(64, dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble, seed=3)
     td = env.reset()
     drawn = td[ROM_MEMBER_KEY]
     assert set(drawn.tolist()) == {0, 1, 2, 3}
     assert torch.equal(env._ep.rom["a"], env._core.rom_stack.a[drawn + 1])
     td = env.rollout(3, auto_reset=False, tensordict=td)
     assert torch.equal(td["next", ROM_MEMBER_KEY][:, -1], drawn)
-    again = BuildingEnv(64, dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble, seed=3).reset()
+    again = BuildingEnv(64, dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble, seed=3).reset()
     assert torch.equal(again[ROM_MEMBER_KEY], drawn)
-    nominal = BuildingEnv(4, dataset=building_dataset, rom=building_rom)
+    nominal = BuildingEnv(4, dataset=first_order_dataset, rom=first_order_rom)
     assert nominal.reset()[ROM_MEMBER_KEY].tolist() == [-1] * 4 and nominal._ep.rom is None
     assert nominal.observation_spec[ROM_MEMBER_KEY].dtype == torch.int64
     check_env_specs(env)
     check_env_specs(BuildingEnv(4, mode="eval", cases=SPECS[:4], config=env.config))
 
 
-def test_member_values_are_checked(building_dataset, building_rom, ensemble):
-    ens = BuildingSim(2, dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble)
-    nominal = BuildingSim(2, dataset=building_dataset, rom=building_rom)
+def test_member_values_are_checked(first_order_dataset, first_order_rom, ensemble):
+    ens = BuildingSim(2, dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble)
+    nominal = BuildingSim(2, dataset=first_order_dataset, rom=first_order_rom)
     with pytest.raises(ValueError, match=r"\[4\] are not members.*members 0..3"):
         ens.cases_to_td(SPECS[:2], rom_member=[0, 4])
     with pytest.raises(ValueError, match="no ROM ensemble"):
@@ -291,9 +294,9 @@ def test_member_values_are_checked(building_dataset, building_rom, ensemble):
         BuildingEnv(2, mode="eval", cases=cases.set(ROM_MEMBER_KEY, torch.tensor([-2, 0])), config=ens.config)
 
 
-def test_config_rom_ensemble_list_file_and_dataset(building_dataset, building_rom, ensemble, tmp_path):
+def test_config_rom_ensemble_list_file_and_dataset(first_order_dataset, first_order_rom, ensemble, tmp_path):
     folder = tmp_path / "site"
-    shutil.copytree(building_dataset.folder, folder)
+    shutil.copytree(first_order_dataset.folder, folder)
     (folder / "rom_ensemble.json").unlink(missing_ok=True)  # the shipped folder has one
     ds = BuildingDataset.load(folder)
     with pytest.raises(FileNotFoundError) as err:
@@ -322,12 +325,12 @@ def test_config_rom_ensemble_list_file_and_dataset(building_dataset, building_ro
     with pytest.raises(ValueError, match="empty"):
         EnvConfig(rom_ensemble=[])
     with pytest.raises(TypeError, match="sequence of ARXParams"):
-        EnvConfig(rom_ensemble=building_rom)
+        EnvConfig(rom_ensemble=first_order_rom)
     with pytest.raises(TypeError, match="member 1"):
-        EnvConfig(rom_ensemble=[building_rom, "rom.json"])
+        EnvConfig(rom_ensemble=[first_order_rom, "rom.json"])
     higher = ARXParams(a=np.zeros((5, 2)), b=np.zeros((5, 1, 8)), offset=np.zeros(5))
     with pytest.raises(ValueError, match="member 1 has order n_a=2, n_b=1; members must have n_a=1, n_b=1"):
-        EnvConfig(rom_ensemble=[building_rom, higher])  # one order per ensemble
+        EnvConfig(rom_ensemble=[first_order_rom, higher])  # one order per ensemble
     with pytest.raises(ValueError, match="member 0 has order n_a=2, n_b=1; members must have n_a=1, n_b=1"):
         BuildingSim(2, dataset=ds, rom_ensemble=[higher])  # ... the nominal ROM's
     with pytest.raises(ValueError, match="pass either config"):
@@ -337,8 +340,8 @@ def test_config_rom_ensemble_list_file_and_dataset(building_dataset, building_ro
         BuildingSim(2, dataset=ds, rom_ensemble="dataset")
 
 
-def test_gym_face_with_an_ensemble(building_dataset, building_rom, ensemble):
-    cfg = EnvConfig(dataset=building_dataset, rom=building_rom, rom_ensemble=ensemble)
+def test_gym_face_with_an_ensemble(first_order_dataset, first_order_rom, ensemble):
+    cfg = EnvConfig(dataset=first_order_dataset, rom=first_order_rom, rom_ensemble=ensemble)
     env = FiveZoneGymEnv(mode="eval", cases=SPECS[:1], config=cfg)
     _, info = env.reset(seed=0)
     assert info["rom_member"] == -1

@@ -162,9 +162,7 @@ def test_an_ensemble_of_the_same_order_equals_each_member_alone(lagged):
     assert not torch.equal(h1, h2)
 
 
-def test_an_ensemble_of_another_order_is_refused(lagged, building_data):
-    from torchrl_bldg.data.dataset import site_dir
-
+def test_an_ensemble_of_another_order_is_refused(lagged, first_order_rom):
     ds, _ = lagged
     with pytest.raises(ValueError, match="members must have n_a=[23], n_b=[23]"):
-        BuildingSim(2, dataset=ds, rom_ensemble=site_dir() / "rom_ensemble.json")
+        BuildingSim(2, dataset=ds, rom_ensemble=[first_order_rom, first_order_rom])

@@ -33,13 +33,13 @@ REQUIRE_IPOPT = os.environ.get("TORCHRL_BLDG_REQUIRE_IPOPT", "") not in ("", "0"
 
 
 @pytest.fixture(scope="module")
-def exo(building_data):
-    return exogenous_of(building_data[0])
+def exo(first_order_data):
+    return exogenous_of(first_order_data[0])
 
 
 @pytest.fixture(scope="module")
-def rom(building_data):
-    return building_data[1]
+def rom(first_order_data):
+    return first_order_data[1]
 
 
 @pytest.fixture(scope="module")

@@ -89,10 +89,10 @@ def rom_closed_loop(
 
 
 # ---------------------------------------------------------------- sanity of the helpers
-def test_reference_loop_rule_based_is_sane(building_data):
+def test_reference_loop_rule_based_is_sane(first_order_data):
     from torchrl_bldg.control import RuleBasedController
 
-    ds, rom = building_data
+    ds, rom = first_order_data
     exo = exogenous_of(ds)
     out = rom_closed_loop(RuleBasedController(), rom, exo, EpisodeSpec(8, 1, None), n_steps=96)
     assert out["T"].shape == (97, 5) and np.all(np.isfinite(out["T"]))

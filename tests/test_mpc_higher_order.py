@@ -38,8 +38,8 @@ def _start(ctl: MPCController):
     return t0, T, ea, past
 
 
-def test_model_carries_the_history_only_for_a_higher_order(building_data, rom22):
-    assert not hasattr(build_mpc_model(building_data[1], 4), "hist")
+def test_model_carries_the_history_only_for_a_higher_order(first_order_rom, rom22):
+    assert not hasattr(build_mpc_model(first_order_rom, 4), "hist")
     m = build_mpc_model(rom22, 4)
     assert m._n_hist == 1 and len(m.hist) == 5 and all(v.fixed for v in m.hist.values())
     assert build_mpc_model(rom22, 4, disturbance=True).d[0].fixed  # the offset-free MPC takes it

@@ -32,8 +32,8 @@ DELTA = np.array([0.04, -0.03, 0.02, 0.05, -0.01])
 
 
 @pytest.fixture(scope="module")
-def exo(building_data):
-    return exogenous_of(building_data[0])
+def exo(first_order_data):
+    return exogenous_of(first_order_data[0])
 
 
 def shifted(rom, delta=DELTA):
@@ -42,9 +42,9 @@ def shifted(rom, delta=DELTA):
 
 
 # ------------------------------------------------------------------ the estimator
-def test_estimator_filters_the_one_step_error_with_its_gain(building_data):
+def test_estimator_filters_the_one_step_error_with_its_gain(first_order_data):
     """e = T_k - ROM(T_{k-1}, a_{k-1}, inputs of k-1); d <- (1 - L) d + L e; reset clears it."""
-    rom = building_data[1]
+    rom = first_order_data[1]
     plant = RomNumpy(shifted(rom))
     est = DisturbanceEstimator(rom, gain=0.3)
     rng = np.random.default_rng(0)
@@ -80,19 +80,19 @@ def test_estimator_filters_the_one_step_error_with_its_gain(building_data):
         DisturbanceEstimator(rom, gain=1.5)
 
 
-def test_model_gets_the_disturbance_as_data_only_when_offset_free(building_data):
-    rom = building_data[1]
+def test_model_gets_the_disturbance_as_data_only_when_offset_free(first_order_data):
+    rom = first_order_data[1]
     m = build_mpc_model(rom, 3, disturbance=True)
     assert m.d.is_indexed() and all(m.d[i].fixed for i in m.Z)
     assert not hasattr(build_mpc_model(rom, 3), "d")  # MPC-ROM's model is the one it always was
 
 
 # ------------------------------------------------------------------ on the ROM: MPC-ROM exactly
-def test_mpc_rom_of_equals_mpc_rom_on_the_rom(building_data, exo):
+def test_mpc_rom_of_equals_mpc_rom_on_the_rom(first_order_data, exo):
     """On the ROM (perfect forecasts) the prediction error is zero, so MPC-ROM-OF gives MPC-ROM's
     day costs and actions: Aug 2 without and with its DR event, the protocol's controller keys
     (cheap settings: 6-step horizon, re-solved every 3 steps), the ROM as the plant."""
-    rom = building_data[1]
+    rom = first_order_data[1]
     opts = {"horizon": 6, "resolve_every": 3, "solver": SOLVER, "disturbance_gain": 0.5}
     for case in CASES:
         out = {}
@@ -108,11 +108,11 @@ def test_mpc_rom_of_equals_mpc_rom_on_the_rom(building_data, exo):
         assert s["disturbance_updates"] == C.STEPS_PER_DAY - 1 and max(s["disturbance_mean_abs_K"]) == 0.0
 
 
-def test_estimate_is_rounding_zero_in_the_evaluation_env(building_data):
+def test_estimate_is_rounding_zero_in_the_evaluation_env(first_order_data):
     """The evaluation's env (the torch ROM, float64) through the protocol's ``mpc-rom-of`` key and
     the adapter's reset rule: the one-step error is the rounding of the env's step, so the
     estimate stays at ~1e-15 K, and its statistics reach the KPI rows (``ctl_…``)."""
-    ds, rom = building_data
+    ds, rom = first_order_data
     env = make_eval_env([CASE_DR], {"dataset": ds, "rom": rom})
     spec = standard_controller("mpc-rom-of", {"horizon": 6, "resolve_every": 3, "solver": SOLVER})
     assert spec.name == "MPC-ROM-OF" and spec.options["offset_free"]
@@ -123,11 +123,11 @@ def test_estimate_is_rounding_zero_in_the_evaluation_env(building_data):
 
 
 # ------------------------------------------------------------------ on a mismatched plant
-def test_estimate_converges_to_the_plant_offset_and_enters_the_predictions(building_data, exo):
+def test_estimate_converges_to_the_plant_offset_and_enters_the_predictions(first_order_data, exo):
     """Plant = the ROM with shifted offsets: the estimate converges to the shift (L = 0.5: within
     2^-15 after 15 updates), the one-step prediction error with it is a fraction of the nominal
     ROM's, the NLP's first predicted state is ROM + d, and the next episode starts from d = 0."""
-    rom = building_data[1]
+    rom = first_order_data[1]
     plant = shifted(rom)
     ctl = MPCController(rom, exo, horizon=4, solver=SOLVER, offset_free=True)
     n = 16

@@ -21,15 +21,15 @@ pytestmark = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def exo(building_data):
-    return exogenous_of(building_data[0])
+def exo(first_order_data):
+    return exogenous_of(first_order_data[0])
 
 
-def test_persistent_nlp_closed_loop_matches_solverfactory(building_data, exo):
+def test_persistent_nlp_closed_loop_matches_solverfactory(first_order_data, exo):
     """6 closed-loop steps into the DR event (MPC-ROM and MPC-LIN, H = 12): the persistent
     NLP (built once, data through bounds, shifted duals) gives the plans of Pyomo's standard
     cyipopt SolverFactory path (a fresh problem from the Pyomo model every step)."""
-    rom = building_data[1]
+    rom = first_order_data[1]
     for linearized in (False, True):
         runs = {}
         for interface in ("persistent", "factory"):
@@ -67,10 +67,10 @@ def test_persistent_nlp_closed_loop_matches_solverfactory(building_data, exo):
         assert cp.stats()["interface"] == "persistent"
 
 
-def test_frozen_tail_equals_shorter_model(building_data, exo):
+def test_frozen_tail_equals_shorter_model(first_order_data, exo):
     """Near midnight (t = 280, 8 steps left) a 12-step model with 4 frozen tail steps solves
     exactly the 8-step problem: same plan and objective as an 8-step model."""
-    rom = building_data[1]
+    rom = first_order_data[1]
     T = np.array([24.5, 25.5, 24.0, 26.0, 25.0])
     sols = {}
     for h in (8, 12):
@@ -84,10 +84,10 @@ def test_frozen_tail_equals_shorter_model(building_data, exo):
     np.testing.assert_allclose(sols[12][2], sols[8][2], atol=1e-6)
 
 
-def test_data_changes_reach_the_persistent_problem(building_data, exo):
+def test_data_changes_reach_the_persistent_problem(first_order_data, exo):
     """The NLP is built once; a different state or day changes the solution (the data really
     goes through the bounds), and re-solving the same data reproduces it."""
-    rom = building_data[1]
+    rom = first_order_data[1]
     ctl = MPCController(rom, exo, horizon=12, solver="cyipopt", solver_options=TIGHT, safeguard=False)
     ctl.reset(CASE_DR)
     ctl(obs_at(exo, CASE_DR, 150, np.full(5, 24.0)))
@@ -103,24 +103,24 @@ def test_data_changes_reach_the_persistent_problem(building_data, exo):
     assert ctl.solver._nlp is nlp
 
 
-def test_short_closed_loop_mpc_lin_beats_rule_based(building_data, exo):
+def test_short_closed_loop_mpc_lin_beats_rule_based(first_order_data, exo):
     """MPC-LIN on the default solver still controls sensibly (first 4 h of the DR day)."""
     from torchrl_bldg.control import RuleBasedController
 
-    rom = building_data[1]
+    rom = first_order_data[1]
     lin = rom_closed_loop(MPCController(rom, exo, horizon=12, linearized=True), rom, exo, CASE_DR, n_steps=48)
     rb = rom_closed_loop(RuleBasedController(), rom, exo, CASE_DR, n_steps=48)
     assert lin["cost"].sum() < rb["cost"].sum()
 
 
-def test_reduced_nlp_equals_full_nlp_on_decision_columns(building_data, exo):
+def test_reduced_nlp_equals_full_nlp_on_decision_columns(first_order_data, exo):
     """The problem IPOPT sees (ReducedNLP) is the full ASL problem with the data columns
     dropped: objective, gradient, constraints, Jacobian and Hessian (lower triangle) at a
     random point equal PyNumero's own evaluations of the full NLP restricted to the
     decision variables; data written with set_data reaches the ASL."""
     import gc
 
-    rom = building_data[1]
+    rom = first_order_data[1]
     ctl = MPCController(rom, exo, horizon=6, solver="cyipopt", safeguard=False)
     ctl.reset(CASE_DR)
     ctl(obs_at(exo, CASE_DR, 150, np.full(5, 24.5)))

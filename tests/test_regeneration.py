@@ -10,6 +10,7 @@ from torchrl_bldg.building.rom import load_rom_ensemble
 from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, BuildingDataset, file_sha256, load_rom
 from torchrl_bldg.energyplus.model import DEFAULT_EPW
 from torchrl_bldg.generation.generate import main, output_folder, parse_args, site_name
+from torchrl_bldg.generation.identify import HIGHER_ORDER_METHODS
 
 TEMPS = [f"T_{i}" for i in range(1, 6)]
 SHIPPED = ASSETS_DIR / DEFAULT_SITE
@@ -61,7 +62,9 @@ def test_regeneration_reproduces_shipped_assets(tmp_path, monkeypatch):
     tested in test_rom_selection.py); here it picks the same method, which the shipped record says."""
     before = shipped_digests()
     monkeypatch.chdir(tmp_path)
-    main(["--no-progress", "--select", "free-run"])
+    # the shipped ROM's candidates: the higher orders too when the shipped record weighed them (--higher-orders)
+    higher = [] if set(HIGHER_ORDER_METHODS).isdisjoint(load_rom().metrics["methods"]) else ["--higher-orders"]
+    main(["--no-progress", "--select", "free-run", *higher])
     out = tmp_path / "data" / site_name(DEFAULT_EPW)
     assert shipped_digests() == before
     new, old = BuildingDataset.load(out), BuildingDataset.default()

@@ -22,8 +22,8 @@ def random_inputs(rng, shape):
 
 
 @pytest.mark.parametrize("shape", [(), (7,), (3, 4)])
-def test_torch_matches_numpy_shipped_rom(shape):
-    params = load_rom()
+def test_torch_matches_numpy_first_order_rom(shape, first_order_rom):
+    params = first_order_rom
     rng = np.random.default_rng(0)
     x = random_inputs(rng, shape)
     ref = arx_step_numpy(params, **x)
@@ -71,23 +71,34 @@ def test_bad_parameters_rejected():
 
 
 def test_shipped_rom_is_stable_and_physical():
-    """Zone self-dynamics contract (0 < a < 1), more cooling (Q_hvac) lowers the temperature."""
-    p = load_rom().first_order()
-    assert np.all((p["a"] > 0) & (p["a"] < 1))
-    assert np.all(p["b_hvac"] < 0)
-    assert np.all(p["b_out"] > 0)
+    """The shipped ROM (any order) settles at every corner of the supply-flow box, and in steady
+    state more cooling lowers and a warmer outdoor raises every zone's temperature (first order:
+    the zone self-dynamics contract 0 < a < 1 and the signs of b_hvac, b_out themselves)."""
+    from torchrl_bldg.generation.fitting import max_spectral_radius
+    from torchrl_bldg.generation.responses import step_responses
+
+    rom = load_rom()
+    assert max_spectral_radius(rom) < 1.0
+    op = {"T_out": 28.0, "m_dot": np.full(5, 1.0), "T_da": 13.0, "Q_solar": np.ones(5), "Q_int": np.ones(5)}
+    r = step_responses(rom, op)
+    assert np.all(r["gain_m_dot"] < 0) and np.all(r["gain_T_out"] > 0)
+    if rom.n_a == rom.n_b == 1:
+        p = rom.first_order()
+        assert np.all((p["a"] > 0) & (p["a"] < 1))
+        assert np.all(p["b_hvac"] < 0)
+        assert np.all(p["b_out"] > 0)
 
 
-def test_rom_numpy_is_the_numpy_step_and_matches_torch(building_rom):
+def test_rom_numpy_is_the_numpy_step_and_matches_torch(first_order_rom):
     """The one numpy ROM step (RomNumpy) — batched, rollout, Jacobian — against ARXModel."""
     from torchrl_bldg.building.rom import RomNumpy
 
-    rom = RomNumpy(building_rom)
+    rom = RomNumpy(first_order_rom)
     rng = np.random.default_rng(5)
     x = random_inputs(rng, (4, 3))
-    ref = ARXModel(building_rom, dtype=torch.float64)(**{k: torch.as_tensor(v) for k, v in x.items()}).numpy()
+    ref = ARXModel(first_order_rom, dtype=torch.float64)(**{k: torch.as_tensor(v) for k, v in x.items()}).numpy()
     np.testing.assert_allclose(rom.step(**x), ref, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(arx_step_numpy(building_rom, **x), rom.step(**x))
+    np.testing.assert_array_equal(arx_step_numpy(first_order_rom, **x), rom.step(**x))
     # rollout = repeated steps
     n = 20
     seq = random_inputs(rng, (n,))
@@ -95,7 +106,7 @@ def test_rom_numpy_is_the_numpy_step_and_matches_torch(building_rom):
     states = rom.rollout(seq["T"][0], acts, seq["T_out"], seq["Q_solar"], seq["Q_int"])
     T = seq["T"][0]
     for k in range(n):
-        T = ARXModel(building_rom, dtype=torch.float64)(
+        T = ARXModel(first_order_rom, dtype=torch.float64)(
             *(
                 torch.as_tensor(v)
                 for v in (T, acts[k, :5], acts[k, 5], seq["T_out"][k], seq["Q_solar"][k], seq["Q_int"][k])
@@ -107,7 +118,7 @@ def test_rom_numpy_is_the_numpy_step_and_matches_torch(building_rom):
     m0 = torch.as_tensor(x["m_dot"][0, 0]).requires_grad_()
     d0 = torch.as_tensor(x["T_da"][0, 0]).requires_grad_()
     args = [torch.as_tensor(x[k][0, 0]) for k in ("T_out", "Q_solar", "Q_int")]
-    f = lambda T_, m_, d_: ARXModel(building_rom, dtype=torch.float64)(T_, m_, d_, *args)  # noqa: E731
+    f = lambda T_, m_, d_: ARXModel(first_order_rom, dtype=torch.float64)(T_, m_, d_, *args)  # noqa: E731
     J = torch.autograd.functional.jacobian(f, (T0, m0, d0))
     dT, dm, dda = rom.jacobian(x["T"][0, 0], x["m_dot"][0, 0], x["T_da"][0, 0])
     np.testing.assert_allclose(dT, J[0].numpy(), atol=1e-12)
@@ -125,10 +136,10 @@ def _members(params: ARXParams, n: int = 3) -> list[ARXParams]:
     return out
 
 
-def test_ensemble_model_entry_k_equals_the_single_model_of_member_k(building_rom):
+def test_ensemble_model_entry_k_equals_the_single_model_of_member_k(first_order_rom):
     from torchrl_bldg.building.rom import ARXEnsembleModel
 
-    members = _members(building_rom, 4)
+    members = _members(first_order_rom, 4)
     rng = np.random.default_rng(3)
     x = {k: torch.as_tensor(v) for k, v in random_inputs(rng, (9,)).items()}
     idx = torch.tensor([0, 1, 2, 3, 3, 2, 1, 0, 2])
@@ -191,7 +202,7 @@ def test_ensemble_file_refuses_a_damaged_file_in_one_line(building_rom, tmp_path
     assert str(err.value).startswith(f"ROM ensemble file {path}: ") and "\n" not in str(err.value)
 
 
-def test_ensemble_file_refuses_other_orders_and_input_layouts(building_rom, tmp_path):
+def test_ensemble_file_refuses_other_orders_and_input_layouts(first_order_rom, tmp_path):
     """Members of several orders or another input layout are refused even with a valid digest; one
     higher order throughout is a valid ensemble."""
     from torchrl_bldg.building.rom import load_rom_ensemble, members_digest, save_rom_ensemble
@@ -199,7 +210,7 @@ def test_ensemble_file_refuses_other_orders_and_input_layouts(building_rom, tmp_
     path = tmp_path / "rom_ensemble.json"
     second = ARXParams(np.full((5, 2), 0.4), np.zeros((5, 1, 8)), np.zeros(5))
     with pytest.raises(ValueError, match="member 1 has order n_a=2"):
-        save_rom_ensemble([building_rom, second], path)
+        save_rom_ensemble([first_order_rom, second], path)
     with pytest.raises(ValueError, match="no members"):
         save_rom_ensemble([], path)
 
@@ -218,7 +229,7 @@ def test_ensemble_file_refuses_other_orders_and_input_layouts(building_rom, tmp_
         (lambda d: d["members"][1].__setitem__("inputs", ["T_out"] * 8), "member 1 is not a valid ARX model.*inputs"),
         (lambda d: d["members"][1].pop("offset"), "member 1 is not a valid ARX model"),
     ]:
-        save_rom_ensemble(_members(building_rom, 2), path)
+        save_rom_ensemble(_members(first_order_rom, 2), path)
         _rewrite(path, with_digest(edit))
         with pytest.raises(ValueError, match=message) as err:
             load_rom_ensemble(path)

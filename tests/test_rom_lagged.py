@@ -7,7 +7,7 @@ from torchrl_bldg.building import constants as C
 from torchrl_bldg.building.rom import RomNumpy
 from torchrl_bldg.building.rom_lagged import IntervalHistory, LaggedRom, Stepper
 from torchrl_bldg.building.sysid import Signals, fit_arx, simulate
-from torchrl_bldg.data.dataset import BuildingDataset, load_rom, site_dir
+from torchrl_bldg.data.dataset import BuildingDataset, site_dir
 
 
 def _dataset() -> BuildingDataset:
@@ -31,8 +31,8 @@ def _drive(sig: Signals, start: int, n: int):
     return np.column_stack([sig.m_dot[rows], sig.T_da[rows]]), sig.T_out[rows], sig.Q_solar[rows], sig.Q_int[rows]
 
 
-def test_first_order_rollout_is_rom_numpy():
-    rom = load_rom()
+def test_first_order_rollout_is_rom_numpy(first_order_rom):
+    rom = first_order_rom
     sig = Signals.from_trace(_dataset().excitation)
     acts, T_out, Qs, Qi = _drive(sig, 500, 96)
     ref = RomNumpy(rom).rollout(sig.T[499], acts, T_out, Qs, Qi)

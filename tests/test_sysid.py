@@ -162,6 +162,7 @@ def test_oe_keeps_every_zone_stable_on_integrating_data():
 def test_shipped_rom_meets_free_run_goal_and_is_no_worse_than_ls_on_rule_based_run():
     """Issue 8 §1 acceptance, recomputed from the shipped traces and the shipped ROM."""
     from torchrl_bldg.data.dataset import BuildingDataset, day_index, load_rom
+    from torchrl_bldg.generation.identify import HIGHER_ORDER_METHODS
 
     ds = BuildingDataset.default()
     rom = load_rom()
@@ -172,12 +173,12 @@ def test_shipped_rom_meets_free_run_goal_and_is_no_worse_than_ls_on_rule_based_r
     fr, _ = free_run_rmse(rom, sig, val)
     fb, _ = free_run_rmse(rom, bsig, bval)
     fb_ls, _ = free_run_rmse(ls, bsig, bval)
-    assert rom.metrics["method"] in ("ls", "oe", "oe-excitation")
+    assert rom.metrics["method"] in ("ls", "oe", "oe-excitation", *HIGHER_ORDER_METHODS)
     np.testing.assert_allclose(fr, rom.metrics["free_run_24h_rmse_K"], rtol=1e-9)
     np.testing.assert_allclose(fb, rom.metrics["free_run_24h_rmse_baseline_run_K"], rtol=1e-9)
     assert fr.max() <= 0.5, fr
     assert np.all(fb <= fb_ls + 1e-12), (fb, fb_ls)
-    assert np.all(np.abs(rom.a) < 1.0)
+    assert rom.n_a > 1 or np.all(np.abs(rom.a) < 1.0)  # a higher order's lag coefficients may exceed 1
     assert spectral_radius(rom, np.full(5, 0.22)) < 1.0 and spectral_radius(rom, np.full(5, 2.2)) < 1.0
 
 
