@@ -129,6 +129,17 @@ def test_a_higher_order_refit_is_the_least_squares_optimum_of_fit_rows_plus_clos
     assert len(new.meta["closed_loop_values_sha256"]) == 1 and np.all(np.isfinite(new.metrics["free_run_24h_rmse_K"]))
 
 
+def test_an_unstable_higher_order_refit_is_refused(building_data, monkeypatch):
+    import torchrl_bldg.generation.refine as refine
+
+    ds = building_data[0]
+    rom22 = fit_rom(ds, method="ls-2-2")[0]
+    unstable = dataclasses.replace(rom22, a=rom22.a + np.array([0.2, 0.0]))  # a1 + a2 > 1: a root outside
+    monkeypatch.setattr(refine, "fit_arx_runs", lambda runs, n_a, n_b: unstable)
+    with pytest.raises(ValueError, match=r"refit \(n_a=2, n_b=2\) is unstable \(spectral radius 1\.\d+"):
+        refine.refit_rom(ds, [], rom22, {"round": 1})
+
+
 def test_the_generator_ships_a_higher_order_by_name_and_weighs_them_with_higher_orders(noisy, tmp_path):
     assert set(HIGHER_ORDER_METHODS) == {"ls-2-1", "ls-2-2", "ls-3-3"} and method_order("ls-3-3") == (3, 3)
     folder = tmp_path / "site"

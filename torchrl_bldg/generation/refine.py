@@ -28,7 +28,7 @@ from ..building.rom import ARXParams
 from ..building.sysid import Signals, fit_arx_runs
 from ..building.sysid_oe import fit_arx_oe
 from ..data.dataset import BuildingDataset
-from .fitting import TRAIN_MONTH, day_rows, score, train_days
+from .fitting import TRAIN_MONTH, day_rows, max_spectral_radius, score, train_days
 
 #: the file of a round folder holding the closed-loop plant traces it was fitted on
 CLOSED_LOOP_FILE = "closed_loop.csv.gz"
@@ -78,6 +78,12 @@ def refit_rom(
         rows = rows[rows >= lags]
         runs = [(ex, rows)] + [(Signals.from_trace(df), np.arange(lags, len(df))) for df in traces]
         params = fit_arx_runs(runs, init.n_a, init.n_b)
+        rho = max_spectral_radius(params)
+        if not rho < 1.0:  # least squares has no stability guard of its own (output error has)
+            raise ValueError(
+                f"closed-loop re-identification: the least-squares refit (n_a={init.n_a}, n_b={init.n_b}) is unstable "
+                f"(spectral radius {rho:.4f} >= 1 at a corner of the supply-flow box); not written"
+            )
         n_rows = sum(len(r) for _, r in runs)
         method, fit_info = "ls-closed-loop", {"method": "least squares", "rows": int(n_rows)}
         train = (
