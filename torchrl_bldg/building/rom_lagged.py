@@ -94,7 +94,7 @@ def carry(pending, c):
     """One interval's contributions ``c (..., L, 5)`` added to what is ``pending (..., L - 1, 5)``
     for the next ends: ``(..., L, 5)``, row 0 the prediction at this interval's end (less the
     offset), rows 1… the new pending. numpy or torch (the one recurrence of :class:`Stepper`,
-    :meth:`LaggedRom.history_terms` and :class:`LaggedARXModel`)."""
+    :meth:`LaggedRom.history_terms` and :func:`lagged_step`)."""
     if isinstance(c, torch.Tensor):
         return c + torch.cat([pending, torch.zeros_like(c[..., :1, :])], dim=-2)
     return c + np.concatenate([pending, np.zeros_like(c[..., :1, :])], axis=-2)
@@ -209,10 +209,48 @@ class Stepper:
         return self.T.copy()
 
 
+KEYS: tuple[str, ...] = ("A", "bh", "bo", "bs", "bi", "offset")
+
+
+def lagged_contributions(p: dict[str, torch.Tensor], T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
+    """``c_j`` (torch) of one interval with start temperatures ``T (n, 5)``, flows and gains
+    ``(n, 5)``, ``T_da, T_out (n,)``: ``(n, L, 5)``. ``p`` holds :data:`KEYS`, shared by every
+    entry (``A (L, 5, 5)``, ``bh… (L, 5)``, ``offset (5,)``: :meth:`LaggedARXModel.coefficients`) or
+    per entry (a leading ``n``: :meth:`LaggedEnsembleModel.gather`); the same terms either way (one
+    einsum for ``A T``: for shared coefficients the single-ROM product as before, per entry faster
+    than a batched ``matmul`` of the entries' matrices, 1.3 vs 1.7 ms at n = 16384, one thread)."""
+    return (
+        torch.einsum("...lij,...j->...li", p["A"], T)
+        + p["bh"] * m_dot.unsqueeze(-2) * (T.unsqueeze(-2) - T_da[..., None, None])
+        + p["bo"] * T_out[..., None, None]
+        + p["bs"] * Q_solar.unsqueeze(-2)
+        + p["bi"] * Q_int.unsqueeze(-2)
+    )
+
+
+def lagged_history_terms(p: dict[str, torch.Tensor], T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
+    """``pending (n, L - 1, 5)`` after the ``L - 1`` intervals given oldest first (``T, m_dot,
+    Q_solar, Q_int (n, L - 1, 5)``, ``T_da, T_out (n, L - 1)``): :meth:`LaggedRom.history_terms`
+    in torch, under ``p`` (:func:`lagged_contributions`)."""
+    pending = torch.zeros_like(T)
+    for q in range(T.shape[1]):
+        c = lagged_contributions(p, T[:, q], m_dot[:, q], T_da[:, q], T_out[:, q], Q_solar[:, q], Q_int[:, q])
+        pending = carry(pending, c)[:, 1:]
+    return pending
+
+
+def lagged_step(p: dict[str, torch.Tensor], T, pending, m_dot, T_da, T_out, Q_solar, Q_int):
+    """``(T_next (n, 5), pending_next (n, L - 1, 5))`` after one interval under ``p``
+    (:func:`lagged_contributions`; pure: autograd passes)."""
+    total = carry(pending, lagged_contributions(p, T, m_dot, T_da, T_out, Q_solar, Q_int))
+    return total[..., 0, :] + p["offset"], total[..., 1:, :]
+
+
 class LaggedARXModel(nn.Module):
     """The torch twin of :class:`LaggedRom` (batched, differentiable): the env's ROM of ``L > 1``
     lags, whose state is the zone temperatures ``T (n, 5)`` and the ``pending (n, L - 1, 5)``
-    contributions of the last ``L - 1`` intervals to the next predictions (the history terms).
+    contributions of the last ``L - 1`` intervals to the next predictions (the history terms);
+    its :meth:`coefficients` go to :func:`lagged_step` / :func:`lagged_history_terms`.
 
     Args:
         params: the ROM (any order); dtype: float dtype of the buffers.
@@ -222,47 +260,24 @@ class LaggedARXModel(nn.Module):
         super().__init__()
         lag = LaggedRom(params)
         self.params, self.lags = params, lag.lags
-        for k in ("A", "bh", "bo", "bs", "bi", "offset"):
+        for k in KEYS:
             self.register_buffer(k, torch.as_tensor(getattr(lag, k), dtype=dtype))
 
-    def contributions(self, T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
-        """``c_j`` of intervals with start temperatures ``T (..., 5)``: ``(..., L, 5)``."""
-        Ts = T.unsqueeze(-2)
-        return (
-            torch.einsum("lij,...j->...li", self.A, T)
-            + self.bh * m_dot.unsqueeze(-2) * (Ts - T_da[..., None, None])
-            + self.bo * T_out[..., None, None]
-            + self.bs * Q_solar.unsqueeze(-2)
-            + self.bi * Q_int.unsqueeze(-2)
-        )
-
-    def history_terms(self, T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
-        """``pending (n, L - 1, 5)`` after the ``L - 1`` intervals given oldest first (``T, m_dot,
-        Q_solar, Q_int (n, L - 1, 5)``, ``T_da, T_out (n, L - 1)``): :meth:`LaggedRom.history_terms`."""
-        c = self.contributions(T, m_dot, T_da, T_out, Q_solar, Q_int)  # (n, P, L, 5)
-        pending = torch.zeros(c.shape[0], self.lags - 1, c.shape[-1], dtype=c.dtype, device=c.device)
-        for q in range(c.shape[1]):
-            pending = carry(pending, c[:, q])[:, 1:]
-        return pending
-
-    def step(self, T, pending, m_dot, T_da, T_out, Q_solar, Q_int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(T_next (n, 5), pending_next (n, L - 1, 5))`` after one interval (pure: autograd passes)."""
-        total = carry(pending, self.contributions(T, m_dot, T_da, T_out, Q_solar, Q_int))
-        return total[..., 0, :] + self.offset, total[..., 1:, :]
+    def coefficients(self) -> dict[str, torch.Tensor]:
+        """The shared coefficients (:data:`KEYS`) as :func:`lagged_contributions` takes them."""
+        return {k: getattr(self, k) for k in KEYS}
 
 
 class LaggedEnsembleModel(nn.Module):
-    """Stacked ROMs of one order ``L > 1`` and their per-entry step: :class:`LaggedARXModel` with
-    each entry's own ``A (L, 5, 5)``, ``bh, bo, bs, bi (L, 5)`` and ``offset (5,)`` (buffers of
-    the ``M`` members stacked once; :meth:`gather` picks ``n`` entries' parameters once per
-    episode set). An entry's result equals :class:`LaggedARXModel` of its member to round-off
-    (the same terms; ``A T`` as a batched product over the entries' matrices).
+    """Stacked ROMs of one order ``L > 1``: each entry's own ``A (L, 5, 5)``, ``bh, bo, bs, bi
+    (L, 5)`` and ``offset (5,)`` (buffers of the ``M`` members stacked once; :meth:`gather` picks
+    ``n`` entries' coefficients once per episode set, which :func:`lagged_step` then takes). An
+    entry's result equals :class:`LaggedARXModel` of its member to round-off (the same terms; ``A T``
+    over the entries' own matrices).
 
     Args:
         members: ``M ≥ 1`` ROMs of one order; dtype: float dtype of the buffers.
     """
-
-    KEYS: tuple[str, ...] = ("A", "bh", "bo", "bs", "bi", "offset")
 
     def __init__(self, members: list[ARXParams] | tuple[ARXParams, ...], dtype: torch.dtype = torch.float32) -> None:
         super().__init__()
@@ -271,48 +286,25 @@ class LaggedEnsembleModel(nn.Module):
         check_members(members)
         lags = [LaggedRom(m) for m in members]
         self.lags, self.n_members = lags[0].lags, len(members)
-        for k in self.KEYS:
+        for k in KEYS:
             self.register_buffer(k, torch.as_tensor(np.stack([getattr(g, k) for g in lags]), dtype=dtype))
 
     def gather(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Per-entry parameters of members ``index`` (``(n,)`` long, 0 … M-1): ``A (n, L, 5, 5)``,
+        """Per-entry coefficients of members ``index`` (``(n,)`` long, 0 … M-1): ``A (n, L, 5, 5)``,
         ``bh, bo, bs, bi (n, L, 5)``, ``offset (n, 5)``, fresh and contiguous."""
         index = index.to(device=self.A.device, dtype=torch.long)
-        return {k: getattr(self, k).index_select(0, index) for k in self.KEYS}
-
-    @staticmethod
-    def contributions(p: dict[str, torch.Tensor], T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
-        """``c_j`` of one interval per entry (``T, m_dot, Q_solar, Q_int (n, 5)``, ``T_da, T_out (n,)``)
-        under the entries' parameters ``p`` (:meth:`gather`): ``(n, L, 5)``."""
-        return (
-            torch.matmul(p["A"], T[:, None, :, None]).squeeze(-1)
-            + p["bh"] * m_dot.unsqueeze(-2) * (T.unsqueeze(-2) - T_da[:, None, None])
-            + p["bo"] * T_out[:, None, None]
-            + p["bs"] * Q_solar.unsqueeze(-2)
-            + p["bi"] * Q_int.unsqueeze(-2)
-        )
-
-    @staticmethod
-    def history_terms(p: dict[str, torch.Tensor], T, m_dot, T_da, T_out, Q_solar, Q_int) -> torch.Tensor:
-        """:meth:`LaggedARXModel.history_terms` under per-entry parameters: ``pending (n, L - 1, 5)``
-        after the ``L - 1`` intervals given oldest first (``T, m_dot, Q_solar, Q_int (n, L - 1, 5)``,
-        ``T_da, T_out (n, L - 1)``)."""
-        n, P, nz = T.shape
-        pending = torch.zeros(n, P, nz, dtype=T.dtype, device=T.device)
-        for q in range(P):
-            c = LaggedEnsembleModel.contributions(
-                p, T[:, q], m_dot[:, q], T_da[:, q], T_out[:, q], Q_solar[:, q], Q_int[:, q]
-            )
-            pending = carry(pending, c)[:, 1:]
-        return pending
-
-    @staticmethod
-    def step(
-        p: dict[str, torch.Tensor], T, pending, m_dot, T_da, T_out, Q_solar, Q_int
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`LaggedARXModel.step` of each entry under its parameters ``p`` (pure: autograd passes)."""
-        total = carry(pending, LaggedEnsembleModel.contributions(p, T, m_dot, T_da, T_out, Q_solar, Q_int))
-        return total[..., 0, :] + p["offset"], total[..., 1:, :]
+        return {k: getattr(self, k).index_select(0, index) for k in KEYS}
 
 
-__all__ = ["IntervalHistory", "LaggedARXModel", "LaggedEnsembleModel", "LaggedRom", "Stepper", "carry"]
+__all__ = [
+    "IntervalHistory",
+    "KEYS",
+    "LaggedARXModel",
+    "LaggedEnsembleModel",
+    "LaggedRom",
+    "Stepper",
+    "carry",
+    "lagged_contributions",
+    "lagged_history_terms",
+    "lagged_step",
+]

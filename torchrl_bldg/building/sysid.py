@@ -88,9 +88,7 @@ def fit_arx_runs(runs: Sequence[tuple[Signals, np.ndarray]], n_a: int = 1, n_b: 
     off = np.zeros(nz)
     for i in range(nz):
         parts = [regression(sig, rows, i, n_a, n_b) for sig, rows in runs]
-        X, y = (
-            parts[0] if len(parts) == 1 else (np.vstack([x for x, _ in parts]), np.concatenate([t for _, t in parts]))
-        )
+        X, y = np.vstack([x for x, _ in parts]), np.concatenate([t for _, t in parts])
         # regressors that are identically zero (e.g. solar on the windowless core zone) carry
         # no information: their coefficients are exactly 0 rather than lstsq round-off
         keep = np.any(X != 0.0, axis=0)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -37,7 +36,7 @@ from ..building import constants as C
 from ..building.actions import to_physical
 from ..building.costs import comfort_band, discomfort, dr_violation, energy, hvac_power, stage_cost
 from ..building.rom import ARXEnsembleModel, ARXModel, ARXParams, check_members
-from ..building.rom_lagged import LaggedARXModel, LaggedEnsembleModel
+from ..building.rom_lagged import LaggedARXModel, LaggedEnsembleModel, lagged_history_terms, lagged_step
 from ..data.dataset import BuildingDataset, DayError, ExogenousSeries
 from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
 from .config import EnvConfig, default_dataset
@@ -331,8 +330,8 @@ class _Core:
         rule-based actions and the exogenous inputs: the plant's own past), under the nominal
         ROM or, with an ensemble, each entry's member (``rom``: :meth:`LaggedEnsembleModel.gather`)."""
         rows = row0.unsqueeze(-1) - (self.lags - 1) + torch.arange(self.lags - 1, device=row0.device)  # (n, L-1)
-        terms = self.rom.history_terms if rom is None else partial(LaggedEnsembleModel.history_terms, rom)
-        return terms(
+        return lagged_history_terms(
+            self.rom.coefficients() if rom is None else rom,
             self.T_init_row[rows - 1],
             self.m_dot_row[rows],
             self.T_da_row[rows],
@@ -409,10 +408,8 @@ class _Core:
         if self.lags > 1:
             if pending is None:
                 raise ValueError(f"a ROM of {self.lags} lags steps with its history terms (pending)")
-            if ep.rom is None:
-                T_next, pending_next = self.rom.step(T, pending, m_dot, T_da, T_out, Q_solar, Q_int)
-            else:
-                T_next, pending_next = LaggedEnsembleModel.step(ep.rom, T, pending, m_dot, T_da, T_out, Q_solar, Q_int)
+            p = self.rom.coefficients() if ep.rom is None else ep.rom
+            T_next, pending_next = lagged_step(p, T, pending, m_dot, T_da, T_out, Q_solar, Q_int)
         elif ep.rom is None:
             T_next = self.rom(T, m_dot, T_da, T_out, Q_solar, Q_int)
         else:

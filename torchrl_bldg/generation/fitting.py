@@ -31,6 +31,13 @@ def day_rows(df, days: list[tuple[int, int]]) -> list[int]:
     return [di[d] for d in days if d in di]
 
 
+def train_rows(df, lags: int = 1) -> np.ndarray:
+    """The trace's :data:`TRAIN_MONTH` rows that have ``lags`` rows of history before them (the
+    least-squares rows of an ARX of ``max(n_a, n_b) = lags``)."""
+    rows = np.flatnonzero(df["month"].to_numpy() == TRAIN_MONTH)
+    return rows[rows >= lags]
+
+
 def train_days(df) -> list[tuple[int, int]]:
     """The ``(month, day)`` of the trace's :data:`TRAIN_MONTH` days, in calendar order."""
     return [(m, d) for (m, d) in day_index(df) if m == TRAIN_MONTH]
@@ -85,4 +92,5 @@ __all__ = [
     "score",
     "stability",
     "train_days",
+    "train_rows",
 ]

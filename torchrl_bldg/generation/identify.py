@@ -19,7 +19,7 @@ from ..building.sysid import Signals, fit_arx
 from ..building.sysid_oe import OETerm, fit_arx_oe, fit_arx_oe_blend, window_starts
 from ..data.dataset import BuildingDataset, day_index
 from . import selection as sel
-from .fitting import TRAIN_MONTH, day_rows, score, stability
+from .fitting import TRAIN_MONTH, day_rows, score, stability, train_rows
 
 HIGHER_ORDERS = [(2, 1), (2, 2), (3, 3)]
 #: Levenberg–Marquardt iteration cap of the output-error fits (``--oe-max-iter``)
@@ -91,8 +91,7 @@ def fit_rom(
         n_a, n_b = method_order(method)
     df = ds.excitation
     sig = Signals.from_trace(df)
-    train = np.flatnonzero(df["month"].to_numpy() == TRAIN_MONTH)
-    train = train[train >= max(n_a, n_b)]
+    train = train_rows(df, max(n_a, n_b))
     t0, c0 = time.perf_counter(), time.process_time()
     fit_info: dict[str, Any] = {}
     if method == "ls" or method in HIGHER_ORDER_METHODS:

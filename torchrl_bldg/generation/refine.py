@@ -28,7 +28,7 @@ from ..building.rom import ARXParams
 from ..building.sysid import Signals, fit_arx_runs
 from ..building.sysid_oe import fit_arx_oe
 from ..data.dataset import BuildingDataset
-from .fitting import TRAIN_MONTH, day_rows, max_spectral_radius, score, train_days
+from .fitting import TRAIN_MONTH, day_rows, max_spectral_radius, score, train_days, train_rows
 
 #: the file of a round folder holding the closed-loop plant traces it was fitted on
 CLOSED_LOOP_FILE = "closed_loop.csv.gz"
@@ -74,9 +74,9 @@ def refit_rom(
         method, fit_info = "oe-closed-loop", info.to_dict()
         train = f"excitation and rule-based July days + {len(traces)} closed-loop plant days (24-h free runs)"
     else:
-        rows = np.flatnonzero(ds.excitation["month"].to_numpy() == TRAIN_MONTH)
-        rows = rows[rows >= lags]
-        runs = [(ex, rows)] + [(Signals.from_trace(df), np.arange(lags, len(df))) for df in traces]
+        runs = [(ex, train_rows(ds.excitation, lags))] + [
+            (Signals.from_trace(df), np.arange(lags, len(df))) for df in traces
+        ]
         params = fit_arx_runs(runs, init.n_a, init.n_b)
         rho = max_spectral_radius(params)
         if not rho < 1.0:  # least squares has no stability guard of its own (output error has)
