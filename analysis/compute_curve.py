@@ -38,6 +38,7 @@ import pandas as pd
 import yaml
 
 from torchrl_bldg.cli import run_main
+from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, file_sha256
 from torchrl_bldg.tracking.registry import load_policy_meta
 
 from .sources import EvalRun, daily_costs, seed_name
@@ -375,6 +376,38 @@ def default_reference() -> Path:
     return Path(src.get("eval_dir", ""))
 
 
+SHIPPED_ROM = ASSETS_DIR / DEFAULT_SITE / "rom.json"
+
+
+def rom_record(path: Path = SHIPPED_ROM) -> dict[str, Any]:
+    """Which ROM a curve was measured on: the method and orders of ``rom.json`` and its SHA-256."""
+    rom = json.loads(Path(path).read_text())
+    meta = rom.get("meta") or {}
+    return {
+        "method": meta.get("method"),
+        "n_a": rom.get("n_a", 1),
+        "n_b": rom.get("n_b", 1),
+        "sha256": file_sha256(path),
+    }
+
+
+def rom_sentence(data: dict[str, Any], shipped: Path = SHIPPED_ROM) -> str:
+    """Says which ROM the curve's learners were trained and evaluated on, and whether it is the one
+    shipped now (its ratios divide by MPC-ROM on that ROM)."""
+    rec = data.get("rom")
+    if not rec:
+        return "The curve does not record which ROM it was measured on."
+    what = f"`{rec['method']}` (n_a = {rec['n_a']}, n_b = {rec['n_b']}; rom.json SHA-256 {rec['sha256'][:12]}…)"
+    if rec["sha256"] == file_sha256(shipped):
+        return f"Measured on the shipped ROM {what}."
+    now = rom_record(shipped)
+    return (
+        f"Measured on the ROM {what}, which is **not the shipped ROM** (`{now['method']}`, n_a = {now['n_a']}, "
+        f"n_b = {now['n_b']}): the learners were trained and evaluated on it, and the ratios divide by MPC-ROM "
+        "on it; rerun `make compute-curve` for the shipped one."
+    )
+
+
 def build(curve: Path, reference: Path, out: Path, eval_dir: Path) -> dict[str, Any]:
     if not curve.is_dir():
         raise FileNotFoundError(f"{curve}: not a curve folder (make compute-curve-runs writes outputs/curve/<run>)")
@@ -389,6 +422,7 @@ def build(curve: Path, reference: Path, out: Path, eval_dir: Path) -> dict[str, 
         "curve_dir": str(curve),
         "evaluation": str(ev),
         "reference": str(reference),
+        "rom": rom_record(),
         "runs": runs,
         "unfinished_runs": unfinished,
         "budgets_1x_env_steps": {v[0]: v[1] for v in LEARNERS.values()},
@@ -411,7 +445,7 @@ def md_section(data: dict[str, Any], fig_rel: str) -> list[str]:
         f"each on the test protocol on the ROM (evaluation `{data['evaluation']}`), over MPC-ROM on the same cases "
         f"(`{data['reference']}`). Seeds per row in the table (all runs: {', '.join(map(str, seeds))}); intervals "
         "over a row's seeds and the cases (one seed: over the cases). Warm-started learners count the ES stage "
-        "they start from.",
+        "they start from. " + rom_sentence(data),
         "",
         f"![compute_curve]({fig_rel})",
         "",

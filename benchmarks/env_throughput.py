@@ -31,15 +31,16 @@ the last line a JSON object with every figure, also written to
 ``benchmarks/results/env_throughput.json`` (``--out``). Data: the shipped dataset when
 complete, else the synthetic stand-in (``torchrl_bldg.generation.synthetic``), reported in the JSON.
 
+The default ROM is the dataset's ``rom.json`` (the shipped Tampa ROM is the (3,3) least-squares fit);
 ``--rom-order N,M`` runs every column on the least-squares ROM of that order fitted on the dataset
-(``ls-N-M`` of the generator) instead of the shipped ``rom.json``: a ROM of ``L > 1`` lags carries
+(``ls-N-M`` of the generator) instead (``1,1``: the first-order structure): a ROM of ``L > 1`` lags carries
 its history terms as state (``LaggedARXModel``; the ensemble: ``LaggedEnsembleModel``), so this
 measures what training on a higher-order ROM costs per step. Its JSON goes to
 ``benchmarks/results/env_throughput_lsNM.json``.
 
     python benchmarks/env_throughput.py                 # full table (~3 min on 2 cores)
     python benchmarks/env_throughput.py --sizes 1,1024 --repeats 1 --threads 1
-    python benchmarks/env_throughput.py --rom-order 3,3  # the (3,3) least-squares ROM
+    python benchmarks/env_throughput.py --rom-order 1,1  # the first-order least-squares ROM
 """
 
 from __future__ import annotations
@@ -217,9 +218,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic dataset even if assets exist")
     ap.add_argument(
         "--rom-order",
-        default="1,1",
+        default=None,
         help="N,M: run on the least-squares ROM of n_a = N, n_b = M fitted on the dataset (generator method "
-        "ls-N-M) instead of the shipped rom.json (default: %(default)s = the shipped ROM)",
+        "ls-N-M) instead of the dataset's rom.json (default: rom.json, whatever its order)",
     )
     ap.add_argument(
         "--out",
@@ -227,15 +228,17 @@ def main(argv: list[str] | None = None) -> dict:
         help=f"where to write the JSON result (default: {DEFAULT_OUT}, or env_throughput_lsNM.json beside it)",
     )
     args = ap.parse_args(argv)
-    try:
-        order = tuple(int(x) for x in args.rom_order.split(","))
-        if len(order) != 2 or min(order) < 1:
-            raise ValueError
-    except ValueError:
-        ap.error(f"--rom-order must be N,M with N, M >= 1, got {args.rom_order!r}")
+    order = None
+    if args.rom_order is not None:
+        try:
+            order = tuple(int(x) for x in args.rom_order.split(","))
+            if len(order) != 2 or min(order) < 1:
+                raise ValueError
+        except ValueError:
+            ap.error(f"--rom-order must be N,M with N, M >= 1, got {args.rom_order!r}")
     if args.out is None:
         args.out = str(
-            DEFAULT_OUT if order == (1, 1) else DEFAULT_OUT.with_name(f"env_throughput_ls{order[0]}{order[1]}.json")
+            DEFAULT_OUT if order is None else DEFAULT_OUT.with_name(f"env_throughput_ls{order[0]}{order[1]}.json")
         )
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -245,11 +248,14 @@ def main(argv: list[str] | None = None) -> dict:
     from torchrl_bldg.envs import BuildingEnv
 
     ds, rom, data_tag = _data(args.synthetic)
-    if order != (1, 1):
+    if order is not None:
         from torchrl_bldg.generation.identify import fit_rom
 
         rom = fit_rom(ds, method=f"ls-{order[0]}-{order[1]}")[0]
         data_tag += f", ls {order[0]},{order[1]} ROM"
+    else:
+        order = (rom.n_a, rom.n_b)
+        data_tag += f", its rom.json (n_a = {rom.n_a}, n_b = {rom.n_b})"
     members = _ensemble(rom, args.ensemble) if args.ensemble > 0 else None
     load_start = os.getloadavg()[0]
     rows = []

@@ -142,3 +142,17 @@ def test_findings_classify_the_gap_from_the_numbers():
     # a gap closed all but a sliver is not reported as 100 % closed
     near = findings([_pt("PPO from scratch", 1.0, 700.0, 40.0), _pt("PPO from scratch", 2.0, 1.5, 1.2)])[0]
     assert "99 % of the 1× gap closed" in near and "100 %" not in near
+
+
+def test_the_section_says_which_rom_the_curve_was_measured_on(tmp_path):
+    from analysis.compute_curve import SHIPPED_ROM, rom_record, rom_sentence
+
+    here = rom_record()
+    assert here["sha256"] == rom_record(SHIPPED_ROM)["sha256"] and here["n_a"] >= 1
+    assert rom_sentence({"rom": here}).startswith("Measured on the shipped ROM")
+    other = json.loads(SHIPPED_ROM.read_text())
+    other["offset"] = [v + 0.1 for v in other["offset"]]  # another ROM: another digest
+    (tmp_path / "rom.json").write_text(json.dumps(other))
+    s = rom_sentence({"rom": rom_record(tmp_path / "rom.json")})
+    assert "**not the shipped ROM**" in s and "rerun `make compute-curve`" in s
+    assert rom_sentence({}) == "The curve does not record which ROM it was measured on."

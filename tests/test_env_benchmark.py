@@ -47,6 +47,13 @@ def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
     assert any("lean/gym" in line for line in lines[:-1])
     assert set(result["targets"]) >= {"lean_target_met", "ratio_target_met"}
     assert json.loads((tmp_path / "r.json").read_text()) == result
+    # no --rom-order: the dataset's own rom.json, whatever its order, named in the JSON
+    from torchrl_bldg.building.rom import ARXParams
+    from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE
+
+    if result["data"].startswith("shipped"):
+        rom = ARXParams.load(ASSETS_DIR / DEFAULT_SITE / "rom.json")
+        assert result["rom_order"] == [rom.n_a, rom.n_b] and f"n_a = {rom.n_a}" in result["data"]
 
 
 def test_benchmark_on_a_higher_order_rom(capsys, tmp_path):
