@@ -101,7 +101,7 @@ data: install
 # ES -> DPC over the shipped ROM ensemble (task.rom_ensemble=dataset), closed-loop re-identification
 # (REFINE_ROUNDS rounds of recipes/plant_refine.py from the ES -> DPC policy: its July training days on
 # the plant -> refit -> DPC fine-tuning). Once, from the first seed: Fig. 2's ES fine-tuning ablation
-# (es.lr 5e-6, 1e-5, 1e-6, ESFT_BUDGET_S s each) and the PPO-from-scratch sweep of Fig. 3
+# (es.lr of ESFT_LRS: 5e-6, 1e-5, 1e-6, ESFT_BUDGET_S s each) and the PPO-from-scratch sweep of Fig. 3
 # (SCRATCH_ENVS envs per batch, SCRATCH_BUDGET_S s each). Then the evaluation of every seed's best
 # policies (python -m torchrl_bldg.recipe.policies: <learner>#s<seed> entries) and of the classical
 # controllers on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README
@@ -116,7 +116,13 @@ data: install
 # from the start, on one worker, while training uses one torch thread; analysis.merge_eval joins the
 # two evaluation runs (same cases). A failure of either stops the job (the other is stopped too) with
 # a non-zero exit status; the background run's status is checked after every training stage, so its
-# failure stops the job early.
+# failure stops the job early. SEED_JOBS=2 trains two seeds at once (each seed's four stages in order,
+# in its own background job with the log <run>-train-s<seed>.log; the ablations and the evaluation wait
+# for every seed; a failed seed stops the job and the other seeds). Stages are wall-time capped, so seeds
+# trained side by side on few cores take fewer steps in a capped stage; each run's summary records them.
+# A stopped job resumes under its name: `make reproduce RUN=<the run> SEEDS=...` keeps every training run
+# that finished (its summary.json says completed or max_wall_time), resumes a cut one from its checkpoints
+# (--resume) and reruns an evaluation that has no finished results.json (force=true).
 RUN := reproduce-$(shell date +%Y%m%d-%H%M%S)
 SEEDS ?= 0
 REFINE_ROUNDS ?= 1
@@ -125,6 +131,10 @@ SLOW_CONTROLLERS ?= [mpc-lin,oracle,mpc-rom-of,mpc-rom-of-persistence]
 REFIT_MPC ?= mpc-rom
 SLOW_PLANT ?= both
 SCRATCH_ENVS ?= 1,8,64,512
+ESFT_LRS ?= 5e-6 1e-5 1e-6
+# seeds trained at once (each its own process; 1 = one after another in the foreground); POLL_S: s between checks
+SEED_JOBS ?= 1
+POLL_S ?= 5
 SCRATCH_BUDGET_S ?= 75
 ESFT_BUDGET_S ?= 120
 EVAL := outputs/evaluate
@@ -137,35 +147,59 @@ LEARNERS = 'RL-PPO=outputs/two_stage/$(P_RUN)-s{seed}/ppo' 'RL-ES=outputs/two_st
 # and P_EVAL (evaluation args) are set per target
 define pipeline
 @mkdir -p $(EVAL)
-@set -e; log=$(EVAL)/$(P_RUN)-slow.log; slow_rc=; first=$(firstword $(SEEDS)); \
-echo "make: evaluating $(SLOW_CONTROLLERS) on plant=$(SLOW_PLANT) in the background (one worker), log $$log"; \
-$(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-slow plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)" backend.num_workers=1 $(P_EVAL) > $$log 2>&1 & slow=$$!; \
-trap 'kill $$slow 2>/dev/null || true' EXIT; \
+@set -e; log=$(EVAL)/$(P_RUN)-slow.log; slow=; slow_rc=; seeds_bg=; first=$(firstword $(SEEDS)); \
+trained() { grep -Eqs '"stopped": "(completed|max_wall_time)"' $$1/summary.json; }; \
+evaluated() { grep -qs '"wall_time_s"' $(EVAL)/$$1/results.json; }; \
+train() { local d=$$1 script=$$2; shift 2; \
+  if trained $$d; then echo "make: $$d finished, kept"; \
+  elif [ -f $$d/config.yaml ]; then echo "make: $$d was cut, resuming it"; $(PY) $$script --resume $$d "$$@"; \
+  else $(PY) $$script "$$@"; fi; }; \
+evaluate() { local n=$$1; shift; \
+  if evaluated $$n; then echo "make: $(EVAL)/$$n finished, kept"; \
+  else $(PY) recipes/evaluate.py "$$@" run_name=$$n force=true; fi; }; \
+if evaluated $(P_RUN)-slow; then echo "make: $(EVAL)/$(P_RUN)-slow finished, kept"; slow_rc=0; else \
+  echo "make: evaluating $(SLOW_CONTROLLERS) on plant=$(SLOW_PLANT) in the background (one worker), log $$log"; \
+  $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-slow force=true plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)" backend.num_workers=1 $(P_EVAL) > $$log 2>&1 & slow=$$!; fi; \
+stop_seeds() { local e; for e in $$seeds_bg; do pkill -TERM -P $${e#*:} 2>/dev/null || true; kill $${e#*:} 2>/dev/null || true; done; }; \
+trap 'stop_seeds; [ -z "$$slow" ] || kill $$slow 2>/dev/null || true' EXIT; \
 slow_status() { \
   if [ -z "$$slow_rc" ] && { [ "$$1" = wait ] || ! kill -0 $$slow 2>/dev/null; }; then wait $$slow && slow_rc=0 || slow_rc=$$?; fi; \
   if [ -n "$$slow_rc" ] && [ "$$slow_rc" != 0 ]; then tail -n 30 $$log >&2; echo "make: the evaluation of $(SLOW_CONTROLLERS) failed (exit $$slow_rc), log $$log" >&2; exit $$slow_rc; fi; \
 }; \
+seed_stages() { local s=$$1 check=$$2 es=outputs/two_stage/$(P_RUN)-s$$1/es/policy_best; \
+  train outputs/two_stage/$(P_RUN)-s$$s recipes/two_stage.py --no-progress seed=$$s run_name=$(P_RUN)-s$$s local=ppo $(P_ES_PPO); $$check; \
+  train outputs/dpc/$(P_RUN)-dpc-s$$s recipes/dpc.py --no-progress seed=$$s run_name=$(P_RUN)-dpc-s$$s init_policy=$$es $(P_DPC); $$check; \
+  train outputs/dpc/$(P_RUN)-dpcens-s$$s recipes/dpc.py --no-progress seed=$$s run_name=$(P_RUN)-dpcens-s$$s init_policy=$$es task.rom_ensemble=dataset $(P_DPC); $$check; \
+  train outputs/plant_refine/$(P_RUN)-refine-s$$s recipes/plant_refine.py --no-progress seed=$$s run_name=$(P_RUN)-refine-s$$s init_policy=outputs/dpc/$(P_RUN)-dpc-s$$s/policy_best rounds=$(REFINE_ROUNDS) num_workers=1 $(P_REFINE); $$check; \
+}; \
+seeds_check() { local e s p rc; for e in $$seeds_bg; do s=$${e%%:*}; p=$${e#*:}; kill -0 $$p 2>/dev/null && continue; \
+  if wait $$p; then echo "make: seed $$s trained"; seeds_bg=$$(echo " $$seeds_bg " | sed "s/ $$e / /; s/^ *//; s/ *$$//"); \
+  else rc=$$?; tail -n 30 $(EVAL)/$(P_RUN)-train-s$$s.log >&2; echo "make: the training of seed $$s failed (exit $$rc), log $(EVAL)/$(P_RUN)-train-s$$s.log" >&2; exit $$rc; fi; done; }; \
+n_bg() { set -- $$seeds_bg; echo $$#; }; \
 set -x; \
 for s in $(SEEDS); do \
-  es=outputs/two_stage/$(P_RUN)-s$$s/es/policy_best; \
-  $(PY) recipes/two_stage.py --no-progress seed=$$s run_name=$(P_RUN)-s$$s local=ppo $(P_ES_PPO); slow_status; \
-  $(PY) recipes/dpc.py --no-progress seed=$$s run_name=$(P_RUN)-dpc-s$$s init_policy=$$es $(P_DPC); slow_status; \
-  $(PY) recipes/dpc.py --no-progress seed=$$s run_name=$(P_RUN)-dpcens-s$$s init_policy=$$es task.rom_ensemble=dataset $(P_DPC); slow_status; \
-  $(PY) recipes/plant_refine.py --no-progress seed=$$s run_name=$(P_RUN)-refine-s$$s init_policy=outputs/dpc/$(P_RUN)-dpc-s$$s/policy_best rounds=$(REFINE_ROUNDS) num_workers=1 $(P_REFINE); slow_status; \
+  if [ $(SEED_JOBS) -le 1 ]; then seed_stages $$s slow_status; continue; fi; \
+  { set +x; } 2>/dev/null; while [ $$(n_bg) -ge $(SEED_JOBS) ]; do sleep $(POLL_S); seeds_check; slow_status; done; \
+  echo "make: training seed $$s in the background, log $(EVAL)/$(P_RUN)-train-s$$s.log"; \
+  ( set -ex; seed_stages $$s : ) > $(EVAL)/$(P_RUN)-train-s$$s.log 2>&1 & seeds_bg="$$seeds_bg $$s:$$!"; \
+  set -x; \
 done; \
+{ set +x; } 2>/dev/null; while [ $$(n_bg) -gt 0 ]; do sleep $(POLL_S); seeds_check; slow_status; done; set -x; \
 es=outputs/two_stage/$(P_RUN)-s$$first/es/policy_best; \
-$(PY) recipes/es.py --no-progress -m es.lr=5e-6,1e-5,1e-6 seed=$$first init_policy=$$es 'run_name=$(P_RUN)-esft$${es.lr}' train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); slow_status; \
-$(PY) recipes/ppo.py --no-progress -m ppo.num_envs=$(SCRATCH_ENVS) seed=$$first 'run_name=$(P_RUN)-scratch$${ppo.num_envs}' tracking.register_name=null $(P_SCRATCH); slow_status; \
+for lr in $(ESFT_LRS); do \
+  train outputs/es/$(P_RUN)-esft$$lr recipes/es.py --no-progress es.lr=$$lr seed=$$first init_policy=$$es run_name=$(P_RUN)-esft$$lr train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); slow_status; done; \
+for n in $$(echo $(SCRATCH_ENVS) | tr , ' '); do \
+  train outputs/ppo/$(P_RUN)-scratch$$n recipes/ppo.py --no-progress ppo.num_envs=$$n seed=$$first run_name=$(P_RUN)-scratch$$n tracking.register_name=null $(P_SCRATCH); slow_status; done; \
 controllers=$$($(PY) -m torchrl_bldg.recipe.policies $(LEARNERS) --seeds $(SEEDS) --with $(CLASSICAL)); \
-$(PY) recipes/evaluate.py run_name=$(P_RUN) plant=both "controllers=$$controllers" $(P_EVAL); \
+evaluate $(P_RUN) plant=both "controllers=$$controllers" $(P_EVAL); \
 refit=; ctl=; for k in $(REFIT_MPC); do n=$$(echo $$k | tr a-z A-Z); ctl="$$ctl$${ctl:+,}\"$$n (refit $(REFINE_ROUNDS))=$$k\""; done; \
 if [ $(REFINE_ROUNDS) -gt 0 ] && [ -n "$$ctl" ]; then refit=$(EVAL)/$(P_RUN)-refit; \
-  $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-refit plant=energyplus env.dataset=outputs/plant_refine/$(P_RUN)-refine-s$$first/round$(REFINE_ROUNDS)/data "controllers=[$$ctl]" $(P_EVAL); fi; \
+  evaluate $(P_RUN)-refit --no-progress plant=energyplus env.dataset=outputs/plant_refine/$(P_RUN)-refine-s$$first/round$(REFINE_ROUNDS)/data "controllers=[$$ctl]" $(P_EVAL); fi; \
 own=; for s in $(SEEDS); do for k in $$(seq 1 $(REFINE_ROUNDS)); do d=outputs/plant_refine/$(P_RUN)-refine-s$$s/round$$k; \
-  $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-own-refit$$k-s$$s plant=rom env.dataset=$$d/data "controllers=[\"ES→DPC (refit $$k)#s$$s=$$d/dpc/policy_best\"]" backend.num_workers=1 $(P_EVAL); \
+  evaluate $(P_RUN)-own-refit$$k-s$$s --no-progress plant=rom env.dataset=$$d/data "controllers=[\"ES→DPC (refit $$k)#s$$s=$$d/dpc/policy_best\"]" backend.num_workers=1 $(P_EVAL); \
   own="$$own $(EVAL)/$(P_RUN)-own-refit$$k-s$$s"; done; done; echo "$$own" > $(EVAL)/$(P_RUN)-own-rom.txt; \
-{ set +x; } 2>/dev/null; echo "make: waiting for the background evaluation ($$log)"; slow_status wait; \
-trap - EXIT; tail -n 2 $$log; set -x; \
+{ set +x; } 2>/dev/null; if [ -n "$$slow" ]; then echo "make: waiting for the background evaluation ($$log)"; slow_status wait; tail -n 2 $$log; fi; \
+trap - EXIT; set -x; \
 $(PY) -m analysis.merge_eval $(EVAL)/$(P_RUN) $(EVAL)/$(P_RUN)-slow $$refit --out $(EVAL)/$(P_RUN)-all
 endef
 

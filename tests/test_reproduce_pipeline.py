@@ -66,11 +66,15 @@ def test_all_stages_run_in_order_and_the_runs_are_merged(tmp_path):
     per_seed = ["recipes/two_stage.py", "recipes/dpc.py", "recipes/dpc.py", "recipes/plant_refine.py"]
     # the learners + classical; MPC on the refit ROM; the refit policy on its own ROM
     evals = ["recipes/evaluate.py"] * 3
-    assert stages(calls) == [*per_seed, "recipes/es.py", "recipes/ppo.py", "-m", *evals, "-m"]
+    ablations = ["recipes/es.py"] * 3 + ["recipes/ppo.py"] * 4  # ESFT_LRS, SCRATCH_ENVS: one run each
+    assert stages(calls) == [*per_seed, *ablations, "-m", *evals, "-m"]
     refit, own = calls[-3], calls[-2]
     assert "env.dataset=outputs/plant_refine/t-refine-s0/round1/data" in refit and "plant=energyplus" in refit
     assert 'controllers=["MPC-ROM (refit 1)=mpc-rom"]' in refit  # REFIT_MPC default
-    assert "run_name=t-own-refit1-s0 plant=rom env.dataset=outputs/plant_refine/t-refine-s0/round1/data" in own
+    assert (
+        "run_name=t-own-refit1-s0 " in own
+        and "plant=rom env.dataset=outputs/plant_refine/t-refine-s0/round1/data" in own
+    )
     assert 'controllers=["ES→DPC (refit 1)#s0=outputs/plant_refine/t-refine-s0/round1/dpc/policy_best"]' in own
     assert (tmp_path / "outputs/evaluate/t-own-rom.txt").read_text().split() == ["outputs/evaluate/t-own-refit1-s0"]
     merge = "analysis.merge_eval outputs/evaluate/t outputs/evaluate/t-slow outputs/evaluate/t-refit"
@@ -89,8 +93,9 @@ def test_each_seed_trains_its_own_runs_from_its_own_es_policy(tmp_path):
         assert "task.rom_ensemble=dataset" in group[2]
         assert f"init_policy=outputs/dpc/t-dpc-s{s}/policy_best" in group[3]
     # the ablations run once, from the first seed; the evaluation lists every seed's policies
-    (esft,) = [c for c in calls if c.split()[1] == "recipes/es.py"]
-    assert "seed=3 " in esft and "init_policy=outputs/two_stage/t-s3/es/policy_best" in esft
+    esft = [c for c in calls if c.split()[1] == "recipes/es.py"]
+    assert [c.split("es.lr=")[1].split()[0] for c in esft] == ["5e-6", "1e-5", "1e-6"]
+    assert all("seed=3 " in c and "init_policy=outputs/two_stage/t-s3/es/policy_best" in c for c in esft)
     (listing,) = [c for c in calls if "torchrl_bldg.recipe.policies" in c]
     assert listing.endswith("--seeds 3 5 --with mpc-rom rule-based")
     assert "RL-PPO=outputs/two_stage/t-s{seed}/ppo" in listing and "ES→DPC (refit 1)=" in listing
@@ -149,3 +154,47 @@ def test_compute_curve_runs_budgets_and_snapshots(tmp_path):
     assert "--resume" not in " ".join(lines[:6]) and f"--resume {curve}/dpc-s1 " in lines[6]
     assert "seed=1" in lines[4] and "tracking.register_name=null" in lines[4]
     assert f"{curve}/es683-s1 completed, kept" in p.stdout + p.stderr
+
+
+def test_seed_jobs_train_seeds_side_by_side_each_in_its_order(tmp_path):
+    p, calls = run_pipeline(tmp_path, SEEDS="3 5 7", SEED_JOBS="2", POLL_S="0.1")
+    assert p.returncode == 0 and "PIPELINE-OK" in p.stdout, p.stderr[-2000:]
+    train = [c for c in calls if c.split()[1] in ("recipes/two_stage.py", "recipes/dpc.py", "recipes/plant_refine.py")]
+    assert len(train) == 12
+    order = ["recipes/two_stage.py", "recipes/dpc.py", "recipes/dpc.py", "recipes/plant_refine.py"]
+    for s in (3, 5, 7):
+        mine = [c for c in train if f"seed={s} " in c]
+        assert [c.split()[1] for c in mine] == order and "task.rom_ensemble=dataset" in mine[2]
+        assert f"run_name=t-refine-s{s} " in (tmp_path / f"outputs/evaluate/t-train-s{s}.log").read_text()  # its trace
+    first = [c.split()[1] for c in calls].index
+    # seed 5 starts before seed 3 is done; the ablations and the evaluation wait for every seed
+    assert calls.index(next(c for c in train if "seed=5 " in c)) < calls.index([c for c in train if "seed=3 " in c][-1])
+    assert first("recipes/es.py") > max(calls.index(c) for c in train)
+
+
+def test_a_failed_seed_job_stops_the_job(tmp_path):
+    p, calls = run_pipeline(tmp_path, SEEDS="3 5", SEED_JOBS="2", POLL_S="0.1", FAIL_FG="run_name=t-dpcens-s5")
+    assert p.returncode != 0 and "PIPELINE-OK" not in p.stdout
+    assert "the training of seed 5 failed (exit 4), log outputs/evaluate/t-train-s5.log" in p.stderr
+    assert not any(c.split()[1] in ("recipes/es.py", "recipes/evaluate.py") for c in calls if "t-slow" not in c)
+    assert not any("run_name=t-refine-s5" in c for c in calls)
+
+
+def test_a_rerun_keeps_finished_stages_and_resumes_a_cut_one(tmp_path):
+    done = '{\n "stopped": "completed"\n}'
+    for d in ("outputs/two_stage/t-s0", "outputs/dpc/t-dpcens-s0", "outputs/es/t-esft1e-5"):
+        (tmp_path / d).mkdir(parents=True)
+        (tmp_path / d / "summary.json").write_text(done)
+    (tmp_path / "outputs/dpc/t-dpc-s0").mkdir(parents=True)
+    (tmp_path / "outputs/dpc/t-dpc-s0/config.yaml").write_text("seed: 0\n")  # cut: no finished summary
+    (tmp_path / "outputs/evaluate/t-slow").mkdir(parents=True)
+    (tmp_path / "outputs/evaluate/t-slow/results.json").write_text('{"wall_time_s": 1.0}')
+    p, calls = run_pipeline(tmp_path)
+    assert p.returncode == 0 and "PIPELINE-OK" in p.stdout, p.stderr[-2000:]
+    assert not any("run_name=t-slow" in c for c in calls), "a finished background evaluation is not rerun"
+    names = [c.split("run_name=")[1].split()[0] for c in calls if "run_name=" in c]
+    assert "t-s0" not in names and "t-dpcens-s0" not in names and "t-esft1e-5" not in names
+    (dpc,) = [c for c in calls if "run_name=t-dpc-s0" in c]
+    assert dpc.split()[1:4] == ["recipes/dpc.py", "--resume", "outputs/dpc/t-dpc-s0"]
+    assert "outputs/dpc/t-dpc-s0 was cut, resuming it" in p.stdout
+    assert all("force=true" in c for c in calls if c.split()[1] == "recipes/evaluate.py")
