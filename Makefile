@@ -117,8 +117,9 @@ data: install
 # two evaluation runs (same cases). A failure of either stops the job (the other is stopped too) with
 # a non-zero exit status; the background run's status is checked after every training stage, so its
 # failure stops the job early. SEED_JOBS=2 trains two seeds at once (each seed's four stages in order,
-# in its own background job with the log <run>-train-s<seed>.log; the ablations and the evaluation wait
-# for every seed; a failed seed stops the job and the other seeds). Stages are wall-time capped, so seeds
+# in its own background job with the log <run>-train-s<seed>.log; the ablations, which need the first
+# seed's ES policy, are one more job in that queue, log <run>-ablations.log; the evaluation waits for
+# every job; a failed job stops the job and the others). Stages are wall-time capped, so seeds
 # trained side by side on few cores take fewer steps in a capped stage; each run's summary records them.
 # A stopped job resumes under its name: `make reproduce RUN=<the run> SEEDS=...` keeps every training run
 # that finished (its summary.json says completed or max_wall_time), resumes a cut one from its checkpoints
@@ -159,7 +160,7 @@ evaluate() { local n=$$1; shift; \
   else $(PY) recipes/evaluate.py "$$@" run_name=$$n force=true; fi; }; \
 if evaluated $(P_RUN)-slow; then echo "make: $(EVAL)/$(P_RUN)-slow finished, kept"; slow_rc=0; else \
   echo "make: evaluating $(SLOW_CONTROLLERS) on plant=$(SLOW_PLANT) in the background (one worker), log $$log"; \
-  $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-slow force=true plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)" backend.num_workers=1 $(P_EVAL) > $$log 2>&1 & slow=$$!; fi; \
+  $(PY) recipes/evaluate.py --no-progress run_name=$(P_RUN)-slow force=true plant=$(SLOW_PLANT) "controllers=$(SLOW_CONTROLLERS)" backend.num_workers=1 $(P_EVAL) >> $$log 2>&1 & slow=$$!; fi; \
 stop_seeds() { local e; for e in $$seeds_bg; do pkill -TERM -P $${e#*:} 2>/dev/null || true; kill $${e#*:} 2>/dev/null || true; done; }; \
 trap 'stop_seeds; [ -z "$$slow" ] || kill $$slow 2>/dev/null || true' EXIT; \
 slow_status() { \
@@ -172,24 +173,31 @@ seed_stages() { local s=$$1 check=$$2 es=outputs/two_stage/$(P_RUN)-s$$1/es/poli
   train outputs/dpc/$(P_RUN)-dpcens-s$$s recipes/dpc.py --no-progress seed=$$s run_name=$(P_RUN)-dpcens-s$$s init_policy=$$es task.rom_ensemble=dataset $(P_DPC); $$check; \
   train outputs/plant_refine/$(P_RUN)-refine-s$$s recipes/plant_refine.py --no-progress seed=$$s run_name=$(P_RUN)-refine-s$$s init_policy=outputs/dpc/$(P_RUN)-dpc-s$$s/policy_best rounds=$(REFINE_ROUNDS) num_workers=1 $(P_REFINE); $$check; \
 }; \
+job_log() { if [ $$1 = ablations ]; then echo $(EVAL)/$(P_RUN)-ablations.log; else echo $(EVAL)/$(P_RUN)-train-s$$1.log; fi; }; \
+job_what() { if [ $$1 = ablations ]; then echo "the ablations"; else echo "seed $$1"; fi; }; \
 seeds_check() { local e s p rc; for e in $$seeds_bg; do s=$${e%%:*}; p=$${e#*:}; kill -0 $$p 2>/dev/null && continue; \
-  if wait $$p; then echo "make: seed $$s trained"; seeds_bg=$$(echo " $$seeds_bg " | sed "s/ $$e / /; s/^ *//; s/ *$$//"); \
-  else rc=$$?; tail -n 30 $(EVAL)/$(P_RUN)-train-s$$s.log >&2; echo "make: the training of seed $$s failed (exit $$rc), log $(EVAL)/$(P_RUN)-train-s$$s.log" >&2; exit $$rc; fi; done; }; \
+  if wait $$p; then echo "make: $$(job_what $$s) trained"; seeds_bg=$$(echo " $$seeds_bg " | sed "s/ $$e / /; s/^ *//; s/ *$$//"); \
+  else rc=$$?; tail -n 30 $$(job_log $$s) >&2; echo "make: the training of $$(job_what $$s) failed (exit $$rc), log $$(job_log $$s)" >&2; exit $$rc; fi; done; }; \
 n_bg() { set -- $$seeds_bg; echo $$#; }; \
+in_bg() { case " $$seeds_bg " in *" $$1:"*) return 0;; esac; return 1; }; \
+ablations() { local es=outputs/two_stage/$(P_RUN)-s$$first/es/policy_best lr n; \
+  for lr in $(ESFT_LRS); do \
+    train outputs/es/$(P_RUN)-esft$$lr recipes/es.py --no-progress es.lr=$$lr seed=$$first init_policy=$$es run_name=$(P_RUN)-esft$$lr train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); $$1; done; \
+  for n in $$(echo $(SCRATCH_ENVS) | tr , ' '); do \
+    train outputs/ppo/$(P_RUN)-scratch$$n recipes/ppo.py --no-progress ppo.num_envs=$$n seed=$$first run_name=$(P_RUN)-scratch$$n tracking.register_name=null $(P_SCRATCH); $$1; done; }; \
 set -x; \
 for s in $(SEEDS); do \
   if [ $(SEED_JOBS) -le 1 ]; then seed_stages $$s slow_status; continue; fi; \
   { set +x; } 2>/dev/null; while [ $$(n_bg) -ge $(SEED_JOBS) ]; do sleep $(POLL_S); seeds_check; slow_status; done; \
   echo "make: training seed $$s in the background, log $(EVAL)/$(P_RUN)-train-s$$s.log"; \
-  ( set -ex; seed_stages $$s : ) > $(EVAL)/$(P_RUN)-train-s$$s.log 2>&1 & seeds_bg="$$seeds_bg $$s:$$!"; \
+  ( set -ex; seed_stages $$s : ) >> $(EVAL)/$(P_RUN)-train-s$$s.log 2>&1 & seeds_bg="$$seeds_bg $$s:$$!"; \
   set -x; \
 done; \
+if [ $(SEED_JOBS) -le 1 ]; then ablations slow_status; else \
+  { set +x; } 2>/dev/null; while [ $$(n_bg) -ge $(SEED_JOBS) ] || in_bg $$first; do sleep $(POLL_S); seeds_check; slow_status; done; \
+  echo "make: running the ablations in the background, log $$(job_log ablations)"; \
+  ( set -ex; ablations : ) >> $$(job_log ablations) 2>&1 & seeds_bg="$$seeds_bg ablations:$$!"; fi; \
 { set +x; } 2>/dev/null; while [ $$(n_bg) -gt 0 ]; do sleep $(POLL_S); seeds_check; slow_status; done; set -x; \
-es=outputs/two_stage/$(P_RUN)-s$$first/es/policy_best; \
-for lr in $(ESFT_LRS); do \
-  train outputs/es/$(P_RUN)-esft$$lr recipes/es.py --no-progress es.lr=$$lr seed=$$first init_policy=$$es run_name=$(P_RUN)-esft$$lr train.max_wall_time_s=$(ESFT_BUDGET_S) tracking.register_name=null $(P_ESFT); slow_status; done; \
-for n in $$(echo $(SCRATCH_ENVS) | tr , ' '); do \
-  train outputs/ppo/$(P_RUN)-scratch$$n recipes/ppo.py --no-progress ppo.num_envs=$$n seed=$$first run_name=$(P_RUN)-scratch$$n tracking.register_name=null $(P_SCRATCH); slow_status; done; \
 controllers=$$($(PY) -m torchrl_bldg.recipe.policies $(LEARNERS) --seeds $(SEEDS) --with $(CLASSICAL)); \
 evaluate $(P_RUN) plant=both "controllers=$$controllers" $(P_EVAL); \
 refit=; ctl=; for k in $(REFIT_MPC); do n=$$(echo $$k | tr a-z A-Z); ctl="$$ctl$${ctl:+,}\"$$n (refit $(REFINE_ROUNDS))=$$k\""; done; \

@@ -167,9 +167,17 @@ def test_seed_jobs_train_seeds_side_by_side_each_in_its_order(tmp_path):
         assert [c.split()[1] for c in mine] == order and "task.rom_ensemble=dataset" in mine[2]
         assert f"run_name=t-refine-s{s} " in (tmp_path / f"outputs/evaluate/t-train-s{s}.log").read_text()  # its trace
     first = [c.split()[1] for c in calls].index
-    # seed 5 starts before seed 3 is done; the ablations and the evaluation wait for every seed
-    assert calls.index(next(c for c in train if "seed=5 " in c)) < calls.index([c for c in train if "seed=3 " in c][-1])
-    assert first("recipes/es.py") > max(calls.index(c) for c in train)
+    last = {s: calls.index([c for c in train if f"seed={s} " in c][-1]) for s in (3, 5, 7)}
+    # seed 5 starts before seed 3 is done; the ablations (from seed 3's ES policy) are one more job in
+    # the queue: after seed 3, beside seed 7; the evaluation waits for every job
+    assert calls.index(next(c for c in train if "seed=5 " in c)) < last[3]
+    ablations = [c for c in calls if c.split()[1] in ("recipes/es.py", "recipes/ppo.py")]
+    assert len(ablations) == 7 and all("seed=3 " in c for c in ablations)
+    assert "init_policy=outputs/two_stage/t-s3/es/policy_best" in ablations[0]
+    assert last[3] < first("recipes/es.py") < last[7]
+    assert "run_name=t-scratch512 " in (tmp_path / "outputs/evaluate/t-ablations.log").read_text()
+    evaluation = calls.index(next(c for c in calls if c.split()[1] == "recipes/evaluate.py" and "t-slow" not in c))
+    assert evaluation > max(calls.index(c) for c in train + ablations)
 
 
 def test_a_failed_seed_job_stops_the_job(tmp_path):
