@@ -88,12 +88,12 @@ test: install-ipopt
 	$(PY) -m ruff check .
 	TORCHRL_BLDG_REQUIRE_IPOPT=1 $(PY) -m pytest -q
 
-# regenerate the package's shipped Tampa assets (dataset, ROM chosen on the plant, its 16-member ensemble, fit report) from EnergyPlus;
-# DATA_ARGS adds generator options, e.g. DATA_ARGS="--fit-only --higher-orders" (refit only; the higher-order
-# least-squares ROMs become candidates of the closed-loop choice, the ensemble takes the chosen order)
+# regenerate the package's shipped Tampa assets (dataset, ROM chosen on the plant among the first-order
+# and the higher-order least-squares fits, its 16-member ensemble of the chosen order, fit report) from
+# EnergyPlus; DATA_ARGS adds generator options, e.g. DATA_ARGS=--fit-only (refit the shipped traces only)
 DATA_ARGS ?=
 data: install
-	$(PY) -m torchrl_bldg.generation.generate --shipped --ensemble 16 $(DATA_ARGS)
+	$(PY) -m torchrl_bldg.generation.generate --shipped --ensemble 16 --higher-orders $(DATA_ARGS)
 
 # main job on the embedded default building (shipped Tampa data + ROM), every stage tracked in MLflow,
 # for each training seed of SEEDS (default one: 0; `make reproduce SEEDS="0 1 2"` for intervals over
@@ -277,39 +277,22 @@ compute-curve: compute-curve-runs
 	$(PY) -m analysis.compute_curve $(CURVE)
 	$(PY) -m analysis.report --eval "$$($(PY) -c "import json; print(json.load(open('analysis/results.json'))['source']['eval_dir'])")"
 
-# which ROM structure controls the plant, and training on it (analysis/rom_orders.py): each order's
-# MPC-ROM on the plant over the closed-loop selection cases (July training days; writes the fitted ROMs
-# and a dataset folder per order to outputs/rom_orders/), then on the test days of Table III the MPC-ROM of
-# the first-order least-squares ROM and of each higher order (rows "MPC-ROM (ls)", "MPC-ROM (ls N,N)"), the
-# offset-free MPC on ORDERS_TRAIN's ROM (row "MPC-ROM-OF (ls N,N)"),
-# ES -> DPC fine-tuned on ORDERS_TRAIN's ROM from each seed's ES policy of ORDERS_ES (row
-# "ES->DPC (ls N,N)", nothing registered), evaluated on both plants and on its own ROM; then
-# analysis.merge_eval joins the rows to ORDERS_BASE (the committed evaluation) and the report and README
-# are regenerated. On 2 cores: about 4 min (structures) + 3 x 2 min (MPC-ROM rows) + ~8 min (MPC-ROM-OF on
-# the ROM trained on) + ~9 min per seed (DPC) + ~6 min (the learner on both plants and on its own ROM).
-ORDERS_SEEDS ?= 0 1 2
-ORDERS_TRAIN ?= ls-3-3
-ORDERS_ES ?= outputs/two_stage/reproduce-20261217-155226-s{seed}/es/policy_best
-ORDERS_BASE ?= $(EVAL)/reproduce-20261217-155226-final4
-ORDERS_OUT ?= $(EVAL)/reproduce-20261217-155226-final5
-ORDERS_TAG = $(subst -,,$(subst ls-,,$(ORDERS_TRAIN)))
+# which ROM structure controls the plant (analysis/rom_orders.py): each order's MPC-ROM on the plant over
+# the closed-loop selection cases (July training days; writes the fitted ROMs and a dataset folder per
+# order to outputs/rom_orders/), then on the test days of Table III the MPC-ROM of each ORDERS_MPC fit
+# (rows "MPC-ROM (ls)": the first-order least-squares ROM of the ROM criterion, "MPC-ROM (ls N,N)");
+# analysis.merge_eval joins the rows to ORDERS_BASE (the committed evaluation) as ORDERS_OUT, and the
+# report (its committed command, on ORDERS_OUT) and the README are regenerated. On 2 cores: about 4 min
+# (structures) + about 3 min per MPC-ROM row.
+ORDERS_MPC ?= ls ls-2-2
+ORDERS_BASE ?= $(EVAL)/reproduce-20261222-ls33-all
+ORDERS_OUT ?= $(EVAL)/reproduce-20261222-ls33-final
 rom-orders: install ipopt-or-ripopt
 	@set -e; set -x; name() { echo "$$1" | sed 's/-/ /; s/-/,/'; }; \
 	$(PY) -m analysis.rom_orders --workers 2; \
-	for r in ls ls-2-2 ls-3-3; do \
+	runs=; for r in $(ORDERS_MPC); do runs="$$runs $(EVAL)/orders-$$r"; \
 	  $(PY) recipes/evaluate.py --no-progress force=true run_name=orders-$$r plant=energyplus "controllers=[\"MPC-ROM ($$(name $$r))=mpc-rom\"]" mpc.rom=outputs/rom_orders/$$r.json backend.num_workers=2; done; \
-	$(PY) recipes/evaluate.py --no-progress force=true run_name=orders-of-$(ORDERS_TRAIN) plant=energyplus "controllers=[\"MPC-ROM-OF ($$(name $(ORDERS_TRAIN)))=mpc-rom-of\"]" mpc.rom=outputs/rom_orders/$(ORDERS_TRAIN).json backend.num_workers=2; \
-	for s in $(ORDERS_SEEDS); do d=outputs/dpc/orders-dpc$(ORDERS_TAG)-s$$s; \
-	  if grep -qs '"stopped": "completed"' $$d/summary.json; then echo "make: $$d completed, kept"; continue; fi; \
-	  res=; if [ -d $$d/checkpoints ]; then res="--resume $$d"; fi; \
-	  $(PY) recipes/dpc.py --no-progress $$res seed=$$s run_name=orders-dpc$(ORDERS_TAG)-s$$s init_policy=$$(echo '$(ORDERS_ES)' | sed "s/{seed}/$$s/") task.dataset=outputs/rom_orders/$(ORDERS_TRAIN) train.max_wall_time_s=1800 tracking.register_name=null; done; \
-	label="ES→DPC ($$(name $(ORDERS_TRAIN)))"; \
-	ctl=$$($(PY) -m torchrl_bldg.recipe.policies "$$label=outputs/dpc/orders-dpc$(ORDERS_TAG)-s{seed}" --seeds $(ORDERS_SEEDS)); \
-	$(PY) recipes/evaluate.py --no-progress force=true run_name=orders-dpc$(ORDERS_TAG) plant=both "controllers=$$ctl" backend.num_workers=2; \
-	ctl=$$($(PY) -m torchrl_bldg.recipe.policies "$$label=outputs/dpc/orders-dpc$(ORDERS_TAG)-s{seed}" --seeds $(ORDERS_SEEDS) --with "MPC-ROM ($$(name $(ORDERS_TRAIN)))=mpc-rom"); \
-	$(PY) recipes/evaluate.py --no-progress force=true run_name=orders-own$(ORDERS_TAG) plant=rom env.dataset=outputs/rom_orders/$(ORDERS_TRAIN) "controllers=$$ctl" backend.num_workers=2; \
-	$(PY) -m analysis.merge_eval --force $(ORDERS_BASE) $(EVAL)/orders-ls $(EVAL)/orders-ls-2-2 $(EVAL)/orders-ls-3-3 $(EVAL)/orders-of-$(ORDERS_TRAIN) $(EVAL)/orders-dpc$(ORDERS_TAG) --out $(ORDERS_OUT); \
+	$(PY) -m analysis.merge_eval --force $(ORDERS_BASE) $$runs --out $(ORDERS_OUT); \
 	cmd=$$(sed -n 3p analysis/report.md | sed 's/^Generated by `\([^`]*\)`.*/\1/' | sed 's#--eval [^ ]*#--eval $(ORDERS_OUT)#'); \
-	own=$(EVAL)/orders-own$(ORDERS_TAG); case "$$cmd" in *"$$own"*) ;; *--own-rom*) cmd=$$(echo "$$cmd" | sed "s#--own-rom#--own-rom $$own#");; *) cmd="$$cmd --own-rom $$own";; esac; \
 	$(PY) $${cmd#python }; \
 	$(PY) -m analysis.readme_tables

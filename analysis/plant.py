@@ -28,10 +28,6 @@ PLANT_GOALS = (
     ("≤ 0.90× MPC-ROM", "MPC-ROM", 0.90),
     ("no more than MPC-ROM-OF", "MPC-ROM-OF", 1.0),
     ("plant cost ≤ 1.10× its own ROM cost", PLANT_OVER_ROM, 1.10),
-    # the first goal with MPC-ROM on a ROM that meets the ROM criterion (at least as good on the plant as the
-    # least-squares ROM, and the free-run target): the (3,3) least-squares fit (`make rom-orders`)
-    ("≤ 0.90× MPC-ROM (ls 3,3), the MPC on a ROM that meets the ROM criterion", "MPC-ROM (ls 3,3)", 0.90),
-    ("no more than MPC-ROM-OF (ls 3,3), the offset-free MPC on that ROM", "MPC-ROM-OF (ls 3,3)", 1.0),
 )
 ROUND = re.compile(r"^ES→DPC \(refit (?P<k>[0-9]+)\)$")
 #: an MPC on the re-identified ROM of round k (``make reproduce``'s REFIT_MPC evaluation)
@@ -89,8 +85,7 @@ def plant_goal_sentences(res: dict, learners: tuple[str, ...]) -> list[str]:
             r, ci = _ratio(res, best, key, ref)
             if r is None:
                 what = "its ROM cost" if ref == PLANT_OVER_ROM else ref
-                hint = "; `make rom-orders` evaluates it" if STRUCTURE_MPC.match(str(ref)) else ""
-                lines.append(f"- {label} days, best learner ({best}) {goal} — **not measured** (needs {what}{hint}).")
+                lines.append(f"- {label} days, best learner ({best}) {goal} — **not measured** (needs {what}).")
                 continue
             verdict = goal_verdict(ci or r, upper=upper)
             miss = "" if verdict == "met" else f"; {100 * (r / upper - 1):+.1f} % against the goal"

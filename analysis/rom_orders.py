@@ -2,8 +2,8 @@
 least-squares ROM and the higher-order least-squares fits, on the EnergyPlus plant, on the July
 selection cases of the generator's closed-loop selection (never a test day).
 
-The generator measures the higher orders' free runs (they are candidates for ``rom.json`` only
-with ``--higher-orders``: the shipped ROM and every committed learner are first-order). MPC-ROM
+The generator measures the higher orders' free runs (they are candidates for ``rom.json`` with
+``--higher-orders``, which ``make data`` passes: the shipped Tampa ROM is the (3,3) fit). MPC-ROM
 plans with any order (:mod:`torchrl_bldg.building.rom_lagged`), so this runs each
 structure's MPC-ROM on the plant, with the cases, controller and scoring of
 :func:`torchrl_bldg.generation.selection.plant_costs`, and says whether a structure that meets
@@ -51,13 +51,17 @@ def parse_orders(items: list[str]) -> list[tuple[int, int]]:
 
 
 def candidates(ds, orders: list[tuple[int, int]]) -> dict[str, Any]:
-    """``{name: ARXParams}``: the shipped ROM, the first-order LS fit and the LS fit of each order."""
+    """``{name: ARXParams}``: the shipped ROM, the first-order LS fit and the LS fit of each order
+    (an order the shipped ROM already is, fitted by least squares, is that row: not fitted twice)."""
     from torchrl_bldg.building.rom import ARXParams
     from torchrl_bldg.generation.identify import fit_rom
 
     shipped = ARXParams.load(Path(ds.folder) / "rom.json")
-    out = {f"shipped ({shipped.metrics.get('method', '?')})": shipped, REFERENCE: fit_rom(ds, method="ls")[0]}
+    method = shipped.metrics.get("method", "?")
+    out = {f"shipped ({method})": shipped, REFERENCE: fit_rom(ds, method="ls")[0]}
     for na, nb in orders:
+        if method == f"ls-{na}-{nb}":
+            continue
         out[f"ls {na},{nb}"] = fit_rom(ds, na, nb, "ls")[0]
     return out
 

@@ -32,9 +32,6 @@ REFERENCES = {
     "ratio_to_mpc_rom": "MPC-ROM",
     "ratio_to_mpc_lin": "MPC-LIN",
     "ratio_to_mpc_rom_of": "MPC-ROM-OF",
-    # MPC-ROM with the (3,3) least-squares ROM, the structure that meets the ROM criterion (make rom-orders)
-    "ratio_to_mpc_rom_ls33": "MPC-ROM (ls 3,3)",
-    "ratio_to_mpc_rom_of_ls33": "MPC-ROM-OF (ls 3,3)",
 }
 #: results.json key of a learner's EnergyPlus cost over its own ROM cost (same seeds, same cases)
 PLANT_OVER_ROM = "ratio_energyplus_to_rom"

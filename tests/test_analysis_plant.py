@@ -32,11 +32,8 @@ def results():
 
 def test_best_learner_goal_verdicts_follow_the_intervals():
     lines = plant_goal_sentences(results(), ("ES→DPC", "ES→DPC (refit 1)"))
-    dr, nodr = lines[:5], lines[5:]
-    assert all("best learner (ES→DPC)" in s for s in lines)  # the lowest EnergyPlus mean on both day types
-    # the goal against MPC-ROM on the ROM that meets the ROM criterion: not evaluated here, and said so
-    assert "**not measured** (needs MPC-ROM (ls 3,3); `make rom-orders` evaluates it)" in dr[3]
-    assert "**not measured** (needs MPC-ROM-OF (ls 3,3); `make rom-orders` evaluates it)" in dr[4]
+    dr, nodr = lines[:3], lines[3:]
+    assert len(nodr) == 3 and all("best learner (ES→DPC)" in s for s in lines)  # lowest EnergyPlus mean, both
     assert "**met: 0.800× [0.760–0.840]**" in dr[0]  # ≤ 0.90× MPC-ROM: the whole interval inside
     assert "**undecided: 1.000× [0.970–1.040]**" in dr[1]  # vs MPC-ROM-OF: straddles 1
     assert "**not met: 1.250× [1.200–1.300]**; +13.6 % against the goal" in dr[2]  # ≤ 1.10× its ROM cost
@@ -166,3 +163,17 @@ def test_rom_orders_verdict_and_table():
     assert parse_orders(["2,2", "3, 1"]) == [(2, 2), (3, 1)] and rom_file_name("ls 3,3") == "ls-3-3.json"
     with pytest.raises(SystemExit, match="not 1,1"):
         parse_orders(["1,1"])
+
+
+def test_rom_orders_fits_an_order_the_shipped_rom_is_not_twice():
+    from analysis.rom_orders import candidates
+    from torchrl_bldg.data.dataset import BuildingDataset, load_rom
+
+    ds = BuildingDataset.default()
+    method = load_rom(ds.folder).metrics["method"]
+    if not method.startswith("ls-"):
+        pytest.skip(f"the shipped ROM is {method}, not a higher-order least-squares fit")
+    na, nb = (int(x) for x in method.split("-")[1:])
+    cands = candidates(ds, [(na, nb)])
+    assert set(cands) == {f"shipped ({method})", "ls"}  # the shipped row is the (na, nb) LS fit
+    assert (cands[f"shipped ({method})"].n_a, cands["ls"].n_a) == (na, 1)

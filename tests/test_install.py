@@ -252,7 +252,7 @@ def test_make_test_and_reproduce_install_ipopt_from_the_lock():
     assert "TORCHRL_BLDG_REQUIRE_IPOPT=1 python3 -m pytest" in dry.stdout
     assert re.search(r"^reproduce: install ipopt-or-ripopt$", text, re.M)
     assert re.search(
-        r"^python3 -m torchrl_bldg\.generation\.generate --shipped --ensemble 16\s*$",
+        r"^python3 -m torchrl_bldg\.generation\.generate --shipped --ensemble 16 --higher-orders\s*$",
         subprocess.run(["make", "-n", "-C", str(ROOT), "data", "PY=python3"], capture_output=True, text=True).stdout,
         re.M,
     )

@@ -387,7 +387,7 @@ def _parser() -> argparse.ArgumentParser:
         help="`--rom-method auto` also considers the higher-order least-squares ROMs ("
         + ", ".join(HIGHER_ORDER_METHODS)
         + "); the env, every MPC, the ensemble (least-squares members of that order) and the re-identification "
-        "take any order. Not the default yet: the shipped rom.json and every committed result are first-order",
+        "take any order. `make data` passes it: the shipped Tampa rom.json is the ls-3-3 fit it chooses",
     )
     ap.add_argument(
         "--select",

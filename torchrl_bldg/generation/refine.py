@@ -2,8 +2,8 @@
 
 A controller's own days on the plant are data the ROM should fit: :func:`refit_rom` adds closed-loop
 plant traces (one July *training* day each — never a test day) to the open-loop fit data of the
-dataset and refits the ROM by its own method: a first-order ROM by the output-error method the
-shipped first-order ROM uses (24-h free runs from each day's first state, on the July days of the
+dataset and refits the ROM by its own method: a first-order ROM by the output-error method of the
+first-order candidates (24-h free runs from each day's first state, on the July days of the
 excitation and rule-based runs plus the closed-loop days), a higher-order ROM by the least squares
 the higher orders are fitted with (:data:`~.identify.HIGHER_ORDER_METHODS`: the excitation run's
 July rows plus the closed-loop days' rows that have the order's history inside the trace); scored
