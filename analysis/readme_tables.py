@@ -416,10 +416,10 @@ def _bench(name: str, fn: Callable[[dict], str] | None = None, command: str | No
 
 GENERATORS: dict[str, dict[str, Any]] = {
     "env_throughput": _bench("env_throughput", gen_env_throughput),
-    "env_throughput_ls33": _bench(
-        "env_throughput_ls33",
-        lambda d: gen_env_throughput(d, "benchmarks/results/env_throughput_ls33.json"),
-        "python benchmarks/env_throughput.py --rom-order 3,3",
+    "env_throughput_ls11": _bench(
+        "env_throughput_ls11",
+        lambda d: gen_env_throughput(d, "benchmarks/results/env_throughput_ls11.json"),
+        "python benchmarks/env_throughput.py --rom-order 1,1",
     ),
     "mpc_solve_time": _bench("mpc_solve_time", gen_mpc_solve_time),
     "es_generation": _bench("es_generation", gen_es_generation),

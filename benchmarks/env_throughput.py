@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> dict:
     if order is not None:
         from torchrl_bldg.generation.identify import fit_rom
 
-        rom = fit_rom(ds, method=f"ls-{order[0]}-{order[1]}")[0]
+        rom = fit_rom(ds, order[0], order[1], "ls")[0]  # least squares of that order, 1,1 included
         data_tag += f", ls {order[0]},{order[1]} ROM"
     else:
         order = (rom.n_a, rom.n_b)

@@ -56,15 +56,17 @@ def test_benchmark_script_prints_table_and_json(capsys, tmp_path):
         assert result["rom_order"] == [rom.n_a, rom.n_b] and f"n_a = {rom.n_a}" in result["data"]
 
 
-def test_benchmark_on_a_higher_order_rom(capsys, tmp_path):
-    """``--rom-order 2,2`` runs the columns on the (2,2) least-squares ROM and says so in the JSON."""
+def test_benchmark_on_a_rom_of_another_order(capsys, tmp_path):
+    """``--rom-order N,M`` runs the columns on the (N,M) least-squares ROM, first order included, and
+    says so in the JSON."""
     import pytest
 
     mod = _module()
-    out = tmp_path / "r22.json"
-    argv = ["--sizes", "4", "--repeats", "1", "--gym-max-b", "0", "--ensemble", "2", "--rom-order", "2,2"]
-    result = mod.main([*argv, "--out", str(out)])
-    assert result["rom_order"] == [2, 2] and "ls 2,2 ROM" in result["data"]
-    assert result["results"][0]["lean_ens_sps"] > 0 and json.loads(out.read_text()) == result
+    for na, nb in ((2, 2), (1, 1)):
+        out = tmp_path / f"r{na}{nb}.json"
+        argv = ["--sizes", "4", "--repeats", "1", "--gym-max-b", "0", "--ensemble", "2", "--rom-order", f"{na},{nb}"]
+        result = mod.main([*argv, "--out", str(out)])
+        assert result["rom_order"] == [na, nb] and f"ls {na},{nb} ROM" in result["data"]
+        assert result["results"][0]["lean_ens_sps"] > 0 and json.loads(out.read_text()) == result
     with pytest.raises(SystemExit):
         mod.main(["--rom-order", "3"])
