@@ -189,8 +189,8 @@ set -x; \
 for s in $(SEEDS); do \
   if [ $(SEED_JOBS) -le 1 ]; then seed_stages $$s slow_status; continue; fi; \
   { set +x; } 2>/dev/null; while [ $$(n_bg) -ge $(SEED_JOBS) ]; do sleep $(POLL_S); seeds_check; slow_status; done; \
-  echo "make: training seed $$s in the background, log $(EVAL)/$(P_RUN)-train-s$$s.log"; \
-  ( set -ex; seed_stages $$s : ) >> $(EVAL)/$(P_RUN)-train-s$$s.log 2>&1 & seeds_bg="$$seeds_bg $$s:$$!"; \
+  echo "make: training seed $$s in the background, log $$(job_log $$s)"; \
+  ( set -ex; seed_stages $$s : ) >> $$(job_log $$s) 2>&1 & seeds_bg="$$seeds_bg $$s:$$!"; \
   set -x; \
 done; \
 if [ $(SEED_JOBS) -le 1 ]; then ablations slow_status; else \

@@ -54,13 +54,13 @@ def candidates(ds, orders: list[tuple[int, int]]) -> dict[str, Any]:
     """``{name: ARXParams}``: the shipped ROM, the first-order LS fit and the LS fit of each order
     (an order the shipped ROM already is, fitted by least squares, is that row: not fitted twice)."""
     from torchrl_bldg.building.rom import ARXParams
-    from torchrl_bldg.generation.identify import fit_rom
+    from torchrl_bldg.generation.identify import HIGHER_ORDER_METHODS, fit_rom, method_order
 
     shipped = ARXParams.load(Path(ds.folder) / "rom.json")
     method = shipped.metrics.get("method", "?")
     out = {f"shipped ({method})": shipped, REFERENCE: fit_rom(ds, method="ls")[0]}
     for na, nb in orders:
-        if method == f"ls-{na}-{nb}":
+        if method in HIGHER_ORDER_METHODS and method_order(method) == (na, nb):
             continue
         out[f"ls {na},{nb}"] = fit_rom(ds, na, nb, "ls")[0]
     return out

@@ -168,12 +168,13 @@ def test_rom_orders_verdict_and_table():
 def test_rom_orders_fits_an_order_the_shipped_rom_is_not_twice():
     from analysis.rom_orders import candidates
     from torchrl_bldg.data.dataset import BuildingDataset, load_rom
+    from torchrl_bldg.generation.identify import HIGHER_ORDER_METHODS, method_order
 
     ds = BuildingDataset.default()
     method = load_rom(ds.folder).metrics["method"]
-    if not method.startswith("ls-"):
+    if method not in HIGHER_ORDER_METHODS:
         pytest.skip(f"the shipped ROM is {method}, not a higher-order least-squares fit")
-    na, nb = (int(x) for x in method.split("-")[1:])
+    na, nb = method_order(method)
     cands = candidates(ds, [(na, nb)])
     assert set(cands) == {f"shipped ({method})", "ls"}  # the shipped row is the (na, nb) LS fit
     assert (cands[f"shipped ({method})"].n_a, cands["ls"].n_a) == (na, 1)
