@@ -34,6 +34,7 @@ import numpy as np
 
 from torchrl_bldg.cli import run_main
 
+from .ablations import md_section as ablations_section
 from .compute_curve import md_section
 from .plant import (
     md_rom_to_plant,
@@ -519,6 +520,9 @@ def build(
     curve = out / "compute_curve.json"  # python -m analysis.compute_curve (make compute-curve)
     if curve.is_file():
         L += md_section(json.loads(curve.read_text()), "figures/compute_curve.png")
+    ablations = out / "ablations.json"  # python -m analysis.ablations table
+    if ablations.is_file():
+        L += ablations_section(json.loads(ablations.read_text()))
     kmd = ev.folder / "kpis.md"
     if kmd.is_file():
         L += ["## KPIs (mean per day; K·h, kWh, kW, s)", "", kmd.read_text(), ""]

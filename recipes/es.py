@@ -26,7 +26,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py, as in TorchRL's sota-implementations
 from configs.schema import ESRecipeConfig  # noqa: E402  (types and ranges of every key; the values: configs/es.yaml)
-from utils import make_backend, make_env_factory, make_policy, make_validation, resolve_env_steps_offset  # noqa: E402
+from utils import (  # noqa: E402
+    es_config,
+    make_backend,
+    make_env_factory,
+    make_policy,
+    make_validation,
+    resolve_env_steps_offset,
+)
 
 from torchrl_bldg.es import OpenAIES  # noqa: E402
 from torchrl_bldg.recipe import RecipeRun, run_cli, training_main  # noqa: E402
@@ -46,7 +53,7 @@ def train(cfg: ESRecipeConfig, run_dir=None, resume=False, progress=True, stop_a
     killed, after this many generations of this call (tests, time slices)."""
     resolve_env_steps_offset(cfg)
     with RecipeRun("es", cfg, run_dir, resume, ckpt_format=CKPT_FORMAT) as run:
-        es = OpenAIES(make_policy(cfg, fresh=run.resumed), cfg.es)
+        es = OpenAIES(make_policy(cfg, fresh=run.resumed), es_config(cfg))
         if run.resumed:
             es.load_state_dict(run.state["es"])
         task_factory = make_env_factory(cfg.task, cfg.seed)

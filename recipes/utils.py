@@ -73,7 +73,9 @@ def load_init_policy(cfg: Any):
 
 def make_policy(cfg: Any, fresh: bool = False):
     """``cfg.init_policy`` when set (and not ``fresh``: a resume loads its checkpoint's weights),
-    else a new ``PolicyMLP(6, **cfg.policy)`` seeded with ``cfg.seed``."""
+    else a new ``PolicyMLP(6, **cfg.policy)`` seeded with ``cfg.seed`` whose output bias is the
+    initial action (``policy.init_action``: the box centre, or the rule-based controller's mean
+    normalized action on the validation days)."""
     from torchrl_bldg.modules import PolicyMLP
 
     if cfg.init_policy and not fresh:
@@ -85,7 +87,26 @@ def make_policy(cfg: Any, fresh: bool = False):
             )
         return policy
     p = cfg.policy
-    return PolicyMLP(out_dim=6, seed=int(cfg.seed), hidden=tuple(p.hidden), init=p.init, output_std=p.output_std)
+    policy = PolicyMLP(
+        out_dim=6, seed=int(cfg.seed), hidden=tuple(p.hidden), init=p.init, output_std=p.output_std, obs_norm=p.obs_norm
+    )
+    if p.init_action == "rule-based":  # start at the rule-based controller's mean action on the validation days
+        import torch
+
+        mean = make_validation(cfg.validation, make_env(cfg.task, cfg.seed)).rule_based_mean_action()
+        with torch.no_grad():
+            policy.layers[-1].bias.copy_(mean.clamp(-0.99, 0.99))
+    return policy
+
+
+def es_config(cfg: Any):
+    """``cfg.es`` with ``schedule_generations: 0`` read as the run's ``train.generations`` (the span
+    of a decaying lr / σ schedule; constant schedules keep 0, so a finished run can be extended)."""
+    from dataclasses import replace
+
+    if cfg.es.schedule_generations or (cfg.es.lr_schedule == cfg.es.sigma_schedule == "constant"):
+        return cfg.es
+    return replace(cfg.es, schedule_generations=int(cfg.train.generations))
 
 
 def resolve_env_steps_offset(cfg: Any) -> int:

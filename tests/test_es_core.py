@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_bldg.es import ESConfig, OpenAIES, centered_ranks
-from torchrl_bldg.es.adam import TensorDictAdam
+from torchrl_bldg.es.optim import TensorDictAdam
 from torchrl_bldg.es.population import dense_forward, loop_forward, lowrank_forward, perturbed_params
 from torchrl_bldg.es.tasks import TrackingTask, quadratic_fitness
 from torchrl_bldg.modules import PolicyMLP

@@ -59,15 +59,20 @@ def assert_same_run(a: dict, b: dict) -> None:
     assert a["run"]["env_steps"] == b["run"]["env_steps"]
     for k, v in a["es"]["policy"].items():
         assert torch.equal(v, b["es"]["policy"][k]), k
-    for name in ("m", "v"):
+    for name in ("m", "v") if a["es"]["optimizer"].get("kind", "adam") == "adam" else ("v",):
         for k, v in a["es"]["optimizer"][name].items():
             assert torch.equal(v, b["es"]["optimizer"][name][k]), (name, k)
     assert a["es"]["optimizer"]["t"] == b["es"]["optimizer"]["t"]
 
 
-def test_in_process_interrupt_and_resume_is_exact(tmp_path):
-    full = es_recipe.train(toy_cfg(tmp_path, "run_name=full"), progress=False)
-    part_cfg = toy_cfg(tmp_path, "run_name=part")
+@pytest.mark.parametrize(
+    "variant",
+    [[], ["es.optimizer=sgd", "es.lr=0.5", "es.lr_schedule=cosine", "es.sigma_schedule=linear"]],
+    ids=["adam", "sgd-schedules"],
+)
+def test_in_process_interrupt_and_resume_is_exact(tmp_path, variant):
+    full = es_recipe.train(toy_cfg(tmp_path, "run_name=full", *variant), progress=False)
+    part_cfg = toy_cfg(tmp_path, "run_name=part", *variant)
     s1 = es_recipe.train(part_cfg, stop_after=3, progress=False)
     assert s1["stopped"] == "stop_after" and s1["generation"] == 3
     # resumes from the generation-2 checkpoint (generation 3 was lost, as in a kill)

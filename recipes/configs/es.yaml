@@ -20,6 +20,8 @@ policy:                     # the shared MLP [108, 256, 128, 128, 64, 64, 32, 16
   hidden: [256, 128, 128, 64, 64, 32, 16]
   init: normc               # RLlib ES init: unit-norm rows, output rows of norm output_std, zero biases
   output_std: 0.01
+  init_action: center       # the initial action (output bias): center (of the action box) | rule-based (its mean action on the validation days)
+  obs_norm: false           # true: a running observation normalizer (RLlib MeanStdFilter) before the first layer, set from every observation the population saw (local backend)
 
 es:
   population_size: 128      # members per generation (paper: 683 workers); ceil(P/2) antithetic pairs
@@ -27,12 +29,19 @@ es:
   sigma: 0.02               # perturbation scale
   lr: 0.01                  # Adam step size alpha_1 (fine-tuning ablation: 5e-6, 1e-5, 1e-6)
   l2_coeff: 0.005           # L2 weight decay (RLlib default)
+  optimizer: adam           # adam (RLlib ES) | sgd (SGD with momentum, OpenAI-ES)
+  momentum: 0.9             # sgd only
   adam_beta1: 0.9
   adam_beta2: 0.999
   adam_eps: 1.0e-8
+  lr_schedule: constant     # constant | linear | cosine: decay from lr to lr_final x lr over schedule_generations
+  lr_final: 0.1
+  sigma_schedule: constant  # constant | linear | cosine: the same for sigma
+  sigma_final: 0.5
+  schedule_generations: 0   # generations a schedule spans; 0: train.generations
   perturbation: lowrank     # lowrank (rank-r factors per layer, fused vmap path) | dense (iid Gaussian)
   rank: 1
-  fitness_shaping: centered_rank  # centered_rank | none
+  fitness_shaping: centered_rank  # centered_rank (over the population) | pair_rank (signed ranks of the pair differences) | none
   seed: ${seed}             # noise and training cases derive from it (the run's seed)
 
 train:

@@ -12,9 +12,22 @@ One generation ``g``:
 4. fitness shaping (centered ranks over the whole population), per-pair coefficients
    ``c_k = w_{2k} - w_{2k+1}``, ``ĝ = Σ_k c_k ε_k / P`` (RLlib/OpenAI convention: divided
    by the number of members, not by σ; the search-gradient estimate of ``∇J`` is ``ĝ/σ``);
-5. Adam step on ``-ĝ + λ θ`` (L2 weight decay ``λ = l2_coeff``), ``g ← g + 1``.
+   ``fitness_shaping="pair_rank"`` ranks the pair differences instead (see :func:`.shaping.pair_ranks`);
+5. Adam (or SGD with momentum, ``optimizer="sgd"``) step on ``-ĝ + λ θ`` (L2 weight decay
+   ``λ = l2_coeff``), ``g ← g + 1``.
 
-The algorithm state is ``(θ, Adam m, v, t, g)`` plus the fitness of the last update; every
+The step size and σ may follow a schedule over ``schedule_generations`` (``lr_schedule``,
+``sigma_schedule``: constant, linear or cosine decay to a fraction of the start value); both are
+functions of ``g`` only. Each update also reports the gradient's signal-to-noise: the spread of
+fitness between the two members of a pair (the perturbation's effect, on the same days) against
+the spread of the pair means (the days' effect), ``es/snr``.
+
+With a running observation normalizer in the policy (``PolicyMLP(obs_norm=True)``, RLlib's
+MeanStdFilter) every observation a generation's population saw enters running sums, and after the
+update the policy's ``obs_mean`` / ``obs_std`` become their mean and standard deviation (floored at
+:data:`OBS_STD_FLOOR`); the sums are part of the state. Local backend only.
+
+The algorithm state is ``(θ, optimizer moments, t, g)`` plus the fitness of the last update; every
 random draw is a function of ``(seed, g, index)``, so a checkpoint of that state resumes a
 run exactly, and any process can evaluate any slice of pairs (the Ray backend).
 """
@@ -24,15 +37,15 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
 from ..modules.policy import PolicyMLP
-from .adam import TensorDictAdam
 from .noise import NoiseLayout, cases_generator, pair_seeds
+from .optim import TensorDictAdam, TensorDictSGD
 from .population import (
     member_noise,
     member_range,
@@ -41,9 +54,11 @@ from .population import (
     population_policy,
     weighted_noise_sum,
 )
-from .shaping import shape_fitness
+from .shaping import pair_ranks, shape_fitness
 
 STATE_FORMAT = "torchrl_bldg.es/1"
+#: smallest standard deviation of the running observation normalizer (in the env's normalized units)
+OBS_STD_FLOOR = 0.01
 
 
 @runtime_checkable
@@ -71,12 +86,21 @@ class ESConfig:
         population_size: members per generation ``P`` (paper: 683 workers); pairs = ``ceil(P/2)``.
         episodes_per_member: episodes ``E`` per member per generation (fitness = their mean return).
         sigma: perturbation scale σ (parameter units).
-        lr: Adam step size α1 (paper 1e-2; fine-tuning ablation 5e-6, 1e-5, 1e-6).
+        lr: step size α1 (paper 1e-2; fine-tuning ablation 5e-6, 1e-5, 1e-6).
         l2_coeff: L2 weight decay λ (RLlib default 0.005).
+        optimizer: ``"adam"`` (RLlib ES) or ``"sgd"`` (SGD with momentum, OpenAI-ES).
+        momentum: SGD momentum μ (OpenAI-ES 0.9).
         adam_beta1, adam_beta2, adam_eps: Adam constants.
+        lr_schedule, sigma_schedule: ``"constant"``, ``"linear"`` or ``"cosine"`` decay from
+            ``lr`` / ``sigma`` at generation 0 to ``lr_final`` / ``sigma_final`` times it at
+            ``schedule_generations`` (held there after).
+        lr_final, sigma_final: the end value as a fraction of the start value, in (0, 1].
+        schedule_generations: generations a decaying schedule spans (the recipes set it to
+            ``train.generations``); 0 = no schedule (only allowed with constant schedules).
         perturbation: ``"lowrank"`` (default; see :mod:`.noise`) or ``"dense"`` (i.i.d. Gaussian).
         rank: rank ``r`` of the lowrank perturbation of each layer.
-        fitness_shaping: ``"centered_rank"`` or ``"none"``.
+        fitness_shaping: ``"centered_rank"`` (ranks over the population), ``"pair_rank"``
+            (signed ranks of the antithetic pair differences) or ``"none"``.
         seed: run seed (noise and training cases derive from it).
     """
 
@@ -88,6 +112,13 @@ class ESConfig:
     adam_beta1: float = 0.9
     adam_beta2: float = 0.999
     adam_eps: float = 1e-8
+    optimizer: str = "adam"
+    momentum: float = 0.9
+    lr_schedule: str = "constant"
+    lr_final: float = 0.1
+    sigma_schedule: str = "constant"
+    sigma_final: float = 0.5
+    schedule_generations: int = 0
     perturbation: str = "lowrank"
     rank: int = 1
     fitness_shaping: str = "centered_rank"
@@ -111,8 +142,45 @@ class ESConfig:
             raise ValueError(f"perturbation={self.perturbation!r}: use 'lowrank' or 'dense'")
         if self.rank < 1:
             raise ValueError(f"rank={self.rank}: must be >= 1")
-        if self.fitness_shaping not in ("centered_rank", "none"):
-            raise ValueError(f"fitness_shaping={self.fitness_shaping!r}: use 'centered_rank' or 'none'")
+        if self.fitness_shaping not in SHAPINGS:
+            raise ValueError(f"fitness_shaping={self.fitness_shaping!r}: use one of {', '.join(SHAPINGS)}")
+        if self.optimizer not in ("adam", "sgd"):
+            raise ValueError(f"optimizer={self.optimizer!r}: use 'adam' or 'sgd'")
+        if not 0 <= self.momentum < 1:
+            raise ValueError(f"momentum={self.momentum}: must be in [0, 1)")
+        for k in ("lr", "sigma"):
+            sched, final = getattr(self, f"{k}_schedule"), getattr(self, f"{k}_final")
+            if sched not in SCHEDULES:
+                raise ValueError(f"{k}_schedule={sched!r}: use one of {', '.join(SCHEDULES)}")
+            if not 0 < final <= 1:
+                raise ValueError(f"{k}_final={final}: must be in (0, 1] (a fraction of {k})")
+        if self.schedule_generations < 0:
+            raise ValueError(f"schedule_generations={self.schedule_generations}: must be >= 0")
+
+    def lr_at(self, generation: int) -> float:
+        """Step size of the update that ends ``generation``."""
+        return scheduled(self.lr, self.lr_schedule, self.lr_final, generation, self.schedule_generations)
+
+    def sigma_at(self, generation: int) -> float:
+        """Perturbation scale of ``generation``'s members."""
+        return scheduled(self.sigma, self.sigma_schedule, self.sigma_final, generation, self.schedule_generations)
+
+
+SCHEDULES = ("constant", "linear", "cosine")
+SHAPINGS = ("centered_rank", "pair_rank", "none")
+
+
+def scheduled(start: float, schedule: str, final: float, generation: int, span: int) -> float:
+    """``start`` decayed to ``final · start`` over ``span`` generations (then held)."""
+    if schedule == "constant":
+        return float(start)
+    if span < 1:
+        raise ValueError(f"a {schedule!r} schedule needs schedule_generations >= 1 (the generations it spans)")
+    frac = min(max(generation, 0) / span, 1.0)
+    end = start * final
+    if schedule == "linear":
+        return float(start + (end - start) * frac)
+    return float(end + (start - end) * 0.5 * (1.0 + math.cos(math.pi * frac)))
 
 
 @dataclass
@@ -164,11 +232,35 @@ class OpenAIES:
     """
 
     def __init__(self, policy: PolicyMLP, config: ESConfig) -> None:
+        for k in ("lr", "sigma"):
+            if getattr(config, f"{k}_schedule") != "constant" and config.schedule_generations < 1:
+                raise ValueError(
+                    f"es.{k}_schedule={getattr(config, f'{k}_schedule')!r} needs es.schedule_generations >= 1 "
+                    "(the generations the schedule spans)"
+                )
         self.policy = policy.requires_grad_(False)
         self.config = config
         self.layout = NoiseLayout(config.perturbation, int(config.rank), tuple(policy.layer_shapes()))
+        # the centre θ: the policy's parameters (a live view); a normalizer's buffers are not searched
         self.center: TensorDictBase = TensorDict.from_module(policy)
-        self.optimizer = TensorDictAdam(self.center, config.lr, config.adam_beta1, config.adam_beta2, config.adam_eps)
+        if policy.obs_norm:
+            self.center = self.center.exclude("obs_mean", "obs_std")
+            zeros = torch.zeros(policy.obs_dim, dtype=torch.float64)
+            #: running sums of the observations seen: count, Σx, Σx² (float64)
+            self.obs_stats: dict[str, torch.Tensor] | None = {
+                "count": zeros[:1].clone(),
+                "sum": zeros,
+                "sumsq": zeros.clone(),
+            }
+        else:
+            self.obs_stats = None
+        self._pending_obs: list[torch.Tensor] = []
+        if config.optimizer == "sgd":
+            self.optimizer = TensorDictSGD(self.center, config.lr, config.momentum)
+        else:
+            self.optimizer = TensorDictAdam(
+                self.center, config.lr, config.adam_beta1, config.adam_beta2, config.adam_eps
+            )
         self.generation: int = 0
         self.n_pairs: int = num_pairs(config.population_size)
         #: fitness ``(P,)`` used by the most recent update (what a replica needs to follow it)
@@ -201,7 +293,7 @@ class OpenAIES:
         """Explicit member parameters ``θ ± σ ε`` (batch ``[M]``, structure of ``self.center``)."""
         g = self.generation if generation is None else generation
         lo, hi = pair_range if pair_range is not None else (0, self.n_pairs)
-        return perturbed_params(self.center, self.member_noise(g, lo, hi), self.layout, self.config.sigma)
+        return perturbed_params(self.center, self.member_noise(g, lo, hi), self.layout, self.config.sigma_at(g))
 
     def generation_cases(self, task: EpisodicTask, generation: int) -> TensorDictBase:
         """All training cases of ``generation``: batch ``[n_pairs · E]``, pair-major."""
@@ -234,12 +326,45 @@ class OpenAIES:
         e = self.episodes_per_member
         noise = self.member_noise(g, lo, hi)
         cases = self.member_cases(self.generation_cases(task, g), members)
-        act = population_policy(self.policy, noise, self.layout, self.config.sigma, e, path or self.default_path())
+        sigma = self.config.sigma_at(g)
+        act = population_policy(self.policy, noise, self.layout, sigma, e, path or self.default_path())
+        if self.obs_stats is not None:
+            act = self._recording(act)
         with torch.no_grad():
             episodes = task.evaluate_policy(act, cases)
         ret = episodes.get("return").reshape(len(members), e).to(torch.float32)
         steps = int(getattr(task, "episode_steps", 288))
         return PopulationResult(g, members, ret.mean(1), episodes, len(members) * e * steps)
+
+    def _recording(self, act: Callable[[torch.Tensor], torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
+        """``act`` that also adds each observation batch's count, Σx, Σx² to this generation's pending sums."""
+        pending = torch.zeros(3, self.policy.obs_dim, dtype=torch.float64)
+        self._pending_obs = [pending]
+
+        def recording(obs: torch.Tensor) -> torch.Tensor:
+            x = obs.detach().reshape(-1, obs.shape[-1]).double()
+            pending[0] += x.shape[0]
+            pending[1] += x.sum(0)
+            pending[2] += (x * x).sum(0)
+            return act(obs)
+
+        return recording
+
+    def _fold_observations(self) -> None:
+        """Add the pending observation sums to the running ones and set the policy's normalizer."""
+        st = self.obs_stats
+        for pending in self._pending_obs:
+            st["count"] += pending[0, 0]
+            st["sum"] += pending[1]
+            st["sumsq"] += pending[2]
+        self._pending_obs = []
+        n = float(st["count"][0])
+        if n < 2:
+            return
+        mean = st["sum"] / n
+        var = (st["sumsq"] / n - mean * mean).clamp_min(0.0)
+        self.policy.obs_mean.copy_(mean.to(self.policy.obs_mean.dtype))
+        self.policy.obs_std.copy_(var.sqrt().clamp_min(OBS_STD_FLOOR).to(self.policy.obs_std.dtype))
 
     def evaluate_params(
         self,
@@ -260,7 +385,12 @@ class OpenAIES:
         p = self.population_size
         if fitness.shape != (p,):
             raise ValueError(f"fitness must have shape ({p},), got {tuple(fitness.shape)}")
-        w = shape_fitness(fitness.detach().to(torch.float32).cpu(), self.config.fitness_shaping)
+        fitness = fitness.detach().to(torch.float32).cpu()
+        if self.config.fitness_shaping == "pair_rank":
+            c = torch.zeros(self.n_pairs)
+            c[: p // 2] = pair_ranks(fitness[0 : p - p % 2 : 2] - fitness[1 : p - p % 2 : 2])
+            return c
+        w = shape_fitness(fitness, self.config.fitness_shaping)
         pos = w[0::2]
         neg = torch.zeros_like(pos)
         neg[: p // 2] = w[1::2]
@@ -278,23 +408,30 @@ class OpenAIES:
         With ``fitness_shaping="none"`` this is the plain antithetic estimator
         ``(1/P) Σ_k (F_k⁺ - F_k⁻) ε_k / σ`` — unbiased for the smoothed objective.
         """
-        s = self.noise_weighted_sum(fitness, generation)
-        return s * (1.0 / (self.population_size * self.config.sigma))
+        g = self.generation if generation is None else generation
+        s = self.noise_weighted_sum(fitness, g)
+        return s * (1.0 / (self.population_size * self.config.sigma_at(g)))
 
     @torch.no_grad()
     def update(self, fitness: torch.Tensor) -> dict[str, float]:
         """One ES step from the fitness ``(P,)`` of the current generation; advances ``generation``.
 
         Returns scalar statistics: fitness mean/std/min/max, ``grad_norm`` (of ``ĝ``),
-        ``step_norm`` (‖Δθ‖), ``param_norm`` (‖θ‖) and ``update_ratio`` (‖Δθ‖/‖θ‖).
+        ``step_norm`` (‖Δθ‖), ``param_norm`` (‖θ‖), ``update_ratio`` (‖Δθ‖/‖θ‖), the
+        generation's ``lr`` and ``sigma``, and the signal-to-noise of :func:`pair_spread`
+        (``member_spread``, ``day_spread``, ``snr``).
         """
         fitness = fitness.detach().to(torch.float32).cpu()
+        self.optimizer.lr = self.config.lr_at(self.generation)
+        sigma = self.config.sigma_at(self.generation)
         g_sum = self.noise_weighted_sum(fitness)
         ghat = g_sum * (1.0 / self.population_size)
         grad = ghat * (-1.0)
         if self.config.l2_coeff > 0:
             grad = grad + self.center.detach() * self.config.l2_coeff
         step = self.optimizer.step(self.center, grad)
+        if self.obs_stats is not None:
+            self._fold_observations()
         self.generation += 1
         self.last_fitness = fitness.clone()
         p_norm = _td_norm(self.center)
@@ -308,6 +445,9 @@ class OpenAIES:
             "step_norm": s_norm,
             "param_norm": p_norm,
             "update_ratio": s_norm / max(p_norm, 1e-12),
+            "lr": self.optimizer.lr,
+            "sigma": sigma,
+            **pair_spread(fitness),
         }
 
     def step(self, task: EpisodicTask) -> tuple[PopulationResult, dict[str, float]]:
@@ -329,6 +469,7 @@ class OpenAIES:
             "optimizer": self.optimizer.state_dict(),
             "config": asdict(self.config),
             "last_fitness": None if self.last_fitness is None else self.last_fitness.clone(),
+            "obs_stats": None if self.obs_stats is None else {k: v.clone() for k, v in self.obs_stats.items()},
         }
 
     def load_state_dict(self, state: dict[str, Any], lr: float | None = None) -> None:
@@ -336,25 +477,77 @@ class OpenAIES:
         if state.get("format") != STATE_FORMAT:
             raise ValueError(f"not an ES state (format {state.get('format')!r}, expected {STATE_FORMAT!r})")
         saved = state["config"]
-        for key in ("population_size", "episodes_per_member", "perturbation", "rank", "seed", "sigma"):
-            if saved.get(key) != getattr(self.config, key):
-                raise ValueError(f"ES state has {key}={saved.get(key)!r}, this run has {getattr(self.config, key)!r}")
+        for key in (
+            "population_size",
+            "episodes_per_member",
+            "perturbation",
+            "rank",
+            "seed",
+            "sigma",
+            "sigma_schedule",
+            "sigma_final",
+            "schedule_generations",
+            "optimizer",
+        ):
+            # states written before schedules and SGD existed hold the defaults of those keys
+            if saved.get(key, asdict(ESConfig())[key]) != getattr(self.config, key):
+                hint = (
+                    f" (a decaying schedule spans the run it was started with: pass es.schedule_generations="
+                    f"{saved.get(key)} to continue it)"
+                    if key == "schedule_generations"
+                    else ""
+                )
+                raise ValueError(
+                    f"ES state has {key}={saved.get(key)!r}, this run has {getattr(self.config, key)!r}{hint}"
+                )
+        saved_stats = state.get("obs_stats")
+        if (saved_stats is None) != (self.obs_stats is None):
+            raise ValueError(
+                f"ES state {'has' if saved_stats is not None else 'has no'} running observation statistics, "
+                f"this run's policy {'has' if self.obs_stats is not None else 'has no'} normalizer (policy.obs_norm)"
+            )
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"], lr=lr)
+        if lr is not None:
+            self.config = replace(self.config, lr=float(lr))
         self.generation = int(state["generation"])
         lf = state.get("last_fitness")
         self.last_fitness = None if lf is None else lf.clone()
+        if saved_stats is not None:
+            self.obs_stats = {k: v.clone() for k, v in saved_stats.items()}
+        self._pending_obs = []
 
     def fingerprint(self) -> str:
         """Hash of the exact bits of (θ, Adam m, v, t, generation): equal iff two replicas agree."""
         h = hashlib.blake2b(digest_size=16)
         h.update(f"{self.generation}/{self.optimizer.t}".encode())
-        for td in (self.center, self.optimizer.m, self.optimizer.v):
+        tds = [self.center, *self.optimizer.moments()]
+        if self.obs_stats is not None:
+            tds.append(TensorDict(self.obs_stats, []))
+        for td in tds:
             for key in sorted(td.keys(True, True)):
                 t = td.get(key).detach().contiguous()
                 h.update("/".join(key).encode())
                 h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
         return h.hexdigest()
+
+
+def pair_spread(fitness: torch.Tensor) -> dict[str, float]:
+    """The search gradient's signal-to-noise from one generation's fitness ``(P,)``.
+
+    Over the complete antithetic pairs ``k``: ``member_spread`` = RMS of ``(F⁺_k - F⁻_k)/2``
+    (the perturbation's effect: both members ran the same days), ``day_spread`` = std of the
+    pair means ``(F⁺_k + F⁻_k)/2`` (mostly the effect of the pairs' different days), and
+    ``snr = member_spread / day_spread``. A small ``snr`` means centered ranks over the whole
+    population mostly rank days, not perturbations.
+    """
+    k = fitness.numel() // 2
+    if k < 2:
+        return {"member_spread": 0.0, "day_spread": 0.0, "snr": 0.0}
+    f = fitness[: 2 * k].double()
+    half_diff, mean = (f[0::2] - f[1::2]) / 2, (f[0::2] + f[1::2]) / 2
+    member, day = float(half_diff.square().mean().sqrt()), float(mean.std())
+    return {"member_spread": member, "day_spread": day, "snr": member / day if day > 0 else math.inf}
 
 
 def _td_norm(td: TensorDictBase) -> float:

@@ -205,6 +205,8 @@ class RayBackend:
 
         if num_actors < 1:
             raise ValueError("num_actors must be >= 1")
+        if es.obs_stats is not None:  # the actors' observations would have to reach the driver's running sums
+            raise ValueError("policy.obs_norm=true (a running observation normalizer) runs on backend.name=local only")
         self._ray = ray
         self._owns_ray = False
         if not ray.is_initialized():

@@ -1,4 +1,4 @@
-"""Fitness shaping (Salimans et al. 2017, §2.1; RLlib ``compute_centered_ranks``)."""
+"""Fitness shaping (Salimans et al. 2017, §2.1; RLlib ``compute_centered_ranks``) and signed pair ranks."""
 
 from __future__ import annotations
 
@@ -32,6 +32,29 @@ def centered_ranks(x: torch.Tensor) -> torch.Tensor:
     ranks = torch.empty(n, dtype=torch.float64, device=x.device)
     ranks[order] = torch.arange(n, dtype=torch.float64, device=x.device)
     return (ranks / (n - 1) - 0.5).to(dtype).reshape(x.shape)
+
+
+def pair_ranks(diff: torch.Tensor) -> torch.Tensor:
+    """Signed ranks of antithetic pair differences ``d_k = F⁺_k - F⁻_k``, in ``[-0.5, 0.5]``.
+
+    ``c_k = sign(d_k) · (r_k + 1) / (2K)`` with ``r_k`` the rank of ``|d_k|`` among the ``K``
+    pairs (stable ties): odd (``d → -d`` gives ``c → -c``), zero for a tie within a pair, and
+    invariant to a positive affine change of the fitness. Unlike centered ranks over the whole
+    population, days that differ between pairs do not enter: each pair is compared on its own
+    days only (a pair is scored on shared days, PROBLEM.md §4), and the pairs with the largest
+    effect weigh most.
+    """
+    diff = diff.reshape(-1).double()
+    n = diff.numel()
+    if n == 0:
+        return torch.zeros(0, dtype=torch.float32)
+    if not torch.isfinite(diff).all():
+        bad = torch.nonzero(~torch.isfinite(diff)).flatten()[:8].tolist()
+        raise ValueError(f"non-finite fitness difference at pairs {bad}: cannot rank")
+    order = torch.argsort(diff.abs(), stable=True)
+    ranks = torch.empty(n, dtype=torch.float64)
+    ranks[order] = torch.arange(n, dtype=torch.float64)
+    return (torch.sign(diff) * (ranks + 1) / (2 * n)).to(torch.float32)
 
 
 def shape_fitness(fitness: torch.Tensor, method: str = "centered_rank") -> torch.Tensor:

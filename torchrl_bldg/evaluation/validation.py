@@ -135,11 +135,7 @@ class Validation:
             }
         return m
 
-    def rule_based(self) -> dict[str, float] | None:
-        """Rule-based controller (PROBLEM.md §6) on the same cases, through the one controller/policy
-        loop of the evaluation (:func:`torchrl_bldg.evaluation.rollout.rollout`; building only)."""
-        if self.specs is None:
-            return None
+    def _rule_based_results(self):
         from ..control.rule_based import RuleBasedController
         from ..envs import BuildingEnv
         from .rollout import ControllerActor, rollout
@@ -147,6 +143,25 @@ class Validation:
         env = BuildingEnv(
             len(self.specs), mode="eval", cases=self.specs, dataset=self.task.dataset, rom=self.task.rom_params
         )
-        results = rollout(env, ControllerActor(RuleBasedController()), self.specs)
+        return rollout(env, ControllerActor(RuleBasedController()), self.specs)
+
+    def rule_based_mean_action(self) -> torch.Tensor:
+        """``(6,)`` normalized action of the rule-based controller averaged over every step of these
+        cases (the operating point ``policy.init_action=rule-based`` starts a policy at; building only)."""
+        if self.specs is None:
+            raise ValueError("policy.init_action=rule-based needs the building task (the rule-based controller)")
+        from ..building.actions import to_normalized
+        from ..building.constants import N_ZONES
+
+        cols = [f"m_dot_{i}" for i in range(1, N_ZONES + 1)] + ["T_da"]
+        acts = torch.cat([torch.tensor(r.trace[cols].to_numpy()) for r in self._rule_based_results()])
+        return to_normalized(acts).mean(0).to(torch.float32)
+
+    def rule_based(self) -> dict[str, float] | None:
+        """Rule-based controller (PROBLEM.md §6) on the same cases, through the one controller/policy
+        loop of the evaluation (:func:`torchrl_bldg.evaluation.rollout.rollout`; building only)."""
+        if self.specs is None:
+            return None
+        results = self._rule_based_results()
         sums = {k: torch.tensor([float(r.totals[k]) for r in results], dtype=torch.float64) for k in METRIC_KEYS}
         return self.metrics(TensorDict(sums, batch_size=[len(self.specs)]))

@@ -12,6 +12,12 @@
 Every instance has the same parameter names (``layers.0 … layers.7``), so ES → PPO
 transfer is a copy of ``layers.0..6`` plus rows ``0:6`` of ``layers.7`` (:func:`copy_es_weights`).
 
+``obs_norm=True`` adds a running observation normalizer in front of the first layer (RLlib
+ES's ``MeanStdFilter``): buffers ``obs_mean`` / ``obs_std`` (not parameters: ES does not perturb
+them), ``x → clamp((x - obs_mean) / obs_std, ±OBS_NORM_CLIP)``; ES sets them from the running
+statistics of every observation its population saw (:class:`torchrl_bldg.es.core.OpenAIES`).
+They start at 0 / 1, so a fresh normalized policy is the plain one.
+
 The class also carries the *fused low-rank perturbed* forward used by the ES population
 (:meth:`PolicyMLP.perturbed_forward`): for a member with per-layer factors ``U, V, v`` the
 layer computes ``h Wᵀ + b + (h V + v) Uᵀ`` with the *shared* center weights ``W, b``,
@@ -38,6 +44,8 @@ HIDDEN_SIZES: tuple[int, ...] = (256, 128, 128, 64, 64, 32, 16)
 OBS_DIM: int = 108
 #: normalized action size
 ACTION_DIM: int = C.ACTION_DIM
+#: bound of a running-normalized input (RLlib's MeanStdFilter clips at 10)
+OBS_NORM_CLIP: float = 5.0
 
 
 @dataclass
@@ -49,6 +57,8 @@ class PolicyConfig:
     )  # hidden widths (paper: 256,128,128,64,64,32,16)
     init: str = "normc"  # normc (RLlib ES: unit-norm rows, output rows of norm output_std, zero biases) | torch
     output_std: float = 0.01  # row norm of the output layer (small: start near the middle of the action box)
+    obs_norm: bool = False  # a running observation normalizer (MeanStdFilter) before the first layer (ES only)
+    init_action: str = "center"  # initial action (the output bias): center (of the box) | rule-based (its mean action)
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -57,6 +67,8 @@ class PolicyConfig:
             raise ValueError(f"init={self.init!r}: use 'normc' or 'torch'")
         if not self.output_std > 0:
             raise ValueError(f"output_std={self.output_std}: must be > 0")
+        if self.init_action not in ("center", "rule-based"):
+            raise ValueError(f"init_action={self.init_action!r}: use 'center' or 'rule-based'")
 
 
 def normc_(weight: torch.Tensor, std: float, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -86,6 +98,8 @@ class PolicyMLP(nn.Module):
             middle of the action box).
         seed: if given, the initialization uses its own generator (reproducible without
             touching the global RNG).
+        obs_norm: a running observation normalizer before the first layer (buffers
+            ``obs_mean``, ``obs_std``; see the module docstring).
 
     Shapes: ``forward(x)``: ``(..., obs_dim) → (..., out_dim)``.
     """
@@ -98,6 +112,7 @@ class PolicyMLP(nn.Module):
         init: str = "normc",
         output_std: float = 0.01,
         seed: int | None = None,
+        obs_norm: bool = False,
     ) -> None:
         super().__init__()
         if out_dim < 1 or obs_dim < 1 or any(h < 1 for h in hidden):
@@ -109,6 +124,10 @@ class PolicyMLP(nn.Module):
         self.hidden = tuple(int(h) for h in hidden)
         self.init = init
         self.output_std = float(output_std)
+        self.obs_norm = bool(obs_norm)
+        if self.obs_norm:
+            self.register_buffer("obs_mean", torch.zeros(self.obs_dim))
+            self.register_buffer("obs_std", torch.ones(self.obs_dim))
         sizes = (self.obs_dim, *self.hidden, self.out_dim)
         if seed is None:
             self._build(sizes, None)
@@ -125,8 +144,15 @@ class PolicyMLP(nn.Module):
                 nn.init.zeros_(lin.bias)
 
     # ------------------------------------------------------------------ plain forward
+    def normalize_input(self, x: torch.Tensor) -> torch.Tensor:
+        """The running normalizer (``obs_norm``) or ``x`` itself."""
+        if not self.obs_norm:
+            return x
+        return ((x - self.obs_mean) / self.obs_std).clamp(-OBS_NORM_CLIP, OBS_NORM_CLIP)
+
     def hidden_features(self, x: torch.Tensor) -> torch.Tensor:
         """Output of the last hidden layer (after tanh): ``(..., obs_dim) → (..., hidden[-1])``."""
+        x = self.normalize_input(x)
         last = len(self.layers) - 1  # iterated, not sliced: a slice of a ModuleList builds a new module per call
         for k, lin in enumerate(self.layers):
             if k == last:
@@ -169,7 +195,7 @@ class PolicyMLP(nn.Module):
         Returns:
             ``(n, out_dim)`` raw output.
         """
-        h = x
+        h = self.normalize_input(x)
         last = len(self.layers) - 1
         for k, (lin, (u, v, vb)) in enumerate(zip(self.layers, factors)):
             base = torch.addmm(lin.bias, h, lin.weight.t())
@@ -188,18 +214,19 @@ class PolicyMLP(nn.Module):
     # ------------------------------------------------------------------ (de)serialization
     def config(self) -> dict[str, Any]:
         """Constructor arguments (JSON-serializable) that rebuild this architecture."""
-        return {
+        cfg = {
             "out_dim": self.out_dim,
             "obs_dim": self.obs_dim,
             "hidden": list(self.hidden),
             "init": self.init,
             "output_std": self.output_std,
         }
+        return cfg | ({"obs_norm": True} if self.obs_norm else {})
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> "PolicyMLP":
         """Rebuild from :meth:`config` (unknown keys are rejected)."""
-        allowed = {"out_dim", "obs_dim", "hidden", "init", "output_std"}
+        allowed = {"out_dim", "obs_dim", "hidden", "init", "output_std", "obs_norm"}
         extra = set(config) - allowed
         if extra:
             raise ValueError(f"unknown PolicyMLP config keys {sorted(extra)}")
@@ -219,10 +246,18 @@ def copy_es_weights(es_policy: PolicyMLP, target: PolicyMLP) -> PolicyMLP:
     """
     if es_policy.obs_dim != target.obs_dim or es_policy.hidden != target.hidden:
         raise ValueError("architectures differ in input or hidden sizes")
+    if es_policy.obs_norm and not getattr(target, "obs_norm", False):
+        raise ValueError(
+            "the ES policy has a running observation normalizer (policy.obs_norm=true); "
+            "this target network has none, so its outputs would differ: warm-start it from a policy without obs_norm"
+        )
     with torch.no_grad():
         for src, dst in zip(es_policy.layers[:-1], target.layers[:-1]):
             dst.weight.copy_(src.weight)
             dst.bias.copy_(src.bias)
+        if es_policy.obs_norm:
+            target.obs_mean.copy_(es_policy.obs_mean)
+            target.obs_std.copy_(es_policy.obs_std)
         if target.out_dim >= es_policy.out_dim:
             target.layers[-1].weight[: es_policy.out_dim].copy_(es_policy.layers[-1].weight)
             target.layers[-1].bias[: es_policy.out_dim].copy_(es_policy.layers[-1].bias)

@@ -1,0 +1,52 @@
+"""The ablation table end to end at tiny scale: train two ES variants, evaluate them with MPC-ROM
+on one test day, and check each ratio against the evaluation's own Table III (a second path)."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from analysis import ablations
+
+
+def test_ablation_pipeline_trains_evaluates_and_tables(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path}/mlflow.db")
+    out = tmp_path / "abl"
+    train = ["train", "--variants", "default,pair-rank", "--seeds", "0", "--budget", "0.01", "--out", str(out)]
+    assert ablations.main(train) == 0
+    assert (out / "es" / "pair-rank-b0.01-s0" / "policy_best" / "policy.pt").is_file()
+    assert ablations.main(train) == 0  # a finished run is kept, not retrained
+    assert capsys.readouterr().out.count("finished, kept") == 2
+    # a PPO variant needs its ES parent (ES default, budget 1, same seed)
+    with pytest.raises(FileNotFoundError, match="ES parent"):
+        ablations.main(["train", "--stage", "ppo", "--variants", "default", "--seeds", "0", "--out", str(out)])
+
+    assert ablations.main(["evaluate", "--days", "[[8,1]]", "--out", str(out)]) == 0
+    js = tmp_path / "abl.json"
+    assert ablations.main(["table", "--out", str(out), "--json", str(js)]) == 0
+    res = json.loads(js.read_text())
+    rows = {r["variant"]: r for r in res["stages"]["es"]}
+    assert set(rows) == {"default", "pair-rank"} and res["stages"]["ppo"] == []
+    # the second path: each controller's cost on the one DR and one non-DR case, from Table III files
+    t3 = pd.concat([pd.read_csv(out / name / "table_iii.csv") for name in ("eval", "reference")])
+    t3 = t3[t3["plant"] == "rom"].set_index("controller")
+    for variant, row in rows.items():
+        assert row["screen"] and row["seeds"] == [0] and row["generations"] == 2
+        assert row["snr"] is not None and row["snr"] > 0
+        name = f"ES {variant}@0.01x#s0"
+        for key, col in (("dr", "dr"), ("non_dr", "non_dr")):
+            want = t3.loc[name, col] / t3.loc["MPC-ROM", col]
+            assert row["ratio_to_mpc_rom"][key] == pytest.approx(want, rel=1e-9)
+        assert row["command"].startswith("python recipes/es.py") and "train.generations=2" in row["command"]
+    md = (tmp_path / "abl.md").read_text()
+    assert "## What moves ES" in md and "0 (screen)" in md and "`pair-rank`" in md
+
+
+def test_ablation_cli_refuses_unknown_variants_and_bad_seeds(tmp_path):
+    with pytest.raises(ValueError, match="unknown es variants"):
+        ablations.main(["train", "--variants", "adamw", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="--seeds"):
+        ablations.main(["train", "--seeds", "a", "--out", str(tmp_path)])
+    assert not any(tmp_path.iterdir())
