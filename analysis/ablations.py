@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m analysis.ablations train --seeds 0 [--variants default,pair-rank] [--budget 1] [--jobs 2]
+    python -m analysis.ablations train --seeds 0 [--variants paper,pair-rank] [--budget 1] [--jobs 2]
     python -m analysis.ablations train --stage ppo --seeds 0 --budget 0.5 --jobs 2
     python -m analysis.ablations evaluate        # the test protocol on the ROM: every trained variant + MPC-ROM
     python -m analysis.ablations table           # analysis/ablations.json and ablations.md (the report's section)
@@ -11,8 +11,10 @@ An ES variant is the ES stage of ``make reproduce`` (``recipes/es.py``: populati
 member, 150 generations = 1×) with the overrides of :data:`ES_VARIANTS`; a variant that changes the
 env steps per generation (population, days per member) gets the generations that keep the env steps
 of the budget. A PPO variant is the PPO stage (``recipes/ppo.py``, 5.6 M frames = 1×, its 840 s
-wall-time cap) with the overrides of :data:`PPO_VARIANTS`, warm-started from the ES ``default``
-run of the same seed and budget 1 (its ``policy_best``). A run is
+wall-time cap, doubled here so that runs sharing the cores still compare at equal frames) with
+the overrides of :data:`PPO_VARIANTS`, warm-started from the ES row
+:data:`PPO_PARENT` of the same seed and budget 1 (its ``policy_best``). The ES rows pin
+:data:`ES_BASELINE` (the settings before this study), so the ``paper`` row stays what it was. A run is
 ``<out>/<stage>/<variant>-b<budget>-s<seed>/``; a finished one is kept, a cut one is resumed.
 
 ``evaluate`` runs ``recipes/evaluate.py plant=rom`` on the Table III cases: MPC-ROM once, then every
@@ -40,7 +42,7 @@ import pandas as pd
 from torchrl_bldg.cli import run_main
 
 from .sources import EvalRun, daily_costs, seed_name
-from .stats import _case_matrix, stratified_bootstrap_ci
+from .stats import _case_matrix, goal_verdict, stratified_bootstrap_ci
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "outputs" / "ablations"
@@ -51,9 +53,12 @@ BASE_POP, BASE_EPISODES, BASE_GENERATIONS = 128, 2, 150
 DAYS = [[8, d] for d in range(1, 11)]
 DR_SEED = 2026
 DAY_TYPES = (("dr", 1), ("non_dr", 0))
-#: variant -> (recipes/es.py overrides, what it changes)
+#: the ES stage before this study (RLlib's OpenAI-ES as the paper ran it), pinned so that its row does
+#: not move when a default changes: every ES variant is this plus its own overrides
+ES_BASELINE: dict[str, str] = {"policy.init_action": "center", "policy.obs_norm": "false"}
+#: variant -> (recipes/es.py overrides on ES_BASELINE, what it changes)
 ES_VARIANTS: dict[str, tuple[list[str], str]] = {
-    "default": ([], "the ES stage as shipped: Adam lr 1e-2, σ 0.02 constant, L2 5e-3, centered ranks"),
+    "paper": ([], "OpenAI-ES as the paper ran it: Adam lr 1e-2, σ 0.02, L2 5e-3, centered ranks, box-centre start"),
     "lr-cosine": (["es.lr_schedule=cosine"], "lr cosine-decayed to 0.1× over the run"),
     "sigma-cosine": (["es.sigma_schedule=cosine"], "σ cosine-decayed to 0.5× over the run"),
     "sgd": (["es.optimizer=sgd", "es.lr=1.0"], "SGD with momentum 0.9 (OpenAI-ES), lr 1.0"),
@@ -78,6 +83,10 @@ ES_VARIANTS: dict[str, tuple[list[str], str]] = {
         ["policy.init_action=rule-based", "policy.obs_norm=true"],
         "the rule-based initial action and the running observation normalizer",
     ),
+    "init-rb+obs-norm+lr-cosine": (
+        ["policy.init_action=rule-based", "policy.obs_norm=true", "es.lr_schedule=cosine"],
+        "the rule-based initial action, the running observation normalizer and the cosine lr schedule",
+    ),
 }
 
 
@@ -93,8 +102,9 @@ PPO_VARIANTS: dict[str, tuple[list[str], str]] = {
     "minibatch-512": (["ppo.minibatch_size=512", "ppo.epochs=2"], "minibatches of 512, 2 epochs"),
     "reward-scale-1e-3": (["ppo.reward_scale=0.001"], "reward scale 1e-3"),
 }
-#: stage -> (its variants, its recipe, 1× in its budget unit)
 STAGES = {"es": ES_VARIANTS, "ppo": PPO_VARIANTS}
+#: the ES row whose policy (budget 1, same seed) every PPO variant fine-tunes: the shipped ES defaults
+PPO_PARENT = "init-rb+obs-norm"
 PPO_FRAMES, PPO_WALL_S = 5_600_000, 840
 
 
@@ -108,9 +118,21 @@ def _override(overrides: list[str], key: str, default: int) -> int:
 
 def generations(variant: str, budget: float) -> int:
     """Generations of ``variant`` at ``budget`` × the ES stage's env steps."""
-    ov = ES_VARIANTS[variant][0]
+    ov = overrides("es", variant)
     per_gen = _override(ov, "es.population_size", BASE_POP) * _override(ov, "es.episodes_per_member", BASE_EPISODES)
     return max(1, round(budget * BASE_GENERATIONS * BASE_POP * BASE_EPISODES / per_gen))
+
+
+def overrides(stage: str, variant: str) -> list[str]:
+    """The recipe overrides of a variant: ES_BASELINE (ES) updated with the variant's own."""
+    merged = dict(ES_BASELINE) if stage == "es" else {}
+    merged.update(o.split("=", 1) for o in STAGES[stage][variant][0])
+    return [f"{k}={v}" for k, v in merged.items()]
+
+
+def ppo_parent(out: Path, seed: int) -> Path:
+    """The ES policy a PPO variant of ``seed`` starts from."""
+    return out / "es" / run_name(PPO_PARENT, 1.0, seed) / "policy_best"
 
 
 def run_name(variant: str, budget: float, seed: int) -> str:
@@ -128,15 +150,20 @@ def train_command(variant: str, budget: float, seed: int, out: Path, stage: str 
         "tracking.register_name=null",
     ]
     if stage == "es":
-        return ["recipes/es.py", *common, f"train.generations={generations(variant, budget)}", *ES_VARIANTS[variant][0]]
-    parent = out / "es" / run_name("default", 1.0, seed) / "policy_best"
+        return [
+            "recipes/es.py",
+            *common,
+            f"train.generations={generations(variant, budget)}",
+            *overrides(stage, variant),
+        ]
+    parent = ppo_parent(out, seed)
     return [
         "recipes/ppo.py",
         *common,
         f"init_policy={parent}",
         f"train.total_env_steps={round(budget * PPO_FRAMES)}",
-        f"train.max_wall_time_s={budget * PPO_WALL_S:g}",
-        *PPO_VARIANTS[variant][0],
+        f"train.max_wall_time_s={2 * budget * PPO_WALL_S:g}",  # twice the stage's cap: rows compare at equal frames
+        *overrides(stage, variant),
     ]
 
 
@@ -152,10 +179,10 @@ def train_one(stage: str, variant: str, budget: float, seed: int, out: Path) -> 
     if _finished(run):
         return f"{run}: finished, kept"
     cmd = [sys.executable, *train_command(variant, budget, seed, out, stage)]
-    parent = out / "es" / run_name("default", 1.0, seed) / "policy_best"
+    parent = ppo_parent(out, seed)
     if stage == "ppo" and not parent.is_dir():
         raise FileNotFoundError(
-            f"{run.name}: its ES parent {parent} is not trained (train --variants default --seeds {seed})"
+            f"{run.name}: its ES parent {parent} is not trained (train --variants {PPO_PARENT} --seeds {seed})"
         )
     if (run / "config.yaml").is_file():
         cmd = [sys.executable, f"recipes/{stage}.py", "--no-progress", "--resume", str(run)]
@@ -276,7 +303,7 @@ def table(out: Path) -> dict[str, Any]:
         },
         "base": {
             "es": {"population": BASE_POP, "episodes_per_member": BASE_EPISODES, "generations": BASE_GENERATIONS},
-            "ppo": {"frames": PPO_FRAMES, "max_wall_time_s": PPO_WALL_S, "parent": "ES default, same seed, 1x"},
+            "ppo": {"frames": PPO_FRAMES, "max_wall_time_s": PPO_WALL_S, "parent": PPO_PARENT},
         },
         "evaluation": {"policies": str(out / "eval"), "reference": str(out / "reference")},
         "stages": stages,
@@ -312,6 +339,46 @@ def md_table(rows: list[dict[str, Any]], snr: bool) -> str:
     return "\n".join(lines)
 
 
+#: the paper's ratios to MPC-ROM (Table III) that each stage's rows are held against
+PAPER = {"es": {"dr": 1.37, "non_dr": 1.13}, "ppo": {"dr": 1.19, "non_dr": 1.08}}
+DAY_WORD = {"dr": "DR", "non_dr": "non-DR"}
+
+
+def findings(res: dict[str, Any], stage: str) -> list[str]:
+    """Measured sentences: the best row with three seeds against the paper's ratio, and PPO against its parent."""
+    rows = [r for r in res["stages"][stage] if not r["screen"]]
+    if not rows:
+        return [f"- No {stage.upper()} row has three seeds yet: the screens decide nothing."]
+    best = min(rows, key=lambda r: sum(r["ratio_to_mpc_rom"].values()))
+    out = []
+    for key, _ in DAY_TYPES:
+        r, (lo, hi) = best["ratio_to_mpc_rom"][key], best["ci95"][key]
+        goal = PAPER[stage][key]
+        v = goal_verdict((lo, hi), upper=goal)
+        gap = {
+            "met": "",
+            "not met": f": even the interval's lower end is {lo - goal:.3f} above it",
+            "undecided": f": the interval's upper end is {hi - goal:.3f} above it",
+        }[v]
+        out.append(
+            f"- Best {stage.upper()} row over three seeds, `{best['variant']}` ({best['budget']:g}×), {DAY_WORD[key]}: "
+            f"{r:.3f}× [{lo:.3f}–{hi:.3f}] against the paper's {goal}×: **{v}**{gap}."
+        )
+    if stage == "ppo":
+        parent = next(
+            (r for r in res["stages"]["es"] if r["variant"] == res["base"]["ppo"]["parent"] and r["budget"] == 1), None
+        )
+        if parent is not None:
+            for key, _ in DAY_TYPES:
+                ahead = best["ci95"][key][1] < parent["ci95"][key][0]
+                out.append(
+                    f"- {DAY_WORD[key]}: `{best['variant']}` {best['ratio_to_mpc_rom'][key]:.3f}× against its ES "
+                    f"parent's {parent['ratio_to_mpc_rom'][key]:.3f}×: "
+                    + ("ahead (the intervals do not overlap)." if ahead else "not shown ahead (the intervals overlap).")
+                )
+    return out
+
+
 def md_section(res: dict[str, Any]) -> list[str]:
     """The report's "What moves ES" and "What moves PPO" sections from ``ablations.json``."""
     b = res["base"]["es"]
@@ -329,16 +396,22 @@ def md_section(res: dict[str, Any]) -> list[str]:
         "",
         md_table(res["stages"]["es"], snr=True) if res["stages"]["es"] else "Not measured yet.",
         "",
+        *findings(res, "es"),
+        "",
     ]
     if res["stages"].get("ppo"):
         p = res["base"]["ppo"]
         L += [
             "## What moves PPO",
             "",
-            f"The PPO stage ({p['frames'] / 1e6:g} M frames = 1×, capped at {p['max_wall_time_s']} s × the budget) "
-            "warm-started from the ES `default` row's policy of the same seed, with one change; the same protocol.",
+            f"The PPO stage ({p['frames'] / 1e6:g} M frames = 1×; its {p['max_wall_time_s']} s cap × the budget "
+            "doubled, so rows compare at equal frames) "
+            f"warm-started from the policy of the ES row `{p['parent']}` (same seed, 1×), with one change; "
+            "the same protocol.",
             "",
             md_table(res["stages"]["ppo"], snr=False),
+            "",
+            *findings(res, "ppo"),
             "",
         ]
     return L

@@ -36,6 +36,7 @@ from utils import (  # noqa: E402
 )
 
 from torchrl_bldg.es import OpenAIES  # noqa: E402
+from torchrl_bldg.modules import PolicyMLP  # noqa: E402
 from torchrl_bldg.recipe import RecipeRun, run_cli, training_main  # noqa: E402
 from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
 
@@ -53,7 +54,9 @@ def train(cfg: ESRecipeConfig, run_dir=None, resume=False, progress=True, stop_a
     killed, after this many generations of this call (tests, time slices)."""
     resolve_env_steps_offset(cfg)
     with RecipeRun("es", cfg, run_dir, resume, ckpt_format=CKPT_FORMAT) as run:
-        es = OpenAIES(make_policy(cfg, fresh=run.resumed), es_config(cfg))
+        # a resumed run rebuilds the checkpoint's own architecture (its weights come with the ES state)
+        policy = PolicyMLP.from_config(run.state["es"]["policy_config"]) if run.resumed else make_policy(cfg)
+        es = OpenAIES(policy, es_config(cfg))
         if run.resumed:
             es.load_state_dict(run.state["es"])
         task_factory = make_env_factory(cfg.task, cfg.seed)
@@ -78,7 +81,7 @@ def train(cfg: ESRecipeConfig, run_dir=None, resume=False, progress=True, stop_a
                 res = backend.evaluate(es) if backend is not None else es.evaluate(task)
                 t_eval = time.time() - t0
                 # centered ranks -> search-gradient estimate -> Adam step of the centre
-                stats = es.update(res.fitness)
+                stats = es.update(res.fitness, res.obs_sums)
                 run.env_steps += res.env_steps
                 m = {f"pop/{k}" if k.startswith("fitness") else f"es/{k}": v for k, v in stats.items()}
                 m |= {

@@ -93,6 +93,12 @@ def make_policy(cfg: Any, fresh: bool = False):
     if p.init_action == "rule-based":  # start at the rule-based controller's mean action on the validation days
         import torch
 
+        if cfg.task.name != "building":
+            raise ValueError(
+                f"policy.init_action=rule-based needs task.name=building (the rule-based controller), "
+                f"not {cfg.task.name!r}: use policy.init_action=center"
+            )
+
         mean = make_validation(cfg.validation, make_env(cfg.task, cfg.seed)).rule_based_mean_action()
         with torch.no_grad():
             policy.layers[-1].bias.copy_(mean.clamp(-0.99, 0.99))

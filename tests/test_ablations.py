@@ -14,12 +14,12 @@ from analysis import ablations
 def test_ablation_pipeline_trains_evaluates_and_tables(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path}/mlflow.db")
     out = tmp_path / "abl"
-    train = ["train", "--variants", "default,pair-rank", "--seeds", "0", "--budget", "0.01", "--out", str(out)]
+    train = ["train", "--variants", "paper,pair-rank", "--seeds", "0", "--budget", "0.01", "--out", str(out)]
     assert ablations.main(train) == 0
     assert (out / "es" / "pair-rank-b0.01-s0" / "policy_best" / "policy.pt").is_file()
     assert ablations.main(train) == 0  # a finished run is kept, not retrained
     assert capsys.readouterr().out.count("finished, kept") == 2
-    # a PPO variant needs its ES parent (ES default, budget 1, same seed)
+    # a PPO variant needs its ES parent (the PPO_PARENT row, budget 1, same seed)
     with pytest.raises(FileNotFoundError, match="ES parent"):
         ablations.main(["train", "--stage", "ppo", "--variants", "default", "--seeds", "0", "--out", str(out)])
 
@@ -28,7 +28,7 @@ def test_ablation_pipeline_trains_evaluates_and_tables(tmp_path, monkeypatch, ca
     assert ablations.main(["table", "--out", str(out), "--json", str(js)]) == 0
     res = json.loads(js.read_text())
     rows = {r["variant"]: r for r in res["stages"]["es"]}
-    assert set(rows) == {"default", "pair-rank"} and res["stages"]["ppo"] == []
+    assert set(rows) == {"paper", "pair-rank"} and res["stages"]["ppo"] == []
     # the second path: each controller's cost on the one DR and one non-DR case, from Table III files
     t3 = pd.concat([pd.read_csv(out / name / "table_iii.csv") for name in ("eval", "reference")])
     t3 = t3[t3["plant"] == "rom"].set_index("controller")
@@ -50,3 +50,28 @@ def test_ablation_cli_refuses_unknown_variants_and_bad_seeds(tmp_path):
     with pytest.raises(ValueError, match="--seeds"):
         ablations.main(["train", "--seeds", "a", "--out", str(tmp_path)])
     assert not any(tmp_path.iterdir())
+
+
+def _row(variant, ratios, cis, screen=False):
+    return {"variant": variant, "budget": 1.0, "screen": screen, "ratio_to_mpc_rom": ratios, "ci95": cis}
+
+
+def test_findings_judge_the_whole_interval_against_the_paper_and_the_parent():
+    es = [
+        _row("paper", {"dr": 2.1, "non_dr": 1.36}, {"dr": [1.9, 2.4], "non_dr": [1.33, 1.40]}),
+        _row("good", {"dr": 1.3, "non_dr": 1.12}, {"dr": [1.2, 1.36], "non_dr": [1.10, 1.15]}),
+        _row("screen", {"dr": 1.0, "non_dr": 1.0}, {"dr": [0.9, 1.1], "non_dr": [0.9, 1.1]}, screen=True),
+    ]
+    ppo = [_row("default", {"dr": 1.25, "non_dr": 1.05}, {"dr": [1.21, 1.30], "non_dr": [1.03, 1.07]})]
+    res = {"stages": {"es": es, "ppo": ppo}, "base": {"ppo": {"parent": "good"}}}
+    f = "\n".join(ablations.findings(res, "es"))
+    assert "`good`" in f and "`screen`" not in f  # screens are never the verdict
+    assert "DR: 1.300× [1.200–1.360] against the paper's 1.37×: **met**" in f
+    assert "non-DR: 1.120× [1.100–1.150] against the paper's 1.13×: **undecided**" in f
+    f = "\n".join(ablations.findings(res, "ppo"))
+    assert "**not met**: even the interval's lower end is 0.020 above it" in f
+    assert "DR: `default` 1.250× against its ES parent's 1.300×: not shown ahead" in f
+    assert "non-DR: `default` 1.050× against its ES parent's 1.120×: ahead" in f
+    assert ablations.findings({"stages": {"es": es[2:]}}, "es") == [
+        "- No ES row has three seeds yet: the screens decide nothing."
+    ]

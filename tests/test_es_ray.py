@@ -56,7 +56,7 @@ def test_ray_matches_local_backend(backend):
     for _ in range(n_gen):
         res = backend.evaluate(es)
         assert res.members == range(11) and res.fitness.shape == (11,)
-        es.update(res.fitness)
+        es.update(res.fitness, res.obs_sums)
     after = backend.stats.as_dict()
     torch.testing.assert_close(flat(es), flat(local), rtol=1e-5, atol=1e-6)
     assert es.generation == local.generation == n_gen
@@ -79,7 +79,7 @@ def test_killed_actor_is_restarted_and_its_slice_reevaluated(backend, tmp_path):
     for _ in range(n_gen):
         res = backend.evaluate(es)
         assert res.members == range(11)  # every member evaluated: no data lost
-        es.update(res.fitness)
+        es.update(res.fitness, res.obs_sums)
     pids_after = backend.actor_pids()
     after = backend.stats.as_dict()
     assert flag.exists(), "the fault was not injected"
@@ -88,3 +88,27 @@ def test_killed_actor_is_restarted_and_its_slice_reevaluated(backend, tmp_path):
     assert pids_after[0] == pids_before[0] and pids_after[1] != pids_before[1]  # restarted process
     assert after["resyncs"] - before["resyncs"] == 3  # 2 (new run) + the restarted replica
     torch.testing.assert_close(flat(es), flat(local), rtol=1e-5, atol=1e-6)
+
+
+def test_ray_with_a_running_normalizer_matches_local(backend):
+    """The actors' observation sums add up on the driver and reach the replicas with the fitness."""
+    from torchrl_bldg.es.ray_backend import RayBackend
+
+    def make() -> OpenAIES:
+        return OpenAIES(PolicyMLP(**POLICY, obs_norm=True), ESConfig(population_size=11, episodes_per_member=2, seed=4))
+
+    local, task = make(), TASK()
+    for _ in range(3):
+        local.step(task)
+    es = make()
+    b = RayBackend(es, TASK, num_actors=2, num_cpus_per_actor=0)  # beside the module backend's actors (2 CPUs)
+    try:
+        for _ in range(3):
+            res = b.evaluate(es)
+            es.update(res.fitness, res.obs_sums)
+        assert b.stats.resyncs == 2  # after the first sync the replicas followed from fitness and sums alone
+    finally:
+        b.shutdown()
+    torch.testing.assert_close(flat(es), flat(local), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(es.policy.obs_std, local.policy.obs_std, rtol=1e-6, atol=1e-7)
+    assert (local.policy.obs_std != 1).any()

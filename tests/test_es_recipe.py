@@ -26,6 +26,7 @@ import es as es_recipe  # noqa: E402  (recipes/es.py: config + wiring + the visi
 
 TOY = [
     "task.name=tracking",
+    "policy.init_action=center",
     "task.episode_steps=8",
     "policy.hidden=[32,16]",
     "es.population_size=10",
@@ -159,8 +160,13 @@ def test_es_fine_tuning_from_an_existing_policy(tmp_path):
     rows = [json.loads(r) for r in (Path(ft["run_dir"]) / "tracking" / "metrics.jsonl").read_text().splitlines()]
     first_val = next(r["metrics"]["val/cost"] for r in rows if "val/cost" in r["metrics"])
     assert first_val == pytest.approx(base["validation"]["cost"], rel=1e-6)
-    # ... and a tiny learning rate keeps it close: every weight moves by at most ~4 lr
+    # ... and a tiny learning rate keeps it close: every weight moves by at most ~4 lr; the loaded
+    # policy's observation normalizer (policy.obs_norm, the default) is kept as it was trained
+    assert pol0.obs_norm and (pol0.obs_std != 1).any()
     for (k, a), b in zip(pol0.state_dict().items(), pol1.state_dict().values()):
+        if k.startswith("obs_"):
+            assert torch.equal(a, b), k
+            continue
         assert (a - b).abs().max() <= 4 * 1e-6 + 1e-7, k
         assert not torch.equal(a, b), k
 

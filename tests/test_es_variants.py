@@ -219,7 +219,9 @@ def test_running_normalizer_follows_the_observations_and_is_not_searched():
 
     task.evaluate_policy = spy
     res = es.evaluate(task)
-    es.update(res.fitness)
+    with pytest.raises(ValueError, match="observation sums"):
+        es.update(res.fitness)
+    es.update(res.fitness, res.obs_sums)
     obs = torch.cat(seen)
     torch.testing.assert_close(es.policy.obs_mean.double(), obs.mean(0), rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(
@@ -286,7 +288,23 @@ def test_init_action_rule_based_starts_at_the_rule_based_mean_action():
     # the output rows are small (normc, output_std): the first actions sit at that operating point
     obs = torch.randn(32, 108)
     assert (policy.act(obs) - ref).abs().max() < 0.05
-    centre = es_recipe.make_policy(es_recipe.load_config())
+    centre = es_recipe.make_policy(es_recipe.load_config(overrides=["policy.init_action=center"]))
     assert centre.act(obs).abs().max() < 0.05
     with pytest.raises(ValueError, match="init_action"):
         es_recipe.load_config(overrides=["policy.init_action=mpc"])
+
+
+def test_ppo_warm_start_carries_the_es_normalizer_frozen():
+    from torchrl_bldg.modules import make_ppo_actor_critic
+
+    es = OpenAIES(PolicyMLP(obs_dim=108, hidden=(8,), seed=2, obs_norm=True), ESConfig(population_size=6, seed=2))
+    es.step(TrackingTask(episode_steps=4))
+    assert (es.policy.obs_std != 1).any()
+    ac = make_ppo_actor_critic(es.policy, init_std=0.1)
+    x = torch.randn(5, 108)
+    torch.testing.assert_close(ac.act(x), es.policy.act(x))  # the warm-started actor acts as its ES policy
+    assert all("obs_" not in n for n, _ in ac.named_parameters())  # PPO's optimizers do not move the normalizer
+    rebuilt = type(ac).from_config(ac.config())
+    rebuilt.load_state_dict(ac.state_dict())
+    torch.testing.assert_close(rebuilt.act(x), ac.act(x))
+    torch.testing.assert_close(ac.es_policy().act(x), es.policy.act(x))

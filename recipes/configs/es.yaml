@@ -16,12 +16,12 @@ task:
   rom_ensemble: null        # train over a ROM ensemble (one member per episode): dataset (its rom_ensemble.json) or a file
   episode_steps: 16         # tracking task only
 
-policy:                     # the shared MLP [108, 256, 128, 128, 64, 64, 32, 16, 6], tanh
+policy:                     # the shared MLP [108, 256, 128, 128, 64, 64, 32, 16, 6], tanh (init_action, obs_norm: analysis/ablations.md)
   hidden: [256, 128, 128, 64, 64, 32, 16]
   init: normc               # RLlib ES init: unit-norm rows, output rows of norm output_std, zero biases
   output_std: 0.01
-  init_action: center       # the initial action (output bias): center (of the action box) | rule-based (its mean action on the validation days)
-  obs_norm: false           # true: a running observation normalizer (RLlib MeanStdFilter) before the first layer, set from every observation the population saw (local backend)
+  init_action: rule-based   # the initial action (output bias): rule-based (its mean action on the validation days) | center (of the action box, the paper's)
+  obs_norm: true            # a running observation normalizer (RLlib MeanStdFilter) before the first layer, set from every observation the population saw; false: the paper's fixed affine one only
 
 es:
   population_size: 128      # members per generation (paper: 683 workers); ceil(P/2) antithetic pairs

@@ -23,9 +23,11 @@ fitness between the two members of a pair (the perturbation's effect, on the sam
 the spread of the pair means (the days' effect), ``es/snr``.
 
 With a running observation normalizer in the policy (``PolicyMLP(obs_norm=True)``, RLlib's
-MeanStdFilter) every observation a generation's population saw enters running sums, and after the
-update the policy's ``obs_mean`` / ``obs_std`` become their mean and standard deviation (floored at
-:data:`OBS_STD_FLOOR`); the sums are part of the state. Local backend only.
+MeanStdFilter) every observation a generation's population saw enters running sums
+(:attr:`PopulationResult.obs_sums`, added over the Ray backend's slices), and after the update the
+policy's ``obs_mean`` / ``obs_std`` become their mean and standard deviation (floored at
+:data:`OBS_STD_FLOOR`); the sums are part of the state. A policy whose normalizer is already
+trained (ES fine-tuning from a saved policy) keeps it fixed, as PPO and DPC do.
 
 The algorithm state is ``(θ, optimizer moments, t, g)`` plus the fitness of the last update; every
 random draw is a function of ``(seed, g, index)``, so a checkpoint of that state resumes a
@@ -193,6 +195,8 @@ class PopulationResult:
         fitness: ``(M,)`` mean episodic return per member.
         episodes: TensorDict, batch ``[M·E]`` (member-major) of the task's episode sums.
         env_steps: environment steps taken (``M · E · episode_steps``).
+        obs_sums: ``(3, obs_dim)`` float64 count, Σx, Σx² of every observation the members saw
+            (a policy with a running observation normalizer only; else None).
     """
 
     generation: int
@@ -200,6 +204,7 @@ class PopulationResult:
     fitness: torch.Tensor
     episodes: TensorDictBase
     env_steps: int
+    obs_sums: torch.Tensor | None = None
 
     @staticmethod
     def concat(parts: list["PopulationResult"]) -> "PopulationResult":
@@ -214,6 +219,7 @@ class PopulationResult:
             fitness=torch.cat([p.fitness for p in parts]),
             episodes=torch.cat([p.episodes for p in parts]),
             env_steps=sum(p.env_steps for p in parts),
+            obs_sums=None if parts[0].obs_sums is None else sum(p.obs_sums for p in parts),
         )
 
 
@@ -243,18 +249,18 @@ class OpenAIES:
         self.layout = NoiseLayout(config.perturbation, int(config.rank), tuple(policy.layer_shapes()))
         # the centre θ: the policy's parameters (a live view); a normalizer's buffers are not searched
         self.center: TensorDictBase = TensorDict.from_module(policy)
+        self.obs_stats: dict[str, torch.Tensor] | None = None
         if policy.obs_norm:
             self.center = self.center.exclude("obs_mean", "obs_std")
-            zeros = torch.zeros(policy.obs_dim, dtype=torch.float64)
-            #: running sums of the observations seen: count, Σx, Σx² (float64)
-            self.obs_stats: dict[str, torch.Tensor] | None = {
-                "count": zeros[:1].clone(),
-                "sum": zeros,
-                "sumsq": zeros.clone(),
-            }
+            fresh = bool((policy.obs_mean == 0).all() and (policy.obs_std == 1).all())
+            if fresh:  # a loaded normalizer (fine-tuning) stays as it was trained: frozen, like PPO and DPC keep it
+                zeros = torch.zeros(policy.obs_dim, dtype=torch.float64)
+                #: running sums of the observations seen: count, Σx, Σx² (float64); None: no normalizer or frozen
+                self.obs_stats = {"count": zeros[:1].clone(), "sum": zeros, "sumsq": zeros.clone()}
         else:
             self.obs_stats = None
-        self._pending_obs: list[torch.Tensor] = []
+        #: the observation sums used by the most recent update (what a replica needs to follow it)
+        self.last_obs_sums: torch.Tensor | None = None
         if config.optimizer == "sgd":
             self.optimizer = TensorDictSGD(self.center, config.lr, config.momentum)
         else:
@@ -328,36 +334,22 @@ class OpenAIES:
         cases = self.member_cases(self.generation_cases(task, g), members)
         sigma = self.config.sigma_at(g)
         act = population_policy(self.policy, noise, self.layout, sigma, e, path or self.default_path())
+        sums = None
         if self.obs_stats is not None:
-            act = self._recording(act)
+            sums = torch.zeros(3, self.policy.obs_dim, dtype=torch.float64)
+            act = _recording(act, sums)
         with torch.no_grad():
             episodes = task.evaluate_policy(act, cases)
         ret = episodes.get("return").reshape(len(members), e).to(torch.float32)
         steps = int(getattr(task, "episode_steps", 288))
-        return PopulationResult(g, members, ret.mean(1), episodes, len(members) * e * steps)
+        return PopulationResult(g, members, ret.mean(1), episodes, len(members) * e * steps, sums)
 
-    def _recording(self, act: Callable[[torch.Tensor], torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
-        """``act`` that also adds each observation batch's count, Σx, Σx² to this generation's pending sums."""
-        pending = torch.zeros(3, self.policy.obs_dim, dtype=torch.float64)
-        self._pending_obs = [pending]
-
-        def recording(obs: torch.Tensor) -> torch.Tensor:
-            x = obs.detach().reshape(-1, obs.shape[-1]).double()
-            pending[0] += x.shape[0]
-            pending[1] += x.sum(0)
-            pending[2] += (x * x).sum(0)
-            return act(obs)
-
-        return recording
-
-    def _fold_observations(self) -> None:
-        """Add the pending observation sums to the running ones and set the policy's normalizer."""
+    def _fold_observations(self, sums: torch.Tensor) -> None:
+        """Add a generation's observation sums to the running ones and set the policy's normalizer."""
         st = self.obs_stats
-        for pending in self._pending_obs:
-            st["count"] += pending[0, 0]
-            st["sum"] += pending[1]
-            st["sumsq"] += pending[2]
-        self._pending_obs = []
+        st["count"] += sums[0, 0]
+        st["sum"] += sums[1]
+        st["sumsq"] += sums[2]
         n = float(st["count"][0])
         if n < 2:
             return
@@ -413,8 +405,11 @@ class OpenAIES:
         return s * (1.0 / (self.population_size * self.config.sigma_at(g)))
 
     @torch.no_grad()
-    def update(self, fitness: torch.Tensor) -> dict[str, float]:
+    def update(self, fitness: torch.Tensor, obs_sums: torch.Tensor | None = None) -> dict[str, float]:
         """One ES step from the fitness ``(P,)`` of the current generation; advances ``generation``.
+
+        ``obs_sums``: the generation's :attr:`PopulationResult.obs_sums` (needed, and only used,
+        with a running observation normalizer in the policy).
 
         Returns scalar statistics: fitness mean/std/min/max, ``grad_norm`` (of ``ĝ``),
         ``step_norm`` (‖Δθ‖), ``param_norm`` (‖θ‖), ``update_ratio`` (‖Δθ‖/‖θ‖), the
@@ -422,6 +417,11 @@ class OpenAIES:
         (``member_spread``, ``day_spread``, ``snr``).
         """
         fitness = fitness.detach().to(torch.float32).cpu()
+        if self.obs_stats is not None and obs_sums is None:
+            raise ValueError(
+                "the policy has a running observation normalizer (policy.obs_norm): update(fitness, obs_sums) "
+                "needs the generation's observation sums (PopulationResult.obs_sums)"
+            )
         self.optimizer.lr = self.config.lr_at(self.generation)
         sigma = self.config.sigma_at(self.generation)
         g_sum = self.noise_weighted_sum(fitness)
@@ -431,7 +431,9 @@ class OpenAIES:
             grad = grad + self.center.detach() * self.config.l2_coeff
         step = self.optimizer.step(self.center, grad)
         if self.obs_stats is not None:
-            self._fold_observations()
+            obs_sums = obs_sums.detach().to(torch.float64).cpu()
+            self._fold_observations(obs_sums)
+            self.last_obs_sums = obs_sums.clone()
         self.generation += 1
         self.last_fitness = fitness.clone()
         p_norm = _td_norm(self.center)
@@ -453,7 +455,7 @@ class OpenAIES:
     def step(self, task: EpisodicTask) -> tuple[PopulationResult, dict[str, float]]:
         """Evaluate the whole population locally and update (the local backend's generation)."""
         res = self.evaluate(task)
-        return res, self.update(res.fitness)
+        return res, self.update(res.fitness, res.obs_sums)
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -470,6 +472,7 @@ class OpenAIES:
             "config": asdict(self.config),
             "last_fitness": None if self.last_fitness is None else self.last_fitness.clone(),
             "obs_stats": None if self.obs_stats is None else {k: v.clone() for k, v in self.obs_stats.items()},
+            "last_obs_sums": None if self.last_obs_sums is None else self.last_obs_sums.clone(),
         }
 
     def load_state_dict(self, state: dict[str, Any], lr: float | None = None) -> None:
@@ -501,10 +504,9 @@ class OpenAIES:
                     f"ES state has {key}={saved.get(key)!r}, this run has {getattr(self.config, key)!r}{hint}"
                 )
         saved_stats = state.get("obs_stats")
-        if (saved_stats is None) != (self.obs_stats is None):
+        if saved_stats is not None and not self.policy.obs_norm:
             raise ValueError(
-                f"ES state {'has' if saved_stats is not None else 'has no'} running observation statistics, "
-                f"this run's policy {'has' if self.obs_stats is not None else 'has no'} normalizer (policy.obs_norm)"
+                "ES state has running observation statistics, this run's policy has no normalizer (policy.obs_norm)"
             )
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"], lr=lr)
@@ -513,9 +515,10 @@ class OpenAIES:
         self.generation = int(state["generation"])
         lf = state.get("last_fitness")
         self.last_fitness = None if lf is None else lf.clone()
-        if saved_stats is not None:
-            self.obs_stats = {k: v.clone() for k, v in saved_stats.items()}
-        self._pending_obs = []
+        # the saved run's mode: statistics that follow the observations, or a frozen (loaded) normalizer
+        self.obs_stats = None if saved_stats is None else {k: v.clone() for k, v in saved_stats.items()}
+        ls = state.get("last_obs_sums")
+        self.last_obs_sums = None if ls is None else ls.clone()
 
     def fingerprint(self) -> str:
         """Hash of the exact bits of (θ, Adam m, v, t, generation): equal iff two replicas agree."""
@@ -530,6 +533,21 @@ class OpenAIES:
                 h.update("/".join(key).encode())
                 h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
         return h.hexdigest()
+
+
+def _recording(
+    act: Callable[[torch.Tensor], torch.Tensor], sums: torch.Tensor
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``act`` that also adds each observation batch's count, Σx, Σx² (float64) to ``sums`` ``(3, obs_dim)``."""
+
+    def recording(obs: torch.Tensor) -> torch.Tensor:
+        x = obs.detach().reshape(-1, obs.shape[-1]).double()
+        sums[0] += x.shape[0]
+        sums[1] += x.sum(0)
+        sums[2] += (x * x).sum(0)
+        return act(obs)
+
+    return recording
 
 
 def pair_spread(fitness: torch.Tensor) -> dict[str, float]:

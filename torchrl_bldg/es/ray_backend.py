@@ -108,6 +108,7 @@ class ESWorker:
         pair_lo: int,
         pair_hi: int,
         last_fitness: torch.Tensor | None,
+        last_obs_sums: torch.Tensor | None = None,
     ) -> dict[str, Any]:
         """Follow the driver to ``generation`` (from scalars) and evaluate pairs ``[pair_lo, pair_hi)``.
 
@@ -116,7 +117,7 @@ class ESWorker:
         """
         es = self.es
         if self.synced and es.generation == generation - 1 and last_fitness is not None:
-            es.update(last_fitness)
+            es.update(last_fitness, last_obs_sums)
             self.updates_applied += 1
         if not self.synced or es.generation != generation or es.fingerprint() != fingerprint:
             return {"status": "sync", "generation": es.generation}
@@ -136,6 +137,7 @@ class ESWorker:
             "fitness": res.fitness,
             "episodes": {k: v for k, v in res.episodes.items()},
             "env_steps": res.env_steps,
+            "obs_sums": res.obs_sums,
             "updates_applied": self.updates_applied,
         }
 
@@ -185,7 +187,7 @@ class RayBackend:
         fault: test hook (:class:`FaultInjection`).
         init_kwargs: extra ``ray.init`` arguments (e.g. ``runtime_env``).
 
-    Use: ``res = backend.evaluate(es); stats = es.update(res.fitness)``.
+    Use: ``res = backend.evaluate(es); stats = es.update(res.fitness, res.obs_sums)``.
     """
 
     def __init__(
@@ -205,8 +207,6 @@ class RayBackend:
 
         if num_actors < 1:
             raise ValueError("num_actors must be >= 1")
-        if es.obs_stats is not None:  # the actors' observations would have to reach the driver's running sums
-            raise ValueError("policy.obs_norm=true (a running observation normalizer) runs on backend.name=local only")
         self._ray = ray
         self._owns_ray = False
         if not ray.is_initialized():
@@ -247,12 +247,12 @@ class RayBackend:
         """Evaluate the driver's current generation on the actors; all members, in order."""
         ray = self._ray
         g, fp = es.generation, es.fingerprint()
-        last = es.last_fitness
+        last, last_sums = es.last_fitness, es.last_obs_sums
         state_ref = None
 
         def submit(i: int, with_last: bool = True):
             lo, hi = self.slices[i]
-            return self.actors[i].run.remote(g, fp, lo, hi, last if with_last else None)
+            return self.actors[i].run.remote(g, fp, lo, hi, *((last, last_sums) if with_last else (None, None)))
 
         pending = {submit(i): (i, 1, time.monotonic()) for i in range(self.num_actors)}
         results: dict[int, PopulationResult] = {}
@@ -291,7 +291,9 @@ class RayBackend:
             lo, hi = self.slices[i]
             members = range(2 * lo, min(2 * hi, es.population_size))
             episodes = TensorDict(out["episodes"], batch_size=[len(members) * es.episodes_per_member])
-            results[i] = PopulationResult(g, members, out["fitness"], episodes, int(out["env_steps"]))
+            results[i] = PopulationResult(
+                g, members, out["fitness"], episodes, int(out["env_steps"]), out.get("obs_sums")
+            )
         self.stats.generations += 1
         return PopulationResult.concat(list(results.values()))
 

@@ -43,7 +43,7 @@ from .policy import ACTION_DIM, HIDDEN_SIZES, OBS_DIM, PolicyMLP, copy_es_weight
 
 __all__ = ["ModelConfig", "PPOActorCritic", "make_ppo_actor_critic"]
 
-_CONFIG_KEYS = {"obs_dim", "hidden", "init_std", "value_output_std", "scale_lb"}
+_CONFIG_KEYS = {"obs_dim", "hidden", "init_std", "value_output_std", "scale_lb", "obs_norm"}
 
 
 @dataclass
@@ -89,6 +89,7 @@ class PPOActorCritic(nn.Module):
         value_output_std: float = 1.0,
         scale_lb: float = 1e-4,
         seed: int | None = 0,
+        obs_norm: bool = False,
     ) -> None:
         super().__init__()
         from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
@@ -102,14 +103,18 @@ class PPOActorCritic(nn.Module):
         self.init_std = float(init_std)
         self.value_output_std = float(value_output_std)
         self.scale_lb = float(scale_lb)
+        self.obs_norm = bool(obs_norm)  # both networks carry the ES policy's (frozen) observation normalizer
         s0 = None if seed is None else int(seed)
-        self.loc_net = PolicyMLP(out_dim=ACTION_DIM, obs_dim=self.obs_dim, hidden=self.hidden, seed=s0)
+        self.loc_net = PolicyMLP(
+            out_dim=ACTION_DIM, obs_dim=self.obs_dim, hidden=self.hidden, seed=s0, obs_norm=self.obs_norm
+        )
         self.value_net = PolicyMLP(
             out_dim=1,
             obs_dim=self.obs_dim,
             hidden=self.hidden,
             output_std=self.value_output_std,
             seed=None if s0 is None else s0 + 1,
+            obs_norm=self.obs_norm,
         )
         self.scale_module = AddStateIndependentNormalScale(
             ACTION_DIM, scale_mapping="exp", scale_lb=self.scale_lb, init_value=math.log(self.init_std)
@@ -179,13 +184,14 @@ class PPOActorCritic(nn.Module):
     # ------------------------------------------------------------------ (de)serialization
     def config(self) -> dict[str, Any]:
         """Constructor arguments (JSON-serializable) that rebuild this architecture."""
-        return {
+        cfg = {
             "obs_dim": self.obs_dim,
             "hidden": list(self.hidden),
             "init_std": self.init_std,
             "value_output_std": self.value_output_std,
             "scale_lb": self.scale_lb,
         }
+        return cfg | ({"obs_norm": True} if self.obs_norm else {})
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> "PPOActorCritic":
@@ -211,8 +217,10 @@ def make_ppo_actor_critic(
 
     With an ES policy, the architecture (obs size, hidden widths) is taken from it, the loc
     network is an exact copy (``act`` equals ``es_policy.act``), the value network gets its
-    hidden layers and a fresh head. Without one, both networks use the normc init of
-    :class:`PolicyMLP` (PPO from scratch, paper Fig. 3).
+    hidden layers and a fresh head; an ES policy's running observation normalizer
+    (``obs_norm``) goes to both networks as it is and stays fixed (buffers, not parameters).
+    Without one, both networks use the normc init of :class:`PolicyMLP` (PPO from scratch,
+    paper Fig. 3).
     """
     if es_policy is not None:
         if hidden is not None and tuple(hidden) != es_policy.hidden:
@@ -224,6 +232,7 @@ def make_ppo_actor_critic(
         init_std=init_std,
         value_output_std=value_output_std,
         seed=seed,
+        obs_norm=es_policy is not None and es_policy.obs_norm,
     )
     if es_policy is not None:
         ac.load_es_policy(es_policy)
