@@ -32,6 +32,7 @@ from configs.schema import DPCRecipeConfig  # noqa: E402  (types and ranges of e
 from utils import make_env, make_policy, make_validation, resolve_env_steps_offset  # noqa: E402
 
 from torchrl_bldg.dpc import DPC  # noqa: E402
+from torchrl_bldg.modules import PolicyMLP  # noqa: E402
 from torchrl_bldg.recipe import RecipeRun, run_cli, training_main  # noqa: E402
 from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
 
@@ -48,7 +49,9 @@ def train(cfg: DPCRecipeConfig, run_dir=None, resume=False, progress=True, stop_
     killed, after this many gradient steps of this call (tests, time slices)."""
     resolve_env_steps_offset(cfg)
     with RecipeRun("dpc", cfg, run_dir, resume, ckpt_format=CKPT_FORMAT, budget_keys=("dpc.steps",)) as run:
-        policy = make_policy(cfg, fresh=run.resumed)
+        saved = (run.state or {}).get("dpc", {}).get("policy_config") if run.resumed else None
+        # a resume rebuilds the checkpoint's own architecture (a warm start took the init policy's, normalizer included)
+        policy = PolicyMLP.from_config(saved) if saved else make_policy(cfg, fresh=run.resumed)
         dpc = DPC(policy, cfg.dpc)  # Adam (or AdamW) on the policy, lr schedule over dpc.steps
         env = make_env(cfg.task, cfg.seed, batch_size=cfg.dpc.episodes_per_step)  # train mode: July, paper DR draws
         if run.resumed:

@@ -135,3 +135,23 @@ def test_training_over_a_rom_ensemble_validates_nominal_and_the_ensemble_mean(tm
     assert "ensemble_cost" not in ref["start_validation"]
     meta = json.loads((tmp_path / "ens" / "policy_best" / "policy.json").read_text())["meta"]
     assert meta["rom_ensemble"] == str(path)
+
+
+def test_resume_from_a_normalized_es_parent_rebuilds_its_normalizer(tmp_path):
+    """An ES policy with a running observation normalizer (policy.obs_norm, the ES default) warm-starts
+    DPC; a cut run resumes with that architecture and the normalizer stays as the parent trained it."""
+    from torchrl_bldg.tracking import save_policy
+
+    parent = PolicyMLP(obs_dim=108, hidden=(32, 16), seed=3, obs_norm=True)
+    with torch.no_grad():
+        parent.obs_mean.copy_(torch.randn(108) * 0.1)
+        parent.obs_std.copy_(torch.rand(108) + 0.5)
+    save_policy(parent, tmp_path / "parent")
+    over = [*SMALL, f"output_dir={tmp_path}", f"init_policy={tmp_path / 'parent'}"]
+    full = dpc_recipe.train(dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*over, "run_name=full"]), progress=False)
+    cfg = dpc_recipe.load_config(dpc_recipe.DEFAULT_CONFIG, [*over, "run_name=cut"])
+    dpc_recipe.train(cfg, stop_after=2, progress=False)
+    rest = dpc_recipe.train(cfg, run_dir=tmp_path / "cut", resume=True, progress=False)
+    assert rest["iteration"] == 4 and rest["validation"]["cost"] == full["validation"]["cost"]
+    pol = load_policy(tmp_path / "cut" / "policy")
+    assert pol.obs_norm and torch.equal(pol.obs_std, parent.obs_std) and torch.equal(pol.obs_mean, parent.obs_mean)

@@ -201,6 +201,7 @@ class DPC:
         """Policy weights, optimizer state, iteration and config (tensors / plain data only)."""
         return {
             "policy": {k: v.detach().clone() for k, v in self.policy.state_dict().items()},
+            "policy_config": self.policy.config(),  # the architecture a resume rebuilds (e.g. an ES normalizer)
             "optimizer": self.optimizer.state_dict(),
             "iteration": int(self.iteration),
             "config": self.cfg.as_dict(),
