@@ -284,6 +284,8 @@ def table(out: Path) -> dict[str, Any]:
             "snr": _mean([mean_snr(r["dir"]) for r in g]) if stage == "es" else None,
             "env_steps": _mean([_summary(r["dir"]).get("env_steps") for r in g]),
             "wall_time_s": _mean([_summary(r["dir"]).get("wall_time_s") for r in g]),
+            # env steps of this run (not of its parent) at which its best-validated policy was saved: 0 = the start
+            "best_at_env_steps": [_best_at(r["dir"]) for r in g],
             "ratio_to_mpc_rom": {},
             "ci95": {},
         }
@@ -310,6 +312,12 @@ def table(out: Path) -> dict[str, Any]:
     }
 
 
+def _best_at(run: Path) -> int | None:
+    s = _summary(run)
+    best = (s.get("best") or {}).get("env_steps")
+    return None if best is None else int(best) - int(s.get("env_steps_offset") or 0)
+
+
 def _summary(run: Path) -> dict[str, Any]:
     try:
         return json.loads((run / "summary.json").read_text())
@@ -323,9 +331,10 @@ def _mean(xs: list[float | None]) -> float | None:
 
 
 def md_table(rows: list[dict[str, Any]], snr: bool) -> str:
-    """The rows of one stage's table."""
-    head = "| variant | what | budget | seeds | DR / MPC-ROM | non-DR / MPC-ROM |" + (" mean SNR |" if snr else "")
-    lines = [head, "|---" * (7 if snr else 6) + "|"]
+    """The rows of one stage's table (ES: with the mean SNR; PPO: where its best policy was saved)."""
+    last = " mean SNR |" if snr else " best policy at (M frames, per seed) |"
+    head = "| variant | what | budget | seeds | DR / MPC-ROM | non-DR / MPC-ROM |" + last
+    lines = [head, "|---" * 7 + "|"]
     for r in rows:
         cells = []
         for key, _ in DAY_TYPES:
@@ -335,6 +344,9 @@ def md_table(rows: list[dict[str, Any]], snr: bool) -> str:
         line = f"| `{r['variant']}` | {r['what']} | {r['budget']:g}× | {seeds} | {cells[0]} | {cells[1]} |"
         if snr:
             line += " – |" if r["snr"] is None else f" {r['snr']:.3f} |"
+        else:
+            at = r.get("best_at_env_steps") or []
+            line += " " + ", ".join("–" if b is None else f"{b / 1e6:.2f}" for b in at) + " |"
         lines.append(line)
     return "\n".join(lines)
 
@@ -407,7 +419,8 @@ def md_section(res: dict[str, Any]) -> list[str]:
             f"The PPO stage ({p['frames'] / 1e6:g} M frames = 1×; its {p['max_wall_time_s']} s cap × the budget "
             "doubled, so rows compare at equal frames) "
             f"warm-started from the policy of the ES row `{p['parent']}` (same seed, 1×), with one change; "
-            "the same protocol.",
+            "the same protocol. Its best-validated policy is the one registered; the last column says after how "
+            "many of the run's frames it was saved (0.00: the ES parent itself, PPO never validated better).",
             "",
             md_table(res["stages"]["ppo"], snr=False),
             "",
