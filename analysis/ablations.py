@@ -366,7 +366,7 @@ def md_table(rows: list[dict[str, Any]], snr: bool) -> str:
 #: what issue-sized parts of the study these tables do not hold yet (said under them, not hidden)
 NOT_MEASURED = {
     "es": "a zone-temperature history in the observation (`obs.zone_history`), the 48-step weather forecast "
-    "(`obs.forecast`) and the rows at 4× the budget",
+    "(`obs.forecast`) and the 4× rows beyond one-seed screens of `paper` and `init-rb+obs-norm`",
     "ppo": "a learning-rate schedule, the zone history and the forecast in the observation, and the rows at 1× and 4×",
 }
 #: the paper's ratios to MPC-ROM (Table III) that each stage's rows are held against
