@@ -1,8 +1,8 @@
-"""Regenerate the README's result tables from the measurement files (never typed by hand).
+"""Regenerate the result tables of docs/RESULTS.md (the README's detail page) from the measurement files.
 
 Usage::
 
-    python -m analysis.readme_tables            # rewrite the generated blocks of README.md in place
+    python -m analysis.readme_tables            # rewrite the generated blocks of docs/RESULTS.md in place
     python -m analysis.readme_tables --check    # exit 1 when a block is stale (CI), 0 when current
     python -m analysis.readme_tables --readme other.md --results benchmarks/results --analysis analysis/results.json
 
@@ -279,7 +279,7 @@ def gen_table_iii(res: dict, plant: str) -> str:
     from .report import md_table_iii
 
     return md_table_iii(res, plant) + _src(
-        "analysis/results.json", _eval_runs(res) + "; full report: [analysis/report.md](analysis/report.md)"
+        "analysis/results.json", _eval_runs(res) + "; full report: [analysis/report.md](../analysis/report.md)"
     )
 
 
@@ -520,7 +520,9 @@ def main(argv=None) -> int:
         prog="python -m analysis.readme_tables",
         description=__doc__.split("\n\n")[0] + " Blocks: " + ", ".join(GENERATORS) + ".",
     )
-    ap.add_argument("--readme", default=str(ROOT / "README.md"), help="markdown file to update (default: %(default)s)")
+    ap.add_argument(
+        "--readme", default=str(ROOT / "docs" / "RESULTS.md"), help="markdown file to update (default: %(default)s)"
+    )
     ap.add_argument("--results", default=None, help="benchmark JSON folder (default: benchmarks/results)")
     ap.add_argument(
         "--analysis",
