@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_bldg.es import ESConfig, OpenAIES, centered_ranks
-from torchrl_bldg.es.optim import TensorDictAdam
+from torchrl_bldg.es.optim import TensorDictAdam, TensorDictSGD
 from torchrl_bldg.es.population import dense_forward, loop_forward, lowrank_forward, perturbed_params
 from torchrl_bldg.es.tasks import TrackingTask, quadratic_fitness
 from torchrl_bldg.modules import PolicyMLP
@@ -305,14 +305,29 @@ def test_common_random_numbers_on_the_building(make_env):
 
 
 # ------------------------------------------------------------------------ Adam / state
-def test_adam_matches_torch_adam():
+@pytest.mark.parametrize(
+    "make_mine, make_ref, first_scale",
+    [
+        (lambda p: TensorDictAdam(p, lr=1e-2), lambda ref: torch.optim.Adam(ref, lr=1e-2), 1.0),
+        # SGD with momentum as OpenAI-ES has it: v ← μ v + (1-μ) g, θ ← θ - α v; torch's SGD with
+        # dampening μ is the same except that it starts its buffer at g (OpenAI-ES at (1 - μ) g)
+        (
+            lambda p: TensorDictSGD(p, lr=0.3, momentum=0.9),
+            lambda ref: torch.optim.SGD(ref, lr=0.3, momentum=0.9, dampening=0.9),
+            0.1,
+        ),
+    ],
+    ids=["adam", "sgd-momentum"],
+)
+def test_optimizer_matches_torch(make_mine, make_ref, first_scale):
     p = TensorDict({"w": torch.randn(5, 3), "b": torch.randn(3)})
     ref = [p.get("w").clone().requires_grad_(), p.get("b").clone().requires_grad_()]
-    opt = torch.optim.Adam(ref, lr=1e-2)
-    mine = TensorDictAdam(p, lr=1e-2)
-    for _ in range(20):
+    opt = make_ref(ref)
+    mine = make_mine(p)
+    for i in range(20):
         g = TensorDict({"w": torch.randn(5, 3), "b": torch.randn(3)})
-        ref[0].grad, ref[1].grad = g.get("w").clone(), g.get("b").clone()
+        scale = first_scale if i == 0 else 1.0
+        ref[0].grad, ref[1].grad = g.get("w").clone() * scale, g.get("b").clone() * scale
         opt.step()
         mine.step(p, g)
     torch.testing.assert_close(p.get("w"), ref[0].detach(), rtol=1e-5, atol=1e-6)

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 from analysis.ablations import ES_VARIANTS, generations, train_command
 from torchrl_bldg.es import ESConfig, OpenAIES
@@ -79,25 +78,6 @@ def test_decaying_schedule_needs_a_span():
 
 
 # ------------------------------------------------------------------------ SGD with momentum
-def test_sgd_momentum_matches_the_openai_es_update():
-    """v ← μ v + (1-μ) g, θ ← θ - α v, checked against torch.optim.SGD (dampening = μ, lr scaled)."""
-    p = TensorDict({"w": torch.randn(5, 3), "b": torch.randn(3)})
-    ref = [p.get("w").clone().requires_grad_(), p.get("b").clone().requires_grad_()]
-    # torch's SGD: buf ← μ buf + (1 - dampening) g (buf = g at the first step), θ ← θ - lr buf
-    opt = torch.optim.SGD(ref, lr=0.3, momentum=0.9, dampening=0.9)
-    mine = TensorDictSGD(p, lr=0.3, momentum=0.9)
-    for i in range(20):
-        g = TensorDict({"w": torch.randn(5, 3), "b": torch.randn(3)})
-        ref[0].grad, ref[1].grad = g.get("w").clone(), g.get("b").clone()
-        if i == 0:  # torch starts its buffer at g; OpenAI-ES at (1 - μ) g
-            for r, k in zip(ref, ("w", "b")):
-                r.grad = g.get(k).clone() * 0.1
-        opt.step()
-        mine.step(p, g)
-    torch.testing.assert_close(p.get("w"), ref[0].detach(), rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(p.get("b"), ref[1].detach(), rtol=1e-5, atol=1e-6)
-
-
 def test_sgd_state_roundtrip_continues_exactly_and_refuses_adam():
     task = TrackingTask(episode_steps=4)
     a = small_es(population=6, seed=7, optimizer="sgd", lr=0.5, lr_schedule="cosine", schedule_generations=6)
