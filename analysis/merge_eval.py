@@ -14,7 +14,10 @@ lists every input's MLflow evaluation run (``runs.evaluate``) and folder (``merg
 The output folder must be new (or empty): an existing non-empty folder — e.g. another
 evaluation run, whose ``config.yaml`` and ``tracking/`` would then describe a different run —
 is refused unless ``--force``, which replaces it only once the merge has succeeded (the merge is
-written to a temporary folder beside it, then renamed into place). An input is never the output.
+written to a temporary folder beside it, then renamed into place), and only when it is an
+evaluation or merged folder holding nothing but what those write (any other folder, e.g. a
+dataset with notes, is refused, naming what is in it). An input is never the output. Every input
+is read (its traces too) before anything is written.
 """
 
 from __future__ import annotations
@@ -30,13 +33,21 @@ from typing import Any
 import pandas as pd
 
 from torchrl_bldg.cli import ArgumentParser, run_main
-from torchrl_bldg.evaluation.outputs import TRACES_FILE, markdown_table, write_results_json
+from torchrl_bldg.evaluation.outputs import (
+    TRACES_FILE,
+    mark_folder,
+    markdown_table,
+    replace_refusal,
+    shown,
+    write_results_json,
+)
 
 from .sources import PLANTS, EvalRun, order_controllers
 
 
 def _check_output(out: Path, inputs: list[Path], force: bool) -> None:
-    """Refuse an output that is (or holds) an input, or an existing non-empty folder without ``force``."""
+    """Refuse an output that is (or holds) an input, an existing non-empty folder without ``force``, and
+    with ``force`` one that is no evaluation or merged folder or holds files those do not write."""
     o = out.resolve()
     for f in inputs:
         r = f.resolve()
@@ -51,9 +62,14 @@ def _check_output(out: Path, inputs: list[Path], force: bool) -> None:
             raise ValueError(f"--out {out} exists and is not a folder")
         entries = sorted(p.name for p in out.iterdir())
         if entries and not force:
-            shown = ", ".join(entries[:5]) + (", …" if len(entries) > 5 else "")
             raise ValueError(
-                f"--out {out} exists and is not empty ({shown}): choose a new folder, or pass --force to replace it"
+                f"--out {out} exists and is not empty ({shown(entries)}): choose a new folder, "
+                "or pass --force to replace it"
+            )
+        why = replace_refusal(out) if entries else None
+        if why:
+            raise ValueError(
+                f"--out {out} {why}: --force replaces only an evaluation or merged folder; choose a new folder"
             )
 
 
@@ -86,6 +102,8 @@ def merge(folders: list[str | Path], out: str | Path, force: bool = False) -> Pa
             if (plant, ctl) in seen:
                 raise ValueError(f"{ctl} on {plant} is in both {seen[(plant, ctl)]} and {r.folder}: keep one")
             seen[(plant, ctl)] = r.folder
+    for r in runs:
+        r.traces  # read (and checked) before anything is written
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = _sibling(out, "merging")
     tmp.mkdir()  # (not mkdtemp: the folder keeps the usual permissions once renamed)
@@ -124,6 +142,7 @@ def _sibling(out: Path, what: str) -> Path:
 
 def _write_merged(runs: list[EvalRun], out: Path) -> None:
     ref = runs[0]
+    mark_folder(out, "analysis.merge_eval")
     t3 = pd.concat([r.table_iii for r in runs], ignore_index=True)  # as EvalRun.load read (and checked) them
     kpis = pd.concat([r.kpis for r in runs], ignore_index=True)
     order = {c: i for i, c in enumerate(order_controllers(t3["controller"]))}

@@ -25,7 +25,9 @@ name                    source                                         command t
 ``compute_curve``       ``analysis/compute_curve.json``                ``make compute-curve``
 ======================  =============================================  ===========================================
 
-A missing source leaves a one-line "not measured yet: run <command>" note in its block.
+A missing source at its default place leaves a one-line "not measured yet: run <command>" note in
+its block; a ``--results`` folder or ``--analysis`` file named on the command line must exist
+(else exit 2, nothing rewritten).
 """
 
 from __future__ import annotations
@@ -515,6 +517,17 @@ def regenerate(text: str, **kw) -> tuple[str, list[str], list[str]]:
     return MARKER.sub(sub, text), found, unknown
 
 
+def missing_input(option: str, given: str | None, folder: bool) -> str | None:
+    """The error line for a named input (``--results`` folder, ``--analysis`` file) that does not exist."""
+    if given is None or (Path(given).is_dir() if folder else Path(given).is_file()):
+        return None
+    what = "folder" if folder else "file"
+    return (
+        f"error: {option} {given}: no such {what} (a named input must exist; without {option} "
+        "the default's missing files read as not measured yet)"
+    )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m analysis.readme_tables",
@@ -537,6 +550,10 @@ def main(argv=None) -> int:
     if not readme.is_file():
         print(f"error: {readme}: no such file", file=sys.stderr)
         return 2
+    for line in (missing_input("--results", a.results, True), missing_input("--analysis", a.analysis, False)):
+        if line:
+            print(line, file=sys.stderr)
+            return 2
     text = readme.read_text()
     try:
         new, found, unknown = regenerate(

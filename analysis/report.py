@@ -421,13 +421,14 @@ def _command(eval_dir, figure_kwargs: dict[str, Any] | None, own_rom: list | Non
 def build(
     eval_dir, out=DEFAULT_OUT, tracking_uri=None, figures=True, figure_kwargs=None, own_rom=None
 ) -> dict[str, Any]:
-    """Write ``report.md`` and ``results.json`` into ``out``; returns the results dict."""
+    """Write ``report.md`` and ``results.json`` into ``out``; returns the results dict. Every input is
+    read and checked (its traces too) before ``out`` is created."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ev = EvalRun.load(eval_dir)
     own_traces, own_where = own_rom_traces(ev, own_rom)
     rec = table_from_traces(ev.traces)
     check_against_table(ev, rec)
+    out.mkdir(parents=True, exist_ok=True)
     fig_info: dict[str, Any] = {}
     if figures:
         from .figures import make_figures

@@ -17,7 +17,14 @@ set the table name. Every entry, the days and the plant's weather file are check
 is written. The plant runs the dataset's own weather file and zone multiplier (``dataset.json``).
 
 Writes ``<output_dir>/<run_name>/`` (layout: :mod:`torchrl_bldg.evaluation.outputs`) and an MLflow
-evaluation run with the Table III numbers and KPIs as metrics and the files as artifacts.
+evaluation run with the Table III numbers and KPIs as metrics and the files as artifacts. An existing
+non-empty run folder is refused; ``force=true`` replaces it only when it is an evaluation folder
+holding nothing but what an evaluation writes (any other folder is refused, naming what is in it).
+
+``--resume RUN_DIR``: an evaluation keeps no partial results (its cases are not checkpointed), so a
+finished one (``results.json`` with its wall time) is left as it is ("already finished", exit 0) and
+one cut before its results runs again from the start in RUN_DIR, with its saved config; overrides
+may change only ``backend.*``, ``tracking.*``, ``threads`` and ``force``.
 """
 
 from __future__ import annotations
@@ -39,10 +46,13 @@ from configs.schema import PLANT_CHOICES, EvaluateConfig  # noqa: E402  (types a
 
 from torchrl_bldg.recipe import ConfigError, as_dict, run_cli  # noqa: E402
 from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
+from torchrl_bldg.recipe.run import _flat  # noqa: E402  (the nested config as dotted keys, as RecipeRun compares them)
 from torchrl_bldg.tracking import TrackingRun, load_policy  # noqa: E402
 from torchrl_bldg.tracking.registry import policy_source  # noqa: E402
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "evaluate.yaml"
+#: config keys (prefixes) a resumed evaluation may change; the others fix its results
+MUTABLE_ON_RESUME = ("backend.", "tracking.", "threads", "force", "run_name", "output_dir")
 
 
 def load_config(path: str | Path = DEFAULT_CONFIG, overrides=(), saved=None) -> EvaluateConfig:
@@ -54,15 +64,74 @@ def load_policy_record(source: str, tracking_uri: str | None):
     return load_policy(source, tracking_uri=tracking_uri, action_dim=6), policy_source(source, tracking_uri)
 
 
-def evaluate(cfg: EvaluateConfig, progress: bool = True) -> dict[str, Any]:
-    """Run the evaluation a checked config describes; returns ``results.json``'s content."""
+def check_run_folder(out: Path, force: bool) -> None:
+    """Refuse (ConfigError) an existing non-empty run folder ``out`` unless ``force`` and it is an
+    evaluation folder holding only what an evaluation writes (:func:`.outputs.replace_refusal`)."""
+    from torchrl_bldg.evaluation.outputs import replace_refusal
+
+    if not out.exists() and not out.is_symlink():
+        return
+    if out.is_symlink() or not out.is_dir():
+        raise ConfigError(f"run folder {out} exists and is not a folder: choose another run_name")
+    if not any(out.iterdir()):
+        return
+    if not force:
+        raise ConfigError(f"run folder {out} exists and is not empty: another run_name, or force=true to replace it")
+    why = replace_refusal(out)
+    if why:
+        raise ConfigError(
+            f"run folder {out} {why}: force=true replaces only an evaluation folder; choose another run_name"
+        )
+
+
+def finished(out: Path) -> dict[str, Any] | None:
+    """``results.json`` of a finished evaluation in ``out`` (it records the wall time last), else None."""
+    try:
+        res = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return res if isinstance(res, dict) and "wall_time_s" in res else None
+
+
+def resume(cfg: EvaluateConfig, folder: Path) -> dict[str, Any] | None:
+    """``--resume folder``: point ``cfg`` (the folder's saved config + the overrides) at ``folder``.
+    Finished: say so and return its summary (nothing changes). Cut: None, the evaluation runs again
+    there from the start (an evaluation keeps no partial results)."""
+    from torchrl_bldg.evaluation.outputs import is_evaluation_folder
+
+    if not is_evaluation_folder(folder):
+        raise ConfigError(f"--resume {folder}: not an evaluation folder of recipes/evaluate.py (no controllers.json)")
+    old = _flat(yaml.safe_load((folder / "config.yaml").read_text()) or {})
+    new = _flat(as_dict(cfg))
+    for key in sorted(set(old) | set(new)):
+        if old.get(key) != new.get(key) and not key.startswith(MUTABLE_ON_RESUME):
+            raise ConfigError(
+                f"--resume: {key} cannot change in a resumed evaluation (was {old.get(key)!r}, now "
+                f"{new.get(key)!r}): it changes the results; evaluate it under another run_name"
+            )
+    cfg.output_dir, cfg.run_name = str(folder.parent), folder.name
+    res = finished(folder)
+    if res is not None:
+        print(f"{folder}: the evaluation already finished (results.json); nothing to do", flush=True)
+        return {"run_dir": str(folder), "already_finished": True, "wall_time_s": res["wall_time_s"]}
+    print(
+        f"{folder}: the evaluation was cut before its results; an evaluation keeps no partial "
+        "results, so it runs again from the start with its saved config",
+        flush=True,
+    )
+    return None
+
+
+def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) -> dict[str, Any]:
+    """Run the evaluation a checked config describes; returns ``results.json``'s content.
+    ``resumed``: its run folder holds a cut evaluation (:func:`resume`), replaced as with ``force``."""
     import torch
 
     from torchrl_bldg.data.dataset import BuildingDataset
     from torchrl_bldg.data.dr import evaluation_cases
     from torchrl_bldg.envs import BuildingSim
     from torchrl_bldg.evaluation.energyplus import PlantOptions
-    from torchrl_bldg.evaluation.outputs import write_outputs, write_results_json
+    from torchrl_bldg.evaluation.outputs import mark_folder, write_outputs, write_results_json
     from torchrl_bldg.evaluation.protocol import build_controllers, plan_with_rom, run_protocol
 
     if cfg.threads:
@@ -86,14 +155,12 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True) -> dict[str, Any]:
     )
     cfg.run_name = cfg.run_name or "eval-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = Path(cfg.output_dir) / cfg.run_name
-    if out.exists() and any(out.iterdir()):
-        if not cfg.force:
-            raise ConfigError(
-                f"run folder {out} exists and is not empty: another run_name, or force=true to replace it"
-            )
-        shutil.rmtree(out)
+    check_run_folder(out, cfg.force or resumed)
     # ------------------------------------------------------------ the run
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    mark_folder(out, "recipes/evaluate.py")
     (out / "config.yaml").write_text(yaml.safe_dump(as_dict(cfg), sort_keys=False))
     (out / "controllers.json").write_text(json.dumps(records, indent=1, default=str))
     t, b = cfg.tracking, cfg.backend
@@ -126,7 +193,11 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True) -> dict[str, Any]:
 def main(cfg: EvaluateConfig, args=None) -> dict[str, Any]:
     """``run_cli`` entry: one evaluation per (sweep) job; returns its summary."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    return {"exit_code": 0, **evaluate(cfg, progress=bool(getattr(args, "progress", True)))}
+    folder = getattr(args, "resume", None)
+    done = resume(cfg, Path(folder)) if folder is not None else None
+    if done is not None:
+        return {"exit_code": 0, **done}
+    return {"exit_code": 0, **evaluate(cfg, progress=bool(getattr(args, "progress", True)), resumed=folder is not None)}
 
 
 if __name__ == "__main__":

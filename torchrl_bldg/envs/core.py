@@ -253,15 +253,16 @@ class _Core:
             )
         return member
 
+    def member_range(self) -> str:
+        """The members of this core, in words (for error messages)."""
+        M = len(self.rom_members)
+        return f"-1 (nominal) or 0..{M - 1}" if M else "this env has no ROM ensemble (only -1, the nominal ROM)"
+
     def member_params(self, k: int) -> ARXParams:
         """The ARX parameters of member ``k`` (``-1``: the nominal ROM)."""
         M = len(self.rom_members)
         if isinstance(k, bool) or not -1 <= int(k) < M:
-            raise IndexError(
-                f"ROM member {k!r} out of range: -1 (nominal) or 0..{M - 1}"
-                if M
-                else f"ROM member {k!r}: this env has no ROM ensemble (only -1, the nominal ROM)"
-            )
+            raise IndexError(f"ROM member {k!r}{' out of range' if M else ''}: {self.member_range()}")
         return self.rom_params if int(k) == -1 else self.rom_members[int(k)]
 
     def episodes(self, cases: TensorDictBase) -> _Episodes:
@@ -500,13 +501,30 @@ class _Core:
         return EpisodeSpec(int(self.row_month[r0]), int(self.row_day[r0]), ev)
 
 
-def check_action_dtype(a: torch.Tensor, what: str) -> None:
-    """Refuse a bool/integer (or complex) action tensor with a ValueError naming its dtype (no silent cast)."""
-    if not a.dtype.is_floating_point:
+def check_action_dtype(a: torch.Tensor | np.ndarray, what: str) -> None:
+    """Refuse a bool/integer (or complex, object…) action tensor or array with a ValueError naming its
+    dtype (no silent cast): BuildingEnv's and the Gymnasium face's one check."""
+    floating = a.dtype.is_floating_point if isinstance(a, torch.Tensor) else np.issubdtype(a.dtype, np.floating)
+    if not floating:
         raise ValueError(
             f"{what} must be a floating-point tensor normalized in [-1, 1] (bool/integer actions are not cast), "
             f"got dtype {a.dtype}"
         )
+
+
+def check_init_noise_std(value: Any) -> float:
+    """``init_noise_std`` (std [K] of the noise on the initial zone temperatures of train draws) as a
+    float: a finite number >= 0, else a ValueError naming it (the env faces' one check)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = math.nan
+    if isinstance(value, bool) or not (math.isfinite(x) and x >= 0):
+        raise ValueError(
+            f"init_noise_std={value!r}: must be a finite number >= 0 "
+            "(std in K of the noise on the initial zone temperatures)"
+        )
+    return x
 
 
 _CORES: dict[tuple, tuple[_Core, Any, Any, tuple[ARXParams, ...]]] = {}

@@ -11,7 +11,8 @@ one), so dynamics, costs and observations are identical.
   108-vector of :class:`BuildingEnv` (layout in :mod:`torchrl_bldg.envs.layout`).
 * ``action_space``: ``Box(-1, 1, (6,), float32)`` normalized; mapped affinely to
   ``[ṁ1..ṁ5 kg/s, T_da °C]``; out-of-bound actions are clipped, NaN/inf raise ValueError;
-  ``None``, scalars and other shapes raise ValueError saying shape ``(6,)`` is expected.
+  ``None``, scalars and other shapes raise ValueError saying shape ``(6,)`` is expected; bool and
+  integer actions raise ValueError as in :class:`BuildingEnv` (never cast: ``True`` is no flow).
 * ``reward`` = −stage cost; ``terminated`` after 288 steps (end of the day), never truncated.
 * ``info`` (fresh objects every call): ``step_of_day``, ``month``, ``day``, ``T_zone``
   (5,) °C, ``rom_member`` (int, the episode's ROM ensemble member, -1 = nominal), and after
@@ -20,9 +21,13 @@ one), so dynamics, costs and observations are identical.
 * ``mode="train"``: each reset draws a July day and a DR event (paper distribution) from a
   torch generator seeded from ``self.np_random`` (so ``reset(seed=s)`` is reproducible).
   ``mode="eval"``: ``cases`` (list[EpisodeSpec]) are run in order, cycling; a seeded reset
-  restarts at the first case; ``reset(options={"case_index": i})`` picks one.
+  restarts at the first case; ``reset(options={"case_index": i})`` picks one (``0 <= i < len(cases)``).
 * ``rom_ensemble`` (or ``EnvConfig.rom_ensemble``): train resets also draw a member; eval
-  cases run the nominal ROM (``options={"rom_member": k}`` on reset picks member ``k``).
+  cases run the nominal ROM (``options={"rom_member": k}`` on reset picks member ``k``, in
+  either mode: ``-1`` nominal, ``0..M-1``).
+* ``reset(options=…)`` keys: ``rom_member`` (train), ``case_index`` and ``rom_member`` (eval);
+  another key, a case index or a member out of range raise ValueError (one line) before the
+  reset changes anything. ``init_noise_std`` must be a finite number >= 0 (checked at construction).
 """
 
 from __future__ import annotations
@@ -40,10 +45,12 @@ from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
 from .config import _UNSET, EnvConfig, RomEnsembleSpec, resolve_config
-from .core import get_core
-from .layout import OBS_DIM, OBS_HIGH, OBS_LOW, T_STEPS
+from .core import check_action_dtype, check_init_noise_std, get_core
+from .layout import OBS_DIM, OBS_HIGH, OBS_LOW, ROM_MEMBER_KEY, T_STEPS
 
 __all__ = ["ENV_ID", "FiveZoneGymEnv", "register_gym_env"]
+#: the keys ``reset(options=…)`` takes in each mode
+RESET_OPTIONS = {"train": ("rom_member",), "eval": ("case_index", "rom_member")}
 _STEP_INFO = ("discomfort", "energy", "dr_violation", "power", "cost", "comfort_low", "comfort_high", "p_bar_now")
 
 
@@ -73,7 +80,7 @@ class FiveZoneGymEnv(gym.Env):
         if render_mode is not None:
             raise ValueError("FiveZoneGymEnv has no render modes")
         self.mode = mode
-        self.init_noise_std = float(init_noise_std)
+        self.init_noise_std = check_init_noise_std(init_noise_std)
         cfg = resolve_config(
             config,
             dataset=dataset,
@@ -121,19 +128,19 @@ class FiveZoneGymEnv(gym.Env):
         }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        options = self._checked_options(options)  # before the reset changes anything
         super().reset(seed=seed)
         self._gen.manual_seed(int(self.np_random.integers(0, 2**62)))
-        options = options or {}
         if self.mode == "eval":
             if seed is not None:
                 self._next_case = 0
-            i = int(options.get("case_index", self._next_case)) % len(self._cases)
+            i = options.get("case_index", self._next_case % len(self._cases))
             self._next_case = i + 1
             cases = self._cases[i : i + 1]
-            if "rom_member" in options:
-                cases = cases.clone().set("rom_member", torch.tensor([int(options["rom_member"])]))
         else:
             cases = self._core.sample_cases(1, self._gen, self.init_noise_std)
+        if "rom_member" in options:
+            cases = cases.clone().set(ROM_MEMBER_KEY, torch.tensor([options["rom_member"]]))
         self._ep = self._core.episodes(cases)
         self._T = self._ep.T_init.clone()
         self._pending = self._ep.pending0  # a ROM of L > 1 lags: its history terms (else None)
@@ -141,6 +148,39 @@ class FiveZoneGymEnv(gym.Env):
         r0 = int(self._ep.row0[0])
         self._month, self._day = int(self._core.row_month[r0]), int(self._core.row_day[r0])
         return self._obs(), self._info()
+
+    def _checked_options(self, options: Any) -> dict[str, int]:
+        """``reset(options=…)``: only this mode's keys (:data:`RESET_OPTIONS`), ``case_index`` one of the
+        cases, ``rom_member`` a member of the env's ensemble (the core's check); ValueError otherwise."""
+        if options is None:
+            return {}
+        if not isinstance(options, dict):
+            raise ValueError(f"FiveZoneGymEnv.reset: options must be a dict, got {type(options).__name__}")
+        valid = RESET_OPTIONS[self.mode]
+        bad = [k for k in options if k not in valid]
+        if bad:
+            raise ValueError(
+                f"FiveZoneGymEnv.reset: unknown option {bad[0]!r} in mode={self.mode!r}; "
+                f"valid keys: {', '.join(map(repr, valid))}"
+            )
+        out = {}
+        if "case_index" in options:
+            i, n = options["case_index"], len(self._cases)
+            if not _is_int(i) or not 0 <= i < n:
+                raise ValueError(
+                    f"FiveZoneGymEnv.reset: case_index={i!r}: expected an int in 0..{n - 1} (one of the cases)"
+                )
+            out["case_index"] = int(i)
+        if "rom_member" in options:
+            k = options["rom_member"]
+            try:
+                if not _is_int(k):
+                    raise IndexError(f"ROM member {k!r} is not an int: {self._core.member_range()}")
+                self._core.member_params(int(k))
+            except IndexError as e:
+                raise ValueError(f"FiveZoneGymEnv.reset: rom_member: {e}") from None
+            out["rom_member"] = int(k)
+        return out
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._ep is None:
@@ -169,15 +209,21 @@ class FiveZoneGymEnv(gym.Env):
         return self._core.exogenous(self._ep, 0)
 
 
+def _is_int(x: Any) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
 def _action_array(action: Any) -> torch.Tensor:
-    """A Gymnasium action → ``(1, 6)`` float64 tensor; clear errors for None, scalars, wrong shapes."""
+    """A Gymnasium action → ``(1, 6)`` float64 tensor; clear errors for None, scalars, wrong shapes,
+    and bool/integer actions (BuildingEnv's check: never cast)."""
     want = f"an array of shape ({C.ACTION_DIM},) = [m_dot_1..m_dot_5, T_da] normalized in [-1, 1]"
     if action is None:
         raise ValueError(f"FiveZoneGymEnv.step: the action is None; expected {want}")
     try:
-        arr = np.asarray(action, dtype=np.float64)
+        arr = np.asarray(action)
     except (TypeError, ValueError) as e:
         raise ValueError(f"FiveZoneGymEnv.step: expected {want}, got {type(action).__name__} ({e})") from None
     if arr.shape != (C.ACTION_DIM,):
         raise ValueError(f"FiveZoneGymEnv.step: expected {want}, got shape {arr.shape}")
-    return torch.from_numpy(arr.reshape(1, C.ACTION_DIM).copy())
+    check_action_dtype(arr, "FiveZoneGymEnv.step: the action")
+    return torch.from_numpy(arr.astype(np.float64).reshape(1, C.ACTION_DIM))

@@ -19,14 +19,22 @@ file                        content
                             {…}, "runs": {…}}`` (Table III as JSON; "runs" filled by the caller)
 ==========================  ================================================================
 
+``recipes/evaluate.py`` adds ``config.yaml``, ``controllers.json`` and ``tracking/``, and
+:data:`MARKER_FILE` first (:func:`mark_folder`; ``analysis.merge_eval`` marks its merged folders
+too). ``force=true`` / ``--force`` replace only a folder :func:`replace_refusal` has nothing
+against: one with the marker, or an older evaluation or merged folder (``controllers.json`` with
+``config.yaml`` or ``results.json``), holding only the names of :data:`WRITTEN_NAMES`.
+
 Every table is computed from the traces (:func:`~.kpis.kpis_from_traces`), so reading
 ``traces.csv.gz`` back and recomputing gives the same numbers (a test checks it).
 """
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +44,14 @@ from ..data.dr import EpisodeSpec
 from .kpis import ID_COLUMNS, TRACE_COLUMNS, TRACE_UNITS
 
 TRACES_FILE = "traces.csv.gz"
+#: written first into every evaluation / merged folder: the tools wrote it, ``force`` may replace it
+MARKER_FILE = ".torchrl_bldg-evaluation"
+#: every name the evaluation tools write into their folder (the layout above, the recipe's, the marker)
+WRITTEN_NAMES = frozenset(
+    {MARKER_FILE, TRACES_FILE, "trace_units.json", "cases.json", "episodes.csv", "results.json", "results.json.tmp"}
+    | {f"{t}.{ext}" for t in ("table_iii", "kpis") for ext in ("csv", "md")}
+    | {"config.yaml", "controllers.json", "tracking"}
+)
 
 
 def markdown_table(df: pd.DataFrame, floatfmt: str = ".4g") -> str:
@@ -103,6 +119,36 @@ def write_outputs(result, folder: str | Path, runs: dict[str, Any] | None = None
     return paths
 
 
+def mark_folder(folder: str | Path, tool: str) -> Path:
+    """Write :data:`MARKER_FILE` into ``folder``: ``tool`` (``recipes/evaluate.py``,
+    ``analysis.merge_eval``) wrote it."""
+    p = Path(folder) / MARKER_FILE
+    p.write_text(json.dumps({"written_by": tool}) + "\n")
+    return p
+
+
+def is_evaluation_folder(folder: str | Path) -> bool:
+    """``folder`` was written by the evaluation tools: it has :data:`MARKER_FILE` or, an older folder,
+    ``controllers.json`` with ``config.yaml`` (an evaluation, also one cut) or ``results.json`` (a merge)."""
+    names = {p.name for p in Path(folder).iterdir()}
+    return MARKER_FILE in names or ("controllers.json" in names and bool({"config.yaml", "results.json"} & names))
+
+
+def replace_refusal(folder: str | Path) -> str | None:
+    """Why ``force`` may not replace the existing folder ``folder`` (None: it may): it is no evaluation
+    or merged folder (:func:`is_evaluation_folder`), or it holds names the tools never write (the user's)."""
+    names = sorted(p.name for p in Path(folder).iterdir())
+    if not is_evaluation_folder(folder):
+        return f"is not an evaluation or merged folder (it holds {shown(names)})"
+    foreign = [n for n in names if n not in WRITTEN_NAMES]
+    return f"holds files the evaluation tools do not write ({shown(foreign)})" if foreign else None
+
+
+def shown(names: list[str], k: int = 5) -> str:
+    """``a, b, c, …``: the first ``k`` names."""
+    return ", ".join(names[:k]) + (", …" if len(names) > k else "")
+
+
 def write_results_json(path: str | Path, data: dict[str, Any]) -> Path:
     path = Path(path)
     tmp = path.with_suffix(".json.tmp")
@@ -112,9 +158,16 @@ def write_results_json(path: str | Path, data: dict[str, Any]) -> Path:
 
 
 def read_traces(folder: str | Path) -> pd.DataFrame:
-    """Read ``traces.csv.gz`` of an evaluation folder, checking its columns."""
+    """Read ``traces.csv.gz`` of an evaluation folder, checking its columns; a truncated or damaged
+    file is a ValueError naming it."""
     p = Path(folder) / TRACES_FILE
-    df = pd.read_csv(p)
+    try:
+        df = pd.read_csv(p)
+    except (EOFError, gzip.BadGzipFile, zlib.error, UnicodeDecodeError, pd.errors.ParserError) as e:
+        raise ValueError(
+            f"{p}: unreadable ({type(e).__name__}: {e}): the file is truncated or damaged "
+            "(an evaluation cut while writing it?); rerun the evaluation that wrote it"
+        ) from None
     want = list(ID_COLUMNS) + list(TRACE_COLUMNS)
     if list(df.columns) != want:
         missing = [c for c in want if c not in df.columns]
