@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import constants as C
 from .rom import ARXParams, check_members, other_zones
 
 
@@ -296,6 +297,36 @@ class LaggedEnsembleModel(nn.Module):
         return {k: getattr(self, k).index_select(0, index) for k in KEYS}
 
 
+# ----------------------------------------------------------------------------- stability
+def spectral_radius(params: ARXParams, m_dot) -> float:
+    """Spectral radius of the ROM's state matrix at constant supply flows ``m_dot (5,)`` [kg/s]
+    (:meth:`LaggedRom.state_matrix`, any order; the roll-out settles when it is < 1)."""
+    return float(np.max(np.abs(np.linalg.eigvals(LaggedRom(params).state_matrix(m_dot)))))
+
+
+def max_spectral_radius(params: ARXParams) -> float:
+    """The largest :func:`spectral_radius` over the corners of the supply-flow box (all 2⁵
+    combinations of each zone's ``C.M_DOT_MIN`` and ``C.M_DOT_MAX``, both ends included) [-]."""
+    lo, hi = np.asarray(C.M_DOT_MIN, dtype=float), np.asarray(C.M_DOT_MAX, dtype=float)
+    n = len(lo)
+    corners = ((np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)
+    return float(max(spectral_radius(params, np.where(c, hi, lo)) for c in corners))
+
+
+def check_stable(params: ARXParams, what: str) -> float:
+    """:func:`max_spectral_radius` of ``params``, or a one-line ``ValueError`` ``"<what> is unstable:
+    spectral radius ρ >= 1 …"`` when it is not < 1 (its roll-outs diverge: the env's states and a
+    policy's actions become NaN/inf). ``what`` names the ROM, e.g. ``"ROM file <path>"`` or
+    ``"ROM ensemble file <path>: member 3"``."""
+    rho = max_spectral_radius(params)
+    if not rho < 1.0:
+        raise ValueError(
+            f"{what} is unstable: spectral radius {rho:.4f} >= 1 at a corner of the supply-flow box "
+            f"({list(C.M_DOT_MIN)}..{list(C.M_DOT_MAX)} kg/s), so its roll-outs diverge; refit it"
+        )
+    return rho
+
+
 __all__ = [
     "IntervalHistory",
     "KEYS",
@@ -304,7 +335,10 @@ __all__ = [
     "LaggedRom",
     "Stepper",
     "carry",
+    "check_stable",
     "lagged_contributions",
     "lagged_history_terms",
     "lagged_step",
+    "max_spectral_radius",
+    "spectral_radius",
 ]

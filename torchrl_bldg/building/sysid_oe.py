@@ -40,7 +40,7 @@ from torch.func import functional_call
 
 from . import constants as C
 from .rom import N_INPUTS, ARXModel, ARXParams, other_zones
-from .rom_lagged import LaggedRom
+from .rom_lagged import spectral_radius
 from .sysid import Signals
 
 #: per-zone parameter vector layout: [alpha (a = A_MAX tanh alpha), b (N_INPUTS), offset]
@@ -414,13 +414,6 @@ def _lm(
         history=history,
     )
     return params, info
-
-
-def spectral_radius(params: ARXParams, m_dot: np.ndarray) -> float:
-    """Spectral radius of the ROM's state matrix at supply flows ``m_dot (5,)`` [kg/s] (the roll-out
-    is stable at a constant flow when this is < 1): ``∂T[k]/∂T[k-1]`` for the first order, the
-    companion matrix of :meth:`~.rom_lagged.LaggedRom.state_matrix` for any order."""
-    return float(np.max(np.abs(np.linalg.eigvals(LaggedRom(params).state_matrix(m_dot)))))
 
 
 __all__ = [

@@ -114,6 +114,16 @@ class EPWFieldSpec:
     missing_from: float | None = None
     unit: str = ""
 
+    def inside(self, v: np.ndarray) -> np.ndarray:
+        """Where the values ``v`` are in the range or the "missing" value (bool array; NaN: False)."""
+        with np.errstate(invalid="ignore"):
+            lo = v > self.lo if self.lo_open else v >= self.lo
+            ok = lo & (v < self.hi if self.hi_open else v <= self.hi)
+            if self.missing is not None:  # tolerance: a decimal parse may be 1 ulp off
+                lo_m = self.missing if self.missing_from is None else self.missing_from
+                ok |= (v >= lo_m * (1 - 1e-12)) & (v <= self.missing * (1 + 1e-12))
+        return ok
+
     def range_text(self) -> str:
         u = f" {self.unit}" if self.unit else ""
         if self.lo == -math.inf and self.hi == math.inf:
@@ -182,23 +192,172 @@ def _field(k: int) -> str:
     return f"field {k} ({EPW_FIELDS[k - 1]})"
 
 
-def _data_periods(p: Path, line: str) -> tuple[int, int]:
-    """``(records per hour, expected records)`` from the ``DATA PERIODS`` header (line 8)."""
+#: the fields of the LOCATION header (line 1; field 1 is the keyword), EnergyPlus Auxiliary Programs
+LOCATION_FIELDS: tuple[str, ...] = (
+    "LOCATION",
+    "City",
+    "State Province Region",
+    "Country",
+    "Source",
+    "WMO",
+    "Latitude",
+    "Longitude",
+    "Time Zone",
+    "Elevation",
+)
+#: field number → range of the LOCATION numbers EnergyPlus reads (site position, solar angles, clock)
+LOCATION_SPECS: dict[int, EPWFieldSpec] = {
+    7: EPWFieldSpec(float, -90.0, 90.0, unit="deg"),  # + north
+    8: EPWFieldSpec(float, -180.0, 180.0, unit="deg"),  # + east
+    9: EPWFieldSpec(float, -12.0, 14.0, unit="h"),  # hours from GMT
+    10: EPWFieldSpec(float, -1000.0, 9000.0, unit="m"),  # above sea level
+}
+#: the fields of the DATA PERIODS header (line 8) of a file of one data period
+DATA_PERIODS_FIELDS: tuple[str, ...] = (
+    "DATA PERIODS",
+    "Number of Data Periods",
+    "Number of Records per Hour",
+    "Data Period Name",
+    "Start Day of Week",
+    "Start Day",
+    "End Day",
+)
+WEEKDAYS: tuple[str, ...] = ("Sunday", "Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday")
+_DAY_OF_YEAR = np.concatenate(
+    [[0], np.cumsum([31, 28, 31, 30, 31, 30, 31, 31, 30, 31, 30])]
+)  # month 1..12 → days before
+
+
+def _header_error(p: Path, line_no: int, names: tuple[str, ...], k: int, text: str, why: str) -> EPWError:
+    """Field ``k`` of a header line in the records' message style:
+    ``<path>: line N field K (Name) is 'x', <why>; <keyword> header``."""
+    return EPWError(f"{p}: line {line_no} field {k} ({names[k - 1]}) is {text!r}, {why}; {names[0]} header")
+
+
+def _header_number(p: Path, line_no: int, names: tuple[str, ...], fields: list[str], k: int, spec: EPWFieldSpec):
+    """Field ``k`` of a header line as a number of ``spec`` (type, finite, range), or :class:`EPWError`."""
+    text = fields[k - 1]
+    try:
+        v = spec.kind(text)
+    except (ValueError, OverflowError):
+        raise _header_error(p, line_no, names, k, text, _not_a(spec.kind, text)) from None
+    if spec.kind is float and not math.isfinite(v):
+        raise _header_error(p, line_no, names, k, text, "not a finite number")
+    if not spec.inside(np.asarray([v], dtype=np.float64))[0]:
+        raise _header_error(p, line_no, names, k, text, f"outside {spec.range_text()}")
+    return v
+
+
+def _header_fields(p: Path, line_no: int, line: str, names: tuple[str, ...]) -> list[str]:
+    """The comma-separated fields of a header line, at least as many as ``names``."""
+    f = line.split(",")
+    if len(f) < len(names):
+        raise EPWError(
+            f"{p}: line {line_no} ({names[0]}) has {len(f)} fields, it needs {len(names)}: "
+            f"field {len(f) + 1} ({names[len(f)]}) to field {len(names)} ({names[-1]}) are missing"
+        )
+    return f
+
+
+def check_location(p: Path, line: str) -> None:
+    """The LOCATION header (line 1): latitude, longitude, time zone and elevation are numbers in
+    :data:`LOCATION_SPECS`' ranges (EnergyPlus takes the site from them: a latitude it cannot read
+    moves the sun without a word)."""
+    f = _header_fields(p, 1, line, LOCATION_FIELDS)
+    for k, spec in LOCATION_SPECS.items():
+        _header_number(p, 1, LOCATION_FIELDS, f, k, spec)
+
+
+def _month_day(p: Path, f: list[str], k: int) -> tuple[int, int]:
+    """Field ``k`` of DATA PERIODS as ``(month, day)`` (``M/D`` or ``M/D/YYYY``; Feb 29 allowed)."""
+    try:
+        m, d = (int(x) for x in f[k - 1].split("/")[:2])
+        valid = 1 <= m <= 12 and 1 <= d <= _DAYS_IN_MONTH[m]
+    except ValueError:
+        valid = False
+    if not valid:
+        raise _header_error(p, 8, DATA_PERIODS_FIELDS, k, f[k - 1], "not a month/day date (e.g. ' 1/ 1')")
+    return m, d
+
+
+@dataclass(frozen=True)
+class DataPeriod:
+    """The one data period of an EPW (DATA PERIODS header): records per hour, first and last day."""
+
+    records_per_hour: int
+    start: tuple[int, int]
+    end: tuple[int, int]
+
+    @property
+    def days(self) -> int:
+        """Days from ``start`` to ``end`` in a year without Feb 29 (a period may wrap over New Year)."""
+        doy = [int(_DAY_OF_YEAR[m - 1]) + min(d, 28 if m == 2 else d) for m, d in (self.start, self.end)]
+        return (doy[1] - doy[0]) % 365 + 1
+
+    def records(self, leap_day: bool = False) -> int:
+        """The records the period holds; ``leap_day``: the file has the records of a Feb 29."""
+        return (self.days + int(leap_day)) * 24 * self.records_per_hour
+
+
+def _data_periods(p: Path, line: str) -> DataPeriod:
+    """The ``DATA PERIODS`` header (line 8): one data period, records per hour dividing 60, a
+    start weekday (EnergyPlus starts the run's calendar from it), start and end dates."""
     f = [x.strip() for x in line.split(",")]
-    if f[0].upper() != "DATA PERIODS" or len(f) < 7:
+    if f[0].upper() != "DATA PERIODS" or len(f) < len(DATA_PERIODS_FIELDS):
         raise EPWError(
             f"{p}: line 8 must be the DATA PERIODS header "
             f"(e.g. 'DATA PERIODS,1,1,Data,Sunday, 1/ 1,12/31'), got {line[:80]!r}"
         )
-    try:
-        rph = int(f[2])
-        (m0, d0), (m1, d1) = ([int(x) for x in f[i].split("/")[:2]] for i in (5, 6))
-        days = (pd.Timestamp(2001, m1, d1) - pd.Timestamp(2001, m0, d0)).days % 365 + 1
-    except ValueError as e:
+    raw = line.split(",")
+    n = _header_number(p, 8, DATA_PERIODS_FIELDS, raw, 2, EPWFieldSpec(int))
+    if n != 1:
+        why = "this checker reads files of one data period (as EnergyPlus' weather converter writes them)"
+        raise _header_error(p, 8, DATA_PERIODS_FIELDS, 2, raw[1], why)
+    rph = _header_number(p, 8, DATA_PERIODS_FIELDS, raw, 3, EPWFieldSpec(int))
+    if not (1 <= rph <= 60 and 60 % rph == 0):
+        why = "not a number of records per hour that divides 60 (1, 2, 3, 4, 5, 6, 10, 12, 15, 20, 30 or 60)"
+        raise _header_error(p, 8, DATA_PERIODS_FIELDS, 3, raw[2], why)
+    if f[4].capitalize() not in WEEKDAYS:
+        raise _header_error(p, 8, DATA_PERIODS_FIELDS, 5, raw[4], f"not a day of the week ({', '.join(WEEKDAYS)})")
+    return DataPeriod(int(rph), _month_day(p, raw, 6), _month_day(p, raw, 7))
+
+
+def _check_period_records(p: Path, period: DataPeriod, df: pd.DataFrame, numbered: list[tuple[int, str]]) -> None:
+    """The records (``df``, all valid) are the data period's: as many as it holds (with Feb 29
+    when the file has its records), the first on its start day at hour 1, the last on its end
+    day at hour 24. A shorter file is reported as truncated (where it ends, whether its last day
+    is complete), a longer one from the first extra record on."""
+    month, day, hour = (np.array(df[k].to_numpy(dtype=object), dtype=np.int64) for k in (2, 3, 4))
+    leap = bool(np.any((month == 2) & (day == 29)))
+    expected, n, per_day = period.records(leap), len(df), 24 * period.records_per_hour
+    last_i, last = numbered[-1] if numbered else (8, "")
+    if n % per_day != 0 or n < per_day or n < expected:
+        missing = (
+            f"the last day is incomplete: {per_day} records needed, found {n % per_day}"
+            if n % per_day
+            else "the last day is complete"
+        )
+        stamp = _stamp(last) if numbered else ""
         raise EPWError(
-            f"{p}: line 8 (DATA PERIODS) has unreadable records-per-hour or start/end dates: {line[:80]!r} ({e})"
-        ) from e
-    return rph, days * 24 * rph
+            f"{p}: file ends after line {last_i} ({stamp}) with {n} records; the DATA PERIODS header (line 8) "
+            f"needs {expected}; {missing} — the file looks truncated"
+        )
+    if n > expected:
+        i, line = numbered[expected]
+        raise EPWError(
+            f"{p}: {n} weather records, the DATA PERIODS header (line 8) needs {expected} ({period.days} days "
+            f"{period.start[0]:02d}/{period.start[1]:02d} to {period.end[0]:02d}/{period.end[1]:02d}"
+            f"{' and Feb 29' if leap else ''}, {period.records_per_hour} per hour); the records from line {i} "
+            f"({_stamp(line)}) on are extra"
+        )
+    for j, what, (m, d), h in ((0, "first", period.start, 1), (n - 1, "last", period.end, 24)):
+        if (month[j], day[j], hour[j]) != (m, d, h):
+            i, line = numbered[j]
+            verb = "starts" if what == "first" else "ends"
+            raise EPWError(
+                f"{p}: line {i} ({_stamp(line)}) is the {what} record; the DATA PERIODS header (line 8) "
+                f"{verb} the data on {m:02d}/{d:02d} hour {h}"
+            )
 
 
 def _not_a(kind: type, text: str) -> str:
@@ -272,12 +431,7 @@ def _first_bad_value(df: pd.DataFrame, raw_text: Callable[[int, int], str]) -> t
             found.append((j, k, _not_a(spec.kind, raw_text(j, k))))
             continue
         values[k] = v
-        with np.errstate(invalid="ignore"):
-            inside = (v > spec.lo if spec.lo_open else v >= spec.lo) & (v < spec.hi if spec.hi_open else v <= spec.hi)
-            if spec.missing is not None:  # tolerance: a decimal parse may be 1 ulp off
-                lo_m = spec.missing if spec.missing_from is None else spec.missing_from
-                inside |= (v >= lo_m * (1 - 1e-12)) & (v <= spec.missing * (1 + 1e-12))
-        bad = ~inside
+        bad = ~spec.inside(v)
         if spec.kind is float:
             bad |= ~np.isfinite(v)
         if bad.any():
@@ -337,7 +491,9 @@ def check_epw(path: str | os.PathLike) -> Path:
         raise EPWError(
             f"{p}: not an EPW file (first line must start with LOCATION and it needs 8 header lines + hourly data)"
         )
-    rph, expected = _data_periods(p, lines[7])
+    check_location(p, lines[0])
+    period = _data_periods(p, lines[7])
+    rph = period.records_per_hour
     numbered = [(i, line) for i, line in enumerate(lines[8:], start=9) if line.strip()]
     last_i = numbered[-1][0] if numbered else 8
     # structure: the first record with fewer than 35 fields ends the records that are parsed
@@ -387,19 +543,7 @@ def check_epw(path: str | os.PathLike) -> Path:
         raise EPWError(f"{p}: line {i} {_field(k)} is {line.split(',')[k - 1]!r}, {why}; record {_stamp(line)}")
     if structural is not None:
         raise EPWError(structural[1])
-    n_data = len(df)
-    stamp = _stamp(numbered[-1][1]) if numbered else ""
-    per_day = 24 * rph
-    if n_data % per_day != 0 or n_data < per_day or n_data < expected:
-        missing = (
-            f"the last day is incomplete: {per_day} records needed, found {n_data % per_day}"
-            if n_data % per_day
-            else "the last day is complete"
-        )
-        raise EPWError(
-            f"{p}: file ends after line {last_i} ({stamp}) with {n_data} records; the DATA PERIODS header (line 8) "
-            f"needs {expected}; {missing} — the file looks truncated"
-        )
+    _check_period_records(p, period, df, numbered)
     return p
 
 

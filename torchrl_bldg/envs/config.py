@@ -8,6 +8,9 @@ Gymnasium vector envs, which hold one object per episode.
 ROM resolution (:func:`default_rom`): an explicit ``rom`` wins; else ``rom.json`` in the
 dataset's folder. A folder without ``rom.json`` is an error that says how to fit one — the
 shipped Tampa ROM is used only with the shipped Tampa dataset, never as a silent fallback.
+A ROM file is checked on load: fitted on the dataset's traces (the digests it records,
+:func:`~torchrl_bldg.data.dataset.check_fitted_on`) and stable (spectral radius < 1 over the
+supply-flow box, :func:`~torchrl_bldg.building.rom_lagged.check_stable`; an ensemble: every member).
 
 ROM ensemble (:func:`resolve_rom_ensemble`): ``rom_ensemble=None`` (none: every episode
 runs the nominal ``rom``), a sequence of :class:`ARXParams` (members 0 … M-1), a path to an
@@ -29,7 +32,8 @@ import torch
 
 from ..building import constants as C
 from ..building.rom import ARXParams, check_members, load_rom_ensemble
-from ..data.dataset import BuildingDataset
+from ..building.rom_lagged import check_stable
+from ..data.dataset import BuildingDataset, check_fitted_on
 
 __all__ = [
     "EnvConfig",
@@ -69,8 +73,17 @@ def _fit_hint(folder: Path, dataset: BuildingDataset | None) -> str:
 
 
 def load_rom_file(path: str | Path, dataset: BuildingDataset | None = None) -> ARXParams:
-    """``ARXParams.load(path)`` with errors that name the file (missing, truncated, invalid)."""
-    path = Path(path)
+    """``ARXParams.load(path)`` with errors that name the file (missing, truncated, invalid), checked:
+    fitted on ``dataset``'s traces when given (:func:`~torchrl_bldg.data.dataset.check_fitted_on`:
+    ``DatasetError``) and stable (:func:`~torchrl_bldg.building.rom_lagged.check_stable`: ``ValueError``)."""
+    params = _read_rom_file(Path(path), dataset)
+    if dataset is not None:
+        check_fitted_on(path, params.meta.get("dataset_values_sha256"), dataset.meta, dataset.folder)
+    check_stable(params, f"ROM file {path}")
+    return params
+
+
+def _read_rom_file(path: Path, dataset: BuildingDataset | None) -> ARXParams:
     if not path.is_file():
         raise FileNotFoundError(f"no ROM file {path}: {_fit_hint(path.parent, dataset)}")
     try:
@@ -114,10 +127,15 @@ def resolve_rom_ensemble(
 ) -> tuple[tuple[ARXParams, ...], dict[str, Any]]:
     """The members and meta of an ``EnvConfig.rom_ensemble`` value (``((), {})`` for ``None``).
 
+    A file is checked: every member stable (once per file version) and, with a ``dataset``, fitted
+    on its traces (``meta.dataset.traces_values_sha256``, every call).
+
     Raises:
         FileNotFoundError: the file (or ``<dataset folder>/rom_ensemble.json``) is missing;
             the message gives the command that creates it.
-        ValueError: the file is truncated, edited or malformed (names the path).
+        DatasetError: the file was fitted on other traces than ``dataset``'s (names the path and both digests).
+        ValueError: the file is truncated, edited or malformed, or a member is unstable (names the
+            path, the member and its spectral radius).
     """
     if spec is None:
         return (), {}
@@ -130,7 +148,7 @@ def resolve_rom_ensemble(
                 "rom_ensemble='dataset': the dataset was not loaded from a folder, so it has no "
                 f"{ENSEMBLE_FILE}; pass rom_ensemble=[ARXParams, ...] or a file path"
             )
-        path = Path(ds.folder) / ENSEMBLE_FILE
+        path, dataset = Path(ds.folder) / ENSEMBLE_FILE, ds
     else:
         path = Path(spec)
     if not path.is_file():
@@ -140,7 +158,11 @@ def resolve_rom_ensemble(
     hit = _ENSEMBLE_FILES.get(key)
     if hit is None:
         members, meta = load_rom_ensemble(path)
+        for k, m in enumerate(members):
+            check_stable(m, f"ROM ensemble file {path}: member {k}")
         hit = _ENSEMBLE_FILES[key] = (tuple(members), meta)
+    if dataset is not None:
+        check_fitted_on(path, (hit[1].get("dataset") or {}).get("traces_values_sha256"), dataset.meta, dataset.folder)
     return hit
 
 

@@ -55,6 +55,10 @@ from .responses import STEP_M_DOT, STEP_T_OUT, step_responses
 
 #: file name of a dataset folder's ROM ensemble (beside ``rom.json``)
 ENSEMBLE_FILE = "rom_ensemble.json"
+#: the most members an ensemble may have (``--ensemble N``): per member about 0.1 s (least squares) to
+#: 10 s (output error) of fitting plus 0.1 s of scoring, ~9 kB of file and a row of the report;
+#: 1000 members are hours of output-error fits and a 9 MB file, far beyond the 16 of the shipped one
+MAX_MEMBERS = 1000
 ENSEMBLE_METHOD = "oe-bootstrap"
 #: the method of the members of a higher-order ensemble
 LS_ENSEMBLE_METHOD = "ls-bootstrap"
@@ -258,6 +262,38 @@ def dataset_digests(ds: BuildingDataset) -> dict[str, Any]:
     }
 
 
+def check_size(n: int) -> int:
+    """``n`` as the number of members of an ensemble: 2 … :data:`MAX_MEMBERS`, else a one-line ``ValueError``."""
+    n = int(n)
+    if n < 2:
+        raise ValueError(f"an ROM ensemble needs at least 2 members, got {n}")
+    if n > MAX_MEMBERS:
+        raise ValueError(f"{n}: at most {MAX_MEMBERS} members")
+    return n
+
+
+def _check_and_score(fits: list[MemberFit], ds: BuildingDataset, progress: bool) -> None:
+    """Per fitted member, in place: left out when unstable (:func:`.fitting.max_spectral_radius`
+    ≥ 1), else its validation metrics and stability (a tqdm bar over the members)."""
+    from tqdm import tqdm
+
+    for f in tqdm(fits, desc="ROM ensemble (checking and scoring)", unit="member", disable=not progress):
+        if f.params is None:
+            continue
+        try:
+            rho = max_spectral_radius(f.params)
+        except (ValueError, np.linalg.LinAlgError) as e:
+            f.status, f.reason, f.params = "unstable", f"spectral radius not computable ({e})", None
+            continue
+        f.spectral_radius = rho
+        if not np.isfinite(rho) or rho >= 1.0:
+            f.status, f.reason = "unstable", f"spectral radius {rho:.4f} >= 1 (supply-flow box corners)"
+            f.params = None
+            continue
+        f.params.metrics, _ = score(f.params, ds)
+        f.params.metrics["stability"] = stability(f.params) | {"max_spectral_radius_flow_box": rho}
+
+
 def fit_ensemble(
     ds: BuildingDataset,
     n: int,
@@ -284,9 +320,7 @@ def fit_ensemble(
         ValueError: ``n < 2``, a negative or non-finite ``perturbation``, no July days.
         EnsembleError: fewer than 2 members survive (fit failures, spectral radius ≥ 1).
     """
-    n = int(n)
-    if n < 2:
-        raise ValueError(f"an ROM ensemble needs at least 2 members, got {n}")
+    n = check_size(n)
     perturbation = float(perturbation)
     if not np.isfinite(perturbation) or perturbation < 0.0:
         raise ValueError(f"the ensemble perturbation must be a finite number >= 0, got {perturbation}")
@@ -310,25 +344,14 @@ def fit_ensemble(
         for k, draw in enumerate(draws)
     ]
     fits = _run_tasks(tasks, workers, progress)
+    _check_and_score(fits, ds, progress)
     members: list[ARXParams] = []
     digests = dataset_digests(ds)
     method, fit_desc = method_of(order)
     for f in fits:
         if f.params is None:
             continue
-        try:
-            rho = max_spectral_radius(f.params)
-        except (ValueError, np.linalg.LinAlgError) as e:
-            f.status, f.reason, f.params = "unstable", f"spectral radius not computable ({e})", None
-            continue
-        f.spectral_radius = rho
-        if not np.isfinite(rho) or rho >= 1.0:
-            f.status, f.reason = "unstable", f"spectral radius {rho:.4f} >= 1 (supply-flow box corners)"
-            f.params = None
-            continue
         p = f.params
-        p.metrics, _ = score(p, ds)
-        p.metrics["stability"] = stability(p) | {"max_spectral_radius_flow_box": rho}
         p.meta = {
             "method": method,
             "fit": fit_desc,
@@ -503,9 +526,11 @@ __all__ = [
     "ENSEMBLE_FILE",
     "ENSEMBLE_METHOD",
     "LS_ENSEMBLE_METHOD",
+    "MAX_MEMBERS",
     "Ensemble",
     "EnsembleError",
     "MemberFit",
+    "check_size",
     "existing_ensemble_note",
     "fit_ensemble",
     "fit_member",

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from ..building import constants as C
+from ..building.rom_lagged import max_spectral_radius, spectral_radius
 from ..building.sysid import Signals, free_run_rmse, one_step_rmse
-from ..building.sysid_oe import spectral_radius
 from ..data.dataset import BuildingDataset, day_index
 
 TRAIN_MONTH = 7
@@ -72,15 +72,6 @@ def stability(params) -> dict[str, float]:
         "spectral_radius_min_flow": spectral_radius(params, lo),
         "spectral_radius_max_flow": spectral_radius(params, hi),
     }
-
-
-def max_spectral_radius(params) -> float:
-    """The largest spectral radius of the state matrix over the corners of the supply-flow box
-    (all 2⁵ combinations of each zone's minimum and maximum flow, both ends included)."""
-    lo, hi = np.asarray(C.M_DOT_MIN, dtype=float), np.asarray(C.M_DOT_MAX, dtype=float)
-    n = len(lo)
-    corners = ((np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)
-    return float(max(spectral_radius(params, np.where(c, hi, lo)) for c in corners))
 
 
 __all__ = [

@@ -27,7 +27,7 @@ from ..building import constants as C
 from ..building.rom import ARXParams
 from ..building.sysid import Signals, fit_arx_runs
 from ..building.sysid_oe import fit_arx_oe
-from ..data.dataset import BuildingDataset
+from ..data.dataset import BuildingDataset, dataset_files
 from .fitting import TRAIN_MONTH, day_rows, max_spectral_radius, score, train_days, train_rows
 
 #: the file of a round folder holding the closed-loop plant traces it was fitted on
@@ -112,7 +112,7 @@ def write_with_rom(ds: BuildingDataset, params: ARXParams, folder: str | Path) -
     if folder.exists() and any(folder.iterdir()):
         raise FileExistsError(f"{folder} is not empty: a dataset folder is written once")
     folder.mkdir(parents=True, exist_ok=True)
-    for name in ("baseline.csv.gz", "excitation.csv.gz", "dataset.json"):  # dataset.json last: a complete folder
+    for name in dataset_files(ds.meta):  # the traces, the weather copy; dataset.json last: a complete folder
         shutil.copy2(Path(ds.folder) / name, folder / name)
     params.save(folder / "rom.json")
     return folder
