@@ -16,6 +16,7 @@ def run_folder(root, name, seed, stopped="completed", run_id="abc", online=True)
     (d / "summary.json").write_text(
         json.dumps({"stopped": stopped, "mlflow_run_id": run_id, "tracking_online": online})
     )
+    (d / "policy_best").mkdir()
     return d
 
 
@@ -57,8 +58,11 @@ def test_unfinished_runs_wrong_seeds_and_bad_arguments_are_refused(tmp_path):
         seed_entry("RL-ES", tmp_path / "a", 0)
     with pytest.raises(ValueError, match="not a run of seed 1"):
         seed_entry("RL-ES", b, 1)
-    with pytest.raises(FileNotFoundError, match="did not finish"):
+    with pytest.raises(FileNotFoundError, match="no such run folder"):
         seed_entry("RL-ES", tmp_path / "missing", 0)
+    (tmp_path / "cut").mkdir()
+    with pytest.raises(FileNotFoundError, match="did not finish"):
+        seed_entry("RL-ES", tmp_path / "cut", 0)
     with pytest.raises(ValueError, match="with \\{seed\\}"):
         main([f"RL-ES={b}", "--seeds", "3"])
     with pytest.raises(ValueError, match="appears twice"):

@@ -394,10 +394,9 @@ class RefineConfig(RecipeConfig):
         check_days(self.days)
         if any(int(m) != 7 for m, _ in self.days):
             raise ValueError(f"days={self.days}: only July training days (the August test days never enter a fit)")
-        if self.rounds < 1 or self.lead_days < 1 or self.refit_max_iter < 1:
-            raise ValueError(
-                f"rounds={self.rounds}, lead_days={self.lead_days}, refit_max_iter={self.refit_max_iter}: must be >= 1"
-            )
+        for key in ("rounds", "lead_days", "refit_max_iter"):  # each error names its one key
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key}={getattr(self, key)}: must be >= 1")
         if self.num_workers is not None and self.num_workers < 1:
             raise ValueError(f"num_workers={self.num_workers}: must be >= 1 or null")
 

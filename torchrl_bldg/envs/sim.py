@@ -97,7 +97,7 @@ from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
 from .config import _UNSET, EnvConfig, RomEnsembleSpec, resolve_config
-from .core import _Core, _Episodes, get_core
+from .core import _Core, _Episodes, check_init_noise_std, get_core
 from .layout import T_STEPS
 from .rollout import rollout_sums
 
@@ -161,8 +161,6 @@ class BuildingSim:
         B = check_batch_size(batch_size)
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
-        if init_noise_std < 0:
-            raise ValueError("init_noise_std must be >= 0")
         cfg = resolve_config(
             config,
             dataset=dataset,
@@ -179,7 +177,7 @@ class BuildingSim:
         self.dtype = cfg.dtype
         self.device = device
         self.batch_size = torch.Size([B])
-        self.init_noise_std = float(init_noise_std)
+        self.init_noise_std = check_init_noise_std(init_noise_std)
         self._core: _Core = get_core(cfg)
         self._gen = torch.Generator(device=device)
         self._gen.manual_seed(int(seed))

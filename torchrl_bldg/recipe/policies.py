@@ -10,13 +10,15 @@ entries as they are, e.g. ``--with mpc-rom rule-based``) prints a Hydra list for
 Each entry names its learner and training seed (``<learner>#s<seed>``, the convention the
 analysis splits on) and points at the run's best validated policy in MLflow (``runs:/<id>/…``,
 the run id from the run folder's ``summary.json``), or at the run folder's ``policy_best/`` when
-the run trained offline. A run folder that did not finish, or whose seed is not the one asked
-for, is an error (one line).
+the run trained offline (an absolute path: any working directory reads it). A run folder that does
+not exist, did not finish, or whose seed is not the one asked for, and an offline run whose
+``policy_best/`` is gone, are errors (one line, exit 2): nothing is printed then.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -27,6 +29,9 @@ SEED_SEP = "#s"
 
 def seed_entry(label: str, run_dir: Path, seed: int) -> str:
     """``"<label>#s<seed>=<source>"`` of a finished run folder's best policy."""
+    run_dir = Path(os.path.abspath(run_dir))
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run folder")
     p = run_dir / "summary.json"
     if not p.is_file():
         raise FileNotFoundError(f"{run_dir}: no summary.json (the run did not finish)")
@@ -36,12 +41,11 @@ def seed_entry(label: str, run_dir: Path, seed: int) -> str:
     cfg = (run_dir / "config.yaml").read_text()
     if f"\nseed: {seed}\n" not in f"\n{cfg}":
         raise ValueError(f"{run_dir}: its config.yaml is not a run of seed {seed}")
-    src = (
-        f"runs:/{s['mlflow_run_id']}/policy_best"
-        if s.get("tracking_online") and s.get("mlflow_run_id")
-        else str(run_dir / "policy_best")
-    )
-    return f"{label}{SEED_SEP}{seed}={src}"
+    if s.get("tracking_online") and s.get("mlflow_run_id"):
+        return f"{label}{SEED_SEP}{seed}=runs:/{s['mlflow_run_id']}/policy_best"
+    if not (best := run_dir / "policy_best").is_dir():
+        raise FileNotFoundError(f"{best}: no such policy folder (the run trained offline and its policy_best/ is gone)")
+    return f"{label}{SEED_SEP}{seed}={best}"
 
 
 def main(argv: list[str] | None = None) -> int:

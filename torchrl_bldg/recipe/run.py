@@ -19,7 +19,9 @@ A recipe builds its algorithm, then shows its loop; everything around the loop i
   run refuses a folder that is not empty.
 * **resume**: the newest checkpoint that verifies (newer broken ones are skipped with a warning);
   only ``train.*``, ``tracking.*``, ``backend.*``, ``threads`` and the recipe's budget keys may
-  change; a run that finished and gets no larger budget is left as it is.
+  change; a run that finished and gets no larger budget is left as it is. A copied (or moved) run
+  folder continues in a new MLflow run tagged ``resumed_from_copy_of=<the original's run id>``
+  (its history included), never in the original's run; paths are recorded absolute.
 * **stops**: ``total`` iterations, ``train.max_wall_time_s``, SIGTERM / Ctrl-C (checkpoint at the
   iteration boundary, exit 143 / 130; a second signal interrupts the iteration), ``stop_after``.
 * **validation** at the start, every ``train.eval_every`` iterations (or each time the env steps
@@ -45,6 +47,7 @@ import torch
 import yaml
 
 from ..tracking.checkpoint import IntegrityError, latest_valid_checkpoint, list_checkpoints, save_checkpoint
+from ..tracking.run import COPY_TAG
 from .config import ConfigError, as_dict
 
 EXIT_SIGNAL = {"SIGTERM": 143, "SIGINT": 130}
@@ -144,7 +147,7 @@ class RecipeRun:
             run_dir = base / self.run_name
         elif not cfg.run_name:
             self.run_name = Path(run_dir).name
-        self.dir = Path(run_dir)
+        self.dir = Path(os.path.abspath(run_dir))  # recorded paths (summary, tags, policy meta) hold from any cwd
         self.config["run_name"] = self.run_name
         self.ckpt_dir = self.dir / "checkpoints"
         self.state: dict[str, Any] | None = None
@@ -586,6 +589,8 @@ class RecipeRun:
         tr = self.tracker
         if tr is not None:
             out["mlflow_run_id"] = tr.run_id
+            if tr.copied_from:
+                out[COPY_TAG] = tr.copied_from
             self._write_summary(out)
             tr.log_artifact(self.dir / "summary.json")
             tr.finish(

@@ -4,7 +4,10 @@
 through ``MlflowClient`` and mirrors them in ``local_dir`` (``metrics.jsonl``, ``params.json``, ``tags.json``,
 ``tracking_status.json``). Offline (server unreachable, a call failed) it warns once, never raises, retries every
 ``retry_interval_s`` and then :func:`upload` sends what the server lacks from the mirror, as ``tracking.sync`` does.
-A run continued with ``run_id=`` skips each ``(key, step)`` its mirror holds: what a resume runs again is logged once.
+A run continued with ``run_id=`` skips each ``(key, step)`` its mirror holds: what a resume runs again is logged once,
+and keeps the artifacts the mirror lists. A mirror written in another folder (the run folder was copied, or moved)
+never writes into the run it was copied from: it gets a new run, tagged ``resumed_from_copy_of=<that run's id>``, that
+starts with the mirror's params, metric history and artifacts (:func:`continuation`).
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ from .store import (  # noqa: F401  (re-exported)
 )
 
 Point = tuple[str, float, int, int]  # (key, value, timestamp_ms, step): mlflow.entities.Metric's order
+STATUS_FILE = "tracking_status.json"
+#: the tag of a run that continues a copied run folder: the id of the run the folder was copied from
+COPY_TAG = "resumed_from_copy_of"
 
 
 def git_info(path: str | Path | None = None) -> dict[str, str]:
@@ -81,6 +87,50 @@ def read_points(lines: list[str]) -> tuple[list[Point], int]:
         except (ValueError, KeyError, TypeError, AttributeError):
             bad += 1
     return points, bad
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    """A JSON object file (``{}``: none, unreadable, or not an object)."""
+    try:
+        obj = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return obj if isinstance(obj, dict) else {}
+
+
+def mirror_status(local_dir: str | Path) -> dict[str, Any]:
+    """What the mirror in ``local_dir`` recorded (its ``tracking_status.json``; ``{}``: none, or unreadable)."""
+    return _read_json(Path(local_dir) / STATUS_FILE)
+
+
+def previous_run_id(local_dir: str | Path, uri: str | None = None) -> str | None:
+    """The MLflow run the mirror in ``local_dir`` logged to, when that was in the store ``uri`` (resolved as
+    :func:`.store.resolve_store_uri` does); None otherwise (no run yet, or another store)."""
+    status = mirror_status(local_dir)
+    return status.get("run_id") if status.get("tracking_uri") == resolve_store_uri(uri) else None
+
+
+def continuation(local_dir: Path, run_id: str | None) -> tuple[str | None, str | None]:
+    """``(run to continue, run copied from)`` for continuing ``run_id`` with the mirror in ``local_dir`` (resolved).
+    The mirror records the folder it was written in: another folder means a copy (or a moved folder), which gets a
+    new run (None) naming the original; the copy's later segments continue that new run, named the same way."""
+    status = mirror_status(local_dir)
+    was = Path(status["local_dir"]) if status.get("local_dir") else local_dir
+    if run_id and was != local_dir:
+        return None, run_id
+    if (orig := status.get("copied_from")) and was == local_dir and run_id in (None, orig, status.get("run_id")):
+        return status.get("run_id"), orig
+    return run_id, None
+
+
+def _rebased(artifacts, old_root: Path, new_root: Path) -> list[tuple[str, str | None]]:
+    """Logged artifacts ``[path, artifact path]`` of a mirror written under ``old_root``, with the paths under it
+    moved under ``new_root`` (a copied or moved run folder)."""
+    out = []
+    for path, art in artifacts or []:
+        p = Path(path)
+        out.append((str(new_root / p.relative_to(old_root) if p.is_relative_to(old_root) else p), art))
+    return out
 
 
 def open_run(client, uri: str, experiment: str, run_id=None, run_name=None, parent_run_id=None) -> tuple[str, str]:
@@ -139,7 +189,8 @@ def upload(client, run_id: str, params: Mapping, tags: Mapping, points=(), artif
 
 class TrackingRun:
     """One MLflow run with a local mirror and offline fallback (see the module docstring). ``uri``: see
-    :func:`.store.resolve_store_uri`; ``run_id``: continue that run; ``enabled=False``: the mirror only."""
+    :func:`.store.resolve_store_uri`; ``run_id``: continue that run (a copied mirror: a new run, see
+    :func:`continuation`; ``copied_from`` is then the original's id); ``enabled=False``: the mirror only."""
 
     def __init__(
         self,
@@ -153,9 +204,12 @@ class TrackingRun:
         enabled: bool = True,
         retry_interval_s: float = 60.0,
     ) -> None:
+        self.local_dir, self.experiment_id, self._client = Path(local_dir).resolve(), None, None
+        prev = mirror_status(self.local_dir)
+        run_id, self.copied_from = continuation(self.local_dir, run_id)
+        history = run_id is not None or self.copied_from is not None  # the mirror's points belong to this run
         self.experiment, self.run_name, self.run_id, self.parent_run_id = experiment, run_name, run_id, parent_run_id
         self.uri, self.enabled, self.retry_interval_s = resolve_store_uri(uri), bool(enabled), float(retry_interval_s)
-        self.local_dir, self.experiment_id, self._client = Path(local_dir).resolve(), None, None
         self.online, self.failures, self.offline_reason = False, 0, None if enabled else "tracking disabled"
         self._last_try, self._warned, self._pending = -math.inf, False, 0
         self._params: dict[str, str] = {}
@@ -163,11 +217,17 @@ class TrackingRun:
         self._tags |= {k: str(v) for k, v in (tags or {}).items()}
         self._tags["mlflow.source.git.commit"] = self._tags["git.commit"]
         self._artifacts: list[tuple[str, str | None]] = []  # every artifact logged (absolute path, artifact path)
+        if history:  # what the earlier segments logged (their folder's paths moved here)
+            old_root = Path(prev.get("local_dir") or self.local_dir).parent
+            self._artifacts = _rebased(prev.get("artifacts"), old_root, self.local_dir.parent)
+        if self.copied_from:
+            self._tags[COPY_TAG] = self.copied_from
+            self._params = {str(k): str(v) for k, v in _read_json(self.local_dir / "params.json").items()}
         self.local_dir.mkdir(parents=True, exist_ok=True)
         mfile = self.local_dir / "metrics.jsonl"
         text = mfile.read_text() if mfile.exists() else ""
-        self._first_line = 0 if run_id else len(text.splitlines())  # a new run does not upload older lines
-        self._logged = {(k, s) for k, _, _, s in read_points(text.splitlines())[0]} if run_id else set()
+        self._first_line = 0 if history else len(text.splitlines())  # a new run does not upload older lines
+        self._logged = {(k, s) for k, _, _, s in read_points(text.splitlines())[0]} if history else set()
         self._metrics_file = open(mfile, "a", buffering=1)  # noqa: SIM115  (closed by finish)
         self._metrics_file.write("\n" if text and not text.endswith("\n") else "")  # a killed writer's half line
         write_json(self.local_dir / "tags.json", self._tags)
@@ -218,7 +278,7 @@ class TrackingRun:
     def _write_status(self) -> None:
         status = {k: v for k, v in vars(self).items() if not k.startswith("_")} | {"tracking_uri": self.uri}
         status |= {"pending_metric_points": self._pending, "ui_url": experiment_ui_url(self.uri, self.experiment_id)}
-        write_json(self.local_dir / "tracking_status.json", status | {"artifacts": [list(a) for a in self._artifacts]})
+        write_json(self.local_dir / STATUS_FILE, status | {"artifacts": [list(a) for a in self._artifacts]})
 
     def log_params(self, params: Mapping[str, Any]) -> None:
         """Log flattened params, stringified (lists and dicts as JSON), cut to MLflow's 6000 characters."""
