@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 import es as es_recipe  # noqa: E402
 import plant_refine  # noqa: E402
+import two_stage  # noqa: E402
 
 from torchrl_bldg.cli import run_main  # noqa: E402
 from torchrl_bldg.recipe import policies, run_cli  # noqa: E402
@@ -343,3 +344,128 @@ def test_a_refine_range_error_names_the_one_bad_key(tmp_path, capsys, override, 
     assert f"{override}: must be >= 1" in err, err
     assert [k for k in ("rounds", "lead_days", "refit_max_iter") if k in err] == [key], err
     assert not (tmp_path / "out").exists()
+
+
+# ============================================================================ recipes/two_stage.py --resume
+#: a two-stage run at toy size: ES (2 generations of 4) then DPC (2 steps of 4 episodes), validated on one
+#: day, a checkpoint after each generation / step
+TWO_STAGE = [
+    "local=dpc",
+    "es.generations=2",
+    "es.population_size=4",
+    "es.overrides=['policy.hidden=[16,8]','es.episodes_per_member=1','train.eval_every=1','train.checkpoint_every=1']",
+    "dpc.steps=2",
+    "dpc.overrides=['dpc.episodes_per_step=4','dpc.warmup_steps=0','train.eval_every=1','train.checkpoint_every=1']",
+    "validation.days=[[7,2]]",
+]
+
+
+def two_stage_cli(argv) -> int:
+    return run_cli(two_stage.main, two_stage.DEFAULT_CONFIG, two_stage.__doc__, argv=argv)
+
+
+@pytest.fixture(scope="module")
+def finished_two_stage(tmp_path_factory, store):
+    """A finished toy two-stage run (ES → DPC). ``(run folder, store uri)``."""
+    out = tmp_path_factory.mktemp("two_stage")
+    over = [*TWO_STAGE, f"output_dir={out}", "run_name=t", f"tracking.tracking_uri={store}"]
+    assert two_stage_cli(["--no-progress", *over]) == 0
+    return out / "t", store
+
+
+def test_a_two_stage_run_stopped_in_its_local_stage_resumes_in_the_same_parent_run(
+    tmp_path, store, monkeypatch, capsys
+):
+    """SIGTERM while the DPC stage runs: exit 143; ``--resume`` with the same (relative) arguments plus a
+    larger DPC wall-time budget keeps the finished ES stage, continues DPC from its checkpoint with that
+    budget and continues the same parent MLflow run: one parent, its two stages as children, none RUNNING."""
+    monkeypatch.chdir(tmp_path)
+    uri, run = store, tmp_path / "t"
+    over = [*TWO_STAGE, "output_dir=.", "run_name=t", f"tracking.tracking_uri={uri}"]
+    monkeypatch.setenv(SLEEP_ENV, "0.3")  # each step lasts >= 0.3 s: the signal lands inside the DPC stage
+    stray: list[int] = []
+    old = signal.signal(signal.SIGTERM, lambda s, f: stray.append(s))
+    try:
+        watcher = sigterm_when(run / "dpc" / "checkpoints" / "ckpt_000001.pt.sha256")
+        assert two_stage_cli(["--no-progress", *over]) == 143
+        watcher.join(timeout=5)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert not stray, "SIGTERM arrived outside the DPC stage"
+    cut = json.loads((run / "summary.json").read_text())
+    assert cut["stopped"] == "interrupted" and cut["stopped_in"] == "dpc"
+    es_files = {k: v for k, v in snapshot(run).items() if k.startswith("es/")}
+    monkeypatch.delenv(SLEEP_ENV)
+    capsys.readouterr()
+    assert two_stage_cli(["--no-progress", "--resume", "t", *over, "budget.dpc_wall_time_s=600"]) == 0
+    assert {k: v for k, v in snapshot(run).items() if k.startswith("es/")} == es_files  # the ES stage is kept
+    s = json.loads((run / "summary.json").read_text())
+    assert s["stopped"] == "completed" and s["mlflow_run_id"] == cut["mlflow_run_id"]
+    assert s["dpc"]["resumed_from"].endswith("ckpt_000001.pt") and s["dpc"]["iterations"] == 2
+    assert yaml_load(run / "dpc" / "config.yaml")["train"]["max_wall_time_s"] == 600
+    assert yaml_load(run / "config.yaml")["budget"]["dpc_wall_time_s"] == 600
+    runs = all_runs(uri, under=run)
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    assert [p.info.run_id for p in parents] == [s["mlflow_run_id"]]
+    assert len(children) == 2 and {c.data.tags["mlflow.parentRunId"] for c in children} == {s["mlflow_run_id"]}
+    assert {r.info.status for r in runs} == {"FINISHED"}
+
+
+def yaml_load(path: Path):
+    import yaml
+
+    return yaml.safe_load(path.read_text())
+
+
+def test_a_refused_two_stage_resume_changes_nothing_and_opens_no_mlflow_run(
+    finished_two_stage, tmp_path, monkeypatch, capsys
+):
+    """Refused resumes of a two-stage run (a key that fixes the results changed; the local stage's key once
+    it started; the DPC stage cut before its first checkpoint; the ES stage cut with no checkpoint that
+    verifies) are one line, exit 2, before anything is written: every file keeps its bytes and mtime, and
+    MLflow gets no new run (none RUNNING)."""
+    orig, uri = finished_two_stage
+    shutil.copytree(orig, run := tmp_path / "run")
+    monkeypatch.chdir(tmp_path)
+    n_runs = len(all_runs(uri))
+
+    def cut_dpc() -> None:  # the DPC stage started, killed before its first checkpoint
+        shutil.rmtree(run / "dpc")
+        (run / "dpc").mkdir()
+        (run / "dpc" / "config.yaml").write_text("seed: 0\n")
+
+    def cut_es() -> None:  # the ES stage cut, its checkpoints all damaged
+        (run / "es" / "summary.json").unlink()
+        for p in (run / "es" / "checkpoints").glob("ckpt_*.pt"):
+            p.write_bytes(b"not a checkpoint")
+
+    cases = [
+        (None, "seed=1", "--resume: seed cannot change in a resumed run"),
+        (None, "es.population_size=6", "--resume: es.population_size cannot change in a resumed run"),
+        (None, "dpc.init=champion", "--resume: dpc.init cannot change once the dpc stage started"),
+        (cut_dpc, "budget.dpc_wall_time_s=60", f"{run / 'dpc'}: the dpc stage was cut before its first checkpoint"),
+        (cut_es, "budget.es_wall_time_s=60", f"--resume: no valid checkpoint in {run / 'es' / 'checkpoints'}"),
+    ]
+    for change, override, message in cases:
+        if change is not None:
+            change()
+        before = snapshot(run)
+        capsys.readouterr()
+        assert two_stage_cli(["--no-progress", "--resume", str(run), override]) == 2, override
+        err = one_line_error(capsys)
+        assert message in err and "Errno" not in err, err
+        assert snapshot(run) == before, override
+        runs = all_runs(uri)
+        assert len(runs) == n_runs and "RUNNING" not in {r.info.status for r in runs}
+
+
+def test_resuming_a_finished_two_stage_run_changes_nothing(finished_two_stage, tmp_path, monkeypatch, capsys):
+    orig, uri = finished_two_stage
+    shutil.copytree(orig, run := tmp_path / "run")
+    monkeypatch.chdir(tmp_path)
+    before, n_runs = snapshot(run), len(all_runs(uri))
+    capsys.readouterr()
+    assert two_stage_cli(["--no-progress", "--resume", str(run), "budget.es_wall_time_s=60"]) == 0
+    assert "already finished" in capsys.readouterr().out
+    assert snapshot(run) == before and len(all_runs(uri)) == n_runs

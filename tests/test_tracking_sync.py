@@ -212,3 +212,78 @@ def test_sync_to_an_unreachable_server_is_one_line(tmp_path):
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr[-2000:]
     assert lines[0].startswith(f"error: tracking server {dead} unreachable (") and "pass --tracking-uri" in lines[0]
+
+
+def run_state(client, run_id: str) -> tuple:
+    """What a run holds: params, tags, status, every metric point, artifact files (path, size)."""
+    r = client.get_run(run_id)
+    points = sorted(
+        (m.key, m.step, m.timestamp, m.value) for k in r.data.metrics for m in client.get_metric_history(run_id, k)
+    )
+    return r.data.params, r.data.tags, r.info.status, points, _remote_files(client, run_id)
+
+
+def test_a_copied_run_folder_syncs_into_its_own_run_never_the_originals(tmp_path, store_uri, capsys):
+    """Issue 33: ``cp -r a b`` then ``sync b`` (b never resumed) goes into a new MLflow run tagged
+    ``resumed_from_copy_of=<a's run id>`` with b's params, tags (``run_dir``: b), metric history and
+    artifacts (b's files); a's run keeps its params, tags, status, metrics and artifacts. A second sync
+    of b and a resumed segment of b (a recipe passes a's id from the checkpoint) continue b's new run."""
+    from mlflow.tracking import MlflowClient
+
+    from torchrl_bldg.tracking.run import COPY_TAG
+
+    a = tmp_path / "runs" / "a"
+    with TrackingRun("bldg-sync", a / "tracking", run_name="a", uri=store_uri, tags={"run_dir": str(a)}) as tr:
+        tr.log_params({"es": {"lr": 0.01}})
+        tr.log_metrics({"m": 1.0}, step=1)
+        tr.log_metrics({"m": 2.0}, step=2)
+        (a / "summary.json").write_text(json.dumps({"stopped": "completed", "who": "a"}))
+        tr.log_artifact(a / "summary.json")
+        orig = tr.run_id
+    c = MlflowClient(tracking_uri=store_uri)
+    before = run_state(c, orig)
+    shutil.copytree(a, b := tmp_path / "runs" / "b")
+    (b / "summary.json").write_text(json.dumps({"stopped": "completed", "who": "b, a copy"}))
+    assert sync.main([str(b), "--no-progress"]) == 0  # the store the run was configured with
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rep["run_id"] != orig and rep["created_run"] and rep["copied_from"] == orig
+    assert run_state(c, orig) == before
+    new = c.get_run(rep["run_id"])
+    assert new.data.tags[COPY_TAG] == orig and new.data.tags["run_dir"] == str(b)
+    assert new.data.params == {"es.lr": "0.01"} and new.info.status == "FINISHED"
+    assert [(m.step, m.value) for m in c.get_metric_history(rep["run_id"], "m")] == [(1, 1.0), (2, 2.0)]
+    got = c.download_artifacts(rep["run_id"], "summary.json", str(tmp_path / "dl"))
+    assert json.loads(Path(got).read_text())["who"] == "b, a copy"  # the copy's file, not the original's
+
+    rep2 = sync.sync_run(b, store_uri)  # again: the same new run, nothing sent twice
+    assert rep2["run_id"] == rep["run_id"] and not rep2["created_run"] and rep2["metric_points_uploaded"] == 0
+    seg = TrackingRun("bldg-sync", b / "tracking", run_name="a", uri=store_uri, run_id=orig)  # a resumed segment
+    assert (seg.run_id, seg.copied_from) == (rep["run_id"], orig)
+    seg.log_metrics({"m": 3.0}, step=3)
+    seg.finish()
+    assert [m.step for m in c.get_metric_history(rep["run_id"], "m")] == [1, 2, 3]
+    assert run_state(c, orig) == before
+    rep_a = sync.sync_run(a, store_uri)  # the original folder still syncs into its own run
+    assert rep_a["run_id"] == orig and not rep_a["created_run"] and "copied_from" not in rep_a
+    assert [m.step for m in c.get_metric_history(orig, "m")] == [1, 2]
+
+
+def test_a_copy_of_an_offline_run_synced_before_syncs_into_its_own_run(tmp_path, store_uri):
+    """The original trained offline and was synced (its ``tracking/sync.json`` names its run), then copied:
+    the copy's sync neither continues nor touches that run; the copy's new run names it."""
+    from mlflow.tracking import MlflowClient
+
+    from torchrl_bldg.tracking.run import COPY_TAG
+
+    offline_run(x := tmp_path / "x", [3.0, 2.0], seed=7, register_name=None)
+    orig = sync.sync_run(x, store_uri)["run_id"]
+    c = MlflowClient(tracking_uri=store_uri)
+    before = run_state(c, orig)
+    shutil.copytree(x, y := tmp_path / "y")
+    rep = sync.sync_run(y, store_uri)
+    assert rep["run_id"] != orig and rep["created_run"] and rep["metric_points_uploaded"] == 4
+    assert c.get_run(rep["run_id"]).data.tags[COPY_TAG] == orig
+    assert run_state(c, orig) == before
+    assert json.loads((y / "tracking" / "sync.json").read_text())["runs"] == {store_uri: rep["run_id"]}
+    assert json.loads((x / "tracking" / "sync.json").read_text())["runs"] == {store_uri: orig}
+    assert sync.sync_run(y, store_uri)["run_id"] == rep["run_id"]

@@ -7,6 +7,11 @@ sync adds nothing) and artifacts (what the run logged, config.yaml, summary.json
 checkpoints/ ...). A completed run that did not register does it now (best and final policy; alias last;
 alias champion only when it beats the current one), the run is closed as summary.json says, and the report
 goes to RUN_DIR/tracking/sync.json and stdout. An unreachable server or a missing store is one line, exit 2.
+
+A copied (or moved) run folder never syncs into the run it was copied from: as tracking.run.continuation
+decides for a resumed copy, it gets a new run tagged resumed_from_copy_of=<that run's id> (run_dir: the copy),
+the mirror then names the copy's run (a later sync, or a resume of the copy, continues it) and a sync.json
+written in another folder is the original's, not read.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import yaml
 
 from ..cli import run_main
 from .checkpoint import write_json
-from .run import open_run, read_points, upload
+from .run import COPY_TAG, _rebased, continuation, open_run, read_points, upload
 from .store import StoreError, check_store_exists, ensure_store, resolve_store_uri
 
 #: what a recipe's run folder may hold besides what the run logged: (path in the run folder, artifact path)
@@ -56,8 +61,7 @@ def read_mirror(run_dir: Path) -> dict[str, Any]:
 def _artifacts(run_dir: Path, status: dict) -> list[tuple[Path, str | None]]:
     """What the run logged (moved along with the folder) and :data:`KNOWN_ARTIFACTS`."""
     old = Path(status.get("local_dir") or run_dir / "tracking").parent
-    logged = [(Path(p), a) for p, a in status.get("artifacts") or []]
-    logged = [(run_dir / p.relative_to(old) if not p.exists() and p.is_relative_to(old) else p, a) for p, a in logged]
+    logged = [(Path(p), a) for p, a in _rebased(status.get("artifacts"), old, run_dir)]
     return logged + [(run_dir / p, a) for p, a in KNOWN_ARTIFACTS]
 
 
@@ -93,10 +97,30 @@ def _register(client, run_id: str, uri: str, m: dict, name: str | None, run_dir:
     return out
 
 
+def _written_elsewhere(record: dict[str, Any], run_dir: Path) -> bool:
+    """``tracking/sync.json`` was written in another folder (``run_dir`` was copied, or moved, from there)."""
+    where = record.get("run_dir") or (record.get("last") or {}).get("run_dir")  # older files: the last report's
+    return where is not None and Path(where) != run_dir
+
+
 def _record(run_dir: Path, update: dict[str, Any]) -> None:
-    """Merge ``update`` into ``tracking/sync.json`` (``runs`` and ``registered`` are per store URI)."""
+    """Merge ``update`` into ``tracking/sync.json`` (``runs`` and ``registered`` are per store URI); a file written
+    in another folder is replaced."""
     cur = _json(path := run_dir / "tracking" / "sync.json", {})
-    write_json(path, cur | {k: cur.get(k, {}) | v if k != "last" else v for k, v in update.items()})
+    cur = {} if _written_elsewhere(cur, run_dir) else cur
+    merged = cur | {k: cur.get(k, {}) | v if k != "last" else v for k, v in update.items()}
+    write_json(path, merged | {"run_dir": str(run_dir)})
+
+
+def _claim(run_dir: Path, status: dict[str, Any], run_id: str, copied_from: str) -> None:
+    """The mirror of a copied folder names the copy's own run (``tracking_status.json`` as :class:`.run.TrackingRun`
+    leaves a resumed copy): a later sync, or a resume of the copy, continues that run."""
+    local = run_dir / "tracking"
+    old_root = Path(status.get("local_dir") or local).parent
+    arts = [list(a) for a in _rebased(status.get("artifacts"), old_root, run_dir)]
+    new = status | {"local_dir": str(local), "run_id": run_id, "copied_from": copied_from, "artifacts": arts}
+    if new != status:
+        write_json(local / "tracking_status.json", new)
 
 
 def sync_run(run_dir, tracking_uri=None, register=None, create_store=False, artifacts=True, progress=False) -> dict:
@@ -111,8 +135,14 @@ def sync_run(run_dir, tracking_uri=None, register=None, create_store=False, arti
     with FileLock(str(run_dir / "tracking" / ".sync.lock"), timeout=600):
         m["sync"] = _json(run_dir / "tracking" / "sync.json", {})  # again, under the lock
         client = MlflowClient(tracking_uri=uri, registry_uri=uri)
-        own = status.get("run_id") if status.get("tracking_uri") == uri else None
+        same_store = status.get("tracking_uri") == uri
+        # the mirror's run (a copied folder's: None, and the run it was copied from), as a resume decides
+        own, copied_from = continuation(run_dir / "tracking", status.get("run_id")) if same_store else (None, None)
+        if _written_elsewhere(m["sync"], run_dir):  # the original's sync.json: its runs and registrations
+            copied_from = copied_from or m["sync"].get("runs", {}).get(uri)
+            m["sync"] = {}
         report = {"run_dir": str(run_dir), "tracking_uri": uri, "bad_metric_lines": m["bad_lines"]}
+        report |= {"copied_from": copied_from} if copied_from else {}
         candidates = (m["sync"].get("runs", {}).get(uri), own)
         if (run_id := next((r for r in candidates if _exists(client, r)), None)) is None:
             if not (exp := status.get("experiment") or (m["config"].get("tracking") or {}).get("experiment")):
@@ -122,8 +152,12 @@ def sync_run(run_dir, tracking_uri=None, register=None, create_store=False, arti
             run_id = open_run(client, uri, exp, None, status.get("run_name") or run_dir.name, parent)[0]
         report |= {"run_id": run_id, "created_run": run_id not in candidates}
         _record(run_dir, {"runs": {uri: run_id}})  # a second sync continues this run, even after a failure below
+        if copied_from and same_store:
+            _claim(run_dir, status, run_id, copied_from)
         now = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         tags = m["tags"] | {"torchrl_bldg.synced_from": str(run_dir), "torchrl_bldg.synced_at": now}
+        if copied_from:  # the mirror's tags name the original's folder
+            tags |= {COPY_TAG: copied_from} | ({"run_dir": str(run_dir)} if "run_dir" in tags else {})
         files = _artifacts(run_dir, status) if artifacts else []
         report["metric_points_local"] = len(m["points"])
         report |= upload(client, run_id, m["params"], tags, m["points"], files, progress)
