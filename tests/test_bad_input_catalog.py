@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -255,13 +256,219 @@ def test_tool_command_lines(tmp_path, capsys):
     assert not (tmp_path / "g").exists()
 
 
+def _other_traces_cases(tmp_path: Path):
+    """A dataset folder whose rom.json was fitted on other traces, and one whose ensemble has an unstable member."""
+    import shutil
+
+    from torchrl_bldg.building.rom import save_rom_ensemble
+    from torchrl_bldg.data.dataset import BuildingDataset
+    from torchrl_bldg.envs import BuildingSim
+    from torchrl_bldg.generation import ensemble as ens
+    from torchrl_bldg.generation.synthetic import synthetic_rom, write_synthetic_dataset
+
+    sites = []
+    for seed in (0, 1):
+        ds, rom = write_synthetic_dataset(tmp_path / f"site{seed}", seed=seed)
+        rom.meta = {"dataset_values_sha256": ds.meta["traces"]["excitation"]["values_sha256"]}
+        rom.save(ds.folder / "rom.json")
+        sites.append(BuildingDataset.load(ds.folder))
+    other = tmp_path / "other"
+    shutil.copytree(sites[0].folder, other)
+    shutil.copy(sites[1].folder / "rom.json", other / "rom.json")
+    bad = synthetic_rom()
+    bad.a = bad.a * 1.2
+    good = synthetic_rom()
+    for m in (bad, good):
+        m.meta = {"dataset_values_sha256": sites[0].meta["traces"]["excitation"]["values_sha256"]}
+    unstable = tmp_path / "unstable"
+    shutil.copytree(sites[0].folder, unstable)
+    save_rom_ensemble([good, bad], unstable / ens.ENSEMBLE_FILE, {"dataset": ens.dataset_digests(sites[0])})
+    return [
+        (
+            "rom-other-traces",
+            "envs.BuildingSim",
+            "env.dataset= a folder whose rom.json was fitted on other traces",
+            lambda: BuildingSim(1, dataset=BuildingDataset.load(other)),
+            "fitted on another dataset",
+        ),
+        (
+            "ensemble-unstable",
+            "envs.BuildingSim",
+            "rom_ensemble=dataset with an unstable member",
+            lambda: BuildingSim(1, dataset=BuildingDataset.load(unstable), rom_ensemble="dataset"),
+            "member 1 is unstable",
+        ),
+    ]
+
+
+def _round3_library_cases(tmp_path: Path):
+    """The round-3 findings (issue 33) that a library call refuses."""
+    import numpy as np
+
+    from torchrl_bldg.energyplus.cosim import check_epw
+    from torchrl_bldg.envs.gym_env import FiveZoneGymEnv
+    from torchrl_bldg.tracking import pretrained
+
+    gym = FiveZoneGymEnv()
+    gym.reset()
+    cases = [
+        (
+            "gym-bool-action",
+            "envs.FiveZoneGymEnv",
+            "a boolean action",
+            lambda: gym.step(np.ones(6, dtype=bool)),
+            "dtype bool",
+        ),
+        (
+            "gym-noise",
+            "envs.FiveZoneGymEnv",
+            "init_noise_std=nan",
+            lambda: FiveZoneGymEnv(init_noise_std=float("nan")),
+            "must be a finite number >= 0",
+        ),
+        (
+            "gym-option",
+            "envs.FiveZoneGymEnv",
+            "reset(options={'rom_membr': 0})",
+            lambda: gym.reset(options={"rom_membr": 0}),
+            "valid keys",
+        ),
+        (
+            "gym-member",
+            "envs.FiveZoneGymEnv",
+            "reset(options={'rom_member': 5}) without an ensemble",
+            lambda: gym.reset(options={"rom_member": 5}),
+            "no ROM ensemble",
+        ),
+        (
+            "epw-location",
+            "energyplus.check_epw",
+            "a LOCATION latitude of abc",
+            lambda: check_epw(_tampa_epw_with(tmp_path, 1, 7, "abc")),
+            "LOCATION header",
+        ),
+        (
+            "pretrained-unknown",
+            "tracking.load_policy",
+            "pretrained:es-sac",
+            lambda: pretrained.pretrained_folder("es-sac"),
+            "unknown pretrained policy",
+        ),
+    ]
+    return cases + _other_traces_cases(tmp_path)
+
+
+def test_round3_library_calls(tmp_path):
+    for case_id, area, shown, call, expect in _round3_library_cases(tmp_path):
+        with pytest.raises(Exception) as e:
+            call()
+        msg = str(e.value).strip("'\"")  # a KeyError quotes its message
+        assert "\n" not in msg and expect in msg, (case_id, msg)
+        ROWS[case_id] = (area, shown, type(e.value).__name__, msg.replace(str(tmp_path), "<tmp>"))
+
+
+def test_round3_command_lines(tmp_path, capsys):
+    """The round-3 findings (issue 33) that a command refuses: exit 2, one line, nothing written or deleted."""
+    from analysis import merge_eval, readme_tables
+    from torchrl_bldg.generation import generate
+    from torchrl_bldg.recipe import policies
+
+    notes = tmp_path / "data"
+    notes.mkdir()
+    (notes / "dataset.json").write_text("{}")
+    (notes / "notes.md").write_text("mine")
+    from test_merge_eval import eval_folder
+
+    a, cut = eval_folder(tmp_path / "A", ["RL-PPO"], "run-a"), eval_folder(tmp_path / "cut", ["MPC-LIN"], "run-c")
+    traces = cut / "traces.csv.gz"
+    traces.write_bytes(traces.read_bytes()[: traces.stat().st_size // 2])
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    cases = [
+        (
+            "merge-force-foreign",
+            "analysis.merge_eval",
+            "--force --out <a dataset folder>",
+            merge_eval.main,
+            [str(a), str(cut), "--out", str(notes), "--force"],
+            "not an evaluation or merged folder",
+        ),
+        (
+            "merge-truncated",
+            "analysis.merge_eval",
+            "an input with a truncated traces.csv.gz",
+            merge_eval.main,
+            [str(a), str(cut), "--out", str(tmp_path / "m")],
+            "truncated or damaged",
+        ),
+        (
+            "readme-missing",
+            "analysis.readme_tables",
+            "--analysis <missing file>",
+            readme_tables.main,
+            ["--analysis", str(tmp_path / "none.json"), "--check"],
+            "no such file",
+        ),
+        (
+            "generate-ensemble",
+            "torchrl_bldg.generation.generate",
+            "--ensemble 100000",
+            generate.main,
+            ["--fit-only", "--out", str(tmp_path / "g"), "--ensemble", "100000"],
+            "at most",
+        ),
+        (
+            "policies-missing",
+            "torchrl_bldg.recipe.policies",
+            "a run folder that does not exist",
+            policies.main,
+            [f"RL-ES={tmp_path / 'gone'}-s{{seed}}", "--seeds", "0"],
+            "no such run folder",
+        ),
+    ]
+    for case_id, area, shown, main, argv, expect in cases:
+        code, err = tool_cli(main, argv, capsys)
+        assert code == 2 and len(err.splitlines()) == 1 and expect in err, (case_id, code, err)
+        ROWS[case_id] = (area, shown, "exit 2", err.replace(str(tmp_path), "<tmp>"))
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+    assert not (tmp_path / "m").exists() and not (tmp_path / "g").exists()
+
+
+ROUND3_RECIPE_CASES = [
+    ("refine-range", "recipes/plant_refine.py", "rounds=-1", "plant_refine", ["rounds=-1"], "rounds=-1: must be >= 1"),
+    (
+        "eval-force-foreign",
+        "recipes/evaluate.py",
+        "force=true onto a dataset folder",
+        "evaluate",
+        ["controllers=[rule-based]", "force=true", "run_name=data"],
+        "not an evaluation or merged folder",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "case_id, area, shown, recipe, argv, expect", ROUND3_RECIPE_CASES, ids=[c[0] for c in ROUND3_RECIPE_CASES]
+)
+def test_round3_recipe_command_lines(tmp_path, capsys, case_id, area, shown, recipe, argv, expect):
+    out = tmp_path / "out"
+    (out / "data").mkdir(parents=True)
+    (out / "data" / "dataset.json").write_text("{}")
+    (out / "data" / "notes.md").write_text("mine")
+    code, err = recipe_cli(recipe, [f"output_dir={out}", *argv], capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and expect in err, (code, err)
+    assert sorted(p.name for p in out.rglob("*")) == ["data", "dataset.json", "notes.md"], "nothing written or deleted"
+    ROWS[case_id] = (area, shown, "exit 2", err.replace(str(tmp_path), "<tmp>"))
+
+
 def test_the_docs_table_is_the_one_the_code_produces():
     """Last: the table of every case above, as committed in docs/BAD_INPUT.md."""
-    if len(ROWS) < len(RECIPE_CASES) + 10 + 3:
+    if len(ROWS) < len(RECIPE_CASES) + 10 + 3 + len(ROUND3_RECIPE_CASES) + 8 + 5:
         pytest.skip("run the whole file to build the table")
     esc = lambda s: s.replace("|", "\\|")  # noqa: E731
     lines = ["| area | bad input | outcome | the one line |", "|---|---|---|---|"]
-    lines += [f"| {a} | `{esc(i)}` | {o} | {esc(m)} |" for a, i, o, m in sorted(ROWS.values(), key=lambda r: r[0])]
+    digest = lambda s: re.sub(r"\b[0-9a-f]{12}…", "<sha256>…", s)  # noqa: E731  (digests vary with the files)
+    rows = sorted(ROWS.values(), key=lambda r: r[0])
+    lines += [f"| {a} | `{esc(i)}` | {o} | {esc(digest(m))} |" for a, i, o, m in rows]
     table = "\n".join(lines)
     head = (
         "# Bad input: what each case says\n\nGenerated by `tests/test_bad_input_catalog.py` "
