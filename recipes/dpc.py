@@ -27,14 +27,13 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py, as in TorchRL's sota-implementations
-from configs.schema import DPCRecipeConfig  # noqa: E402  (types and ranges of every key; the values: configs/dpc.yaml)
-from utils import make_env, make_policy, make_validation, resolve_env_steps_offset  # noqa: E402
+from configs.schema import DPCRecipeConfig  # key types, ranges (values: configs/dpc.yaml)
+from utils import make_env, make_policy, make_validation, resolve_env_steps_offset
 
-from torchrl_bldg.dpc import DPC  # noqa: E402
-from torchrl_bldg.modules import PolicyMLP  # noqa: E402
-from torchrl_bldg.recipe import RecipeRun, run_cli, training_main  # noqa: E402
-from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
+from torchrl_bldg.dpc import DPC
+from torchrl_bldg.modules import PolicyMLP
+from torchrl_bldg.recipe import RecipeRun, run_cli, training_main
+from torchrl_bldg.recipe import load_config as _load_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "dpc.yaml"
 CKPT_FORMAT = "torchrl_bldg.dpc.recipe/1"

@@ -24,9 +24,8 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py, as in TorchRL's sota-implementations
-from configs.schema import ESRecipeConfig  # noqa: E402  (types and ranges of every key; the values: configs/es.yaml)
-from utils import (  # noqa: E402
+from configs.schema import ESRecipeConfig  # key types, ranges (values: configs/es.yaml)
+from utils import (
     es_config,
     make_backend,
     make_env_factory,
@@ -35,10 +34,10 @@ from utils import (  # noqa: E402
     resolve_env_steps_offset,
 )
 
-from torchrl_bldg.es import OpenAIES  # noqa: E402
-from torchrl_bldg.modules import PolicyMLP  # noqa: E402
-from torchrl_bldg.recipe import RecipeRun, run_cli, training_main  # noqa: E402
-from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
+from torchrl_bldg.es import OpenAIES
+from torchrl_bldg.modules import PolicyMLP
+from torchrl_bldg.recipe import RecipeRun, run_cli, training_main
+from torchrl_bldg.recipe import load_config as _load_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "es.yaml"
 CKPT_FORMAT = "torchrl_bldg.es.recipe/1"

@@ -40,15 +40,16 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from configs.schema import (
+    PLANT_CHOICES,
+    EvaluateConfig,
+)  # key types, ranges (values: configs/evaluate.yaml)
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from configs.schema import PLANT_CHOICES, EvaluateConfig  # noqa: E402  (types and ranges of every key; the values: configs/evaluate.yaml)
-
-from torchrl_bldg.recipe import ConfigError, as_dict, run_cli  # noqa: E402
-from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
-from torchrl_bldg.recipe.run import _flat  # noqa: E402  (the nested config as dotted keys, as RecipeRun compares them)
-from torchrl_bldg.tracking import TrackingRun, load_policy  # noqa: E402
-from torchrl_bldg.tracking.registry import policy_source  # noqa: E402
+from torchrl_bldg.recipe import ConfigError, as_dict, run_cli
+from torchrl_bldg.recipe import load_config as _load_config
+from torchrl_bldg.tracking import TrackingRun, load_policy
+from torchrl_bldg.tracking.registry import policy_source
+from torchrl_bldg.tracking.run import flatten_dict  # the nested config as dotted keys, as RecipeRun compares them
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "evaluate.yaml"
 #: config keys (prefixes) a resumed evaluation may change; the others fix its results
@@ -101,8 +102,8 @@ def resume(cfg: EvaluateConfig, folder: Path) -> dict[str, Any] | None:
 
     if not is_evaluation_folder(folder):
         raise ConfigError(f"--resume {folder}: not an evaluation folder of recipes/evaluate.py (no controllers.json)")
-    old = _flat(yaml.safe_load((folder / "config.yaml").read_text()) or {})
-    new = _flat(as_dict(cfg))
+    old = flatten_dict(yaml.safe_load((folder / "config.yaml").read_text()) or {})
+    new = flatten_dict(as_dict(cfg))
     for key in sorted(set(old) | set(new)):
         if old.get(key) != new.get(key) and not key.startswith(MUTABLE_ON_RESUME):
             raise ConfigError(

@@ -30,16 +30,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+import dpc as dpc_recipe
 import yaml
+from configs.schema import RefineConfig  # key types, ranges (values: configs/plant_refine.yaml)
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import dpc as dpc_recipe  # noqa: E402
-from configs.schema import RefineConfig  # noqa: E402  (types and ranges; the values: configs/plant_refine.yaml)
-
-from torchrl_bldg.recipe import ConfigError, as_dict, run_cli  # noqa: E402
-from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
-from torchrl_bldg.tracking import TrackingRun, latest_valid_checkpoint, list_checkpoints, load_policy  # noqa: E402
-from torchrl_bldg.tracking.run import flatten_dict, previous_run_id  # noqa: E402
+from torchrl_bldg.recipe import ConfigError, as_dict, run_cli
+from torchrl_bldg.recipe import load_config as _load_config
+from torchrl_bldg.tracking import TrackingRun, latest_valid_checkpoint, list_checkpoints, load_policy
+from torchrl_bldg.tracking.run import flatten_dict, previous_run_id
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "plant_refine.yaml"
 #: config keys a resumed refine may change (prefixes); the others fix the finished rounds' plant days and fits

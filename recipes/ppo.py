@@ -3,7 +3,7 @@
 Usage (from the repository root)::
 
     python recipes/ppo.py init_policy=models:/bldg-es@champion     # fine-tune the ES champion
-                                                                    # (the env-step axis continues its)
+                                                                    # (the curve continues on its env-step axis)
     python recipes/ppo.py                                           # PPO from scratch
     python recipes/ppo.py --resume outputs/ppo/<run_name>           # exact resume after a kill
     python recipes/ppo.py --help                                    # every config key
@@ -26,15 +26,13 @@ import time
 from pathlib import Path
 
 import torch
+from configs.schema import PPORecipeConfig  # key types, ranges (values: configs/ppo.yaml)
+from ppo_utils import DIAGNOSTICS, make_actor_critic, make_collector, make_loss
+from utils import make_env, make_validation, resolve_env_steps_offset
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py, as in TorchRL's sota-implementations
-from configs.schema import PPORecipeConfig  # noqa: E402  (types and ranges of every key; the values: configs/ppo.yaml)
-from ppo_utils import DIAGNOSTICS, clip_grad_norms, make_actor_critic, make_collector, make_loss  # noqa: E402,E501
-from utils import make_env, make_validation, resolve_env_steps_offset  # noqa: E402
-
-from torchrl_bldg.ppo import PPOConfig  # noqa: E402
-from torchrl_bldg.recipe import RecipeRun, run_cli, training_main  # noqa: E402
-from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
+from torchrl_bldg.ppo import PPOConfig, clip_grad_norms
+from torchrl_bldg.recipe import RecipeRun, run_cli, training_main
+from torchrl_bldg.recipe import load_config as _load_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "ppo.yaml"
 CKPT_FORMAT = "torchrl_bldg.ppo.recipe/2"

@@ -6,7 +6,8 @@
 * :func:`make_actor_critic` — the :class:`~torchrl_bldg.modules.ppo.PPOActorCritic`: a warm
   start from ``init_policy`` (an ES/DPC ``PolicyMLP``: exact copy; a PPO policy: continued), the
   checkpoint's architecture on resume, or fresh from ``model`` (PPO from scratch, paper Fig. 3);
-* :func:`make_loss` — ``GAE`` (:class:`BatchGAE`), ``ClipPPOLoss`` and one Adam with a parameter group per network.
+* :func:`make_loss` — ``GAE`` (:class:`torchrl_bldg.ppo.BatchGAE`), ``ClipPPOLoss`` and one Adam with a
+  parameter group per network.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from tensordict import TensorDict
-from utils import load_init_policy, make_env_factory  # recipes/utils.py (on sys.path like in the recipes)
+from utils import load_init_policy, make_env_factory  # recipes/utils.py (beside the script: on sys.path)
+
+from torchrl_bldg.ppo import BatchGAE
 
 #: ClipPPOLoss outputs -> MLflow names (ppo/<name>)
 DIAGNOSTICS = {
@@ -98,45 +100,3 @@ def make_loss(ac, p):
         {"params": list(ac.value_net.parameters()), "lr": p.critic_lr},
     ]
     return advantage, loss, torch.optim.Adam(groups, eps=p.adam_eps, fused=True)
-
-
-class BatchGAE:
-    """``gae(data)``: TorchRL's ``GAE`` on a batch ``[n, T]`` (writes ``advantage``, ``value_target``).
-
-    V(s_t) and V(s_t+1) come from one critic call over each row's T+1 observations (the
-    ``T`` observations and the last next one), valid when no episode ends before the
-    batch's last step: the recipe's batches (whole days or day prefixes, reset every
-    batch). Otherwise TorchRL's own shifted path, which inserts the reset observations.
-    Both give the same values; this one skips that path's scatter (a third of GAE's time).
-    """
-
-    def __init__(self, critic, gamma: float, lmbda: float) -> None:
-        from torchrl.objectives.value import GAE
-
-        self.critic = critic
-        self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=None, average_gae=False)  # reads the values
-        self.general = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False, shifted=True)
-
-    def __call__(self, data):
-        if data.ndim != 2 or bool(data["next", "done"][:, :-1].any()):
-            return self.general(data)
-        n, T = data.shape
-        obs = {k: torch.cat([data[k], data["next", k][:, -1:]], dim=1) for k in self.critic.in_keys}
-        key = self.gae.tensor_keys.value  # the critic's output key, where GAE reads V
-        v = self.critic(TensorDict(obs, batch_size=[n, T + 1]))[key]
-        data[key], data["next", key] = v[:, :-1], v[:, 1:]
-        return self.gae(data)
-
-
-def clip_grad_norms(optimizer, max_norm: float) -> list[float]:
-    """Clip each parameter group's gradient norm to ``max_norm`` (0: no clipping); the norms before clipping."""
-    out = []
-    for g in optimizer.param_groups:
-        params = [q for q in g["params"] if q.grad is not None]
-        if not params:
-            out.append(float("nan"))
-        elif max_norm > 0:
-            out.append(float(torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)))
-        else:
-            out.append(float(torch.linalg.vector_norm(torch.stack([q.grad.norm() for q in params]))))
-    return out

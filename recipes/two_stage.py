@@ -38,18 +38,16 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import dpc as dpc_recipe
+import es as es_recipe
+import ppo as ppo_recipe
 import yaml
+from configs.schema import TwoStageConfig, stage_configs  # key types, ranges (values: configs/two_stage.yaml)
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import dpc as dpc_recipe  # noqa: E402
-import es as es_recipe  # noqa: E402
-import ppo as ppo_recipe  # noqa: E402
-from configs.schema import TwoStageConfig, stage_configs  # noqa: E402  (types and ranges; the values: configs/two_stage.yaml)
-
-from torchrl_bldg.recipe import ConfigError, RecipeRun, as_dict, run_cli  # noqa: E402
-from torchrl_bldg.recipe import load_config as _load_config  # noqa: E402
-from torchrl_bldg.tracking import TrackingRun, list_checkpoints  # noqa: E402
-from torchrl_bldg.tracking.run import flatten_dict, previous_run_id  # noqa: E402
+from torchrl_bldg.recipe import ConfigError, RecipeRun, as_dict, run_cli
+from torchrl_bldg.recipe import load_config as _load_config
+from torchrl_bldg.tracking import TrackingRun, list_checkpoints
+from torchrl_bldg.tracking.run import flatten_dict, previous_run_id
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "two_stage.yaml"
 #: config keys a resumed two-stage run may change (prefixes): they change no finished stage's results

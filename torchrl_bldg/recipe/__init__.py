@@ -3,9 +3,11 @@
 * :mod:`.config` — recipe configs on Hydra's schema: :func:`register_schema`, :func:`load_config`,
   :func:`run_cli` (the command line: one-line errors, ``--help``, ``--resume``, ``-m`` sweeps).
 * :mod:`.run` — :class:`RecipeRun`, the skeleton around a recipe's visible loop (folder,
-  checkpoints, resume, stops, validation and the best policy, registration, summary), and the
-  config sections every training recipe has (:class:`RecipeConfig`, :class:`TrainConfig`,
-  :class:`TrackingConfig`).
+  checkpoints, resume, stops, validation and the best policy); :mod:`.outcome` — how it ends
+  (final policy, registration, summary, exit status).
+* :mod:`.sections` — the config sections every training recipe has (:class:`RecipeConfig`,
+  :class:`TrainConfig`, :class:`TrackingConfig`).
+* :mod:`.policies` — the best policies of several runs as evaluation entries (command line).
 """
 
 from .config import (
@@ -19,7 +21,9 @@ from .config import (
     sweep_jobs,
     training_main,
 )
-from .run import EXIT_SIGNAL, RecipeConfig, RecipeRun, TrackingConfig, TrainConfig
+from .outcome import EXIT_SIGNAL
+from .run import RecipeRun
+from .sections import RecipeConfig, TrackingConfig, TrainConfig
 
 __all__ = [
     "EXIT_SIGNAL",

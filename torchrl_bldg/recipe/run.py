@@ -32,86 +32,30 @@ A recipe builds its algorithm, then shows its loop; everything around the loop i
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import torch
 import yaml
 
 from ..tracking.checkpoint import IntegrityError, latest_valid_checkpoint, list_checkpoints, save_checkpoint
-from ..tracking.run import COPY_TAG
+from ..tracking.run import flatten_dict
 from .config import ConfigError, as_dict
+from .outcome import RunOutcome
 
-EXIT_SIGNAL = {"SIGTERM": 143, "SIGINT": 130}
 #: config keys a resumed run may change (prefixes); everything else fixes the model, the data or the algorithm
 MUTABLE_ON_RESUME = ("train.", "tracking.", "backend.", "threads", "run_name", "output_dir")
 #: test hook (not a config key): seconds to sleep after each iteration, so a test can kill a run mid-way
 SLEEP_ENV = "TORCHRL_BLDG_SLEEP_PER_ITERATION_S"
 
 
-@dataclass
-class RecipeConfig:
-    """Keys at the top of every recipe config."""
-
-    seed: int = 0  # seeds the torch RNG, the env's episode draws and the model init
-    run_name: Optional[str] = None  # default: <recipe>-<date>-<time>-s<seed>
-    output_dir: str = "outputs"  # run folder: <output_dir>/<run_name>
-    threads: Optional[int] = 1  # torch intra-op threads (1 is robust on a shared machine; null = torch default)
-
-    def __post_init__(self) -> None:
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(f"threads={self.threads}: must be >= 1 or null")
-
-
-@dataclass
-class TrainConfig:
-    """The loop's schedule (``train:``)."""
-
-    max_wall_time_s: Optional[float] = None  # stop (checkpoint + final policy) after this much wall time
-    eval_every: int = 5  # iterations between validations
-    eval_every_env_steps: Optional[int] = None  # instead: validate each time the env steps cross a multiple of this
-    checkpoint_every: int = 10  # iterations between checkpoints
-    keep_checkpoints: int = 3
-    log_checkpoints: bool = True  # also log each checkpoint to MLflow
-    env_steps_offset: Optional[int] = None  # start the env-step axis here; null: where init_policy was saved
-    # save the current policy to snapshots/steps<N>/ (with its env steps and wall time) each time this run's own
-    # env steps (after env_steps_offset) reach N: the quality-vs-compute curve (analysis.compute_curve)
-    snapshot_env_steps: Optional[list[int]] = None
-
-    def __post_init__(self) -> None:
-        for k in ("eval_every", "checkpoint_every", "keep_checkpoints"):
-            if getattr(self, k) < 1:
-                raise ValueError(f"{k}={getattr(self, k)}: must be a positive integer")
-        if self.eval_every_env_steps is not None and self.eval_every_env_steps < 1:
-            raise ValueError(f"eval_every_env_steps={self.eval_every_env_steps}: must be a positive integer or null")
-        if self.max_wall_time_s is not None and not self.max_wall_time_s > 0:
-            raise ValueError(f"max_wall_time_s={self.max_wall_time_s}: expected a positive number of seconds or null")
-        if self.env_steps_offset is not None and self.env_steps_offset < 0:
-            raise ValueError(f"env_steps_offset={self.env_steps_offset}: must be >= 0 or null")
-        if self.snapshot_env_steps is not None and not all(n > 0 for n in self.snapshot_env_steps):
-            raise ValueError(f"snapshot_env_steps={self.snapshot_env_steps}: expected positive env-step counts")
-
-
-@dataclass
-class TrackingConfig:
-    """MLflow (``tracking:``)."""
-
-    enabled: bool = True  # false: the run folder's mirror only
-    tracking_uri: Optional[str] = None  # null: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db of the project
-    experiment: str = "bldg"
-    register_name: Optional[str] = None  # registered model name (null: do not register)
-    register_alias: str = "champion"  # moved to this run's version when its validation cost is the best so far
-
-
-class RecipeRun:
+class RecipeRun(RunOutcome):
     """One run of a training recipe (see the module docstring).
 
     Args:
@@ -207,7 +151,7 @@ class RecipeRun:
                 f"checkpoint {path}: format {state.get('format')!r}, this recipe "
                 f"writes {self.ckpt_format!r} (a run folder of another recipe?)"
             )
-        old, new = _flat(state.get("config") or {}), _flat(self.config)
+        old, new = flatten_dict(state.get("config") or {}), flatten_dict(self.config)
         for key in sorted(set(old) | set(new)):
             if old.get(key) != new.get(key) and not key.startswith(MUTABLE_ON_RESUME + budget_keys):
                 raise ConfigError(
@@ -454,167 +398,3 @@ class RecipeRun:
         if self.tracker is not None and tr.log_checkpoints:
             self.tracker.log_artifact(path, "checkpoints")
         return path
-
-    def save_policy(self, module: torch.nn.Module, name: str = "policy", meta: Mapping[str, Any] | None = None) -> Path:
-        """Save ``module`` as ``<run_dir>/<name>/`` (registry format, with the run's ``meta``)."""
-        from ..tracking.registry import save_policy
-
-        protocol = self._validation.protocol_id() if getattr(self, "_validation", None) is not None else None
-        return save_policy(
-            module,
-            self.dir / name,
-            meta={
-                "recipe": self.recipe,
-                "run_dir": str(self.dir),
-                "val_protocol": protocol,
-                **self.meta,
-                **dict(meta or {}),
-            },
-        )
-
-    def end(self, summary: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """After the loop: on a signal a checkpoint at this iteration boundary; when the run
-        completed or hit its wall time, the final validation, ``policy/`` and the registration."""
-        from ..tracking.run import git_info
-
-        if self.summary is not None:  # already finished
-            return self.summary
-        out = {
-            "env_steps": self.env_steps,
-            "env_steps_offset": self.offset,
-            "iterations": self.iteration,
-            **dict(summary or {}),
-        }
-        if self.stop_requested:
-            self.checkpoint()
-        elif self.stopped in ("completed", "max_wall_time"):
-            if self._validation is not None and self._val_iteration != self.iteration:
-                self.validate()
-            if self.stopped == "max_wall_time":
-                self.checkpoint()
-            if self._policy is not None:
-                v = self.validation or {}
-                pdir = self.save_policy(
-                    self._policy,
-                    "policy",
-                    {
-                        "iteration": self.iteration,
-                        "env_steps": self.env_steps,
-                        "validation": v,
-                        "git": git_info()["git.commit"],
-                    },
-                )
-                out.update(
-                    policy_dir=str(pdir), policy_best_dir=str(self.dir / "policy_best"), registered=self.register(v)
-                )
-        return self.finish(out)
-
-    def _already_finished(self) -> bool:
-        """A resumed run that had completed and got no larger budget: say so, change nothing."""
-        p = self.dir / "summary.json"
-        if not (self.resumed and self.iteration >= self.total and p.is_file()):
-            return False
-        old = json.loads(p.read_text())
-        if old.get("stopped") != "completed" or int(old.get("iterations", -1)) != self.iteration:
-            return False
-        print(
-            f"{self.dir}: the run already finished ({self.iteration} "
-            "iterations); nothing to do (give a larger budget to continue it)",
-            flush=True,
-        )
-        self.summary = {**old, "already_finished": True, "exit_code": 0}
-        return True
-
-    def register(self, final_validation: Mapping[str, float]) -> dict[str, Any] | None:
-        """Register ``policy_best/`` (and ``policy/``) under ``tracking.register_name``; never
-        raises: a registry problem is returned as ``{"error": …}`` and the run is kept."""
-        from ..tracking.registry import register_run
-
-        tr, tc = self.tracker, self.cfg.tracking
-        for art in ("policy_best", "policy"):
-            if (self.dir / art).exists():
-                tr.log_artifact(self.dir / art, art)
-        if not tc.register_name or not tr.online or not tr.run_id:
-            return None
-        best = {
-            "artifact_path": "policy_best",
-            "val_cost": self.best.get("val_cost"),
-            "step": self.best.get("env_steps"),
-        }
-        final = {"artifact_path": "policy", "val_cost": final_validation.get("cost"), "step": self.env_steps}
-        try:
-            if not tr.flush():  # the artifacts must be on the server before registering
-                raise RuntimeError(f"tracking went offline before registering ({tr.offline_reason})")
-            protocol = self._validation.protocol_id() if self._validation is not None else None
-            tags = {"seed": self.cfg.seed, **{k: v for k, v in self.meta.items() if isinstance(v, (str, int, float))}}
-            return register_run(
-                tr.run_id,
-                tc.register_name,
-                best,
-                final,
-                uri=tr.uri,
-                champion_alias=tc.register_alias,
-                protocol=protocol,
-                tags=tags,
-            )
-        except Exception as e:
-            return {"error": f"{type(e).__name__}: {e}"}
-
-    def finish(self, summary: Mapping[str, Any]) -> dict[str, Any]:
-        """Write ``summary.json`` (``stopped``, ``signal``, ``exit_code`` 0 / 143 / 130, counters,
-        validation, tracking state), log it and close the MLflow run."""
-        out = {
-            "run_dir": str(self.dir),
-            "recipe": self.recipe,
-            **dict(summary),
-            "validation": self.validation,
-            "best": self.best,
-            "start_validation": self.start_validation,
-            "rule_based_validation": self.baseline,
-            "validation_env_steps": self.val_env_steps,
-            "val_protocol": self._validation.protocol_id() if getattr(self, "_validation", None) is not None else None,
-        }
-        if self.stop_requested is not None:
-            out.update(
-                stopped="interrupted", signal=self.stop_requested, exit_code=EXIT_SIGNAL.get(self.stop_requested, 1)
-            )
-        else:
-            out.update(stopped=self.stopped, exit_code=1 if self.stopped == "failed" else 0)
-        out["wall_time_s"] = self.wall_time()
-        if self.resumed_from is not None:
-            out.update(
-                resumed_from=str(self.resumed_from),
-                skipped_checkpoints=[[str(p), why] for p, why in self.skipped_checkpoints],
-            )
-        tr = self.tracker
-        if tr is not None:
-            out["mlflow_run_id"] = tr.run_id
-            if tr.copied_from:
-                out[COPY_TAG] = tr.copied_from
-            self._write_summary(out)
-            tr.log_artifact(self.dir / "summary.json")
-            tr.finish(
-                {"completed": "FINISHED", "max_wall_time": "FINISHED", "failed": "FAILED"}.get(out["stopped"], "KILLED")
-            )
-            out.update(tracking_online=tr.online, tracking_offline_reason=tr.offline_reason)
-            if tr.enabled and not tr.online:
-                out["tracking_note"] = (
-                    f"MLflow was unreachable: the run is in {tr.local_dir}; upload "
-                    f"it with `python -m torchrl_bldg.tracking.sync {self.dir}`"
-                )
-        self._write_summary(out)
-        self.summary = out
-        return out
-
-    def _write_summary(self, out: Mapping[str, Any]) -> None:
-        tmp = self.dir / ".summary.json.tmp"
-        tmp.write_text(json.dumps(out, indent=1, default=str))
-        tmp.replace(self.dir / "summary.json")
-
-
-def _flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        out.update(_flat(v, key + ".") if isinstance(v, Mapping) else {key: v})
-    return out

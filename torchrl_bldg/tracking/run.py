@@ -123,7 +123,7 @@ def continuation(local_dir: Path, run_id: str | None) -> tuple[str | None, str |
     return run_id, None
 
 
-def _rebased(artifacts, old_root: Path, new_root: Path) -> list[tuple[str, str | None]]:
+def rebased_artifacts(artifacts, old_root: Path, new_root: Path) -> list[tuple[str, str | None]]:
     """Logged artifacts ``[path, artifact path]`` of a mirror written under ``old_root``, with the paths under it
     moved under ``new_root`` (a copied or moved run folder)."""
     out = []
@@ -219,7 +219,7 @@ class TrackingRun:
         self._artifacts: list[tuple[str, str | None]] = []  # every artifact logged (absolute path, artifact path)
         if history:  # what the earlier segments logged (their folder's paths moved here)
             old_root = Path(prev.get("local_dir") or self.local_dir).parent
-            self._artifacts = _rebased(prev.get("artifacts"), old_root, self.local_dir.parent)
+            self._artifacts = rebased_artifacts(prev.get("artifacts"), old_root, self.local_dir.parent)
         if self.copied_from:
             self._tags[COPY_TAG] = self.copied_from
             self._params = {str(k): str(v) for k, v in _read_json(self.local_dir / "params.json").items()}

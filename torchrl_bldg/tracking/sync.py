@@ -28,7 +28,7 @@ import yaml
 
 from ..cli import run_main
 from .checkpoint import write_json
-from .run import COPY_TAG, _rebased, continuation, open_run, read_points, upload
+from .run import COPY_TAG, continuation, open_run, read_points, rebased_artifacts, upload
 from .store import StoreError, check_store_exists, ensure_store, resolve_store_uri
 
 #: what a recipe's run folder may hold besides what the run logged: (path in the run folder, artifact path)
@@ -61,7 +61,7 @@ def read_mirror(run_dir: Path) -> dict[str, Any]:
 def _artifacts(run_dir: Path, status: dict) -> list[tuple[Path, str | None]]:
     """What the run logged (moved along with the folder) and :data:`KNOWN_ARTIFACTS`."""
     old = Path(status.get("local_dir") or run_dir / "tracking").parent
-    logged = [(Path(p), a) for p, a in _rebased(status.get("artifacts"), old, run_dir)]
+    logged = [(Path(p), a) for p, a in rebased_artifacts(status.get("artifacts"), old, run_dir)]
     return logged + [(run_dir / p, a) for p, a in KNOWN_ARTIFACTS]
 
 
@@ -117,7 +117,7 @@ def _claim(run_dir: Path, status: dict[str, Any], run_id: str, copied_from: str)
     leaves a resumed copy): a later sync, or a resume of the copy, continues that run."""
     local = run_dir / "tracking"
     old_root = Path(status.get("local_dir") or local).parent
-    arts = [list(a) for a in _rebased(status.get("artifacts"), old_root, run_dir)]
+    arts = [list(a) for a in rebased_artifacts(status.get("artifacts"), old_root, run_dir)]
     new = status | {"local_dir": str(local), "run_id": run_id, "copied_from": copied_from, "artifacts": arts}
     if new != status:
         write_json(local / "tracking_status.json", new)

@@ -1,0 +1,55 @@
+"""PPO's hyper-parameters: the ``ppo:`` section of ``recipes/configs/ppo.yaml``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass
+class PPOConfig:
+    """PPO hyper-parameters (units: steps, frames, nats)."""
+
+    num_envs: int = 64  # episodes per batch (degree of parallelism, paper Fig. 3)
+    steps_per_env: int = 288  # steps per env per batch (288 = one whole day, every batch = num_envs days)
+    epochs: int = 4  # passes over each batch
+    minibatch_size: int = 2048  # samples per gradient step (without replacement)
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    gae_every_epoch: bool = False  # recompute GAE with the current critic before every epoch (default: once per batch)
+    clip_epsilon: float = 0.2
+    actor_lr: float = 5e-5  # alpha_2 (paper: 5e-6)
+    critic_lr: float = 1e-3
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 0.5  # per network; 0 disables clipping
+    entropy_coeff: float = 0.0
+    critic_coeff: float = 1.0
+    loss_critic_type: str = "l2"  # l2 | smooth_l1 | l1
+    normalize_advantage: bool = True  # per minibatch
+    reward_scale: float = 0.01  # PPO reward = -cost * reward_scale (fixed and recorded; DR-day costs reach ~1.5e4/day)
+    value_warmup_batches: int = 5  # critic-only batches before the actor is updated
+    num_workers: int = 1  # > 1: MultiSyncCollector with num_envs/num_workers envs per process (not exactly resumable)
+
+    def __post_init__(self) -> None:
+        """Range checks; messages name the field as ``field=value: why``."""
+        for k in ("num_envs", "steps_per_env", "epochs", "minibatch_size", "num_workers"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k}={getattr(self, k)}: must be >= 1")
+        if self.num_envs % self.num_workers:
+            raise ValueError(f"num_envs={self.num_envs}: must be a multiple of ppo.num_workers={self.num_workers}")
+        if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
+            raise ValueError(
+                f"gamma={self.gamma}, gae_lambda={self.gae_lambda}: need 0 < gamma <= 1 and 0 <= gae_lambda <= 1"
+            )
+        for k in ("actor_lr", "critic_lr", "adam_eps", "reward_scale", "clip_epsilon"):
+            if not 0 < getattr(self, k) < math.inf:
+                raise ValueError(f"{k}={getattr(self, k)}: must be a finite number > 0")
+        for k in ("max_grad_norm", "entropy_coeff", "critic_coeff", "value_warmup_batches"):
+            if not 0 <= getattr(self, k) < math.inf:
+                raise ValueError(f"{k}={getattr(self, k)}: must be a finite number >= 0")
+        if self.loss_critic_type not in ("l2", "smooth_l1", "l1"):
+            raise ValueError(f"loss_critic_type={self.loss_critic_type!r}: use l2, smooth_l1 or l1")
+
+    @property
+    def frames_per_batch(self) -> int:
+        return self.num_envs * self.steps_per_env
