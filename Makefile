@@ -24,7 +24,7 @@ ifneq ($(origin PY),file)
 PY_ORIGIN := PY=$(PY) as given
 endif
 
-.PHONY: check-vars venv install install-ipopt ipopt-prereq ipopt-or-ripopt test data reproduce reproduce-quick compute-curve compute-curve-runs rom-orders
+.PHONY: check-vars venv install install-ipopt ipopt-prereq ipopt-or-ripopt test data reproduce reproduce-quick compute-curve compute-curve-runs rom-orders pretrained
 .NOTPARALLEL:
 
 # create .venv when it is the interpreter in use and does not exist yet; say which Python runs
@@ -297,11 +297,26 @@ rom-orders: check-vars install ipopt-or-ripopt
 	$(PY) $${cmd#python }; \
 	$(PY) -m analysis.readme_tables
 
+# the pretrained policies shipped in the package (torchrl_bldg/data/assets/tampa/pretrained/, manifest.json):
+# the default ES -> DPC and ES -> PPO of the shipped building (two_stage.py, seed 0, its default budgets
+# with the wall-time caps raised to 1 h so that the step budgets end the stages on a loaded machine),
+# then each best policy is packaged with its dataset and ROM digests and its reference cost on one test
+# day (python -m torchrl_bldg.tracking.pretrained_cli refresh); tests/test_pretrained.py checks them
+PRETRAINED_RUN ?= pretrained-$(shell date +%Y%m%d-%H%M%S)
+PRETRAINED_ARGS = seed=0 budget.es_wall_time_s=3600
+pretrained: check-vars install
+	@set -e; for l in dpc ppo; do \
+	  args="local=$$l $(PRETRAINED_ARGS) budget.$${l}_wall_time_s=3600"; \
+	  $(PY) recipes/two_stage.py --no-progress run_name=$(PRETRAINED_RUN)-$$l $$args; \
+	  $(PY) -m torchrl_bldg.tracking.pretrained_cli refresh --name es-$$l \
+	    --from outputs/two_stage/$(PRETRAINED_RUN)-$$l/$$l/policy_best --command "python recipes/two_stage.py $$args"; \
+	done; $(PY) -m torchrl_bldg.tracking.pretrained_cli list
+
 # every variable of the targets above, checked before anything starts: `make check-vars`, the first
 # prerequisite of reproduce, reproduce-quick, compute-curve-runs and rom-orders, prints one line
 # `make: VAR=value: …` for each bad value and exits 2 (before any install, training or evaluation)
 CURVE_KNOWN := es es683 ppo ppo-lr5e-6 dpc scratch
-CHECKED_VARS := RUN CURVE_RUN SEEDS CURVE_SEEDS SEED_JOBS REFINE_ROUNDS POLL_S SCRATCH_BUDGET_S ESFT_BUDGET_S \
+CHECKED_VARS := RUN CURVE_RUN PRETRAINED_RUN SEEDS CURVE_SEEDS SEED_JOBS REFINE_ROUNDS POLL_S SCRATCH_BUDGET_S ESFT_BUDGET_S \
   SCRATCH_ENVS ESFT_LRS CURVE_FRACTIONS SLOW_PLANT CLASSICAL REFIT_MPC ORDERS_MPC CURVE_LEARNERS
 # a make value as one single-quoted shell word (any character but a newline kept as it is)
 shq = '$(subst ','\'',$(1))'
@@ -317,7 +332,7 @@ check-vars:
 	each() { f=$$1; shift; for w in "$$@"; do $$f "$$w" || return 1; done; }; \
 	some() { [ $$# -gt 1 ] && each "$$@"; }; \
 	value() { eval "x=\$$$$1"; }; \
-	for v in RUN CURVE_RUN; do value $$v; is_name "$$x" || say $$v "$$x" "not a run name: letters, digits, '.', '_' and '-', starting with a letter or digit (it names the folders outputs/<stage>/<run>…)"; done; \
+	for v in RUN CURVE_RUN PRETRAINED_RUN; do value $$v; is_name "$$x" || say $$v "$$x" "not a run name: letters, digits, '.', '_' and '-', starting with a letter or digit (it names the folders outputs/<stage>/<run>…)"; done; \
 	for v in SEEDS CURVE_SEEDS; do value $$v; if ! some is_uint $$x; then say $$v "$$x" "expected training seeds: integers >= 0 separated by spaces (e.g. \"0 1 2\")"; \
 	  else d=$$(printf '%s\n' $$x | sort | uniq -d | head -n 1); [ -z "$$d" ] || say $$v "$$x" "seed $$d appears twice"; fi; done; \
 	for v in SEED_JOBS REFINE_ROUNDS; do value $$v; is_pos_int "$$x" || say $$v "$$x" "expected a positive integer"; done; \

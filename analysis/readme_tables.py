@@ -1,8 +1,8 @@
-"""Regenerate the result tables of docs/RESULTS.md (the README's detail page) from the measurement files.
+"""Regenerate the result tables of README.md and docs/RESULTS.md (its detail page) from the measurement files.
 
 Usage::
 
-    python -m analysis.readme_tables            # rewrite the generated blocks of docs/RESULTS.md in place
+    python -m analysis.readme_tables            # rewrite the generated blocks of README.md and docs/RESULTS.md
     python -m analysis.readme_tables --check    # exit 1 when a block is stale (CI), 0 when current
     python -m analysis.readme_tables --readme other.md --results benchmarks/results --analysis analysis/results.json
 
@@ -17,6 +17,7 @@ name                    source                                         command t
 ``es_generation``       ``benchmarks/results/es_generation.json``      ``python benchmarks/es_generation.py``
 ``ppo_throughput``      ``benchmarks/results/ppo_throughput.json``     ``python benchmarks/ppo_throughput.py``
 ``dpc_step``            ``benchmarks/results/dpc_step.json``           ``python benchmarks/dpc_step.py``
+``headline``            ``analysis/results.json`` (README.md)         ``python -m analysis.report --eval <run>``
 ``table_iii_rom``       ``analysis/results.json`` (``rom``)            ``python -m analysis.report --eval <run>``
 ``table_iii_energyplus`` ``analysis/results.json`` (``energyplus``)    ``python -m analysis.report --eval <run>``
 ``goals``               ``analysis/results.json``                      ``python -m analysis.report --eval <run>``
@@ -285,6 +286,34 @@ def gen_table_iii(res: dict, plant: str) -> str:
     )
 
 
+#: the README's headline rows: the paper's learners, the best learner and the baselines (when present)
+HEADLINE = ("ES→DPC (refit 1)", "ES→DPC", "RL-PPO", "RL-ES", "MPC-ROM", "MPC-LIN", "rule-based")
+
+
+def gen_headline(res: dict) -> str:
+    """The README's results table: each headline controller's cost over MPC-ROM's on both plants (95 % CI)."""
+    from .report import fmt_ci, ratio_ci
+
+    plants = [p for p in ("rom", "energyplus") if p in res and "MPC-ROM" in res[p]]
+    label = {"rom": "ROM", "energyplus": "EnergyPlus"}
+    head = ["controller"] + [f"{label[p]} {k}" for p in plants for k in ("DR", "non-DR")]
+    rows = []
+    for n in HEADLINE:
+        if not all(n in res[p] for p in plants):
+            continue
+        cells = [n]
+        for p in plants:
+            ref = res[p]["MPC-ROM"]
+            cells += [fmt_ci(res[p][n][k] / ref[k], ratio_ci(res, p, n, "MPC-ROM", k)) for k in ("dr", "non_dr")]
+        rows.append(cells)
+    note = (
+        "Mean daily cost over MPC-ROM's (lower is better; MPC-ROM = 1) on the August test days, with and without "
+        "a DR event; learners over their training seeds with a 95 % interval."
+    )
+    src = "_Generated from `analysis/results.json` by `python -m analysis.readme_tables`; every row and plant: "
+    return note + "\n\n" + _table(head, rows) + "\n" + src + "[docs/RESULTS.md](docs/RESULTS.md)._\n"
+
+
 def gen_goals(res: dict) -> str:
     """The goal and the paper's ratios as the report states them (sentences from the numbers)."""
     from .report import comparisons, goal_sentences, paper_sentences
@@ -438,6 +467,12 @@ GENERATORS: dict[str, dict[str, Any]] = {
         "command": "python -m analysis.report --eval outputs/evaluate/<run>",
         "render": lambda d: gen_table_iii(d, "rom"),
     },
+    "headline": {
+        "source": "analysis/results.json",
+        "key": "rom",
+        "command": "python -m analysis.report --eval outputs/evaluate/<run>",
+        "render": gen_headline,
+    },
     "goals": {
         "source": "analysis/results.json",
         "key": "rom",
@@ -534,7 +569,10 @@ def main(argv=None) -> int:
         description=__doc__.split("\n\n")[0] + " Blocks: " + ", ".join(GENERATORS) + ".",
     )
     ap.add_argument(
-        "--readme", default=str(ROOT / "docs" / "RESULTS.md"), help="markdown file to update (default: %(default)s)"
+        "--readme",
+        action="append",
+        default=None,
+        help="markdown file to update; repeat for several (default: README.md and docs/RESULTS.md)",
     )
     ap.add_argument("--results", default=None, help="benchmark JSON folder (default: benchmarks/results)")
     ap.add_argument(
@@ -546,21 +584,28 @@ def main(argv=None) -> int:
         "--check", action="store_true", help="write nothing; exit 1 when a block differs from what the sources give"
     )
     a = ap.parse_args(argv)
-    readme = Path(a.readme)
-    if not readme.is_file():
-        print(f"error: {readme}: no such file", file=sys.stderr)
-        return 2
+    files = [Path(f) for f in a.readme] if a.readme else [ROOT / "README.md", ROOT / "docs" / "RESULTS.md"]
+    for readme in files:
+        if not readme.is_file():
+            print(f"error: {readme}: no such file", file=sys.stderr)
+            return 2
     for line in (missing_input("--results", a.results, True), missing_input("--analysis", a.analysis, False)):
         if line:
             print(line, file=sys.stderr)
             return 2
+    kw = {
+        "results_dir": Path(a.results) if a.results else None,
+        "analysis_json": Path(a.analysis) if a.analysis else None,
+    }
+    codes = [update(readme, a.check, kw) for readme in files]
+    return max(codes)
+
+
+def update(readme: Path, check: bool, kw: dict) -> int:
+    """Regenerate (or with ``check`` compare) the blocks of one markdown file; the exit status."""
     text = readme.read_text()
     try:
-        new, found, unknown = regenerate(
-            text,
-            results_dir=Path(a.results) if a.results else None,
-            analysis_json=Path(a.analysis) if a.analysis else None,
-        )
+        new, found, unknown = regenerate(text, **kw)
     except ValueError as e:
         print(f"error: {readme}: {e}", file=sys.stderr)
         return 2
@@ -571,7 +616,7 @@ def main(argv=None) -> int:
             f"warning: {readme}: no <!-- BEGIN generated:<name> --> blocks (known names: {', '.join(GENERATORS)})",
             file=sys.stderr,
         )
-    if a.check:
+    if check:
         old_blocks = {m.group("name"): m.group("body") for m in MARKER.finditer(text)}
         new_blocks = {m.group("name"): m.group("body") for m in MARKER.finditer(new)}
         stale = [n for n in found if old_blocks.get(n) != new_blocks.get(n)]

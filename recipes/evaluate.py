@@ -48,6 +48,7 @@ from configs.schema import (
 from torchrl_bldg.recipe import ConfigError, as_dict, run_cli
 from torchrl_bldg.recipe import load_config as _load_config
 from torchrl_bldg.tracking import TrackingRun, load_policy
+from torchrl_bldg.tracking.pretrained import PREFIX, pretrained_folder
 from torchrl_bldg.tracking.registry import policy_source
 from torchrl_bldg.tracking.run import flatten_dict  # the nested config as dotted keys, as RecipeRun compares them
 
@@ -149,6 +150,11 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) 
             plan_with_rom(specs, records, rom_file, dataset)
         except (OSError, ValueError) as e:
             raise ConfigError(f"mpc.rom={rom_file}: {e}") from None
+    for source in (r["uri"] for r in records.values() if "pretrained" in r):  # trained on this building?
+        try:
+            pretrained_folder(source.removeprefix(PREFIX), dataset)
+        except ValueError as e:
+            raise ConfigError(f"controllers: {e}") from None
     BuildingSim(len(cases), mode="eval", cases=cases, dataset=dataset)  # the days exist in the dataset
     plants, e = PLANT_CHOICES[cfg.plant], cfg.energyplus
     plant = (

@@ -16,7 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
-TARGETS = ("reproduce", "reproduce-quick", "compute-curve-runs", "rom-orders")
+TARGETS = ("reproduce", "reproduce-quick", "compute-curve-runs", "rom-orders", "pretrained")
 
 
 def make(cwd: Path, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:

@@ -124,8 +124,11 @@ class ControllerSpec:
 
 def policy_name(uri: str) -> str:
     """Table name of a policy URI: ``models:/bldg-es@champion`` → ``RL-ES`` (``bldg-ppo`` →
-    ``RL-PPO``, ``bldg-dpc`` → ``RL-DPC``); other registered names → ``RL-<name>``; paths → their folder name."""
+    ``RL-PPO``, ``bldg-dpc`` → ``RL-DPC``); other registered names → ``RL-<name>``; a shipped
+    ``pretrained:es-dpc`` → ``RL-DPC (pretrained)``; paths → their folder name."""
     s = str(uri).rstrip("/")
+    if s.startswith("pretrained:"):
+        return f"RL-{s[len('pretrained:') :].split('-')[-1].upper()} (pretrained)"
     if s.startswith("models:/"):
         body = s[len("models:/") :]
         model = body.split("@", 1)[0].split("/", 1)[0]
@@ -151,7 +154,7 @@ def standard_controller(key: str, mpc_options: dict[str, Any] | None = None, nam
     if k not in STANDARD_CONTROLLERS:
         raise KeyError(
             f"unknown controller {key!r}: use one of {sorted(STANDARD_CONTROLLERS)} "
-            "or a policy URI (models:/…, runs:/…, a path)"
+            "or a policy URI (models:/…, runs:/…, pretrained:…, a path)"
         )
     table_name, kind, opts = STANDARD_CONTROLLERS[k]
     opts = dict(opts)
@@ -222,7 +225,8 @@ def build_controllers(
             raise ValueError(
                 f"controllers: unknown controller {source!r}"
                 + (f" — did you mean '{hint[0]}'?" if hint else "")
-                + f" (use one of {sorted(STANDARD_CONTROLLERS)}, a policy URI models:/…, runs:/… or a policy folder)"
+                + f" (use one of {sorted(STANDARD_CONTROLLERS)}, a policy URI models:/…, runs:/…, "
+                "pretrained:es-dpc|es-ppo or a policy folder)"
             )
         if spec.name in records:
             raise ValueError(f"controllers: {spec.name!r} appears twice; give each entry its own name (NAME=<entry>)")
@@ -240,7 +244,8 @@ def plan_with_rom(specs: Sequence[ControllerSpec], records: dict[str, dict[str, 
     from pathlib import Path
 
     from ..building.rom import ARXParams
-    from ..data.dataset import file_sha256
+    from ..building.rom_lagged import check_stable
+    from ..data.dataset import check_fitted_on, file_sha256
 
     f = Path(path)
     if not f.is_file():
@@ -249,10 +254,8 @@ def plan_with_rom(specs: Sequence[ControllerSpec], records: dict[str, dict[str, 
         params = ARXParams.load(f)
     except (ValueError, KeyError, TypeError) as e:  # json.JSONDecodeError is a ValueError
         raise ValueError(f"not a valid ROM file ({type(e).__name__}: {e})") from None
-    want = dataset.meta.get("traces", {}).get("excitation", {}).get("values_sha256")
-    got = params.meta.get("dataset_values_sha256")
-    if want and got and got != want:
-        raise ValueError(f"fitted on another dataset (excitation digest {got[:12]}…, this dataset's {want[:12]}…)")
+    check_fitted_on(f, params.meta.get("dataset_values_sha256"), dataset.meta, dataset.folder)
+    check_stable(params, f"ROM file {f}")
     mpcs = [s for s in specs if s.kind == "mpc"]
     if not mpcs:
         raise ValueError("no MPC entry in controllers to plan with it")

@@ -24,6 +24,7 @@ from typing import Any
 from torch import nn
 
 from .checkpoint import IntegrityError, load_checkpoint, safe_torch_load, save_tensor_file, sha256_file, write_json
+from .pretrained import PREFIX, pretrained_folder, read_manifest
 from .store import check_store_exists, resolve_store_uri
 
 POLICY_FORMAT, POLICY_WEIGHTS, POLICY_CONFIG = 2, "policy.pt", "policy.json"
@@ -254,6 +255,8 @@ def policy_source(uri: str, tracking_uri: str | None = None) -> dict[str, Any]:
     if str(uri).startswith("models:/"):
         mv = model_version(str(uri), tracking_uri=tracking_uri)
         rec.update(model=mv.name, version=str(mv.version), run_id=mv.run_id, source=mv.source)
+    elif str(uri).startswith(PREFIX):
+        rec["pretrained"] = read_manifest()["policies"][str(uri)[len(PREFIX) :]]
     elif str(uri).startswith("runs:/"):
         rec["run_id"] = str(uri).removeprefix("runs:/").split("/", 1)[0]
     return rec
@@ -268,7 +271,10 @@ def load_policy_meta(uri: str | Path, tracking_uri: str | None = None) -> dict[s
 @contextlib.contextmanager
 def _local_policy(uri: str | Path, tracking_uri: str | None = None):
     """A local folder or checkpoint file for ``uri`` (an MLflow URI is downloaded into a temporary folder)."""
-    if (p := Path(s := str(uri))).exists():
+    if (s := str(uri)).startswith(PREFIX):
+        yield pretrained_folder(s[len(PREFIX) :])
+        return
+    if (p := Path(s)).exists():
         yield p
         return
     if "://" not in s and not s.startswith(("models:/", "runs:/")):
