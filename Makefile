@@ -103,7 +103,7 @@ data: install
 # the plant -> refit -> DPC fine-tuning). Once, from the first seed: Fig. 2's ES fine-tuning ablation
 # (es.lr of ESFT_LRS: 5e-6, 1e-5, 1e-6, ESFT_BUDGET_S s each) and the PPO-from-scratch sweep of Fig. 3
 # (SCRATCH_ENVS envs per batch, SCRATCH_BUDGET_S s each). Then the evaluation of every seed's best
-# policies (python -m torchrl_bldg.recipe.policies: <learner>#s<seed> entries) and of the classical
+# policies (python -m torchrl_bldg.harness.policies: <learner>#s<seed> entries) and of the classical
 # controllers on the ROM and on the EnergyPlus plant, then figures, analysis/report.md and the README
 # tables. Each seed's re-identified policies are also evaluated on the ROM of their own round (plant=rom,
 # env.dataset=<round k>/data; run <run>-own-refit<k>-s<seed>, listed in <run>-own-rom.txt): the report
@@ -139,7 +139,7 @@ POLL_S ?= 5
 SCRATCH_BUDGET_S ?= 75
 ESFT_BUDGET_S ?= 120
 EVAL := outputs/evaluate
-# each learner's run folder, {seed} where the seed goes (torchrl_bldg.recipe.policies)
+# each learner's run folder, {seed} where the seed goes (torchrl_bldg.harness.policies)
 LEARNERS = 'RL-PPO=outputs/two_stage/$(P_RUN)-s{seed}/ppo' 'RL-ES=outputs/two_stage/$(P_RUN)-s{seed}/es' \
   'ES→DPC=outputs/dpc/$(P_RUN)-dpc-s{seed}' 'ES→DPC (ensemble)=outputs/dpc/$(P_RUN)-dpcens-s{seed}' \
   $(foreach r,$(shell seq 1 $(REFINE_ROUNDS)),'ES→DPC (refit $(r))=outputs/plant_refine/$(P_RUN)-refine-s{seed}/round$(r)/dpc')
@@ -198,7 +198,7 @@ if [ $(SEED_JOBS) -le 1 ]; then ablations slow_status; else \
   echo "make: running the ablations in the background, log $$(job_log ablations)"; \
   ( set -ex; ablations : ) >> $$(job_log ablations) 2>&1 & seeds_bg="$$seeds_bg ablations:$$!"; fi; \
 { set +x; } 2>/dev/null; while [ $$(n_bg) -gt 0 ]; do sleep $(POLL_S); seeds_check; slow_status; done; set -x; \
-controllers=$$($(PY) -m torchrl_bldg.recipe.policies $(LEARNERS) --seeds $(SEEDS) --with $(CLASSICAL)); \
+controllers=$$($(PY) -m torchrl_bldg.harness.policies $(LEARNERS) --seeds $(SEEDS) --with $(CLASSICAL)); \
 evaluate $(P_RUN) plant=both "controllers=$$controllers" $(P_EVAL); \
 refit=; ctl=; for k in $(REFIT_MPC); do n=$$(echo $$k | tr a-z A-Z); ctl="$$ctl$${ctl:+,}\"$$n (refit $(REFINE_ROUNDS))=$$k\""; done; \
 if [ $(REFINE_ROUNDS) -gt 0 ] && [ -n "$$ctl" ]; then refit=$(EVAL)/$(P_RUN)-refit; \

@@ -18,7 +18,7 @@ from typing import Any
 
 import pandas as pd
 
-from torchrl_bldg.recipe.policies import SEED_SEP
+from torchrl_bldg.harness.policies import SEED_SEP
 
 #: controllers in the order the paper reports them (others follow alphabetically)
 CONTROLLER_ORDER = ("RL-PPO", "RL-ES", "RL-DPC", "ES→DPC", "MPC-ROM", "MPC-ROM-OF", "MPC-LIN", "oracle", "rule-based")
@@ -28,7 +28,7 @@ REQUIRED_FILES = ("table_iii.csv", "kpis.csv", "traces.csv.gz", "results.json", 
 
 
 #: the controller name of one training seed of a learner in an evaluation: ``<learner>#s<seed>``
-#: (``SEED_SEP`` from ``torchrl_bldg.recipe.policies``, which writes them for ``recipes/evaluate.py``)
+#: (``SEED_SEP`` from ``torchrl_bldg.harness.policies``, which writes them for ``recipes/evaluate.py``)
 SEED_NAME = re.compile(rf"^(?P<learner>.+){re.escape(SEED_SEP)}(?P<seed>[0-9]+)$")
 
 

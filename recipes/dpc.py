@@ -31,9 +31,9 @@ from configs.schema import DPCRecipeConfig  # key types, ranges (values: configs
 from utils import make_env, make_policy, make_validation, resolve_env_steps_offset
 
 from torchrl_bldg.dpc import DPC
+from torchrl_bldg.harness import RecipeRun, run_cli, training_main
+from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.modules import PolicyMLP
-from torchrl_bldg.recipe import RecipeRun, run_cli, training_main
-from torchrl_bldg.recipe import load_config as _load_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "dpc.yaml"
 CKPT_FORMAT = "torchrl_bldg.dpc.recipe/1"

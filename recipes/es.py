@@ -35,9 +35,9 @@ from utils import (
 )
 
 from torchrl_bldg.es import OpenAIES
+from torchrl_bldg.harness import RecipeRun, run_cli, training_main
+from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.modules import PolicyMLP
-from torchrl_bldg.recipe import RecipeRun, run_cli, training_main
-from torchrl_bldg.recipe import load_config as _load_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "es.yaml"
 CKPT_FORMAT = "torchrl_bldg.es.recipe/1"

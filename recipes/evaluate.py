@@ -45,8 +45,8 @@ from configs.schema import (
     EvaluateConfig,
 )  # key types, ranges (values: configs/evaluate.yaml)
 
-from torchrl_bldg.recipe import ConfigError, as_dict, run_cli
-from torchrl_bldg.recipe import load_config as _load_config
+from torchrl_bldg.harness import ConfigError, as_dict, run_cli
+from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.tracking import TrackingRun, load_policy
 from torchrl_bldg.tracking.pretrained import PREFIX, pretrained_folder
 from torchrl_bldg.tracking.registry import policy_source

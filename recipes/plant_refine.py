@@ -34,8 +34,8 @@ import dpc as dpc_recipe
 import yaml
 from configs.schema import RefineConfig  # key types, ranges (values: configs/plant_refine.yaml)
 
-from torchrl_bldg.recipe import ConfigError, as_dict, run_cli
-from torchrl_bldg.recipe import load_config as _load_config
+from torchrl_bldg.harness import ConfigError, as_dict, run_cli
+from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.tracking import TrackingRun, latest_valid_checkpoint, list_checkpoints, load_policy
 from torchrl_bldg.tracking.run import flatten_dict, previous_run_id
 

@@ -30,9 +30,9 @@ from configs.schema import PPORecipeConfig  # key types, ranges (values: configs
 from ppo_utils import DIAGNOSTICS, make_actor_critic, make_collector, make_loss
 from utils import make_env, make_validation, resolve_env_steps_offset
 
+from torchrl_bldg.harness import RecipeRun, run_cli, training_main
+from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.ppo import PPOConfig, clip_grad_norms
-from torchrl_bldg.recipe import RecipeRun, run_cli, training_main
-from torchrl_bldg.recipe import load_config as _load_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "ppo.yaml"
 CKPT_FORMAT = "torchrl_bldg.ppo.recipe/2"

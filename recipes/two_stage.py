@@ -44,8 +44,8 @@ import ppo as ppo_recipe
 import yaml
 from configs.schema import TwoStageConfig, stage_configs  # key types, ranges (values: configs/two_stage.yaml)
 
-from torchrl_bldg.recipe import ConfigError, RecipeRun, as_dict, run_cli
-from torchrl_bldg.recipe import load_config as _load_config
+from torchrl_bldg.harness import ConfigError, RecipeRun, as_dict, run_cli
+from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.tracking import TrackingRun, list_checkpoints
 from torchrl_bldg.tracking.run import flatten_dict, previous_run_id
 
@@ -276,7 +276,7 @@ def run_stages(cfg, out: Path, es_cfg, local_cfg, es_state: str, local_state: st
 
 
 def main(cfg: TwoStageConfig, args) -> dict[str, Any]:
-    """One job of the command line (``args``: :class:`torchrl_bldg.recipe.CliArgs`)."""
+    """One job of the command line (``args``: :class:`torchrl_bldg.harness.CliArgs`)."""
     s = train(cfg, run_dir=args.resume, resume=args.resume is not None, progress=args.progress)
     keys = (
         "run_dir",

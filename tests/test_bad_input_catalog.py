@@ -27,7 +27,7 @@ ROWS: dict[str, tuple[str, str, str, str]] = {}  # id -> (area, input, outcome, 
 def recipe_cli(name: str, argv: list[str], capsys) -> tuple[int, str]:
     import importlib
 
-    from torchrl_bldg.recipe import run_cli
+    from torchrl_bldg.harness import run_cli
 
     mod = importlib.import_module(name)
     code = run_cli(mod.main, mod.DEFAULT_CONFIG, mod.__doc__, argv=["--no-progress", *argv])
@@ -371,7 +371,7 @@ def test_round3_command_lines(tmp_path, capsys):
     """The round-3 findings (issue 33) that a command refuses: exit 2, one line, nothing written or deleted."""
     from analysis import merge_eval, readme_tables
     from torchrl_bldg.generation import generate
-    from torchrl_bldg.recipe import policies
+    from torchrl_bldg.harness import policies
 
     notes = tmp_path / "data"
     notes.mkdir()
@@ -418,7 +418,7 @@ def test_round3_command_lines(tmp_path, capsys):
         ),
         (
             "policies-missing",
-            "torchrl_bldg.recipe.policies",
+            "torchrl_bldg.harness.policies",
             "a run folder that does not exist",
             policies.main,
             [f"RL-ES={tmp_path / 'gone'}-s{{seed}}", "--seeds", "0"],

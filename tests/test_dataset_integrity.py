@@ -113,7 +113,7 @@ def test_evaluate_refuses_the_dataset_as_mpc_rom_refuses_the_file(sites, tmp_pat
     sys.path.insert(0, str(ROOT / "recipes"))
     import evaluate
 
-    from torchrl_bldg.recipe import run_cli
+    from torchrl_bldg.harness import run_cli
 
     a, b = sites
     folder = _copy(a, tmp_path)

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from torchrl_bldg.dpc import DPC, DPCConfig
+from torchrl_bldg.harness import ConfigError
 from torchrl_bldg.modules import PolicyMLP
-from torchrl_bldg.recipe import ConfigError
 from torchrl_bldg.tracking import latest_valid_checkpoint, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]

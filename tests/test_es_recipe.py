@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_bldg.recipe import run_cli
+from torchrl_bldg.harness import run_cli
 from torchrl_bldg.tracking import latest_valid_checkpoint, load_checkpoint, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -201,7 +201,7 @@ def test_evaluate_recipe_identical_cases_and_tables_from_traces(tmp_path, buildi
     ]
     import importlib.util
 
-    from torchrl_bldg.recipe import run_cli
+    from torchrl_bldg.harness import run_cli
 
     spec = importlib.util.spec_from_file_location("evaluate_recipe", ROOT / "recipes" / "evaluate.py")
     recipe = importlib.util.module_from_spec(spec)
@@ -327,7 +327,7 @@ def _evaluate_recipe():
 def test_evaluate_refuses_bad_input_before_any_folder_or_mlflow_run(tmp_path, capsys, override, message):
     """Every input — controller names, policy URIs, days, MPC options, the plant's weather file —
     is checked before the run folder or an MLflow run exists: one line, exit 2."""
-    from torchrl_bldg.recipe import run_cli
+    from torchrl_bldg.harness import run_cli
 
     recipe = _evaluate_recipe()
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"

@@ -38,7 +38,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("evaluation",),  # protocol, KPIs, closed loop on ROM / EnergyPlus
     ("generation",),  # dataset generation: runs controllers on EnergyPlus, fits and selects the ROM
     ("tracking",),  # MLflow runs, store, registry, checkpoints, policy files
-    ("recipe",),  # the recipe library: configs on Hydra's schema, the RecipeRun skeleton
+    ("harness",),  # the recipe library: configs on Hydra's schema, the RecipeRun skeleton
 )
 RANK: dict[str, int] = {name: i for i, names in enumerate(LAYERS) for name in names}
 

@@ -28,7 +28,7 @@ from test_merge_eval import eval_folder, snapshot
 from analysis import merge_eval, readme_tables, report
 from torchrl_bldg.cli import run_main
 from torchrl_bldg.evaluation.outputs import MARKER_FILE, TRACES_FILE
-from torchrl_bldg.recipe import run_cli
+from torchrl_bldg.harness import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 import plant_refine  # noqa: E402
 
-from torchrl_bldg.recipe import ConfigError  # noqa: E402
+from torchrl_bldg.harness import ConfigError  # noqa: E402
 
 
 def test_only_july_training_days_may_enter_a_refit():

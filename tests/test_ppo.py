@@ -12,9 +12,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl_bldg.harness import ConfigError
 from torchrl_bldg.modules import make_ppo_actor_critic
 from torchrl_bldg.ppo import PPOConfig
-from torchrl_bldg.recipe import ConfigError
 from torchrl_bldg.tracking import latest_valid_checkpoint, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]

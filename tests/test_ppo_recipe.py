@@ -16,7 +16,7 @@ import pytest
 import torch
 import yaml
 
-from torchrl_bldg.recipe import ConfigError, sweep_jobs
+from torchrl_bldg.harness import ConfigError, sweep_jobs
 from torchrl_bldg.tracking import latest_valid_checkpoint, load_policy, save_policy
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -98,7 +98,7 @@ def test_evaluate_recipe_takes_a_pretrained_entry(tmp_path, capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
     import evaluate as recipe
 
-    from torchrl_bldg.recipe import run_cli
+    from torchrl_bldg.harness import run_cli
 
     argv = [
         "--no-progress",
@@ -127,7 +127,7 @@ def test_evaluate_refuses_a_pretrained_entry_on_another_rom(tmp_path, capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
     import evaluate as recipe
 
-    from torchrl_bldg.recipe import run_cli
+    from torchrl_bldg.harness import run_cli
 
     data = tmp_path / "data"
     shutil.copytree(site_dir(), data, ignore=shutil.ignore_patterns("pretrained", "rom_ensemble.json"))

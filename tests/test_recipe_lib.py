@@ -16,8 +16,7 @@ import pytest
 import torch
 import yaml
 
-from torchrl_bldg.modules import PolicyMLP
-from torchrl_bldg.recipe import (
+from torchrl_bldg.harness import (
     ConfigError,
     RecipeConfig,
     RecipeRun,
@@ -26,7 +25,8 @@ from torchrl_bldg.recipe import (
     load_config,
     sweep_jobs,
 )
-from torchrl_bldg.recipe.config import help_text, suggest
+from torchrl_bldg.harness.config import help_text, suggest
+from torchrl_bldg.modules import PolicyMLP
 from torchrl_bldg.tracking import load_policy
 from torchrl_bldg.tracking.checkpoint import checksum_path
 

@@ -1,4 +1,4 @@
-"""python -m torchrl_bldg.recipe.policies: each seed's best policy as an evaluation entry
+"""python -m torchrl_bldg.harness.policies: each seed's best policy as an evaluation entry
 (``<learner>#s<seed>=runs:/<id>/policy_best``), refused for unfinished runs and wrong seeds."""
 
 import json
@@ -6,7 +6,7 @@ import json
 import pytest
 import yaml
 
-from torchrl_bldg.recipe.policies import main, seed_entry
+from torchrl_bldg.harness.policies import main, seed_entry
 
 
 def run_folder(root, name, seed, stopped="completed", run_id="abc", online=True):

@@ -96,7 +96,7 @@ def test_each_seed_trains_its_own_runs_from_its_own_es_policy(tmp_path):
     esft = [c for c in calls if c.split()[1] == "recipes/es.py"]
     assert [c.split("es.lr=")[1].split()[0] for c in esft] == ["5e-6", "1e-5", "1e-6"]
     assert all("seed=3 " in c and "init_policy=outputs/two_stage/t-s3/es/policy_best" in c for c in esft)
-    (listing,) = [c for c in calls if "torchrl_bldg.recipe.policies" in c]
+    (listing,) = [c for c in calls if "torchrl_bldg.harness.policies" in c]
     assert listing.endswith("--seeds 3 5 --with mpc-rom rule-based")
     assert "RL-PPO=outputs/two_stage/t-s{seed}/ppo" in listing and "ES→DPC (refit 1)=" in listing
 

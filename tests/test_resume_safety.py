@@ -25,8 +25,8 @@ import plant_refine  # noqa: E402
 import two_stage  # noqa: E402
 
 from torchrl_bldg.cli import run_main  # noqa: E402
-from torchrl_bldg.recipe import policies, run_cli  # noqa: E402
-from torchrl_bldg.recipe.run import SLEEP_ENV  # noqa: E402
+from torchrl_bldg.harness import policies, run_cli  # noqa: E402
+from torchrl_bldg.harness.run import SLEEP_ENV  # noqa: E402
 
 #: a refine at toy size: one July day (no DR / DR) on the plant after one lead day, a 3-iteration refit,
 #: two DPC steps of two episodes validated on one day, a checkpoint after each step, no registration

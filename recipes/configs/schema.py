@@ -17,9 +17,9 @@ from typing import Any, Optional
 from torchrl_bldg.control.forecast import FORECAST_MODES, ForecastNoise
 from torchrl_bldg.dpc import DPCConfig
 from torchrl_bldg.es import ESConfig
+from torchrl_bldg.harness import RecipeConfig, TrackingConfig, TrainConfig, load_config, register_schema
 from torchrl_bldg.modules import ModelConfig, PolicyConfig
 from torchrl_bldg.ppo import PPOConfig
-from torchrl_bldg.recipe import RecipeConfig, TrackingConfig, TrainConfig, load_config, register_schema
 
 HERE = Path(__file__).resolve().parent
 VALIDATION_DAYS = [[7, 2], [7, 7], [7, 10], [7, 14], [7, 17], [7, 21], [7, 24], [7, 29]]

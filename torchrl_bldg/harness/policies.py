@@ -1,6 +1,6 @@
 """The best policies of several training runs as evaluation controller entries, one per seed.
 
-``python -m torchrl_bldg.recipe.policies RL-PPO=outputs/two_stage/run-s{seed}/ppo --seeds 0 1 2``
+``python -m torchrl_bldg.harness.policies RL-PPO=outputs/two_stage/run-s{seed}/ppo --seeds 0 1 2``
 (several ``LABEL=FOLDER`` arguments, ``{seed}`` where the seed goes; ``--with ENTRY ...`` appends
 entries as they are, e.g. ``--with mpc-rom rule-based``) prints a Hydra list for
 ``recipes/evaluate.py controllers=...``::
@@ -49,7 +49,7 @@ def seed_entry(label: str, run_dir: Path, seed: int) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = ArgumentParser(prog="python -m torchrl_bldg.recipe.policies", description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="python -m torchrl_bldg.harness.policies", description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "runs",
         nargs="+",

@@ -1,4 +1,4 @@
-"""The recipe library (PROBLEM.md §8): what every recipe (ES, PPO, DPC, two-stage, evaluate) builds on.
+"""The recipes' harness (PROBLEM.md §8): what every recipe (ES, PPO, DPC, two-stage, evaluate) builds on.
 
 * :mod:`.config` — recipe configs on Hydra's schema: :func:`register_schema`, :func:`load_config`,
   :func:`run_cli` (the command line: one-line errors, ``--help``, ``--resume``, ``-m`` sweeps).
