@@ -31,6 +31,7 @@ from configs.schema import DPCRecipeConfig  # key types, ranges (values: configs
 from utils import make_env, make_policy, make_validation, resolve_env_steps_offset
 
 from torchrl_bldg.dpc import DPC
+from torchrl_bldg.envs import T_STEPS
 from torchrl_bldg.harness import RecipeRun, run_cli, training_main
 from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.modules import PolicyMLP
@@ -65,11 +66,11 @@ def train(cfg: DPCRecipeConfig, run_dir=None, resume=False, progress=True, stop_
         for _ in run.iterations("step", progress, stop_after, show=["train/cost_mean", "dpc/lr"]):
             t0 = time.time()
             cases = env.sample_cases(cfg.dpc.episodes_per_step)  # fresh training days and DR events
-            loss, out = dpc.loss(env, cases)  # scaled mean daily cost, differentiable through all 288 steps
+            loss, out = dpc.loss(env, cases)  # scaled mean daily cost, differentiable through all T_STEPS steps
             t_fwd = time.time() - t0
             # backprop through time -> clip the gradient norm -> Adam step at the schedule's lr
             stats = dpc.update(loss, out)
-            run.env_steps += cfg.dpc.episodes_per_step * 288
+            run.env_steps += cfg.dpc.episodes_per_step * T_STEPS
             m = {f"train/{k}": v for k, v in stats.items() if k.endswith("_mean")}
             m |= {f"dpc/{k}": stats[k] for k in ("loss", "grad_norm", "lr")}
             run.log({**m, "time/step_s": time.time() - t0, "time/forward_s": t_fwd})

@@ -34,6 +34,7 @@ from utils import (
     resolve_env_steps_offset,
 )
 
+from torchrl_bldg.envs import T_STEPS
 from torchrl_bldg.es import OpenAIES
 from torchrl_bldg.harness import RecipeRun, run_cli, training_main
 from torchrl_bldg.harness import load_config as _load_config
@@ -61,7 +62,7 @@ def train(cfg: ESRecipeConfig, run_dir=None, resume=False, progress=True, stop_a
         task_factory = make_env_factory(cfg.task, cfg.seed)
         task = task_factory()
         backend = make_backend(cfg.backend, es, task_factory)  # None: the local vmapped population
-        per_gen = cfg.es.population_size * cfg.es.episodes_per_member * int(getattr(task, "episode_steps", 288))
+        per_gen = cfg.es.population_size * cfg.es.episodes_per_member * int(getattr(task, "episode_steps", T_STEPS))
         info = {"num_parameters": es.policy.num_parameters(), "env_steps_per_generation": per_gen}
         validation = make_validation(cfg.validation, task)
         run.start(

@@ -30,6 +30,7 @@ from configs.schema import PPORecipeConfig  # key types, ranges (values: configs
 from ppo_utils import DIAGNOSTICS, make_actor_critic, make_collector, make_loss
 from utils import make_env, make_validation, resolve_env_steps_offset
 
+from torchrl_bldg.envs import T_STEPS
 from torchrl_bldg.harness import RecipeRun, run_cli, training_main
 from torchrl_bldg.harness import load_config as _load_config
 from torchrl_bldg.ppo import PPOConfig, clip_grad_norms
@@ -113,7 +114,7 @@ def train(cfg: PPORecipeConfig, run_dir=None, resume=False, progress=True, stop_
                 if env is None:
                     collector.update_policy_weights_()  # multi-process collector: the new weights to the workers
                 run.env_steps += data.numel()
-                day = "episode" if p.steps_per_env == 288 else "batch"  # per env: a whole day, or a part of one
+                day = "episode" if p.steps_per_env == T_STEPS else "batch"  # per env: a whole day, or a part of one
                 m = {f"ppo/{k}": v for k, v in stats.items()}
                 m |= {f"train/{day}_{k}": float(data["next", k].double().sum(-1).mean()) for k in TERMS}
                 m |= {"ppo/entropy": ac.entropy(), "ppo/std_mean": float(ac.std().mean())}

@@ -297,7 +297,7 @@ def test_observation_writer_equals_normalized_pieces(make_env):
     T = 20.0 + 8.0 * torch.rand(len(CASES), C.N_ZONES, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     buf = torch.full((len(CASES), OBS_DIM), float("nan"), dtype=torch.float64)
     for t in (0, 1, 150, 170, 287, 288):
-        ref = normalize_observation(core.pieces(T, torch.full((len(CASES),), t), ep))
+        ref = normalize_observation(core.physical_observation(T, torch.full((len(CASES),), t), ep))
         torch.testing.assert_close(core.write_observation(buf, T, t, ep), ref, rtol=0, atol=1e-12)
         torch.testing.assert_close(core.observation(T, t, ep), ref, rtol=0, atol=1e-12)
     # slots tile the vector exactly

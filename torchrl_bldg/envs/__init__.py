@@ -33,6 +33,7 @@ from .layout import (
     OBS_SLICES,
     PIECE_KEYS,
     ROM_MEMBER_KEY,
+    T_STEPS,
     normalize_observation,
     split_observation,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "OBS_SLICES",
     "PIECE_KEYS",
     "ROM_MEMBER_KEY",
+    "T_STEPS",
     "cases_to_td",
     "controller_obs",
     "episode_specs",

@@ -22,7 +22,7 @@ from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
 from .config import _UNSET, EnvConfig, RomEnsembleSpec, default_rom
 from .controllers import controller_obs
-from .core import StepTerms, _Core, _Episodes, cases_to_td
+from .core import EnvCore, EpisodeTables, StepTerms, cases_to_td
 from .layout import (
     CASE_KEYS,
     DR_KEYS,
@@ -137,7 +137,7 @@ class BuildingEnv(EnvBase):
         super().__init__(device=sim.device, batch_size=sim.batch_size)
         self.sim = sim
         self.physical_pieces = bool(physical_pieces)
-        self._ep: _Episodes | None = None
+        self._ep: EpisodeTables | None = None
         self._T: torch.Tensor | None = None
         self._pending: torch.Tensor | None = None  # a ROM of L > 1 lags: its history terms (n, L - 1, 5)
         self._t: torch.Tensor | None = None
@@ -162,7 +162,7 @@ class BuildingEnv(EnvBase):
         return self.sim.init_noise_std
 
     @property
-    def _core(self) -> _Core:
+    def _core(self) -> EnvCore:
         return self.sim._core
 
     # ------------------------------------------------------------------ specs
@@ -278,7 +278,7 @@ class BuildingEnv(EnvBase):
         if self._t_common is not None and not self.physical_pieces:  # lockstep, lean: the one vector writer
             data: dict[str, torch.Tensor] = {"observation": core.observation(self._T, self._t_common, ep)}
         else:
-            pieces = core.pieces(self._T, t, ep)
+            pieces = core.physical_observation(self._T, t, ep)
             data = {"observation": normalize_observation(pieces)}
             if self.physical_pieces:
                 data.update(pieces)
@@ -367,7 +367,7 @@ class BuildingEnv(EnvBase):
         )
 
     # ------------------------------------------------------------------ introspection
-    def _check_reset(self) -> _Episodes:
+    def _check_reset(self) -> EpisodeTables:
         if self._ep is None:
             raise RuntimeError("BuildingEnv: call reset() first")
         return self._ep

@@ -1,6 +1,6 @@
 """What defines a building env: :class:`EnvConfig`, and the dataset/ROM it resolves to.
 
-:class:`EnvConfig` holds the six settings that used to be repeated by ``_Core``,
+:class:`EnvConfig` holds the six settings that used to be repeated by ``EnvCore``,
 ``_get_core``, ``BuildingEnv`` and the Gymnasium face. Envs built from equal configs (same
 dataset and ROM *objects*) share one cached core (exogenous tables, ROM) — important for
 Gymnasium vector envs, which hold one object per episode.

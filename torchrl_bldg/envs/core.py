@@ -1,12 +1,12 @@
 """The batch-independent simulation core of the building env: episodes, one step, one observation.
 
-* :class:`_Episodes` — the per-episode tensors built once at reset (day row, DR event,
+* :class:`EpisodeTables` — the per-episode tensors built once at reset (day row, DR event,
   initial state, the 336-step windows of T_out and P̄, the ROM member and — with an
   ensemble — its parameters gathered per entry).
 * :class:`StepTerms` — what one step returns (next state and the step's cost terms).
-* :class:`_Core` — everything that does not depend on the batch (exogenous series, ROM,
-  per-step tables), with *the* step (:meth:`_Core.advance`) and *the* observation writer
-  (:meth:`_Core.write_observation`) that the TorchRL env, the lean and differentiable
+* :class:`EnvCore` — everything that does not depend on the batch (exogenous series, ROM,
+  per-step tables), with *the* step (:meth:`EnvCore.advance`) and *the* observation writer
+  (:meth:`EnvCore.write_observation`) that the TorchRL env, the lean and differentiable
   rollouts and the Gymnasium face all run. Cached per :class:`~.config.EnvConfig`
   (:func:`get_core`).
 
@@ -42,6 +42,7 @@ from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
 from .config import EnvConfig, default_dataset
 from .layout import (
     CASE_KEYS,
+    HISTORY_STEPS,
     OBS_COS_HOUR,
     OBS_DIM,
     OBS_SIN_HOUR,
@@ -58,8 +59,7 @@ from .layout import (
     T_ZONE_SCALE,
     UNIT_LOC,
     UNIT_SCALE,
-    WIN,
-    K,
+    WINDOW_STEPS,
 )
 
 __all__ = ["StepTerms", "cases_to_td", "check_action_dtype", "get_core"]
@@ -71,7 +71,7 @@ _S_WEIGHTS = OBS_SLICES["weights"]
 
 
 class StepTerms(NamedTuple):
-    """One step of all episodes (``_Core.advance``); all ``(n,)`` except ``T_next`` ``(n, 5)``."""
+    """One step of all episodes (``EnvCore.advance``); all ``(n,)`` except ``T_next`` ``(n, 5)``."""
 
     T_next: torch.Tensor  #: zone temperatures T_{t+1} [°C]
     power: torch.Tensor  #: HVAC power P_t [kW]
@@ -87,7 +87,7 @@ class StepTerms(NamedTuple):
 
 
 @dataclass
-class _Episodes:
+class EpisodeTables:
     """Per-episode tensors built once at reset (n episodes)."""
 
     row0: torch.Tensor  # (n,) long, dataset row of 00:00
@@ -107,7 +107,7 @@ class _Episodes:
     # a ROM of L > 1 lags: the history terms at 00:00 (n, L - 1, 5), from the baseline run's last intervals
     pending0: torch.Tensor | None = None
 
-    def assign(self, mask: torch.Tensor, other: "_Episodes") -> None:
+    def assign(self, mask: torch.Tensor, other: "EpisodeTables") -> None:
         """Overwrite the entries ``mask`` (bool (n,)) with ``other`` (``mask.sum()`` episodes)."""
         idx = mask.nonzero().squeeze(-1)
         for name in self.__dataclass_fields__:
@@ -119,7 +119,7 @@ class _Episodes:
                 mine.index_copy_(0, idx, theirs)
 
 
-class _Core:
+class EnvCore:
     """Everything that does not depend on the batch: exogenous series, ROM, tables.
 
     Shared (cached) between env objects built from the same dataset/ROM/dtype/device —
@@ -190,17 +190,17 @@ class _Core:
         self.cos_tab = torch.cos(ang).to(dtype=dtype, device=dev)
         self.frac_tab = (t / T_STEPS).to(dtype=dtype, device=dev)
         self.frac_tab_n = (self.frac_tab - UNIT_LOC) / UNIT_SCALE
-        self.w_tab = torch.tensor([C.W_NORMAL, C.W_DR], dtype=dtype, device=dev)  # (2, 3)
-        self.w_tab_n = (self.w_tab - UNIT_LOC) / UNIT_SCALE
+        self.weight_table = torch.tensor([C.W_NORMAL, C.W_DR], dtype=dtype, device=dev)  # (2, 3)
+        self.weight_table_normalized = (self.weight_table - UNIT_LOC) / UNIT_SCALE
         # comfort band of step t for [non-weekday, weekday]: (289, 2) each, from costs.comfort_band
         lo, hi = comfort_band(self.hour_tab.unsqueeze(-1), torch.tensor([False, True], device=dev), self.occupied_hours)
-        self.band_low_tab, self.band_high_tab = lo.contiguous(), hi.contiguous()
+        self.band_loweight_table, self.band_high_tab = lo.contiguous(), hi.contiguous()
         # the affine map of actions.to_physical as (offset, scale): phys = offset + scale * a_norm
         ends = to_physical(torch.tensor([[-1.0] * C.ACTION_DIM, [1.0] * C.ACTION_DIM], dtype=torch.float64))
         self.act_offset = ((ends[1] + ends[0]) / 2).to(dtype=dtype, device=dev)
         self.act_scale = ((ends[1] - ends[0]) / 2).to(dtype=dtype, device=dev)
-        self.steps_win = torch.arange(WIN, device=dev)
-        self.hist_idx = torch.arange(K, device=dev)
+        self.steps_win = torch.arange(WINDOW_STEPS, device=dev)
+        self.hist_idx = torch.arange(HISTORY_STEPS, device=dev)
 
     # ------------------------------------------------------------------ cases
     def sample_cases(self, n: int, generator: torch.Generator, init_noise_std: float) -> TensorDict:
@@ -265,7 +265,7 @@ class _Core:
             raise IndexError(f"ROM member {k!r}{' out of range' if M else ''}: {self.member_range()}")
         return self.rom_params if int(k) == -1 else self.rom_members[int(k)]
 
-    def episodes(self, cases: TensorDictBase) -> _Episodes:
+    def episodes(self, cases: TensorDictBase) -> EpisodeTables:
         """Validate a cases TensorDict and build its per-episode tensors."""
         missing = [k for k in CASE_KEYS if k not in cases.keys()]
         if missing:
@@ -300,14 +300,14 @@ class _Core:
         limit = torch.where(has, limit, torch.full_like(limit, C.P_BAR_NORMAL))
         start = torch.where(has, start, torch.zeros_like(start))
         end = start + dur
-        rows_win = row0.unsqueeze(-1) - K + self.steps_win  # (n, 336)
+        rows_win = row0.unsqueeze(-1) - HISTORY_STEPS + self.steps_win  # (n, 336)
         T_out_win = self.T_out[rows_win]
         steps = self.steps_win.unsqueeze(0)
         in_dr = (steps >= start.unsqueeze(-1)) & (steps < end.unsqueeze(-1))
         p_bar = torch.where(in_dr, limit.unsqueeze(-1), torch.full_like(T_out_win, C.P_BAR_NORMAL))
         member = self.rom_member_of(cases, n)
         rom = None if self.rom_stack is None else self.rom_stack.gather(member + 1)
-        return _Episodes(
+        return EpisodeTables(
             row0=row0,
             weekday=self.weekday_row[row0],
             weekday_idx=self.weekday_row[row0].long(),
@@ -377,7 +377,7 @@ class _Core:
         T: torch.Tensor,
         a_phys: torch.Tensor,
         t: int | torch.Tensor,
-        ep: _Episodes,
+        ep: EpisodeTables,
         pending: torch.Tensor | None = None,
     ) -> StepTerms:
         """One step of all episodes: ``T_{t+1}`` and the step-``t`` terms (DESIGN.md stage cost).
@@ -389,14 +389,14 @@ class _Core:
         """
         wd = ep.weekday_idx
         if isinstance(t, int):
-            T_out = ep.T_out_win[:, K + t]
+            T_out = ep.T_out_win[:, HISTORY_STEPS + t]
             p_now = ep.p_bar[:, t]
-            low = self.band_low_tab[t].index_select(0, wd)
+            low = self.band_loweight_table[t].index_select(0, wd)
             high = self.band_high_tab[t].index_select(0, wd)
         else:
-            T_out = ep.T_out_win.gather(1, (t + K).unsqueeze(-1)).squeeze(-1)
+            T_out = ep.T_out_win.gather(1, (t + HISTORY_STEPS).unsqueeze(-1)).squeeze(-1)
             p_now = ep.p_bar.gather(1, t.unsqueeze(-1)).squeeze(-1)
-            low = self.band_low_tab[t, wd]
+            low = self.band_loweight_table[t, wd]
             high = self.band_high_tab[t, wd]
         rows = ep.row0 + t
         Q_solar = self.Q_solar.index_select(0, rows)
@@ -417,11 +417,11 @@ class _Core:
             T_next = ARXEnsembleModel.step(ep.rom, T, m_dot, T_da, T_out, Q_solar, Q_int)
         d = discomfort(T_next, low.unsqueeze(-1), high.unsqueeze(-1)).sum(-1)
         v = dr_violation(power, p_now)
-        w = self.w_tab.index_select(0, in_dr.long())
+        w = self.weight_table.index_select(0, in_dr.long())
         cost = stage_cost(w, d, e, v)
         return StepTerms(T_next, power, e, d, v, cost, low, high, p_now, pending_next)
 
-    def pieces(self, T: torch.Tensor, t: torch.Tensor, ep: _Episodes) -> dict[str, torch.Tensor]:
+    def physical_observation(self, T: torch.Tensor, t: torch.Tensor, ep: EpisodeTables) -> dict[str, torch.Tensor]:
         """Physical observation pieces (keys ``OBS_SLICES``) at per-episode steps ``t`` ((n,) long).
 
         The TorchRL env outputs these next to the normalized vector; ``normalize_observation``
@@ -436,10 +436,10 @@ class _Core:
             "time_features": torch.stack([f, self.sin_tab[t], self.cos_tab[t]], dim=-1),
             "p_bar": ep.p_bar.gather(1, idx),
             "step_frac": self.frac_tab[t].unsqueeze(-1),
-            "weights": self.w_tab.index_select(0, in_dr.long()),
+            "weights": self.weight_table.index_select(0, in_dr.long()),
         }
 
-    def write_observation(self, out: torch.Tensor, T: torch.Tensor, t: int, ep: _Episodes) -> torch.Tensor:
+    def write_observation(self, out: torch.Tensor, T: torch.Tensor, t: int, ep: EpisodeTables) -> torch.Tensor:
         """Write the normalized observation at the common step ``t`` into ``out`` ``(n, 108)``.
 
         The one writer of the normalized vector. The lean rollout and the Gymnasium face
@@ -448,22 +448,22 @@ class _Core:
         observation back into ``T``. Every slot is written (nothing carried over).
         """
         out[:, _S_T_ZONE].copy_(T).sub_(T_ZONE_LOC).div_(T_ZONE_SCALE)
-        out[:, _S_T_OUT] = ep.T_out_win_n[:, t : t + K]
+        out[:, _S_T_OUT] = ep.T_out_win_n[:, t : t + HISTORY_STEPS]
         out[:, OBS_WEEKDAY] = ep.weekday_n
         out[:, OBS_SIN_HOUR] = self.sin_tab[t]
         out[:, OBS_COS_HOUR] = self.cos_tab[t]
-        out[:, _S_P_BAR] = ep.p_bar_n[:, t : t + K]
+        out[:, _S_P_BAR] = ep.p_bar_n[:, t : t + HISTORY_STEPS]
         out[:, OBS_STEP_FRAC] = self.frac_tab_n[t]
         in_dr = (ep.dr_start <= t) & (ep.dr_end > t)
-        out[:, _S_WEIGHTS] = self.w_tab_n.index_select(0, in_dr.long())
+        out[:, _S_WEIGHTS] = self.weight_table_normalized.index_select(0, in_dr.long())
         return out
 
-    def observation(self, T: torch.Tensor, t: int, ep: _Episodes) -> torch.Tensor:
+    def observation(self, T: torch.Tensor, t: int, ep: EpisodeTables) -> torch.Tensor:
         """A fresh normalized observation ``(n, 108)`` (:meth:`write_observation` into a new tensor)."""
         return self.write_observation(torch.empty(T.shape[0], OBS_DIM, dtype=self.dtype, device=self.device), T, t, ep)
 
     # ------------------------------------------------------------------ forecasts
-    def exogenous(self, ep: _Episodes, i: int) -> dict[str, Any]:
+    def exogenous(self, ep: EpisodeTables, i: int) -> dict[str, Any]:
         r0 = int(ep.row0[i])
         rows = slice(r0, r0 + T_STEPS)
         start, end = int(ep.dr_start[i]), int(ep.dr_end[i])
@@ -484,7 +484,7 @@ class _Core:
             "T_out": f64(self.T_out[rows]),
             "Q_solar": f64(self.Q_solar[rows]),
             "Q_int": f64(self.Q_int[rows]),
-            "T_out_hist": f64(self.T_out[r0 - K : r0]),
+            "T_out_hist": f64(self.T_out[r0 - HISTORY_STEPS : r0]),
             "p_bar": f64(ep.p_bar[i]),
             "dr_mask": dr_mask,
             "weights": w,
@@ -494,7 +494,7 @@ class _Core:
             "rom_member": int(ep.rom_member[i]),
         }
 
-    def spec(self, ep: _Episodes, i: int) -> EpisodeSpec:
+    def spec(self, ep: EpisodeTables, i: int) -> EpisodeSpec:
         r0 = int(ep.row0[i])
         dur = int(ep.dr_end[i] - ep.dr_start[i])
         ev = None if dur == 0 else DREvent(int(ep.dr_start[i]), dur, float(ep.dr_limit[i]))
@@ -527,10 +527,10 @@ def check_init_noise_std(value: Any) -> float:
     return x
 
 
-_CORES: dict[tuple, tuple[_Core, Any, Any, tuple[ARXParams, ...]]] = {}
+_CORES: dict[tuple, tuple[EnvCore, Any, Any, tuple[ARXParams, ...]]] = {}
 
 
-def get_core(config: EnvConfig) -> _Core:
+def get_core(config: EnvConfig) -> EnvCore:
     """The (cached) core of ``config``; envs of equal configs share it (keyed on the identity
     of the dataset, ROM and ensemble member objects; an ensemble file is read once, so
     configs naming the same file share a core)."""
@@ -550,7 +550,7 @@ def get_core(config: EnvConfig) -> _Core:
     if hit is not None and hit[1] is dataset and hit[2] is rom and all(a is b for a, b in zip(hit[3], members)):
         return hit[0]
     params = rom if rom is not None else config.resolved_rom()
-    core = _Core(config, dataset, params, members, meta)
+    core = EnvCore(config, dataset, params, members, meta)
     _CORES[key] = (core, dataset, rom, members)  # keep refs so the ids stay valid
     return core
 
@@ -558,7 +558,7 @@ def get_core(config: EnvConfig) -> _Core:
 def _usable_days(series: ExogenousSeries) -> dict[tuple[int, int], int]:
     """Days with a previous-day history (48 rows) and a complete day of rows."""
     n_rows = int(series.T_out.shape[0])
-    return {k: r for k, r in series.days.items() if r >= K and r + T_STEPS <= n_rows}
+    return {k: r for k, r in series.days.items() if r >= HISTORY_STEPS and r + T_STEPS <= n_rows}
 
 
 def _cases_td(

@@ -33,9 +33,9 @@ from ..building import constants as C
 from ..building.constants import OBS_COS_HOUR, OBS_DIM, OBS_SIN_HOUR, OBS_SLICES, OBS_STEP_FRAC, OBS_WEEKDAY
 
 __all__ = [
-    "K",
+    "HISTORY_STEPS",
     "T_STEPS",
-    "WIN",
+    "WINDOW_STEPS",
     "OBS_DIM",
     "OBS_SLICES",
     "OBS_WEEKDAY",
@@ -55,9 +55,9 @@ __all__ = [
     "split_observation",
 ]
 
-K: int = C.OBS_HISTORY  # 48: T_out history length = P̄ look-ahead = DR notice
+HISTORY_STEPS: int = C.OBS_HISTORY  # 48: T_out history length = P̄ look-ahead = DR notice
 T_STEPS: int = C.STEPS_PER_DAY  # 288
-WIN: int = T_STEPS + K  # 336: per-episode window of T_out (rows r0-48 … r0+287) and P̄ (steps 0 … 335)
+WINDOW_STEPS: int = T_STEPS + HISTORY_STEPS  # 336: per-episode window of T_out (rows r0-48 … r0+287), P̄ (steps 0 … 335)
 
 PIECE_KEYS: tuple[str, ...] = tuple(OBS_SLICES)
 

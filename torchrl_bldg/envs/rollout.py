@@ -1,7 +1,7 @@
 """The whole-day rollout behind ``BuildingSim.evaluate_policy`` (and the env's): lean (ES) or differentiable (DPC).
 
-Both modes run the same step (:meth:`~.core._Core.advance`) and the same observation
-writer (:meth:`~.core._Core.write_observation`); they differ only in how tensors are held:
+Both modes run the same step (:meth:`~.core.EnvCore.advance`) and the same observation
+writer (:meth:`~.core.EnvCore.write_observation`); they differ only in how tensors are held:
 
 * lean: under ``torch.no_grad``, one observation buffer rewritten in place every step,
   episode sums accumulated in place — no TensorDicts and no trajectory in the loop;
@@ -18,16 +18,16 @@ import torch
 from tensordict import TensorDict
 
 from ..building import constants as C
-from .core import _Core, _Episodes, check_action_dtype
+from .core import EnvCore, EpisodeTables, check_action_dtype
 from .layout import OBS_DIM, T_STEPS
 
 __all__ = ["rollout_sums"]
 
 
 def rollout_sums(
-    core: _Core,
+    core: EnvCore,
     policy: Callable[[torch.Tensor], torch.Tensor],
-    ep: _Episodes,
+    ep: EpisodeTables,
     *,
     check_finite: bool = True,
     differentiable: bool = False,

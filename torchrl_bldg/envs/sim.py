@@ -1,6 +1,6 @@
 """The building simulation without the TorchRL face: cases and whole-day rollouts (ES, DPC, validation).
 
-:class:`BuildingSim` holds the simulation core (:class:`~.core._Core`: exogenous series,
+:class:`BuildingSim` holds the simulation core (:class:`~.core.EnvCore`: exogenous series,
 ROM, per-step tables), the episode cases (train-mode draws from its own generator, or the
 fixed eval-mode cases) and the lean and differentiable whole-day rollouts
 (:mod:`.rollout`). It is a plain object — no TorchRL ``EnvBase``, no stepping state — so
@@ -97,7 +97,7 @@ from ..building.rom import ARXParams
 from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
 from .config import _UNSET, EnvConfig, RomEnsembleSpec, resolve_config
-from .core import _Core, _Episodes, check_init_noise_std, get_core
+from .core import EnvCore, EpisodeTables, check_init_noise_std, get_core
 from .layout import T_STEPS
 from .rollout import rollout_sums
 
@@ -178,7 +178,7 @@ class BuildingSim:
         self.device = device
         self.batch_size = torch.Size([B])
         self.init_noise_std = check_init_noise_std(init_noise_std)
-        self._core: _Core = get_core(cfg)
+        self._core: EnvCore = get_core(cfg)
         self._gen = torch.Generator(device=device)
         self._gen.manual_seed(int(seed))
         self._eval_cases: TensorDict | None = None
@@ -252,7 +252,7 @@ class BuildingSim:
             return cases
         return self._core.cases_to_td(list(cases))
 
-    def episodes(self, cases: TensorDictBase) -> _Episodes:
+    def episodes(self, cases: TensorDictBase) -> EpisodeTables:
         """Validate a cases TensorDict and build its per-episode tensors."""
         return self._core.episodes(cases)
 
