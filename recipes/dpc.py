@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-from configs.schema import DPCRecipeConfig  # key types, ranges (values: configs/dpc.yaml)
+from configs.schema import DPCRecipeConfig  # types, ranges, defaults (configs/dpc.yaml: changes)
 from utils import make_env, make_policy, make_validation, resolve_env_steps_offset
 
 from torchrl_bldg.dpc import DPC

@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from configs.schema import ESRecipeConfig  # key types, ranges (values: configs/es.yaml)
+from configs.schema import ESRecipeConfig  # types, ranges, defaults (configs/es.yaml: changes)
 from utils import (
     es_config,
     make_backend,

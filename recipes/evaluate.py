@@ -43,7 +43,7 @@ import yaml
 from configs.schema import (
     PLANT_CHOICES,
     EvaluateConfig,
-)  # key types, ranges (values: configs/evaluate.yaml)
+)  # types, ranges, defaults (configs/evaluate.yaml: changes)
 
 from torchrl_bldg.harness import ConfigError, as_dict, run_cli
 from torchrl_bldg.harness import load_config as _load_config

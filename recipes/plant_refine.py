@@ -32,7 +32,7 @@ from typing import Any
 
 import dpc as dpc_recipe
 import yaml
-from configs.schema import RefineConfig  # key types, ranges (values: configs/plant_refine.yaml)
+from configs.schema import RefineConfig  # types, ranges, defaults (configs/plant_refine.yaml: changes)
 
 from torchrl_bldg.harness import ConfigError, as_dict, run_cli
 from torchrl_bldg.harness import load_config as _load_config

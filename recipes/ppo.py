@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import torch
-from configs.schema import PPORecipeConfig  # key types, ranges (values: configs/ppo.yaml)
+from configs.schema import PPORecipeConfig  # types, ranges, defaults (configs/ppo.yaml: changes)
 from ppo_utils import DIAGNOSTICS, make_actor_critic, make_collector, make_loss
 from utils import make_env, make_validation, resolve_env_steps_offset
 

@@ -42,7 +42,7 @@ import dpc as dpc_recipe
 import es as es_recipe
 import ppo as ppo_recipe
 import yaml
-from configs.schema import TwoStageConfig, stage_configs  # key types, ranges (values: configs/two_stage.yaml)
+from configs.schema import TwoStageConfig, stage_configs  # types, ranges, defaults (configs/two_stage.yaml: changes)
 
 from torchrl_bldg.harness import ConfigError, RecipeRun, as_dict, run_cli
 from torchrl_bldg.harness import load_config as _load_config

@@ -38,37 +38,25 @@ SCHEDULES = ("cosine", "constant", "linear")
 
 @dataclass
 class DPCConfig:
-    """Hyper-parameters of :class:`DPC`.
+    """Hyper-parameters of :class:`DPC` (each field's comment: its meaning and units)."""
 
-    Attributes:
-        lr: Adam step size at the start (after warm-up).
-        lr_final: step size at the last step (``cosine`` / ``linear`` schedules).
-        schedule: ``cosine`` (default), ``linear`` or ``constant``.
-        warmup_steps: linear lr warm-up from ``lr / 10`` over this many steps.
-        steps: planned number of gradient steps (the schedule's length).
-        episodes_per_step: training days per gradient step (the batch).
-        grad_clip: max global gradient norm (``None``/0: no clipping).
-        bptt_truncation: detach the zone temperatures every this many steps (``None``: full
-            288-step BPTT).
-        cost_scale: the loss is ``cost_scale ×`` the mean daily cost (keeps the gradient norm
-            in a range where ``grad_clip`` means something; Adam itself is scale-free).
-        weight_decay: decoupled weight decay (AdamW); 0 = plain Adam.
-        adam_beta1, adam_beta2, adam_eps: Adam constants.
-    """
-
-    lr: float = 1e-3
-    lr_final: float = 1e-4
-    schedule: str = "cosine"
-    warmup_steps: int = 0
+    lr: float = 1e-3  # Adam step size at the start (after warm-up)
+    lr_final: float = 1e-4  # step size at the last step (cosine / linear schedules)
+    schedule: str = "cosine"  # cosine | linear | constant
+    warmup_steps: int = 0  # linear lr warm-up from lr/10 over this many steps
+    # planned gradient steps (the schedule's length), each on episodes_per_step fresh days (BPTT over 288 steps)
     steps: int = 400
+    # training episodes per gradient step (the batch; train-mode draws: July days, the paper's DR distribution)
     episodes_per_step: int = 128
-    grad_clip: float | None = 1.0
-    bptt_truncation: int | None = None
+    grad_clip: float | None = 1.0  # max global gradient norm (null / 0: no clipping)
+    bptt_truncation: int | None = None  # detach the zone temperatures every this many steps (null: full 288-step BPTT)
+    # loss = cost_scale x the mean daily cost (keeps the gradient norm where grad_clip means something; Adam itself is
+    # scale-free)
     cost_scale: float = 0.01
-    weight_decay: float = 0.0
-    adam_beta1: float = 0.9
-    adam_beta2: float = 0.999
-    adam_eps: float = 1e-8
+    weight_decay: float = 0.0  # decoupled weight decay (AdamW); 0: plain Adam
+    adam_beta1: float = 0.9  # Adam beta1
+    adam_beta2: float = 0.999  # Adam beta2
+    adam_eps: float = 1e-8  # Adam epsilon
 
     def __post_init__(self) -> None:
         if not self.lr > 0 or not self.lr_final >= 0:

@@ -82,49 +82,32 @@ class EpisodicTask(Protocol):
 
 @dataclass
 class ESConfig:
-    """Hyperparameters of OpenAI-ES.
+    """Hyperparameters of OpenAI-ES (each field's comment: its meaning and units)."""
 
-    Attributes:
-        population_size: members per generation ``P`` (paper: 683 workers); pairs = ``ceil(P/2)``.
-        episodes_per_member: episodes ``E`` per member per generation (fitness = their mean return).
-        sigma: perturbation scale σ (parameter units).
-        lr: step size α1 (paper 1e-2; fine-tuning ablation 5e-6, 1e-5, 1e-6).
-        l2_coeff: L2 weight decay λ (RLlib default 0.005).
-        optimizer: ``"adam"`` (RLlib ES) or ``"sgd"`` (SGD with momentum, OpenAI-ES).
-        momentum: SGD momentum μ (OpenAI-ES 0.9).
-        adam_beta1, adam_beta2, adam_eps: Adam constants.
-        lr_schedule, sigma_schedule: ``"constant"``, ``"linear"`` or ``"cosine"`` decay from
-            ``lr`` / ``sigma`` at generation 0 to ``lr_final`` / ``sigma_final`` times it at
-            ``schedule_generations`` (held there after).
-        lr_final, sigma_final: the end value as a fraction of the start value, in (0, 1].
-        schedule_generations: generations a decaying schedule spans (the recipes set it to
-            ``train.generations``); 0 = no schedule (only allowed with constant schedules).
-        perturbation: ``"lowrank"`` (default; see :mod:`.noise`) or ``"dense"`` (i.i.d. Gaussian).
-        rank: rank ``r`` of the lowrank perturbation of each layer.
-        fitness_shaping: ``"centered_rank"`` (ranks over the population), ``"pair_rank"``
-            (signed ranks of the antithetic pair differences) or ``"none"``.
-        seed: run seed (noise and training cases derive from it).
-    """
-
-    population_size: int = 256
+    population_size: int = 256  # members per generation P (paper: 683 workers); ceil(P/2) antithetic pairs
+    # training days per member (shared by both members of a pair: common random numbers); fitness = their mean return
     episodes_per_member: int = 1
-    sigma: float = 0.02
-    lr: float = 1e-2
-    l2_coeff: float = 0.005
-    adam_beta1: float = 0.9
-    adam_beta2: float = 0.999
-    adam_eps: float = 1e-8
-    optimizer: str = "adam"
-    momentum: float = 0.9
+    sigma: float = 0.02  # perturbation scale (parameter units)
+    lr: float = 1e-2  # Adam step size alpha_1 (paper: 1e-2; sgd: its step size; fine-tuning ablation: 5e-6, 1e-5, 1e-6)
+    l2_coeff: float = 0.005  # L2 weight decay (RLlib default)
+    adam_beta1: float = 0.9  # Adam beta1
+    adam_beta2: float = 0.999  # Adam beta2
+    adam_eps: float = 1e-8  # Adam epsilon
+    optimizer: str = "adam"  # adam (RLlib ES) | sgd (SGD with momentum, OpenAI-ES)
+    momentum: float = 0.9  # sgd only (OpenAI-ES: 0.9)
+    # constant | linear | cosine: decay from lr at generation 0 to lr_final x lr at schedule_generations (held after)
     lr_schedule: str = "constant"
-    lr_final: float = 0.1
-    sigma_schedule: str = "constant"
-    sigma_final: float = 0.5
+    lr_final: float = 0.1  # the schedule's end lr as a fraction of lr, in (0, 1]
+    sigma_schedule: str = "constant"  # constant | linear | cosine: as lr_schedule, for sigma
+    sigma_final: float = 0.5  # the schedule's end sigma as a fraction of sigma, in (0, 1]
+    # generations a decaying schedule spans; 0: no schedule (only with constant schedules; the recipes read 0 as
+    # train.generations)
     schedule_generations: int = 0
-    perturbation: str = "lowrank"
-    rank: int = 1
+    perturbation: str = "lowrank"  # lowrank (rank-r factors per layer, fused vmap path; .noise) | dense (iid Gaussian)
+    rank: int = 1  # rank r of each layer's lowrank perturbation
+    # centered_rank (ranks over the population) | pair_rank (signed ranks of the antithetic pair differences) | none
     fitness_shaping: str = "centered_rank"
-    seed: int = 0
+    seed: int = 0  # run seed: the noise and the training cases derive from it
 
     def __post_init__(self) -> None:
         """Range checks; messages name the field as ``field=value: why``."""

@@ -11,9 +11,11 @@ class RecipeConfig:
     """Keys at the top of every recipe config."""
 
     seed: int = 0  # seeds the torch RNG, the env's episode draws and the model init
-    run_name: Optional[str] = None  # default: <recipe>-<date>-<time>-s<seed>
+    run_name: Optional[str] = None  # null: <recipe>-<date>-<time>-s<seed> (evaluate: eval-<date>-<time>)
     output_dir: str = "outputs"  # run folder: <output_dir>/<run_name>
-    threads: Optional[int] = 1  # torch intra-op threads (1 is robust on a shared machine; null = torch default)
+    # torch intra-op threads of the recipe's process (1 is robust on a shared 2-core machine; null: torch default;
+    # evaluate's workers always use 1)
+    threads: Optional[int] = 1
 
     def __post_init__(self) -> None:
         if self.threads is not None and self.threads < 1:
@@ -24,14 +26,19 @@ class RecipeConfig:
 class TrainConfig:
     """The loop's schedule (``train:``)."""
 
-    max_wall_time_s: Optional[float] = None  # stop (checkpoint + final policy) after this much wall time
-    eval_every: int = 5  # iterations between validations
-    eval_every_env_steps: Optional[int] = None  # instead: validate each time the env steps cross a multiple of this
-    checkpoint_every: int = 10  # iterations between checkpoints
-    keep_checkpoints: int = 3
+    max_wall_time_s: Optional[float] = None  # s; stop (with a checkpoint and the final policy) after this wall time
+    eval_every: int = 5  # iterations (ES generations, PPO batches, DPC gradient steps) between validations
+    # instead: validate each time the env steps cross a multiple of this (the same validation cost at any batch
+    # size, e.g. ppo.num_envs: paper Fig. 3)
+    eval_every_env_steps: Optional[int] = None
+    # iterations between checkpoints (model, optimizer state, RNGs, counters: an exact resume)
+    checkpoint_every: int = 10
+    keep_checkpoints: int = 3  # the newest checkpoints kept on disk
     log_checkpoints: bool = True  # also log each checkpoint to MLflow
-    env_steps_offset: Optional[int] = None  # start the env-step axis here; null: where init_policy was saved
-    # save the current policy to snapshots/steps<N>/ (with its env steps and wall time) each time this run's own
+    # start the env-step axis here; null: where init_policy was saved (its meta env_steps; 0 from scratch), so
+    # the curves join (paper Fig. 2)
+    env_steps_offset: Optional[int] = None
+    # [N, ...]: save the policy (with its env steps and wall time) to snapshots/steps<N>/ each time this run's own
     # env steps (after env_steps_offset) reach N: the quality-vs-compute curve (analysis.compute_curve)
     snapshot_env_steps: Optional[list[int]] = None
 
@@ -55,6 +62,8 @@ class TrackingConfig:
 
     enabled: bool = True  # false: the run folder's mirror only
     tracking_uri: Optional[str] = None  # null: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db of the project
-    experiment: str = "bldg"
+    experiment: str = "bldg"  # MLflow experiment of the run
     register_name: Optional[str] = None  # registered model name (null: do not register)
-    register_alias: str = "champion"  # moved to this run's version when its validation cost is the best so far
+    # moved to this run's best version when its validation cost is the best of the model's versions so far
+    # (on the same validation protocol)
+    register_alias: str = "champion"

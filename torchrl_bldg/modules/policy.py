@@ -52,13 +52,16 @@ OBS_NORM_CLIP: float = 5.0
 class PolicyConfig:
     """The ``policy:`` section of a recipe: the shared MLP (``PolicyMLP(out_dim=6, **fields)``)."""
 
-    hidden: list[int] = field(
-        default_factory=lambda: list(HIDDEN_SIZES)
-    )  # hidden widths (paper: 256,128,128,64,64,32,16)
+    # hidden widths (paper: 256, 128, 128, 64, 64, 32, 16): the MLP [108, *hidden, 6], tanh
+    hidden: list[int] = field(default_factory=lambda: list(HIDDEN_SIZES))
     init: str = "normc"  # normc (RLlib ES: unit-norm rows, output rows of norm output_std, zero biases) | torch
     output_std: float = 0.01  # row norm of the output layer (small: start near the middle of the action box)
-    obs_norm: bool = False  # a running observation normalizer (MeanStdFilter) before the first layer (ES only)
-    init_action: str = "center"  # initial action (the output bias): center (of the box) | rule-based (its mean action)
+    # a running observation normalizer (RLlib MeanStdFilter) before the first layer, set by ES from every observation
+    # the population saw (kept fixed by ES fine-tuning, PPO and DPC); false: the paper's fixed affine one only
+    obs_norm: bool = False
+    # initial action (the output bias): center (of the action box, the paper's) | rule-based (the rule-based
+    # controller's mean action on the validation days)
+    init_action: str = "center"
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):

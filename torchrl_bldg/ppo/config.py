@@ -1,4 +1,4 @@
-"""PPO's hyper-parameters: the ``ppo:`` section of ``recipes/configs/ppo.yaml``."""
+"""PPO's hyper-parameters and their defaults: the ``ppo:`` section of the PPO recipe."""
 
 from __future__ import annotations
 
@@ -13,17 +13,20 @@ class PPOConfig:
     num_envs: int = 64  # episodes per batch (degree of parallelism, paper Fig. 3)
     steps_per_env: int = 288  # steps per env per batch (288 = one whole day, every batch = num_envs days)
     epochs: int = 4  # passes over each batch
-    minibatch_size: int = 2048  # samples per gradient step (without replacement)
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    gae_every_epoch: bool = False  # recompute GAE with the current critic before every epoch (default: once per batch)
-    clip_epsilon: float = 0.2
-    actor_lr: float = 5e-5  # alpha_2 (paper: 5e-6)
-    critic_lr: float = 1e-3
-    adam_eps: float = 1e-5
+    minibatch_size: int = 2048  # samples per gradient step (a random permutation of the batch, without replacement)
+    gamma: float = 0.99  # discount per 5-min step
+    gae_lambda: float = 0.95  # GAE lambda
+    # recompute GAE with the current critic before every epoch (false: once per batch, as SB3)
+    gae_every_epoch: bool = False
+    clip_epsilon: float = 0.2  # clip range of the probability ratio
+    # actor Adam step size alpha_2 (paper: 5e-6); 5e-5 = the issue's probe: measured here it improves the non-DR
+    # days, 3e-4 diverged (KL 2.6)
+    actor_lr: float = 5e-5
+    critic_lr: float = 1e-3  # critic Adam step size
+    adam_eps: float = 1e-5  # Adam epsilon of both optimizers
     max_grad_norm: float = 0.5  # per network; 0 disables clipping
-    entropy_coeff: float = 0.0
-    critic_coeff: float = 1.0
+    entropy_coeff: float = 0.0  # weight of the entropy bonus in the loss
+    critic_coeff: float = 1.0  # weight of the critic loss
     loss_critic_type: str = "l2"  # l2 | smooth_l1 | l1
     normalize_advantage: bool = True  # per minibatch
     reward_scale: float = 0.01  # PPO reward = -cost * reward_scale (fixed and recorded; DR-day costs reach ~1.5e4/day)
