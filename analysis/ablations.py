@@ -367,7 +367,8 @@ def md_table(rows: list[dict[str, Any]], snr: bool) -> str:
 NOT_MEASURED = {
     "es": "a zone-temperature history in the observation (`obs.zone_history`), the 48-step weather forecast "
     "(`obs.forecast`) and the 4× rows beyond one-seed screens of `paper` and `init-rb+obs-norm`",
-    "ppo": "a learning-rate schedule, the zone history and the forecast in the observation, and the rows at 1× and 4×",
+    "ppo": "a learning-rate schedule, the zone history and the forecast in the observation, the 1× row beyond a "
+    "one-seed screen, and 4×",
 }
 #: the paper's ratios to MPC-ROM (Table III) that each stage's rows are held against
 PAPER = {"es": {"dr": 1.37, "non_dr": 1.13}, "ppo": {"dr": 1.19, "non_dr": 1.08}}
