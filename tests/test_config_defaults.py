@@ -14,7 +14,8 @@ import yaml
 from omegaconf import OmegaConf
 
 from torchrl_bldg.harness import TrainConfig
-from torchrl_bldg.harness.config import _yaml_comments, compose_config, field_comments, help_text, keys_of, load_config
+from torchrl_bldg.harness.config import compose_config, keys_of, load_config
+from torchrl_bldg.harness.help import _yaml_comments, field_comments, help_text
 from torchrl_bldg.modules import ModelConfig
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -25,7 +25,8 @@ from torchrl_bldg.harness import (
     load_config,
     sweep_jobs,
 )
-from torchrl_bldg.harness.config import help_text, suggest
+from torchrl_bldg.harness.config import suggest
+from torchrl_bldg.harness.help import help_text
 from torchrl_bldg.modules import PolicyMLP
 from torchrl_bldg.tracking import load_policy
 from torchrl_bldg.tracking.checkpoint import checksum_path

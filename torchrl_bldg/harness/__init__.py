@@ -1,7 +1,8 @@
 """The recipes' harness (PROBLEM.md §8): what every recipe (ES, PPO, DPC, two-stage, evaluate) builds on.
 
-* :mod:`.config` — recipe configs on Hydra's schema: :func:`register_schema`, :func:`load_config`,
-  :func:`run_cli` (the command line: one-line errors, ``--help``, ``--resume``, ``-m`` sweeps).
+* :mod:`.config` — recipe configs on Hydra's schema: :func:`register_schema`, :func:`load_config`;
+  :mod:`.cli` — :func:`run_cli` (the command line: one-line errors, ``--resume``, ``-m`` sweeps) and
+  :mod:`.help` (``--help``: every key with its value and comment).
 * :mod:`.run` — :class:`RecipeRun`, the skeleton around a recipe's visible loop (folder,
   checkpoints, resume, stops, validation and the best policy); :mod:`.outcome` — how it ends
   (final policy, registration, summary, exit status).
@@ -10,17 +11,8 @@
 * :mod:`.policies` — the best policies of several runs as evaluation entries (command line).
 """
 
-from .config import (
-    CliArgs,
-    ConfigError,
-    as_dict,
-    compose_config,
-    load_config,
-    register_schema,
-    run_cli,
-    sweep_jobs,
-    training_main,
-)
+from .cli import CliArgs, run_cli, training_main
+from .config import ConfigError, as_dict, compose_config, load_config, register_schema, sweep_jobs
 from .outcome import EXIT_SIGNAL
 from .run import RecipeRun
 from .sections import RecipeConfig, TrackingConfig, TrainConfig
