@@ -204,7 +204,7 @@ def test_evaluate_config_expresses_forecast_modes_side_by_side():
     sys.path.insert(0, str(ROOT / "recipes"))
     from configs.schema import EvaluateConfig  # noqa: F401  (registers evaluate_schema)
 
-    from torchrl_bldg.recipe import ConfigError, as_dict, load_config
+    from torchrl_bldg.harness import ConfigError, as_dict, load_config
 
     yaml = ROOT / "recipes" / "configs" / "evaluate.yaml"
     cfg = load_config(yaml, ["controllers=[mpc-rom,mpc-rom-of,mpc-rom-of-persistence]"])
