@@ -45,9 +45,9 @@ import torch
 import yaml
 
 from ..tracking.checkpoint import IntegrityError, latest_valid_checkpoint, list_checkpoints, save_checkpoint
-from ..tracking.run import flatten_dict
 from .config import ConfigError, as_dict
 from .outcome import RunOutcome
+from .resume import refuse_frozen
 
 #: config keys a resumed run may change (prefixes); everything else fixes the model, the data or the algorithm
 MUTABLE_ON_RESUME = ("train.", "tracking.", "backend.", "threads", "run_name", "output_dir")
@@ -151,13 +151,8 @@ class RecipeRun(RunOutcome):
                 f"checkpoint {path}: format {state.get('format')!r}, this recipe "
                 f"writes {self.ckpt_format!r} (a run folder of another recipe?)"
             )
-        old, new = flatten_dict(state.get("config") or {}), flatten_dict(self.config)
-        for key in sorted(set(old) | set(new)):
-            if old.get(key) != new.get(key) and not key.startswith(MUTABLE_ON_RESUME + budget_keys):
-                raise ConfigError(
-                    f"--resume: {key} cannot change in a resumed run (was {old.get(key)!r}, now {new.get(key)!r}): "
-                    "it fixes the model, the data or the algorithm; start a new run (init_policy=… warm-starts one)"
-                )
+        why = "it fixes the model, the data or the algorithm; start a new run (init_policy=… warm-starts one)"
+        refuse_frozen(state.get("config") or {}, self.config, MUTABLE_ON_RESUME + tuple(budget_keys), why)
         self.state, self.resumed_from = state, path
 
     # ------------------------------------------------------------------ context / signals
