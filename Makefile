@@ -301,16 +301,16 @@ rom-orders: check-vars install ipopt-or-ripopt
 # the default ES -> DPC and ES -> PPO of the shipped building (two_stage.py, seed 0, its default budgets
 # with the wall-time caps raised to 1 h so that the step budgets end the stages on a loaded machine),
 # then each best policy is packaged with its dataset and ROM digests and its reference cost on one test
-# day (python -m torchrl_bldg.tracking.pretrained_cli refresh); tests/test_pretrained.py checks them
+# day (python -m torchrl_bldg.harness.pretrained refresh); tests/test_pretrained.py checks them
 PRETRAINED_RUN ?= pretrained-$(shell date +%Y%m%d-%H%M%S)
 PRETRAINED_ARGS = seed=0 budget.es_wall_time_s=3600
 pretrained: check-vars install
 	@set -e; for l in dpc ppo; do \
 	  args="local=$$l $(PRETRAINED_ARGS) budget.$${l}_wall_time_s=3600"; \
 	  $(PY) recipes/two_stage.py --no-progress run_name=$(PRETRAINED_RUN)-$$l $$args; \
-	  $(PY) -m torchrl_bldg.tracking.pretrained_cli refresh --name es-$$l \
+	  $(PY) -m torchrl_bldg.harness.pretrained refresh --name es-$$l \
 	    --from outputs/two_stage/$(PRETRAINED_RUN)-$$l/$$l/policy_best --command "python recipes/two_stage.py $$args"; \
-	done; $(PY) -m torchrl_bldg.tracking.pretrained_cli list
+	done; $(PY) -m torchrl_bldg.harness.pretrained list
 
 # every variable of the targets above, checked before anything starts: `make check-vars`, the first
 # prerequisite of reproduce, reproduce-quick, compute-curve-runs and rom-orders, prints one line

@@ -47,14 +47,11 @@ from configs.schema import (
 
 from torchrl_bldg.harness import ConfigError, as_dict, run_cli
 from torchrl_bldg.harness import load_config as _load_config
+from torchrl_bldg.harness.evaluation_run import check_pretrained, check_run_folder, resume
 from torchrl_bldg.tracking import TrackingRun, load_policy
-from torchrl_bldg.tracking.pretrained import PREFIX, pretrained_folder
 from torchrl_bldg.tracking.registry import policy_source
-from torchrl_bldg.tracking.run import flatten_dict  # the nested config as dotted keys, as RecipeRun compares them
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "evaluate.yaml"
-#: config keys (prefixes) a resumed evaluation may change; the others fix its results
-MUTABLE_ON_RESUME = ("backend.", "tracking.", "threads", "force", "run_name", "output_dir")
 
 
 def load_config(path: str | Path = DEFAULT_CONFIG, overrides=(), saved=None) -> EvaluateConfig:
@@ -64,64 +61,6 @@ def load_config(path: str | Path = DEFAULT_CONFIG, overrides=(), saved=None) -> 
 def load_policy_record(source: str, tracking_uri: str | None):
     """``(policy, record)``: the policy (its action size checked) and where it comes from."""
     return load_policy(source, tracking_uri=tracking_uri, action_dim=6), policy_source(source, tracking_uri)
-
-
-def check_run_folder(out: Path, force: bool) -> None:
-    """Refuse (ConfigError) an existing non-empty run folder ``out`` unless ``force`` and it is an
-    evaluation folder holding only what an evaluation writes (:func:`.outputs.replace_refusal`)."""
-    from torchrl_bldg.evaluation.outputs import replace_refusal
-
-    if not out.exists() and not out.is_symlink():
-        return
-    if out.is_symlink() or not out.is_dir():
-        raise ConfigError(f"run folder {out} exists and is not a folder: choose another run_name")
-    if not any(out.iterdir()):
-        return
-    if not force:
-        raise ConfigError(f"run folder {out} exists and is not empty: another run_name, or force=true to replace it")
-    why = replace_refusal(out)
-    if why:
-        raise ConfigError(
-            f"run folder {out} {why}: force=true replaces only an evaluation folder; choose another run_name"
-        )
-
-
-def finished(out: Path) -> dict[str, Any] | None:
-    """``results.json`` of a finished evaluation in ``out`` (it records the wall time last), else None."""
-    try:
-        res = json.loads((out / "results.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return res if isinstance(res, dict) and "wall_time_s" in res else None
-
-
-def resume(cfg: EvaluateConfig, folder: Path) -> dict[str, Any] | None:
-    """``--resume folder``: point ``cfg`` (the folder's saved config + the overrides) at ``folder``.
-    Finished: say so and return its summary (nothing changes). Cut: None, the evaluation runs again
-    there from the start (an evaluation keeps no partial results)."""
-    from torchrl_bldg.evaluation.outputs import is_evaluation_folder
-
-    if not is_evaluation_folder(folder):
-        raise ConfigError(f"--resume {folder}: not an evaluation folder of recipes/evaluate.py (no controllers.json)")
-    old = flatten_dict(yaml.safe_load((folder / "config.yaml").read_text()) or {})
-    new = flatten_dict(as_dict(cfg))
-    for key in sorted(set(old) | set(new)):
-        if old.get(key) != new.get(key) and not key.startswith(MUTABLE_ON_RESUME):
-            raise ConfigError(
-                f"--resume: {key} cannot change in a resumed evaluation (was {old.get(key)!r}, now "
-                f"{new.get(key)!r}): it changes the results; evaluate it under another run_name"
-            )
-    cfg.output_dir, cfg.run_name = str(folder.parent), folder.name
-    res = finished(folder)
-    if res is not None:
-        print(f"{folder}: the evaluation already finished (results.json); nothing to do", flush=True)
-        return {"run_dir": str(folder), "already_finished": True, "wall_time_s": res["wall_time_s"]}
-    print(
-        f"{folder}: the evaluation was cut before its results; an evaluation keeps no partial "
-        "results, so it runs again from the start with its saved config",
-        flush=True,
-    )
-    return None
 
 
 def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) -> dict[str, Any]:
@@ -150,11 +89,7 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) 
             plan_with_rom(specs, records, rom_file, dataset)
         except (OSError, ValueError) as e:
             raise ConfigError(f"mpc.rom={rom_file}: {e}") from None
-    for source in (r["uri"] for r in records.values() if "pretrained" in r):  # trained on this building?
-        try:
-            pretrained_folder(source.removeprefix(PREFIX), dataset)
-        except ValueError as e:
-            raise ConfigError(f"controllers: {e}") from None
+    check_pretrained(records, dataset)  # pretrained policies: trained on this building and ROM?
     BuildingSim(len(cases), mode="eval", cases=cases, dataset=dataset)  # the days exist in the dataset
     plants, e = PLANT_CHOICES[cfg.plant], cfg.energyplus
     plant = (

@@ -305,9 +305,9 @@ def _round3_library_cases(tmp_path: Path):
     """The round-3 findings (issue 33) that a library call refuses."""
     import numpy as np
 
+    from torchrl_bldg.data import pretrained
     from torchrl_bldg.energyplus.cosim import check_epw
     from torchrl_bldg.envs.gym_env import FiveZoneGymEnv
-    from torchrl_bldg.tracking import pretrained
 
     gym = FiveZoneGymEnv()
     gym.reset()

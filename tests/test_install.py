@@ -250,7 +250,7 @@ def test_make_test_and_reproduce_install_ipopt_from_the_lock():
     dry = subprocess.run(["make", "-n", "-C", str(ROOT), "test", "PY=python3"], capture_output=True, text=True)
     assert "PIP_CONSTRAINT=" in dry.stdout and "bash ci/install_ipopt.sh" in dry.stdout
     assert "TORCHRL_BLDG_REQUIRE_IPOPT=1 python3 -m pytest" in dry.stdout
-    assert re.search(r"^reproduce: install ipopt-or-ripopt$", text, re.M)
+    assert re.search(r"^reproduce: check-vars install ipopt-or-ripopt$", text, re.M)
     assert re.search(
         r"^python3 -m torchrl_bldg\.generation\.generate --shipped --ensemble 16 --higher-orders\s*$",
         subprocess.run(["make", "-n", "-C", str(ROOT), "data", "PY=python3"], capture_output=True, text=True).stdout,

@@ -11,8 +11,8 @@ import pytest
 import torch
 from conftest import shipped_assets_complete
 
-from torchrl_bldg.tracking import pretrained as pt
-from torchrl_bldg.tracking.checkpoint import IntegrityError
+from torchrl_bldg.data import pretrained as pt
+from torchrl_bldg.data.dataset import DatasetError
 
 pytestmark = pytest.mark.skipif(
     not shipped_assets_complete() or not pt.read_manifest().get("policies"),
@@ -34,8 +34,8 @@ def test_every_pretrained_policy_is_shipped_with_its_provenance():
 @pytest.mark.parametrize("name", NAMES)
 def test_pretrained_policy_reproduces_its_reference_cost_on_one_test_day(name):
     """The known answer: the cost on the ROM the manifest recorded when the policy was packaged."""
+    from torchrl_bldg.harness.pretrained import reference_cost
     from torchrl_bldg.tracking import load_policy
-    from torchrl_bldg.tracking.pretrained_cli import reference_cost
 
     policy = load_policy(f"pretrained:{name}", action_dim=6)
     got, want = reference_cost(policy), pt.read_manifest()["policies"][name]["reference"]["cost"]
@@ -57,7 +57,7 @@ def test_an_edited_pretrained_policy_is_refused(tmp_path, monkeypatch):
     d = json.loads(rec.read_text())
     d["meta"]["note"] = "edited"
     rec.write_text(json.dumps(d))
-    with pytest.raises(IntegrityError, match="differs from the manifest"):
+    with pytest.raises(DatasetError, match="differs from the manifest"):
         pt.pretrained_folder("es-dpc")
     (root / "es-ppo" / "policy.json").unlink()
     with pytest.raises(FileNotFoundError, match="is missing"):
@@ -72,13 +72,13 @@ def test_a_pretrained_policy_is_refused_on_another_building(building_dataset):
     other = copy.copy(building_dataset)
     other.meta = json.loads(json.dumps(building_dataset.meta))
     other.meta["traces"]["excitation"]["values_sha256"] = "0" * 64
-    with pytest.raises(IntegrityError, match="retrain it on this building"):
+    with pytest.raises(DatasetError, match="retrain it on this building"):
         pt.pretrained_folder("es-dpc", other)
 
 
 def test_register_then_load_back_from_the_registry(tmp_path):
+    from torchrl_bldg.harness.pretrained import register
     from torchrl_bldg.tracking import load_policy
-    from torchrl_bldg.tracking.pretrained_cli import register
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     uris = register(uri)

@@ -23,8 +23,8 @@ from typing import Any
 
 from torch import nn
 
+from ..data.pretrained import PREFIX, pretrained_folder, read_manifest
 from .checkpoint import IntegrityError, load_checkpoint, safe_torch_load, save_tensor_file, sha256_file, write_json
-from .pretrained import PREFIX, pretrained_folder, read_manifest
 from .store import check_store_exists, resolve_store_uri
 
 POLICY_FORMAT, POLICY_WEIGHTS, POLICY_CONFIG = 2, "policy.pt", "policy.json"

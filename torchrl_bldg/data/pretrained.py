@@ -8,7 +8,7 @@ test day on the ROM. ``pretrained:<name>`` (e.g. in ``recipes/evaluate.py contro
 one after checking all of these against the files and the shipped dataset; a policy of another
 dataset or ROM is refused, not evaluated.
 
-Listing, registering and refreshing them: :mod:`.pretrained_cli` (``make pretrained`` retrains the
+Listing, registering and refreshing them: :mod:`torchrl_bldg.harness.pretrained` (``make pretrained`` retrains the
 defaults and refreshes both).
 """
 
@@ -18,8 +18,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..data.dataset import DEFAULT_SITE, BuildingDataset, file_sha256, site_dir
-from .checkpoint import IntegrityError
+from .dataset import DEFAULT_SITE, BuildingDataset, DatasetError, file_sha256, site_dir
 
 PREFIX = "pretrained:"
 MANIFEST = "manifest.json"
@@ -42,9 +41,9 @@ def read_manifest(site: str = DEFAULT_SITE) -> dict[str, Any]:
     try:
         manifest = json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise IntegrityError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}); truncated or edited") from None
+        raise DatasetError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}); truncated or edited") from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("policies"), dict):
-        raise IntegrityError(f"{path}: expected an object with 'policies'")
+        raise DatasetError(f"{path}: expected an object with 'policies'")
     return manifest
 
 
@@ -72,14 +71,14 @@ def _entry(name: str, site: str) -> dict[str, Any]:
 def pretrained_folder(name: str, dataset: BuildingDataset | None = None, site: str = DEFAULT_SITE) -> Path:
     """The verified folder of pretrained policy ``name``: its ``policy.json`` is the one the manifest
     records (the weights' digest is checked on load), and it was trained on ``dataset`` (default: the
-    shipped one) and that dataset's ``rom.json``. Raises ``IntegrityError`` / ``KeyError`` /
+    shipped one) and that dataset's ``rom.json``. Raises ``DatasetError`` / ``KeyError`` /
     ``FileNotFoundError`` with one line."""
     entry, folder = _entry(name, site), pretrained_dir(site) / name
     record = folder / "policy.json"
     if not record.is_file():
         raise FileNotFoundError(f"{PREFIX}{name}: {record} is missing (reinstall the package or `make pretrained`)")
     if (got := file_sha256(record)) != entry.get("policy_json_sha256"):
-        raise IntegrityError(
+        raise DatasetError(
             f"{record}: SHA-256 {got[:12]}… differs from the manifest's {str(entry.get('policy_json_sha256'))[:12]}…; "
             "edited or replaced: restore it or `make pretrained`"
         )
@@ -87,7 +86,7 @@ def pretrained_folder(name: str, dataset: BuildingDataset | None = None, site: s
     want, have = entry.get("trained_on", {}), training_digests(ds)
     for key in ("dataset_values_sha256", "rom_sha256"):
         if want.get(key) != have[key]:
-            raise IntegrityError(
+            raise DatasetError(
                 f"{PREFIX}{name} was trained on {key.split('_sha')[0]} {str(want.get(key))[:12]}…, this dataset's is "
                 f"{have[key][:12]}… ({ds.folder}): retrain it on this building (`make pretrained`)"
             )

@@ -1,8 +1,8 @@
-"""The shipped pretrained policies (:mod:`.pretrained`) from the command line: list, register, refresh.
+"""The shipped pretrained policies (:mod:`torchrl_bldg.data.pretrained`) from the command line: list, register, refresh.
 
-    python -m torchrl_bldg.tracking.pretrained_cli list       # names, what they were trained on, reference costs
-    python -m torchrl_bldg.tracking.pretrained_cli register   # versions of bldg-dpc / bldg-ppo with alias @pretrained
-    python -m torchrl_bldg.tracking.pretrained_cli refresh --name es-dpc --from outputs/two_stage/<run>/dpc/policy_best
+    python -m torchrl_bldg.harness.pretrained list       # names, what they were trained on, reference costs
+    python -m torchrl_bldg.harness.pretrained register   # versions of bldg-dpc / bldg-ppo with alias @pretrained
+    python -m torchrl_bldg.harness.pretrained refresh --name es-dpc --from outputs/two_stage/<run>/dpc/policy_best
 
 ``make pretrained`` retrains the default ES→DPC and ES→PPO and refreshes both.
 """
@@ -18,8 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ..data.dataset import DEFAULT_SITE, BuildingDataset, file_sha256
-from .checkpoint import write_json
-from .pretrained import (
+from ..data.pretrained import (
     MANIFEST,
     PREFIX,
     PRETRAINED,
@@ -30,7 +29,8 @@ from .pretrained import (
     read_manifest,
     training_digests,
 )
-from .registry import POLICY_CONFIG, load_policy_dir, read_policy_record
+from ..tracking.checkpoint import write_json
+from ..tracking.registry import POLICY_CONFIG, load_policy_dir, read_policy_record
 
 
 def reference_cost(policy, dataset: BuildingDataset | None = None) -> dict[str, float]:
@@ -95,8 +95,8 @@ def refresh(name: str, source: str | Path, command: str = "", site: str = DEFAUL
 def register(tracking_uri: str | None = None, site: str = DEFAULT_SITE) -> dict[str, str]:
     """Register every shipped policy as a version of its model (``bldg-dpc`` / ``bldg-ppo``) with alias
     ``pretrained`` (the champion alias is left alone); returns ``{name: "models:/<model>@pretrained"}``."""
-    from .registry import register_policy
-    from .run import TrackingRun
+    from ..tracking.registry import register_policy
+    from ..tracking.run import TrackingRun
 
     out = {}
     for name, entry in sorted(read_manifest(site).get("policies", {}).items()):
@@ -117,9 +117,7 @@ def register(tracking_uri: str | None = None, site: str = DEFAULT_SITE) -> dict[
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m torchrl_bldg.tracking.pretrained_cli", description=__doc__.split("\n\n")[0]
-    )
+    ap = argparse.ArgumentParser(prog="python -m torchrl_bldg.harness.pretrained", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="the shipped policies, what they were trained on, their reference cost")
     r = sub.add_parser("register", help="register them in the MLflow registry (alias @pretrained)")
