@@ -153,9 +153,7 @@ class EpisodeSpec:
         return f"{self.month:02d}-{self.day:02d}_{tag}"
 
 
-def evaluation_cases(
-    days: list[tuple[int, int]] | None = None, seed: int = 2026
-) -> list[EpisodeSpec]:
+def evaluation_cases(days: list[tuple[int, int]] | None = None, seed: int = 2026) -> list[EpisodeSpec]:
     """PROBLEM.md §7 protocol: each test day twice, without DR and with one DR event from ``seed``.
 
     The DR events are always drawn (never None) from the training distribution of start,
