@@ -8,7 +8,11 @@
   (final policy, registration, summary, exit status).
 * :mod:`.sections` — the config sections every training recipe has (:class:`RecipeConfig`,
   :class:`TrainConfig`, :class:`TrackingConfig`).
-* :mod:`.policies` — the best policies of several runs as evaluation entries (command line).
+* :mod:`.policies` — the best policies of several runs as evaluation entries (command line);
+  :mod:`.pretrained` — the shipped pretrained policies (list, register, refresh).
+* the bookkeeping of the recipes that run other recipes or evaluations, so their scripts stay the
+  visible loop: :mod:`.stages` (two-stage), :mod:`.refine_rounds` (plant re-identification),
+  :mod:`.evaluation_run` (evaluate's run folder); :mod:`.resume` — what a ``--resume`` may change.
 """
 
 from .cli import CliArgs, run_cli, training_main
