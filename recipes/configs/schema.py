@@ -19,7 +19,7 @@ from typing import Any, Optional
 from torchrl_bldg.control.forecast import FORECAST_MODES, ForecastNoise
 from torchrl_bldg.dpc import DPCConfig
 from torchrl_bldg.es import ESConfig
-from torchrl_bldg.harness import RecipeConfig, TrackingConfig, TrainConfig, load_config, register_schema
+from torchrl_bldg.harness import MlflowConfig, RecipeConfig, TrackingConfig, TrainConfig, load_config, register_schema
 from torchrl_bldg.modules import ModelConfig, PolicyConfig
 from torchrl_bldg.ppo import PPOConfig
 
@@ -247,11 +247,9 @@ class StagesValidation:
 
 
 @dataclass
-class StagesTracking:
+class StagesTracking(MlflowConfig):
     """MLflow (``tracking:``): a parent run and one child run per stage."""
 
-    enabled: bool = True  # false: the run folders' mirrors only
-    tracking_uri: Optional[str] = None  # null: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db of the project
     experiment: str = "bldg-two-stage"  # of the parent run and both child runs
     es_register_name: str = "bldg-es"  # registered model of the ES stage's policies
     ppo_register_name: str = "bldg-ppo"  # registered model of the PPO stage's policies
@@ -404,11 +402,9 @@ class EvalBackend:
 
 
 @dataclass
-class EvalTracking:
-    """MLflow (``tracking:``)."""
+class EvalTracking(MlflowConfig):
+    """MLflow (``tracking:``) of an evaluation run."""
 
-    enabled: bool = True  # false: the run folder's mirror only
-    tracking_uri: Optional[str] = None  # null: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db of the project
     experiment: str = "bldg-evaluate"  # MLflow experiment of the run
 
 

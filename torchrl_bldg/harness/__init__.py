@@ -19,7 +19,7 @@ from .cli import CliArgs, run_cli, training_main
 from .config import ConfigError, as_dict, compose_config, load_config, register_schema, sweep_jobs
 from .outcome import EXIT_SIGNAL
 from .run import RecipeRun
-from .sections import RecipeConfig, TrackingConfig, TrainConfig
+from .sections import MlflowConfig, RecipeConfig, TrackingConfig, TrainConfig
 
 __all__ = [
     "EXIT_SIGNAL",
@@ -27,6 +27,7 @@ __all__ = [
     "ConfigError",
     "RecipeConfig",
     "RecipeRun",
+    "MlflowConfig",
     "TrackingConfig",
     "TrainConfig",
     "as_dict",

@@ -57,12 +57,18 @@ class TrainConfig:
 
 
 @dataclass
-class TrackingConfig:
-    """MLflow (``tracking:``)."""
+class MlflowConfig:
+    """MLflow (``tracking:``) of a run: whether, where, which experiment."""
 
     enabled: bool = True  # false: the run folder's mirror only
     tracking_uri: Optional[str] = None  # null: $MLFLOW_TRACKING_URI or sqlite:///mlruns/mlflow.db of the project
     experiment: str = "bldg"  # MLflow experiment of the run
+
+
+@dataclass
+class TrackingConfig(MlflowConfig):
+    """MLflow (``tracking:``) of a training run, which registers its policies."""
+
     register_name: Optional[str] = None  # registered model name (null: do not register)
     # moved to this run's best version when its validation cost is the best of the model's versions so far
     # (on the same validation protocol)
