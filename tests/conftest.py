@@ -10,12 +10,17 @@ is in use is printed in the pytest header — nothing is skipped silently. Set
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
 from torchrl_bldg.building.rom import ARXParams
 from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, BuildingDataset
+
+# the recipes import their siblings (configs.schema, utils) as a script does: from their own folder
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
 
 def shipped_assets_complete() -> bool:
