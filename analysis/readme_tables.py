@@ -67,7 +67,7 @@ def _src(rel: str, extra: str = "") -> str:
 
 
 def _load_avg(d: dict) -> str:
-    a = d.get("load_avg_1min_at_start", d.get("loadavg_start"))
+    a = d.get("load_avg_1min_at_start", d.get("loadavg_start", (d.get("machine") or {}).get("loadavg_start")))
     if isinstance(a, (list, tuple)):
         a = a[0]
     return (
@@ -147,10 +147,21 @@ def gen_mpc_solve_time(d: dict) -> str:
     extra = []
     if d.get("default_solver"):
         extra.append(f'default solver (`solver="auto"`): **{d["default_solver"]}**')
-    for solver, t in (d.get("target") or {}).items():
+    for key, t in (d.get("target") or {}).items():  # key: controller/solver/case
+        controller, solver = (key.split("/") + ["?"])[:2]
         extra.append(
-            f"MPC-ROM H48 with {solver}: {t['s_per_day']:.1f} s/day vs target "
-            f"{d.get('target_s_per_day', '?')} s — **{'met' if t['meets_target'] else 'not met'}**"
+            f"{controller} with {solver}: {t['s_per_day']:.1f} s/day vs target "
+            f"{t.get('target_s_per_day', d.get('target_s_per_day', '?'))} s — "
+            f"**{'met' if t['meets_target'] else 'not met'}**"
+        )
+    base = d.get("baseline") or {}
+    if base.get("ratios"):
+        extra.append(
+            f"side by side with `torchrl_bldg/control` at {base.get('ref', '?')}: "
+            + ", ".join(
+                f"{r['controller']} {r['s_per_day']:.2f}× faster (cost {r['cost_diff_pct']:+.4f} %)"
+                for r in base["ratios"]
+            )
         )
     o = d.get("oracle")
     if o:
@@ -178,7 +189,7 @@ def gen_mpc_solve_time(d: dict) -> str:
         + (f"\nRL decision: median {rl['median_s'] * 1e6:.0f} µs per step." if rl.get("median_s") else "")
         + tail
         + "\n"
-        + _src("benchmarks/results/mpc_solve_time.json", f"; case {d.get('case', '?')}")
+        + _src("benchmarks/results/mpc_solve_time.json", f"; case {d.get('case', '?')}{_load_avg(d)}")
     )
 
 

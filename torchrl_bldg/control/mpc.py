@@ -61,7 +61,10 @@ The default solver is real IPOPT (``solver="auto"`` → ``"cyipopt"`` where inst
 IPOPT the ASL problem is built once and each solve only updates numpy bounds and warm
 starts (:mod:`.mpc_solver`). Each solve is warm-started from the shifted previous plan
 (re-simulated on the ROM from the measured state so the initial point satisfies the
-dynamics) and, with IPOPT, the shifted multipliers of the previous solve. A failed,
+dynamics) and, with IPOPT, the shifted multipliers of the previous solve — unless that start
+is far from what the previous solve predicted (a mismatched plant, a new disturbance estimate):
+then IPOPT starts cold with the adaptive barrier update, as it does once more after an attempt
+stopped by its iteration cap (:mod:`.mpc_solver`). A failed,
 non-converged or non-finite solve never raises: the controller falls back to the shifted
 previous plan, else to the rule-based action, and counts/logs the event
 (``fallback_count``, ``fallback_log``); the next solve starts from the failed solve's last

@@ -242,7 +242,9 @@ class MPCController:
 
     def stats(self) -> dict[str, Any]:
         """Solve-time and fallback summary (times in seconds; ``phase_s``: totals of the
-        solver's setup / solve / load phases over the successful solves); ``forecast``; with
+        solver's setup / solve / load phases over the successful solves; ``starts``: how the
+        successful solves started, :class:`~.mpc_solver.SolveInfo` ``start``, and
+        ``iteration_cap``: the fallbacks after IPOPT's iteration limit); ``forecast``; with
         ``offset_free`` the disturbance statistics (:meth:`~.disturbance.DisturbanceEstimator.stats`:
         mean ``|d|`` per zone, the one-step prediction errors without and with it)."""
         st = np.asarray(self.solve_times) if self.solve_times else np.zeros(1)
@@ -264,6 +266,8 @@ class MPCController:
                 "solve": float(sum(i.solve_time for i in infos)),
                 "load": float(sum(i.load_time for i in infos)),
             },
+            "starts": {k: sum(i.start == k for i in infos) for k in ("warm", "cold", "robust", "retry")},
+            "iteration_cap": sum("Maximum number of iterations" in e.reason for e in self.fallback_log),
             "forecast": self.forecaster.mode,
         }
         if self.disturbance is not None:
@@ -380,9 +384,17 @@ class MPCController:
         step just decided)."""
         ep = self.ep
         assert ep is not None
-        n = actions.shape[0]
-        sl = slice(t, t + n)
-        states = self._rollout(T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl], self._past_now)
+        sl = slice(t, t + actions.shape[0])
+        return self._states_cost(
+            t, actions, self._rollout(T, actions, ep.T_out[sl], ep.Q_solar[sl], ep.Q_int[sl], self._past_now)
+        )
+
+    def _states_cost(self, t: int, actions: np.ndarray, states: np.ndarray) -> float:
+        """Cost under the forecast of ``actions (n, 6)`` from step ``t`` given their predicted
+        ``states (n+1, 5)`` (a :meth:`_candidate` or :meth:`plan_cost` rollout)."""
+        ep = self.ep
+        assert ep is not None
+        sl = slice(t, t + actions.shape[0])
         return float(
             stage_costs_np(
                 states[1:], actions, ep.T_out[sl], ep.T_low[sl], ep.T_high[sl], ep.weights[sl], ep.P_bar[sl]
@@ -487,9 +499,10 @@ class MPCController:
         predicted = self.solver.last_info.objective
         if self.safeguard:
             predicted = self.plan_cost(t, T, plan)
-            alternatives = [base] if acts is base else [base, acts]
-            for alt in alternatives:
-                alt_cost = self.plan_cost(t, T, alt)
+            # the candidates' costs from their own rollouts (the same model, state and history)
+            alternatives = [(base, base_states)] if acts is base else [(base, base_states), (acts, states)]
+            for alt, alt_states in alternatives:
+                alt_cost = self._states_cost(t, alt, alt_states)
                 if alt_cost < predicted - 1e-9 * max(1.0, abs(alt_cost)):
                     plan, predicted = alt, alt_cost
                     self.plan_rejections += 1

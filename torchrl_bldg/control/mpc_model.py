@@ -173,8 +173,13 @@ def build_mpc_model(
     k1, k2, k3 = C.KAPPA
 
     def stage(_, k):
-        disc = sum(m.v[k, i] + 2.0 * m.u[k, i] + m.u[k, i] ** 2 for i in m.Z)
-        return m.w1[k] * k1 * disc + m.w2[k] * k2 * C.DT_HOURS * m.P[k] + m.w3[k] * k3 * m.e[k] ** 2
+        # the weight multiplies each zone's term: one element per zone in the ASL's (partially
+        # separable) Hessian, not one over all ten slacks of the step (its structure had a dense
+        # 10 × 10 block per step: 4,449 entries instead of 2,529 for the (3,3) ROM at h = 48,
+        # and IPOPT's solves took 7 % (MPC-ROM) / 9 % (MPC-LIN) more instructions; writing the
+        # bilinear ṁ (T - T_da) and power terms out as products cost more than it saved)
+        disc = sum(m.w1[k] * k1 * (m.v[k, i] + 2.0 * m.u[k, i] + m.u[k, i] ** 2) for i in m.Z)
+        return disc + m.w2[k] * k2 * C.DT_HOURS * m.P[k] + m.w3[k] * k3 * m.e[k] ** 2
 
     m.stage_cost = pyo.Expression(m.K, rule=stage)
     m.obj = pyo.Objective(expr=sum(m.stage_cost[k] for k in m.K), sense=pyo.minimize)

@@ -20,7 +20,14 @@ Interfaces (``interface=``):
   ASL's primal vector, the tail freeze as equal bounds (IPOPT
   ``fixed_variable_treatment = make_parameter``), the primal warm start — and passes the
   shifted multipliers of the previous solve (``warm_start_init_point``). No NL file is
-  written after the first solve and no value goes through Pyomo components. For the
+  written after the first solve and no value goes through Pyomo components; IPOPT is
+  called through its C interface in cyipopt's library (:class:`~.mpc_ipopt.CProblem`).
+  A warm start whose cost on the steps it shares with the previous solve is far from what
+  that solve predicted (:data:`WARM_START_SURPRISE`: the measured state or the offset-free
+  MPC's disturbance estimate moved the optimum) starts cold instead, with the adaptive
+  barrier update (:data:`ROBUST_OPTIONS`), and an attempt that fails with a retryable status
+  (:data:`RETRY_STATUSES`, e.g. the iteration cap) is solved once more that way before it
+  counts as failed (:class:`SolveInfo` ``start``). For the
   executables: Pyomo's persistent APPSI NL writer (refreshes only changed values) + the
   AMPL ``.sol`` reader.
 * ``"factory"``: Pyomo's standard ``SolverFactory(name).solve`` (a fresh NL file every
@@ -107,6 +114,31 @@ WARM_START_OPTIONS: dict[str, Any] = {
 #: ``mu_init`` 1e-3: 89.0 s, 8,786 iterations, 91.45; cold + adaptive: 61.7 s, 6,355, 89.40
 #: (the linearized problems have several local optima, so the day cost moves by ~1 %).
 LIN_WARM_DUALS = False
+#: IPOPT options of a *robust* solve (cyipopt persistent, under the user's options): a cold start
+#: (no multipliers, IPOPT's default ``mu_init`` and bound pushes) with the adaptive barrier
+#: update. Used instead of the warm start when the warm start is far from what the previous
+#: solve predicted (:data:`WARM_START_SURPRISE`), and for one re-solve of a solve that failed
+#: with a retryable status (:data:`RETRY_STATUSES`) from the normal start. The warm-start
+#: settings (``mu_init`` 1e-6, bound pushes 1e-8, monotone) make IPOPT take tiny steps along the
+#: bounds when the optimum has moved far: on the EnergyPlus plant the offset-free MPC's estimate
+#: changes sign from step to step in DR hours, the shifted plan re-simulated under the new
+#: estimate costs up to 27× what the previous solve predicted for the same steps, and those
+#: solves took 100–370 warm iterations (and the 500-iteration cap on other days); the robust
+#: start solves them in 20–90 (benchmarks/mpc_solve_time.py, ``--plant energyplus``).
+ROBUST_OPTIONS: dict[str, Any] = {"mu_strategy": "adaptive"}
+#: a warm start whose predicted cost over the steps it shares with the previous solve differs
+#: from the cost that solve predicted for them by more than this factor (either way) is replaced
+#: by a robust (cold) start. On the ROM itself the two agree to the solver tolerance (ratio
+#: 1 ± 1e-4: MPC-ROM never changes its start there); on a mismatched plant they part when the
+#: measured state or the disturbance estimate moves the optimum
+WARM_START_SURPRISE = 1.2
+#: ... and by more than this much (cost units; a stage costs ~0.1–1): costs near zero (DR hours
+#: without energy weight, inside the band) do not make a ratio
+WARM_START_SURPRISE_ABS = 1e-2
+#: IPOPT statuses after which one robust re-solve is tried before the solve counts as failed:
+#: iteration cap, restoration failure, step computation error, search direction too small,
+#: diverging iterates, invalid number (not the time limits, not infeasibility)
+RETRY_STATUSES: frozenset[int] = frozenset({-1, -2, -3, 3, 4, -13})
 _OK_TERMINATIONS = (TerminationCondition.optimal, TerminationCondition.locallyOptimal)
 
 
@@ -176,7 +208,10 @@ class SolveInfo:
 
     ``setup_time``: writing the problem's numbers (bounds and warm start arrays, or Pyomo
     values + NL file); ``solve_time``: the solver call (incl. derivative evaluations);
-    ``load_time``: reading the solution back.
+    ``load_time``: reading the solution back. ``start`` (cyipopt persistent): ``"warm"``
+    (shifted multipliers), ``"cold"``, ``"robust"`` (a cold robust start instead of a warm
+    start far from the previous prediction) or ``"retry"`` (the first attempt failed; the
+    robust re-solve converged); ``iterations`` counts every attempt.
     """
 
     objective: float
@@ -186,18 +221,24 @@ class SolveInfo:
     solve_time: float
     load_time: float = 0.0
     iterations: int = -1
+    start: str = ""
 
     @property
     def write_time(self) -> float:  # name of the setup phase in earlier versions
         return self.setup_time
 
 
-def nlp_objective(data: ProblemData, sol: dict[str, np.ndarray]) -> float:
-    """The model's objective (:func:`~.mpc_model.build_mpc_model`) at solution ``sol``."""
+def nlp_stage_costs(data: ProblemData, sol: dict[str, np.ndarray]) -> np.ndarray:
+    """The model's stage costs ``(N,)`` (:func:`~.mpc_model.build_mpc_model`) at ``sol``."""
     k1, k2, k3 = C.KAPPA
     v, u, e, P = sol["v"], sol["u"], sol["e"], sol["P"]
     disc = (v + 2.0 * u + u * u).sum(-1)
-    return float((data.w[:, 0] * k1 * disc + data.w[:, 1] * k2 * C.DT_HOURS * P + data.w[:, 2] * k3 * e * e).sum())
+    return data.w[:, 0] * k1 * disc + data.w[:, 1] * k2 * C.DT_HOURS * P + data.w[:, 2] * k3 * e * e
+
+
+def nlp_objective(data: ProblemData, sol: dict[str, np.ndarray]) -> float:
+    """The model's objective (:func:`~.mpc_model.build_mpc_model`) at solution ``sol``."""
+    return float(nlp_stage_costs(data, sol).sum())
 
 
 class PyomoSolver:
@@ -243,6 +284,12 @@ class PyomoSolver:
         self.options = {**DEFAULT_SOLVER_OPTIONS[name], **(options or {})}
         #: options of warm-started solves (cyipopt persistent), under ``options``
         self.warm_options = dict(WARM_START_OPTIONS)
+        #: options of robust solves (cyipopt persistent), over the defaults, under the user's options
+        self.robust_options = {**DEFAULT_SOLVER_OPTIONS[name], **ROBUST_OPTIONS, **(options or {})}
+        #: warm starts replaced by a robust start (:data:`WARM_START_SURPRISE`; None: never)
+        self.warm_start_surprise: float | None = WARM_START_SURPRISE
+        #: robust re-solves after a failed attempt (:data:`RETRY_STATUSES`)
+        self.retry = True
         self.time_limit = time_limit
         self.warm_duals = LIN_WARM_DUALS if linearized else True
         self.last_info: SolveInfo | None = None
@@ -257,6 +304,7 @@ class PyomoSolver:
         self._cidx: dict[str, np.ndarray] = {}
         self._lb0 = self._ub0 = self._x_init = None
         self._duals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._prev_stage: np.ndarray | None = None  # stage costs the previous solve predicted
         self._shift_maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._writer = None
         self._tmpdir: str | None = None
@@ -278,6 +326,7 @@ class PyomoSolver:
             _ub0=None,
             _x_init=None,
             _duals=None,
+            _prev_stage=None,
             _shift_maps={},
             _writer=None,
             _tmpdir=None,
@@ -293,12 +342,13 @@ class PyomoSolver:
         return describe_solver(self.name) + f", {self.interface} interface"
 
     def reset_warm_start(self) -> None:
-        """Forget the previous solve's multipliers (new episode)."""
+        """Forget the previous solve's multipliers and prediction (new episode)."""
         self._duals = None
+        self._prev_stage = None
         self.last_iterate = None
 
-    def _opts(self) -> dict[str, Any]:
-        o = dict(self.options)
+    def _opts(self, robust: bool = False) -> dict[str, Any]:
+        o = dict(self.robust_options if robust else self.options)
         if self.name != "cyipopt":
             o.pop("fixed_variable_treatment", None)
         if self.time_limit is not None:
@@ -362,7 +412,7 @@ class PyomoSolver:
         self._nlp = rnlp
         self._x_init = nlp.init_primals()[free].copy()
         self._lb0, self._ub0 = nlp.primals_lb()[free].copy(), nlp.primals_ub()[free].copy()
-        self._duals, self._shift_maps = None, {}
+        self._duals, self._prev_stage, self._shift_maps = None, None, {}
 
     def update_bounds_from_model(self) -> None:
         """Re-read the decision variables' bounds from the Pyomo model (after ``setlb``/
@@ -392,9 +442,20 @@ class PyomoSolver:
         return self._shift_maps[d]
 
     # ------------------------------------------------------------------ persistent PyNumero
+    def _warm_start_surprised(self, data: ProblemData, shift: int) -> bool:
+        """Whether the warm start of ``data`` and what the previous solve predicted for the steps
+        they share (``shift`` steps later) differ in cost by more than the factor
+        :attr:`warm_start_surprise` (either way: both mean the optimum has moved)."""
+        prev = self._prev_stage
+        if self.warm_start_surprise is None or prev is None or not (1 <= shift < prev.size):
+            return False
+        predicted = float(prev[shift:].sum())
+        warm = float(nlp_stage_costs(data, data.step_values())[: prev.size - shift].sum())
+        return max(warm, predicted) > self.warm_start_surprise * min(warm, predicted) + WARM_START_SURPRISE_ABS
+
     def _solve_pynumero(
         self, data: ProblemData, shift: int
-    ) -> tuple[dict[str, np.ndarray], float, int, str, int, float, float]:
+    ) -> tuple[dict[str, np.ndarray], float, int, str, int, float, float, str]:
         t0 = time.perf_counter()
         if self._nlp is None:
             self._build_pynumero()
@@ -411,33 +472,57 @@ class PyomoSolver:
                 j = idx[name][data.n :]
                 lb[j] = ub[j] = x0[j]
         x0 = np.clip(x0, lb, ub)
-        opts = {"sb": "yes", **self._opts()}
+        start = "cold"
         duals = None
         if self.warm_duals and self._duals is not None and shift >= 1:
-            vmap, cmap = self._shift_map(int(shift))
-            lam, zl, zu = self._duals
-            duals = (lam[cmap], zl[vmap], zu[vmap])
-            opts = {**self.warm_options, **opts}
-        prob = rnlp.problem(lb, ub, opts)
-        t1 = time.perf_counter()
-        gc_was_enabled = gc.isenabled()
-        gc.disable()  # the solve allocates no cycles; collections would rescan the Pyomo model
-        try:
-            if duals is None:
-                x, info = prob.solve(x0)
+            if self._warm_start_surprised(data, shift):
+                start = "robust"
             else:
-                x, info = prob.solve(x0, lagrange=duals[0], zl=duals[1], zu=duals[2])
-        finally:
-            if gc_was_enabled:
-                gc.enable()
-            prob.close()
-        t2 = time.perf_counter()
-        status = int(info["status"])
+                vmap, cmap = self._shift_map(int(shift))
+                lam, zl, zu = self._duals
+                duals, start = (lam[cmap], zl[vmap], zu[vmap]), "warm"
+        t_setup = time.perf_counter() - t0
+        t_solve, iters, first_msg = 0.0, 0, ""
+        cpu0 = time.process_time()
+        while True:
+            t1 = time.perf_counter()
+            robust = start in ("robust", "retry")
+            opts = {"sb": "yes", **self._opts(robust)}
+            if start == "warm":
+                opts = {**self.warm_options, **opts}
+            if start == "retry" and self.time_limit is not None:  # the limit holds for the whole solve
+                opts["max_cpu_time"] = max(float(self.time_limit) - (time.process_time() - cpu0), 1e-3)
+            prob = rnlp.problem(lb, ub, opts)
+            t2 = time.perf_counter()
+            gc_was_enabled = gc.isenabled()
+            gc.disable()  # the solve allocates no cycles; collections would rescan the Pyomo model
+            try:
+                if duals is None:
+                    x, info = prob.solve(x0)
+                else:
+                    x, info = prob.solve(x0, lagrange=duals[0], zl=duals[1], zu=duals[2])
+            finally:
+                if gc_was_enabled:
+                    gc.enable()
+                prob.close()
+            t3 = time.perf_counter()
+            t_setup += t2 - t1
+            t_solve += t3 - t2
+            iters += rnlp.iterations
+            status = int(info["status"])
+            msg = info["status_msg"]
+            msg = (msg.decode() if isinstance(msg, bytes) else str(msg)) + f" after {rnlp.iterations} iterations"
+            x = np.asarray(x, dtype=np.float64)
+            ok = status in (0, 1) and bool(np.all(np.isfinite(x)))
+            if ok or robust or not self.retry or status not in RETRY_STATUSES:
+                break
+            if self.time_limit is not None and time.process_time() - cpu0 >= float(self.time_limit):
+                break
+            first_msg, start, duals = msg, "retry", None  # one robust re-solve from the same start
         # IPOPT: 0 = Solve_Succeeded, 1 = Solved_To_Acceptable_Level; map to AMPL codes
         code = 0 if status in (0, 1) else (200 if status == 2 else (400 if status in (-1, -4, -5) else 500))
-        msg = info["status_msg"]
-        msg = (msg.decode() if isinstance(msg, bytes) else str(msg)) + f" after {rnlp.iterations} iterations"
-        x = np.asarray(x, dtype=np.float64)
+        if first_msg:
+            msg += f" (robust re-solve; the first attempt: {first_msg})"
         sol = {name: x[idx[name]] for name in STEP_VARS}
         if 0 <= code <= 99 and np.all(np.isfinite(x)):
             self._duals = (
@@ -445,9 +530,10 @@ class PyomoSolver:
                 np.asarray(info["mult_x_L"], float),
                 np.asarray(info["mult_x_U"], float),
             )
+            self._prev_stage = nlp_stage_costs(data, sol)
         else:
-            self._duals = None
-        return sol, float(info["obj_val"]), code, msg, rnlp.iterations, t1 - t0, t2 - t1
+            self._duals = self._prev_stage = None
+        return sol, float(info["obj_val"]), code, msg, iters, t_setup, t_solve, start
 
     # ------------------------------------------------------------------ NL-file executables
     def _solve_executable(self, data: ProblemData) -> tuple[dict[str, np.ndarray] | None, int, str, float, float]:
@@ -543,8 +629,9 @@ class PyomoSolver:
         if self._h is None:
             raise RuntimeError("PyomoSolver.solve before bind(handles)")
         self.last_iterate = None
+        start = ""
         if self.name == "cyipopt" and self.interface == "persistent":
-            sol, obj, code, msg, iters, t_set, t_solve = self._solve_pynumero(data, shift)
+            sol, obj, code, msg, iters, t_set, t_solve, start = self._solve_pynumero(data, shift)
         else:
             fn = self._solve_factory if self.interface == "factory" else self._solve_executable
             sol, code, msg, t_set, t_solve = fn(data)
@@ -560,5 +647,5 @@ class PyomoSolver:
             raise SolveError(f"{self.name}: non-finite primal values")
         if not np.isfinite(obj):
             raise SolveError(f"{self.name}: non-finite objective {obj}")
-        self.last_info = SolveInfo(obj, code, msg, t_set, t_solve, time.perf_counter() - t3, iters)
+        self.last_info = SolveInfo(obj, code, msg, t_set, t_solve, time.perf_counter() - t3, iters, start)
         return sol
