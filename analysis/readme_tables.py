@@ -128,11 +128,13 @@ def gen_env_throughput(d: dict, source: str = "benchmarks/results/env_throughput
     )
 
 
-def gen_mpc_solve_time(d: dict) -> str:
+def gen_mpc_solve_time(d: dict, source: str = "benchmarks/results/mpc_solve_time.json") -> str:
     rows = []
+    cases = len({r.get("case") for r in d["mpc"]}) > 1
     for r in d["mpc"]:
         rows.append(
-            [
+            ([str(r.get("case", "?"))] if cases else [])
+            + [
                 str(r["controller"]),
                 str(r["solver"]),
                 f"{r['median_s'] * 1e3:.0f} ms",
@@ -142,6 +144,7 @@ def gen_mpc_solve_time(d: dict) -> str:
                 str(r["fallbacks"]),
                 f"{r['cost']:.2f}",
                 _n(r.get("ratio_median_to_rl"), "{:,.0f}"),
+                str(r.get("iteration_cap_fallbacks", "?")),
             ]
         )
     extra = []
@@ -159,7 +162,8 @@ def gen_mpc_solve_time(d: dict) -> str:
         extra.append(
             f"side by side with `torchrl_bldg/control` at {base.get('ref', '?')}: "
             + ", ".join(
-                f"{r['controller']} {r['s_per_day']:.2f}× faster (cost {r['cost_diff_pct']:+.4f} %)"
+                f"{r['controller']}{' ' + r['case'] if cases else ''} {r['s_per_day']:.2f}× faster "
+                f"(cost {r['cost_diff_pct']:+.4f} %, fallbacks {r['fallbacks'][0]} → {r['fallbacks'][1]})"
                 for r in base["ratios"]
             )
         )
@@ -171,7 +175,7 @@ def gen_mpc_solve_time(d: dict) -> str:
             f"{len(o['cases'])} cases: **{o['never_worse_than_rule_based']}**; mean cost DR "
             f"{mc['mpc_dr']:.1f} vs {mc['rb_dr']:.1f}, non-DR {mc['mpc_nodr']:.1f} vs {mc['rb_nodr']:.1f}"
         )
-    hdr = [
+    hdr = ["case"] * cases + [
         "controller",
         "solver",
         "median / step",
@@ -181,6 +185,7 @@ def gen_mpc_solve_time(d: dict) -> str:
         "fallbacks",
         "day cost",
         "× RL decision",
+        "iteration-cap fallbacks",
     ]
     rl = d.get("rl_decision") or {}
     tail = "".join(f"\n- {e}" for e in extra)
@@ -189,7 +194,10 @@ def gen_mpc_solve_time(d: dict) -> str:
         + (f"\nRL decision: median {rl['median_s'] * 1e6:.0f} µs per step." if rl.get("median_s") else "")
         + tail
         + "\n"
-        + _src("benchmarks/results/mpc_solve_time.json", f"; case {d.get('case', '?')}{_load_avg(d)}")
+        + _src(
+            source,
+            f"; plant {d.get('plant', 'rom')}{'' if cases else '; case ' + str(d.get('case', '?'))}{_load_avg(d)}",
+        )
     )
 
 
@@ -464,6 +472,12 @@ GENERATORS: dict[str, dict[str, Any]] = {
         "python benchmarks/env_throughput.py --rom-order 1,1",
     ),
     "mpc_solve_time": _bench("mpc_solve_time", gen_mpc_solve_time),
+    "mpc_of_energyplus": _bench(
+        "mpc_of_energyplus",
+        lambda d: gen_mpc_solve_time(d, "benchmarks/results/mpc_of_energyplus.json"),
+        "python benchmarks/mpc_solve_time.py --horizons 48 --models of --plant energyplus --solvers auto "
+        "--no-oracle --case 8-3-dr,8-7-dr --baseline <ref> --out benchmarks/results/mpc_of_energyplus.json",
+    ),
     "es_generation": _bench("es_generation", gen_es_generation),
     "ppo_throughput": _bench("ppo_throughput", gen_ppo_throughput),
     "dpc_step": _bench("dpc_step"),
