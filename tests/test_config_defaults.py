@@ -31,7 +31,7 @@ RECIPES = {
     "evaluate": schema.EvaluateConfig,
     "plant_refine": schema.RefineConfig,
 }
-#: defaults a YAML still repeats: ForecastNoise lives in torchrl_bldg/control/forecast.py, whose field
+#: defaults a YAML still repeats: ForecastNoise lives in torchrl_bldg/data/forecast_noise.py, whose field
 #: comments are terser than the YAML's; the section stays in evaluate.yaml until they move there
 REPEATED = {"evaluate": {"mpc.forecast_noise.T_out_std", "mpc.forecast_noise.Q_rel_std", "mpc.forecast_noise.ar"}}
 

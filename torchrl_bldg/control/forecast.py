@@ -20,7 +20,9 @@ comfort band, weights and the DR limit P̄ stay the announced ones (perfect):
   i.e. 0.54 after an hour). The error is one trajectory over the day, drawn from
   ``numpy.random.default_rng([seed, month, day])``: every controller with the same
   ``mpc.forecast_seed`` sees the same error on a given day (both cases of a day share it —
-  the weather does not know about the DR event), so comparisons are fair.
+  the weather does not know about the DR event), so comparisons are fair. The noise model
+  (:class:`ForecastNoise`, the draw and its application) is
+  :mod:`torchrl_bldg.data.forecast_noise`, shared with the env's noisy observation forecast.
 
 Every series and the initial state are checked once, when the day is loaded
 (:func:`check_forecast`; a non-perfect forecast is checked too): non-finite values and
@@ -42,6 +44,23 @@ from ..building import constants as C
 from ..building.costs import comfort_band_np
 from ..data.dataset import ExogenousSeries
 from ..data.dr import EpisodeSpec, dr_mask_series, p_bar_series
+from ..data.forecast_noise import ForecastNoise, apply_errors, ar1_noise, forecast_errors, noise_rng
+
+#: the noise model lives in the data layer (one implementation, shared with the env's noisy observation
+#: forecast); its names stay importable from here
+__all__ = [
+    "EpisodeArrays",
+    "FORECAST_MODES",
+    "ForecastError",
+    "ForecastNoise",
+    "Forecaster",
+    "PLAUSIBLE",
+    "ar1_noise",
+    "check_forecast",
+    "check_zone_temperatures",
+    "noise_rng",
+    "previous_day_row",
+]
 
 #: plausible ranges ``(low, high)`` of each checked series (inclusive), units in comments
 PLAUSIBLE: dict[str, tuple[float, float]] = {
@@ -206,47 +225,6 @@ class EpisodeArrays:
 FORECAST_MODES: tuple[str, ...] = ("perfect", "persistence", "noisy")
 
 
-@dataclass
-class ForecastNoise:
-    """Size of the ``noisy`` forecast's error (``mpc.forecast_noise``; module docstring).
-
-    Attributes:
-        T_out_std: stationary standard deviation of the outdoor-temperature error [K].
-        Q_rel_std: stationary standard deviation of the gains' relative error [-]
-            (``Q_solar`` and ``Q_int``, each zone its own error).
-        ar: AR(1) coefficient of the errors per 5-minute step, in [0, 1).
-    """
-
-    T_out_std: float = 1.0  # K
-    Q_rel_std: float = 0.2  # relative (0.2 = 20 %)
-    ar: float = 0.95  # per 5-min step (0.95^12 = 0.54 after an hour)
-
-    def __post_init__(self) -> None:
-        for k in ("T_out_std", "Q_rel_std"):
-            v = getattr(self, k)
-            if not (np.isfinite(v) and 0.0 <= v <= 10.0):
-                raise ValueError(f"forecast_noise.{k}={v}: must be in [0, 10]")
-        if not (np.isfinite(self.ar) and 0.0 <= self.ar < 1.0):
-            raise ValueError(f"forecast_noise.ar={self.ar}: must be in [0, 1)")
-
-
-def ar1_noise(rng: np.random.Generator, n: int, channels: int, ar: float) -> np.ndarray:
-    """``(n, channels)`` stationary unit-variance AR(1) series: ``x_0 = ε_0``,
-    ``x_{k+1} = ar·x_k + sqrt(1 - ar²)·ε_{k+1}``, ``ε`` i.i.d. standard normal from ``rng``."""
-    eps = rng.standard_normal((n, channels))
-    x = np.empty_like(eps)
-    x[0] = eps[0]
-    c = float(np.sqrt(1.0 - ar * ar))
-    for k in range(1, n):
-        x[k] = ar * x[k - 1] + c * eps[k]
-    return x
-
-
-def noise_rng(seed: int, month: int, day: int) -> np.random.Generator:
-    """The generator of a day's forecast error: ``default_rng([seed, month, day])``."""
-    return np.random.default_rng([int(seed), int(month), int(day)])
-
-
 def previous_day_row(exogenous: ExogenousSeries, r0: int) -> int:
     """Row of the 00:00 interval of the day before the day starting at row ``r0`` (``r0 - 288``).
 
@@ -294,13 +272,7 @@ class Forecaster:
     def noise_series(self, month: int, day: int, n: int = C.STEPS_PER_DAY) -> dict[str, np.ndarray]:
         """The ``noisy`` mode's errors of a day: ``T_out`` additive [K] ``(n,)``, ``Q_solar`` and
         ``Q_int`` relative ``(n, 5)`` (before the clip of the gains at zero)."""
-        x = ar1_noise(noise_rng(self.seed, month, day), n, 1 + 2 * C.N_ZONES, self.noise.ar)
-        nz = C.N_ZONES
-        return {
-            "T_out": self.noise.T_out_std * x[:, 0],
-            "Q_solar": self.noise.Q_rel_std * x[:, 1 : 1 + nz],
-            "Q_int": self.noise.Q_rel_std * x[:, 1 + nz :],
-        }
+        return forecast_errors(self.noise, self.seed, month, day, n)
 
     def apply(self, actual: EpisodeArrays, exogenous: ExogenousSeries, spec: EpisodeSpec) -> EpisodeArrays:
         """The forecast of the day whose actual arrays are ``actual``: ``actual`` itself
@@ -321,9 +293,7 @@ class Forecaster:
             T_out, Q_solar, Q_int = f(exogenous.T_out), f(exogenous.Q_solar), f(exogenous.Q_int)
         else:
             e = self.noise_series(spec.month, spec.day, n)
-            T_out = actual.T_out + e["T_out"]
-            Q_solar = actual.Q_solar * np.maximum(1.0 + e["Q_solar"], 0.0)
-            Q_int = actual.Q_int * np.maximum(1.0 + e["Q_int"], 0.0)
+            T_out, Q_solar, Q_int = apply_errors(actual.T_out, actual.Q_solar, actual.Q_int, e)
         fc = dataclasses.replace(actual, T_out=T_out, Q_solar=Q_solar, Q_int=Q_int)
         check_forecast(fc, f"{getattr(spec, 'label', f'{spec.month:02d}-{spec.day:02d}')} ({self.mode} forecast)")
         return fc
