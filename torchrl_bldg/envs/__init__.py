@@ -7,8 +7,9 @@
   stepping face: ``B`` one-day episodes per step (contract and keys: :mod:`.building_env`).
 * :class:`EnvConfig` — the building settings (dataset, ROM, dtype, device, months,
   occupied hours, optional per-episode ROM ensemble) shared by every face (:mod:`.config`).
-* the observation layout and its normalization (:mod:`.layout`; slots in
-  :mod:`torchrl_bldg.building.constants`); the step and observation maths (:mod:`.core`).
+* :class:`ObservationSpec` — what the policy observes (``EnvConfig.obs``: zone history,
+  forecasts), the one definition of the observation's layout and normalization (:mod:`.layout`;
+  the paper's slots in :mod:`torchrl_bldg.building.constants`); the step and observation maths (:mod:`.core`).
 * :func:`controller_obs`, :func:`episode_specs` — what a classical controller reads from an
   env TensorDict (:mod:`.controllers`); the adapter that runs controllers is
   :class:`torchrl_bldg.evaluation.rollout.ControllerActor`.
@@ -23,6 +24,7 @@ from .core import StepTerms, cases_to_td
 from .gym_env import ENV_ID, FiveZoneGymEnv, register_gym_env
 from .layout import (
     CASE_KEYS,
+    DEFAULT_OBS,
     DR_KEYS,
     INFO_KEYS,
     OBS_DIM,
@@ -34,6 +36,7 @@ from .layout import (
     PIECE_KEYS,
     ROM_MEMBER_KEY,
     T_STEPS,
+    ObservationSpec,
     normalize_observation,
     split_observation,
 )
@@ -46,6 +49,8 @@ __all__ = [
     "BuildingSim",
     "EnvConfig",
     "FiveZoneGymEnv",
+    "ObservationSpec",
+    "DEFAULT_OBS",
     "StepTerms",
     "ENV_ID",
     "CASE_KEYS",

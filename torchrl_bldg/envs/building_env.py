@@ -36,6 +36,7 @@ from .layout import (
     PIECE_KEYS,
     ROM_MEMBER_KEY,
     T_STEPS,
+    ObservationSpec,
     normalize_observation,
     split_observation,
 )
@@ -90,7 +91,9 @@ class BuildingEnv(EnvBase):
         init_noise_std: std [K] of Gaussian noise on the initial zone temperatures (train draws).
         physical_pieces: also output the physical observation pieces (default True).
         rom_ensemble: per-episode ROMs besides ``rom`` (see :class:`~.sim.BuildingSim`).
-        config: the building settings (``dataset`` … ``occupied_hours``, ``rom_ensemble``)
+        obs: the observation (:class:`~.layout.ObservationSpec` or its fields; default the paper's
+            108-vector): ``"observation"`` is ``(B, obs.dim)``, and the physical pieces are its pieces.
+        config: the building settings (``dataset`` … ``occupied_hours``, ``rom_ensemble``, ``obs``)
             as one :class:`EnvConfig`, instead of the keyword arguments.
     """
 
@@ -116,6 +119,7 @@ class BuildingEnv(EnvBase):
         physical_pieces: bool = True,
         *,
         rom_ensemble: RomEnsembleSpec = _UNSET,
+        obs: Any = _UNSET,
         config: EnvConfig | None = None,
     ) -> None:
         check_batch_size(batch_size, "BuildingEnv")
@@ -132,6 +136,7 @@ class BuildingEnv(EnvBase):
             occupied_hours,
             init_noise_std,
             rom_ensemble=rom_ensemble,
+            obs=obs,
             config=config,
         )
         super().__init__(device=sim.device, batch_size=sim.batch_size)
@@ -140,6 +145,7 @@ class BuildingEnv(EnvBase):
         self._ep: EpisodeTables | None = None
         self._T: torch.Tensor | None = None
         self._pending: torch.Tensor | None = None  # a ROM of L > 1 lags: its history terms (n, L - 1, 5)
+        self._lags: torch.Tensor | None = None  # zone_history h > 1: the previous zone temperatures (n, h - 1, 5)
         self._t: torch.Tensor | None = None
         self._t_common: int | None = None  # the step of every episode while they are in lockstep (a fast path)
         self._make_specs()
@@ -152,6 +158,11 @@ class BuildingEnv(EnvBase):
     @property
     def mode(self) -> str:
         return self.sim.mode
+
+    @property
+    def obs_spec(self) -> ObservationSpec:
+        """What the policy observes (``config.obs``): ``"observation"`` is ``(B, obs_spec.dim)``."""
+        return self.sim.obs_spec
 
     @property
     def dtype(self) -> torch.dtype:
@@ -173,9 +184,10 @@ class BuildingEnv(EnvBase):
         def box(*shape: int) -> Unbounded:
             return Unbounded(shape=(*B, *shape), dtype=f, device=dev)
 
-        obs = {"observation": box(OBS_DIM)}
+        spec = self.obs_spec
+        obs = {"observation": box(spec.dim)}
         if self.physical_pieces:
-            obs.update({key: box(s.stop - s.start) for key, s in OBS_SLICES.items()})
+            obs.update({key: box(s.stop - s.start) for key, s in spec.slices.items()})
         obs.update(
             step_of_day=Bounded(low=0, high=T_STEPS, shape=B, dtype=torch.int64, device=dev),
             month=Unbounded(shape=B, dtype=torch.int64, device=dev),
@@ -249,6 +261,7 @@ class BuildingEnv(EnvBase):
                 self._ep = ep
                 self._T = ep.T_init.clone()
                 self._pending = None if ep.pending0 is None else ep.pending0.clone()
+                self._lags = None if ep.T_lags0 is None else ep.T_lags0.clone()
                 self._t = torch.zeros(B, dtype=torch.long, device=self.device)
                 self._t_common = 0
             else:
@@ -256,6 +269,8 @@ class BuildingEnv(EnvBase):
                 self._T = torch.where(mask.unsqueeze(-1), self._ep.T_init, self._T)
                 if self._pending is not None:
                     self._pending = torch.where(mask[:, None, None], self._ep.pending0, self._pending)
+                if self._lags is not None:
+                    self._lags = torch.where(mask[:, None, None], self._ep.T_lags0, self._lags)
                 self._t = torch.where(mask, torch.zeros_like(self._t), self._t)
                 self._t_common = None  # sub-batch reset: episodes at different steps
         out = self._observation_td()
@@ -276,10 +291,10 @@ class BuildingEnv(EnvBase):
     def _observation_td(self) -> TensorDict:
         core, ep, t = self._core, self._ep, self._t
         if self._t_common is not None and not self.physical_pieces:  # lockstep, lean: the one vector writer
-            data: dict[str, torch.Tensor] = {"observation": core.observation(self._T, self._t_common, ep)}
+            data: dict[str, torch.Tensor] = {"observation": core.observation(self._T, self._t_common, ep, self._lags)}
         else:
-            pieces = core.physical_observation(self._T, t, ep)
-            data = {"observation": normalize_observation(pieces)}
+            pieces = core.physical_observation(self._T, t, ep, self._lags)
+            data = {"observation": normalize_observation(pieces, core.obs)}
             if self.physical_pieces:
                 data.update(pieces)
         data["step_of_day"] = t.clone()
@@ -322,6 +337,7 @@ class BuildingEnv(EnvBase):
         a_phys = self._core.physical_action(self._action_of(tensordict))
         t = self._t if self._t_common is None else self._t_common  # an int: all episodes at the same step
         s = self._core.advance(self._T, a_phys, t, self._ep, self._pending)
+        self._lags = self._core.next_lags(self._lags, self._T)
         self._T, self._pending = s.T_next, s.pending
         self._t = self._t + 1
         if self._t_common is not None:

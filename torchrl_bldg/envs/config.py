@@ -1,6 +1,6 @@
 """What defines a building env: :class:`EnvConfig`, and the dataset/ROM it resolves to.
 
-:class:`EnvConfig` holds the six settings that used to be repeated by ``EnvCore``,
+:class:`EnvConfig` holds the settings that used to be repeated by ``EnvCore``,
 ``_get_core``, ``BuildingEnv`` and the Gymnasium face. Envs built from equal configs (same
 dataset and ROM *objects*) share one cached core (exogenous tables, ROM) — important for
 Gymnasium vector envs, which hold one object per episode.
@@ -34,6 +34,7 @@ from ..building import constants as C
 from ..building.rom import ARXParams, check_members, load_rom_ensemble
 from ..building.rom_lagged import check_stable
 from ..data.dataset import BuildingDataset, check_fitted_on
+from .layout import DEFAULT_OBS, ObservationSpec
 
 __all__ = [
     "EnvConfig",
@@ -184,6 +185,9 @@ class EnvConfig:
             file or ``"dataset"`` (``<dataset folder>/rom_ensemble.json``); see
             :func:`resolve_rom_ensemble`. A cases TensorDict picks an entry's member with
             its ``rom_member`` key (-1 = the nominal ROM).
+        obs: what the policy observes (:class:`~.layout.ObservationSpec`; default the paper's
+            108-vector; a mapping of its fields is converted). Its ``zone_history`` may not exceed
+            the ROM's lags (checked when the env's core is built).
     """
 
     dataset: BuildingDataset | None = None
@@ -193,8 +197,10 @@ class EnvConfig:
     train_months: tuple[int, ...] = (7,)
     occupied_hours: tuple[float, float] = field(default=C.OCCUPIED_HOURS)
     rom_ensemble: RomEnsembleSpec = None
+    obs: ObservationSpec = DEFAULT_OBS
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "obs", ObservationSpec.coerce(self.obs))
         if self.dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {self.dtype}")
         object.__setattr__(self, "device", torch.device(self.device))

@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 
 from ..building import constants as C
 from ..data.dr import DREvent, EpisodeSpec
-from .layout import DR_KEYS, OBS_SLICES, OBS_WEEKDAY, split_observation
+from .layout import DR_KEYS, OBS_DIM, OBS_SLICES, OBS_WEEKDAY, split_observation
 
 _WEEKDAY_IN_TIME_FEATURES = OBS_WEEKDAY - OBS_SLICES["time_features"].start
 
@@ -30,14 +30,15 @@ def controller_obs(td: TensorDictBase) -> list[dict[str, Any]]:
 
     Reads ``step_of_day``, ``month``, ``day`` and the physical pieces (``T_zone``,
     ``T_out_hist``, ``time_features``; recovered from ``"observation"`` when the env was
-    built with ``physical_pieces=False``). Keys: ``step_of_day`` (int), ``hour`` (float,
+    built with ``physical_pieces=False``: its first ``OBS_DIM`` entries, the paper's pieces, under
+    any observation spec). Keys: ``step_of_day`` (int), ``hour`` (float,
     interval start), ``weekday`` (bool), ``month``, ``day`` (int), ``T`` (np (5,) °C),
     ``T_out`` (float °C, last completed interval).
     """
     if "T_zone" in td.keys():
         T, T_hist, tf = td.get("T_zone"), td.get("T_out_hist"), td.get("time_features")
-    else:
-        p = split_observation(td.get("observation"))
+    else:  # the paper's pieces are the first OBS_DIM entries of every spec's vector (layout.py)
+        p = split_observation(td.get("observation")[..., :OBS_DIM])
         T, T_hist, tf = p["T_zone"], p["T_out_hist"], p["time_features"]
     T = T.detach().to("cpu", torch.float64).numpy().reshape(-1, C.N_ZONES)
     T_last = T_hist[..., -1].detach().to("cpu", torch.float64).numpy().reshape(-1)

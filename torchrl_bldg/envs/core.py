@@ -2,13 +2,18 @@
 
 * :class:`EpisodeTables` — the per-episode tensors built once at reset (day row, DR event,
   initial state, the 336-step windows of T_out and P̄, the ROM member and — with an
-  ensemble — its parameters gathered per entry).
+  ensemble — its parameters gathered per entry; what the config's
+  :class:`~.layout.ObservationSpec` adds: the zone temperatures before the day, the forecast windows).
 * :class:`StepTerms` — what one step returns (next state and the step's cost terms).
 * :class:`EnvCore` — everything that does not depend on the batch (exogenous series, ROM,
   per-step tables), with *the* step (:meth:`EnvCore.advance`) and *the* observation writer
   (:meth:`EnvCore.write_observation`) that the TorchRL env, the lean and differentiable
-  rollouts and the Gymnasium face all run. Cached per :class:`~.config.EnvConfig`
-  (:func:`get_core`).
+  rollouts and the Gymnasium face all run, for the config's observation spec (``core.obs``).
+  Cached per :class:`~.config.EnvConfig` (:func:`get_core`).
+
+Stepping state of a ``zone_history = h > 1`` observation: ``lags (n, h - 1, 5)``, the previous zone
+temperatures newest first (``ep.T_lags0`` at 00:00, then :meth:`EnvCore.next_lags` after each step);
+``None`` for ``h = 1``. Every face carries it beside ``T`` and hands it to the writer.
 
 ROM ensemble: without one, the step runs :class:`~torchrl_bldg.building.rom.ARXModel` of
 the nominal ROM (the single-ROM code path, unchanged; a ROM of ``L > 1`` lags:
@@ -39,18 +44,22 @@ from ..building.rom import ARXEnsembleModel, ARXModel, ARXParams, check_members
 from ..building.rom_lagged import LaggedARXModel, LaggedEnsembleModel, lagged_history_terms, lagged_step
 from ..data.dataset import BuildingDataset, DayError, ExogenousSeries
 from ..data.dr import DREvent, EpisodeSpec, sample_dr_batch
+from ..data.forecast_noise import ForecastNoise, apply_errors, forecast_errors
 from .config import EnvConfig, default_dataset
 from .layout import (
     CASE_KEYS,
+    FORECAST_STEPS,
+    FORECAST_WINDOW,
     HISTORY_STEPS,
     OBS_COS_HOUR,
-    OBS_DIM,
     OBS_SIN_HOUR,
     OBS_SLICES,
     OBS_STEP_FRAC,
     OBS_WEEKDAY,
     P_BAR_LOC,
     P_BAR_SCALE,
+    Q_SOLAR_LOC,
+    Q_SOLAR_SCALE,
     ROM_MEMBER_KEY,
     T_OUT_LOC,
     T_OUT_SCALE,
@@ -106,6 +115,13 @@ class EpisodeTables:
     rom: dict[str, torch.Tensor] | None = None  # with an ensemble: per-entry ARX parameters (ARXEnsembleModel.gather)
     # a ROM of L > 1 lags: the history terms at 00:00 (n, L - 1, 5), from the baseline run's last intervals
     pending0: torch.Tensor | None = None
+    # zone_history h > 1: the zone temperatures T_{-1} … T_{-(h-1)} before 00:00 (n, h - 1, 5), the baseline run's
+    T_lags0: torch.Tensor | None = None
+    # a forecast: the windows of rows r0 … r0+335 (n, 336): T_out °C and the building's Q_solar kW (+ normalized)
+    fc_T_out: torch.Tensor | None = None
+    fc_T_out_n: torch.Tensor | None = None
+    fc_Q_solar: torch.Tensor | None = None
+    fc_Q_solar_n: torch.Tensor | None = None
 
     def assign(self, mask: torch.Tensor, other: "EpisodeTables") -> None:
         """Overwrite the entries ``mask`` (bool (n,)) with ``other`` (``mask.sum()`` episodes)."""
@@ -143,6 +159,8 @@ class EnvCore:
         self.dtype, self.device = dtype, device
         self.occupied_hours = config.occupied_hours
         self.train_months = config.train_months
+        #: the observation (its layout, and what the tables below add for it)
+        self.obs = spec = config.obs
         s = ExogenousSeries.from_trace(dataset.baseline, dtype=dtype)
         self.series = s
         dev = device
@@ -156,20 +174,24 @@ class EnvCore:
         b = dataset.baseline
         self.row_month = torch.as_tensor(b["month"].to_numpy(copy=True), dtype=torch.long, device=dev)
         self.row_day = torch.as_tensor(b["day"].to_numpy(copy=True), dtype=torch.long, device=dev)
-        # a day is usable when it has a previous-day history and a complete day of rows
-        self.valid_days = _usable_days(s)
+        # a day is usable when it has a previous-day history and a complete day of rows (and, with a
+        # forecast in the observation, the 48 rows after it)
+        self.valid_days = _usable_days(s, spec.rows_after_day)
         valid = torch.zeros(self.n_rows, dtype=torch.bool)
         for r in self.valid_days.values():
             valid[r] = True
         self.valid_row = valid.to(dev)
         train = sorted(r for (m, d), r in self.valid_days.items() if m in self.train_months)
         if not train:
+            after = spec.rows_after_day
+            fc = f"; a forecast in the observation needs {after} rows after a day" if after else ""
             raise ValueError(
-                f"no usable days of months {self.train_months} in the dataset (has {min(s.days)}..{max(s.days)})"
+                f"no usable days of months {self.train_months} in the dataset (has {min(s.days)}..{max(s.days)}{fc})"
             )
         self.train_rows = torch.tensor(train, dtype=torch.long, device=dev)
         #: L = max(n_a, n_b): a ROM of L > 1 lags carries the history terms as state (LaggedARXModel)
         self.lags = max(rom.n_a, rom.n_b)
+        spec.check_lags(self.lags, f"the env's ROM (n_a={rom.n_a}, n_b={rom.n_b})")
         check_members(self.rom_members, "rom_ensemble", order=(rom.n_a, rom.n_b))  # the nominal ROM's order
         if self.lags > 1:
             self.rom = LaggedARXModel(rom, dtype=dtype).to(dev)
@@ -201,6 +223,32 @@ class EnvCore:
         self.act_scale = ((ends[1] - ends[0]) / 2).to(dtype=dtype, device=dev)
         self.steps_win = torch.arange(WINDOW_STEPS, device=dev)
         self.hist_idx = torch.arange(HISTORY_STEPS, device=dev)
+        self.lag_offsets = torch.arange(1, spec.zone_history, device=dev)  # T_{-1} … T_{-(h-1)}
+        self._extra_pieces = not spec.is_default  # pieces after "weights" (the writer's only branch)
+        if spec.forecast != "none":
+            self.fc_day, self.fc_T_out_tab, self.fc_Q_solar_tab = self._forecast_tables(dataset)
+
+    def _forecast_tables(self, dataset: BuildingDataset) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The observation forecast of every usable day: ``(row → day index (n_rows,) long, -1 elsewhere,
+        T_out (days, 336) °C, Q_solar summed over the zones (days, 336) kW)`` of rows r0 … r0+335 — from the
+        float64 series (the MPC's), with the noisy mode's error (:mod:`torchrl_bldg.data.forecast_noise`,
+        the default ``ForecastNoise``, ``[forecast_seed, month, day]``) — then in the env's dtype."""
+        s64 = ExogenousSeries.from_trace(dataset.baseline, dtype=torch.float64)
+        T_all, Q_all, Qi_all = (x.numpy() for x in (s64.T_out, s64.Q_solar, s64.Q_int))
+        days = sorted(self.valid_days.items(), key=lambda kv: kv[1])
+        index = torch.full((self.n_rows,), -1, dtype=torch.long)
+        T_tab, Q_tab = np.empty((len(days), FORECAST_WINDOW)), np.empty((len(days), FORECAST_WINDOW))
+        noise = ForecastNoise()
+        for k, ((month, day), r0) in enumerate(days):
+            rows = slice(r0, r0 + FORECAST_WINDOW)
+            T, Q = T_all[rows], Q_all[rows]
+            if self.obs.forecast == "noisy":
+                e = forecast_errors(noise, self.obs.forecast_seed, month, day, FORECAST_WINDOW)
+                T, Q, _ = apply_errors(T, Q, Qi_all[rows], e)
+            T_tab[k], Q_tab[k] = T, Q.sum(-1)
+            index[r0] = k
+        as_t = lambda x: torch.as_tensor(x, dtype=self.dtype, device=self.device)  # noqa: E731
+        return index.to(self.device), as_t(T_tab), as_t(Q_tab)
 
     # ------------------------------------------------------------------ cases
     def sample_cases(self, n: int, generator: torch.Generator, init_noise_std: float) -> TensorDict:
@@ -229,7 +277,9 @@ class EnvCore:
         )
 
     def cases_to_td(self, cases: Sequence[EpisodeSpec], rom_member: int | Sequence[int] | None = None) -> TensorDict:
-        td = _cases_td(cases, self.valid_days, self.T_init_row, self.dtype, self.device, rom_member)
+        need = f" and, for the observation's forecast, the {self.obs.rows_after_day} rows after it"
+        need = need if self.obs.forecast != "none" else ""
+        td = _cases_td(cases, self.valid_days, self.T_init_row, self.dtype, self.device, rom_member, need)
         self.rom_member_of(td)  # validate the members now
         return td
 
@@ -279,7 +329,11 @@ class EnvCore:
         limit = cases.get("dr_limit").to(device=dev, dtype=self.dtype).reshape(n).clone()
         if ((row0 < 0) | (row0 >= self.n_rows)).any() or not bool(self.valid_row[row0.clamp(0, self.n_rows - 1)].all()):
             bad = row0[~self.valid_row[row0.clamp(0, self.n_rows - 1)] | (row0 < 0) | (row0 >= self.n_rows)]
-            raise ValueError(f"day_row values {bad[:8].tolist()} are not 00:00 rows of usable days")
+            need = f" (the observation's forecast needs the {self.obs.rows_after_day} rows after a day)"
+            raise ValueError(
+                f"day_row values {bad[:8].tolist()} are not 00:00 rows of usable days"
+                + (need if self.obs.forecast != "none" else "")
+            )
         if ((start < 0) | (start >= T_STEPS) | (dur < 0)).any():
             raise ValueError("dr_start must be in 0..287 and dr_duration >= 0")
         if ((dur > 0) & (start + dur > T_STEPS)).any():
@@ -307,6 +361,15 @@ class EnvCore:
         p_bar = torch.where(in_dr, limit.unsqueeze(-1), torch.full_like(T_out_win, C.P_BAR_NORMAL))
         member = self.rom_member_of(cases, n)
         rom = None if self.rom_stack is None else self.rom_stack.gather(member + 1)
+        fc: dict[str, torch.Tensor] = {}
+        if self.obs.forecast != "none":
+            k = self.fc_day[row0]
+            fc["fc_T_out"], fc["fc_Q_solar"] = self.fc_T_out_tab[k], self.fc_Q_solar_tab[k]
+            fc["fc_T_out_n"] = (fc["fc_T_out"] - T_OUT_LOC) / T_OUT_SCALE
+            fc["fc_Q_solar_n"] = (fc["fc_Q_solar"] - Q_SOLAR_LOC) / Q_SOLAR_SCALE
+        lags0 = None
+        if self.obs.zone_history > 1:  # the baseline run's zone temperatures at the ends of rows r0-2, r0-3, …
+            lags0 = self.T_init_row[row0.unsqueeze(-1) - 1 - self.lag_offsets]
         return EpisodeTables(
             row0=row0,
             weekday=self.weekday_row[row0],
@@ -323,6 +386,8 @@ class EnvCore:
             rom_member=member,
             rom=rom,
             pending0=self.history_at(row0, rom) if self.lags > 1 else None,
+            T_lags0=lags0,
+            **fc,
         )
 
     def history_at(self, row0: torch.Tensor, rom: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
@@ -421,16 +486,34 @@ class EnvCore:
         cost = stage_cost(w, d, e, v)
         return StepTerms(T_next, power, e, d, v, cost, low, high, p_now, pending_next)
 
-    def physical_observation(self, T: torch.Tensor, t: torch.Tensor, ep: EpisodeTables) -> dict[str, torch.Tensor]:
-        """Physical observation pieces (keys ``OBS_SLICES``) at per-episode steps ``t`` ((n,) long).
+    def next_lags(self, lags: torch.Tensor | None, T: torch.Tensor) -> torch.Tensor | None:
+        """The zone-history state after a step from ``T`` (T_t): ``[T_t, lags[:, :-1]]`` ``(n, h - 1, 5)``
+        (out of place: autograd passes); ``None`` for ``zone_history = 1``."""
+        if lags is None:
+            return None
+        return torch.cat([T.unsqueeze(1), lags[:, :-1]], dim=1)
+
+    def _check_lags(self, lags: torch.Tensor | None) -> None:
+        if (lags is None) != (self.obs.zone_history == 1):
+            raise ValueError(
+                f"observation {self.obs.describe()}: the writer takes the previous zone temperatures "
+                f"(lags (n, {self.obs.zone_history - 1}, 5)) exactly when zone_history > 1"
+            )
+
+    def physical_observation(
+        self, T: torch.Tensor, t: torch.Tensor, ep: EpisodeTables, lags: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Physical observation pieces (keys ``self.obs.piece_keys``) at per-episode steps ``t`` ((n,) long);
+        ``lags``: the zone-history state (``zone_history > 1``, else None).
 
         The TorchRL env outputs these next to the normalized vector; ``normalize_observation``
-        of them equals :meth:`write_observation` (tested).
+        of them (with ``self.obs``) equals :meth:`write_observation` (tested).
         """
+        self._check_lags(lags)
         idx = t.unsqueeze(-1) + self.hist_idx  # (n, 48)
         in_dr = (ep.dr_start <= t) & (ep.dr_end > t)
         f = ep.weekday.to(self.dtype)
-        return {
+        out = {
             "T_zone": T,
             "T_out_hist": ep.T_out_win.gather(1, idx),
             "time_features": torch.stack([f, self.sin_tab[t], self.cos_tab[t]], dim=-1),
@@ -438,14 +521,24 @@ class EnvCore:
             "step_frac": self.frac_tab[t].unsqueeze(-1),
             "weights": self.weight_table.index_select(0, in_dr.long()),
         }
+        if lags is not None:
+            out["T_zone_lags"] = lags.reshape(T.shape[0], -1)
+        if self.obs.forecast != "none":
+            out["T_out_forecast"] = ep.fc_T_out.gather(1, idx)
+            out["Q_solar_forecast"] = ep.fc_Q_solar.gather(1, idx)
+        return out
 
-    def write_observation(self, out: torch.Tensor, T: torch.Tensor, t: int, ep: EpisodeTables) -> torch.Tensor:
-        """Write the normalized observation at the common step ``t`` into ``out`` ``(n, 108)``.
+    def write_observation(
+        self, out: torch.Tensor, T: torch.Tensor, t: int, ep: EpisodeTables, lags: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Write the normalized observation at the common step ``t`` into ``out`` ``(n, self.obs.dim)``;
+        ``lags``: the zone-history state (``zone_history > 1``, else None).
 
         The one writer of the normalized vector. The lean rollout and the Gymnasium face
         reuse ``out`` every step; the differentiable rollout passes a fresh tensor each
         step, and autograd records the slice copies, so gradients flow from the
-        observation back into ``T``. Every slot is written (nothing carried over).
+        observation back into ``T`` (and the previous ``T`` in ``lags``). Every slot is written
+        (nothing carried over).
         """
         out[:, _S_T_ZONE].copy_(T).sub_(T_ZONE_LOC).div_(T_ZONE_SCALE)
         out[:, _S_T_OUT] = ep.T_out_win_n[:, t : t + HISTORY_STEPS]
@@ -456,11 +549,21 @@ class EnvCore:
         out[:, OBS_STEP_FRAC] = self.frac_tab_n[t]
         in_dr = (ep.dr_start <= t) & (ep.dr_end > t)
         out[:, _S_WEIGHTS] = self.weight_table_normalized.index_select(0, in_dr.long())
+        if not self._extra_pieces:
+            return out
+        spec = self.obs
+        self._check_lags(lags)
+        if lags is not None:
+            out[:, spec.slices["T_zone_lags"]].copy_(lags.reshape(T.shape[0], -1)).sub_(T_ZONE_LOC).div_(T_ZONE_SCALE)
+        if spec.forecast != "none":
+            out[:, spec.slices["T_out_forecast"]] = ep.fc_T_out_n[:, t : t + FORECAST_STEPS]
+            out[:, spec.slices["Q_solar_forecast"]] = ep.fc_Q_solar_n[:, t : t + FORECAST_STEPS]
         return out
 
-    def observation(self, T: torch.Tensor, t: int, ep: EpisodeTables) -> torch.Tensor:
-        """A fresh normalized observation ``(n, 108)`` (:meth:`write_observation` into a new tensor)."""
-        return self.write_observation(torch.empty(T.shape[0], OBS_DIM, dtype=self.dtype, device=self.device), T, t, ep)
+    def observation(self, T: torch.Tensor, t: int, ep: EpisodeTables, lags: torch.Tensor | None = None) -> torch.Tensor:
+        """A fresh normalized observation ``(n, self.obs.dim)`` (:meth:`write_observation` into a new tensor)."""
+        buf = torch.empty(T.shape[0], self.obs.dim, dtype=self.dtype, device=self.device)
+        return self.write_observation(buf, T, t, ep, lags)
 
     # ------------------------------------------------------------------ forecasts
     def exogenous(self, ep: EpisodeTables, i: int) -> dict[str, Any]:
@@ -492,6 +595,11 @@ class EnvCore:
             "comfort_high": f64(high),
             "T_init": f64(ep.T_init[i]),
             "rom_member": int(ep.rom_member[i]),
+            **(
+                {"T_out_forecast": f64(ep.fc_T_out[i]), "Q_solar_forecast": f64(ep.fc_Q_solar[i])}
+                if ep.fc_T_out is not None
+                else {}
+            ),
         }
 
     def spec(self, ep: EpisodeTables, i: int) -> EpisodeSpec:
@@ -545,6 +653,7 @@ def get_core(config: EnvConfig) -> EnvCore:
         str(config.device),
         config.train_months,
         config.occupied_hours,
+        config.obs,
     )
     hit = _CORES.get(key)
     if hit is not None and hit[1] is dataset and hit[2] is rom and all(a is b for a, b in zip(hit[3], members)):
@@ -555,10 +664,10 @@ def get_core(config: EnvConfig) -> EnvCore:
     return core
 
 
-def _usable_days(series: ExogenousSeries) -> dict[tuple[int, int], int]:
-    """Days with a previous-day history (48 rows) and a complete day of rows."""
+def _usable_days(series: ExogenousSeries, rows_after: int = 0) -> dict[tuple[int, int], int]:
+    """Days with a previous-day history (48 rows), a complete day of rows and ``rows_after`` rows after it."""
     n_rows = int(series.T_out.shape[0])
-    return {k: r for k, r in series.days.items() if r >= HISTORY_STEPS and r + T_STEPS <= n_rows}
+    return {k: r for k, r in series.days.items() if r >= HISTORY_STEPS and r + T_STEPS + rows_after <= n_rows}
 
 
 def _cases_td(
@@ -568,6 +677,7 @@ def _cases_td(
     dtype: torch.dtype,
     device: torch.device | str,
     rom_member: int | Sequence[int] | None = None,
+    need: str = "",
 ) -> TensorDict:
     rows, start, dur, limit = [], [], [], []
     for c in cases:
@@ -575,7 +685,7 @@ def _cases_td(
         if key not in valid_days:
             raise DayError(
                 f"day {key[0]:02d}-{key[1]:02d} is not a usable day of the dataset (it needs the previous "
-                f"day for history and a full day of rows; usable: {min(valid_days)}..{max(valid_days)})"
+                f"day for history and a full day of rows{need}; usable: {min(valid_days)}..{max(valid_days)})"
             )
         rows.append(valid_days[key])
         ev = c.dr

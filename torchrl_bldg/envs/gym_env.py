@@ -7,8 +7,10 @@ It runs the very same
 tensor code as :class:`~torchrl_bldg.envs.BuildingEnv` (shared per-dataset core, batch of
 one), so dynamics, costs and observations are identical.
 
-* ``observation_space``: ``Box(OBS_LOW, OBS_HIGH, (108,), float32)`` — the normalized
-  108-vector of :class:`BuildingEnv` (layout in :mod:`torchrl_bldg.envs.layout`).
+* ``observation_space``: ``Box(spec.low, spec.high, (spec.dim,), float32)`` of the env's
+  observation spec (``obs=`` / ``EnvConfig.obs``; default ``Box(OBS_LOW, OBS_HIGH, (108,))``, the
+  paper's 108-vector) — the normalized vector of :class:`BuildingEnv` (layout in
+  :mod:`torchrl_bldg.envs.layout`).
 * ``action_space``: ``Box(-1, 1, (6,), float32)`` normalized; mapped affinely to
   ``[ṁ1..ṁ5 kg/s, T_da °C]``; out-of-bound actions are clipped, NaN/inf raise ValueError;
   ``None``, scalars and other shapes raise ValueError saying shape ``(6,)`` is expected; bool and
@@ -46,7 +48,7 @@ from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
 from .config import _UNSET, EnvConfig, RomEnsembleSpec, resolve_config
 from .core import check_action_dtype, check_init_noise_std, get_core
-from .layout import OBS_DIM, OBS_HIGH, OBS_LOW, ROM_MEMBER_KEY, T_STEPS
+from .layout import ROM_MEMBER_KEY, T_STEPS
 
 __all__ = ["ENV_ID", "FiveZoneGymEnv", "register_gym_env"]
 #: the keys ``reset(options=…)`` takes in each mode
@@ -73,6 +75,7 @@ class FiveZoneGymEnv(gym.Env):
         render_mode: str | None = None,
         *,
         rom_ensemble: RomEnsembleSpec = _UNSET,
+        obs: Any = _UNSET,
         config: EnvConfig | None = None,
     ) -> None:
         if mode not in ("train", "eval"):
@@ -89,6 +92,7 @@ class FiveZoneGymEnv(gym.Env):
             train_months=train_months,
             occupied_hours=occupied_hours,
             rom_ensemble=rom_ensemble,
+            obs=obs,
         )
         if cfg.device.type != "cpu":
             raise ValueError(f"FiveZoneGymEnv runs on the CPU (numpy in, numpy out); got device {cfg.device}")
@@ -104,18 +108,20 @@ class FiveZoneGymEnv(gym.Env):
         self._next_case = 0
         self._gen = torch.Generator()
         self._gen.manual_seed(0)
+        spec = cfg.obs
         self.observation_space = gym.spaces.Box(
-            OBS_LOW.astype(np.float32), OBS_HIGH.astype(np.float32), shape=(OBS_DIM,), dtype=np.float32
+            spec.low.astype(np.float32), spec.high.astype(np.float32), shape=(spec.dim,), dtype=np.float32
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(C.ACTION_DIM,), dtype=np.float32)
         self._ep = None
         self._T: torch.Tensor | None = None
         self._pending: torch.Tensor | None = None
+        self._lags: torch.Tensor | None = None  # zone_history > 1: the previous zone temperatures
         self._t = 0
-        self._buf = torch.empty(1, OBS_DIM, dtype=dtype)
+        self._buf = torch.empty(1, spec.dim, dtype=dtype)
 
     def _obs(self) -> np.ndarray:
-        self._core.write_observation(self._buf, self._T, self._t, self._ep)
+        self._core.write_observation(self._buf, self._T, self._t, self._ep, self._lags)
         return self._buf[0].numpy().astype(np.float32)  # astype copies
 
     def _info(self) -> dict[str, Any]:
@@ -144,6 +150,7 @@ class FiveZoneGymEnv(gym.Env):
         self._ep = self._core.episodes(cases)
         self._T = self._ep.T_init.clone()
         self._pending = self._ep.pending0  # a ROM of L > 1 lags: its history terms (else None)
+        self._lags = self._ep.T_lags0  # zone_history > 1: the previous zone temperatures (else None)
         self._t = 0
         r0 = int(self._ep.row0[0])
         self._month, self._day = int(self._core.row_month[r0]), int(self._core.row_day[r0])
@@ -189,6 +196,7 @@ class FiveZoneGymEnv(gym.Env):
             raise RuntimeError("episode finished (288 steps); call reset()")
         a_phys = self._core.physical_action(_action_array(action))
         s = self._core.advance(self._T, a_phys, self._t, self._ep, self._pending)
+        self._lags = self._core.next_lags(self._lags, self._T)
         self._T, self._pending = s.T_next, s.pending
         self._t += 1
         info = self._info()

@@ -19,7 +19,7 @@ from tensordict import TensorDict
 
 from ..building import constants as C
 from .core import EnvCore, EpisodeTables, check_action_dtype
-from .layout import OBS_DIM, T_STEPS
+from .layout import T_STEPS
 
 __all__ = ["rollout_sums"]
 
@@ -33,7 +33,9 @@ def rollout_sums(
     differentiable: bool = False,
     bptt_truncation: int | None = None,
 ) -> TensorDict:
-    """Run ``policy`` (normalized ``(n, 108) → (n, 6)``) for 288 steps on the episodes ``ep``.
+    """Run ``policy`` (normalized ``(n, core.obs.dim) → (n, 6)``; 108 for the default spec) for 288
+    steps on the episodes ``ep``. The zone-history state of a ``zone_history > 1`` observation is
+    carried like ``T`` (and detached with it under ``bptt_truncation``).
 
     The policy must return a floating-point tensor: a bool/integer action is a ``ValueError``
     naming its dtype (never cast), a non-tensor a ``TypeError`` — also with ``check_finite=False``.
@@ -51,15 +53,17 @@ def rollout_sums(
     with torch.set_grad_enabled(bool(differentiable)):
         n = ep.row0.shape[0]
         dt, dev = core.dtype, core.device
-        obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)
+        dim = core.obs.dim
+        obs = torch.empty(n, dim, dtype=dt, device=dev)
         T = ep.T_init.clone()
         pending = ep.pending0  # a ROM of L > 1 lags: its history terms (else None)
+        lags = ep.T_lags0  # zone_history > 1: the previous zone temperatures (else None)
         acc = torch.zeros(4, n, dtype=dt, device=dev)  # cost, ΣD, E, V
         peak = torch.full((n,), -math.inf, dtype=dt, device=dev)
         for t in range(T_STEPS):
             if differentiable:
-                obs = torch.empty(n, OBS_DIM, dtype=dt, device=dev)  # fresh: the graph keeps the old one
-            core.write_observation(obs, T, t, ep)
+                obs = torch.empty(n, dim, dtype=dt, device=dev)  # fresh: the graph keeps the old one
+            core.write_observation(obs, T, t, ep, lags)
             a = policy(obs)
             if not isinstance(a, torch.Tensor):
                 raise TypeError(
@@ -68,6 +72,7 @@ def rollout_sums(
             check_action_dtype(a, "evaluate_policy: the policy's action")
             a_phys = core.physical_action(a) if check_finite else core.to_physical_clipped(a)
             s = core.advance(T, a_phys, t, ep, pending)
+            lags = core.next_lags(lags, T)
             T, pending = s.T_next, s.pending
             if differentiable:
                 acc = acc + torch.stack((s.cost, s.discomfort, s.energy, s.dr_violation))
@@ -75,6 +80,7 @@ def rollout_sums(
                 if k and (t + 1) % k == 0:
                     T = T.detach()
                     pending = None if pending is None else pending.detach()
+                    lags = None if lags is None else lags.detach()
             else:
                 acc[0] += s.cost
                 acc[1] += s.discomfort

@@ -12,14 +12,16 @@ Construction
 ------------
 ``BuildingSim(batch_size, mode="train", cases=None, dataset=None, rom=None, seed=0,
 dtype=torch.float32, device="cpu", train_months=(7,), occupied_hours=(7.0, 19.0),
-init_noise_std=0.0, *, rom_ensemble=None, config=None)``
+init_noise_std=0.0, *, rom_ensemble=None, obs=None, config=None)``
 
 * ``batch_size``: a positive ``int`` ``B`` (a bool, a float or a tensor is refused): the
   number of episodes of a default run (``evaluate_policy()`` without cases; the batch of
   the TorchRL env).
 * The building settings (``dataset``, ``rom``, ``dtype``, ``device``,
-  ``train_months``, ``occupied_hours``, ``rom_ensemble``) may instead come as one
+  ``train_months``, ``occupied_hours``, ``rom_ensemble``, ``obs``) may instead come as one
   ``config=EnvConfig(...)`` (:mod:`.config`); giving both is an error.
+* ``obs``: what the policy observes (an :class:`~.layout.ObservationSpec` or a mapping of its
+  fields; default the paper's 108-vector): its ``dim`` is the policy's input size (``obs_spec``).
 * ``dataset`` defaults to ``BuildingDataset.default()`` (the shipped Tampa data); the
   exogenous series and the initial states are read from its *baseline* trace.
 * ``rom`` defaults to ``rom.json`` beside the dataset (``dataset.folder / "rom.json"``); a
@@ -61,7 +63,7 @@ training cases (noise included in ``T_init``); :func:`~.core.cases_to_td` /
 Whole-day rollouts: lean (ES) and differentiable (DPC)
 ------------------------------------------------------
 ``evaluate_policy(policy, cases=None, *, check_finite=True, differentiable=False,
-bptt_truncation=None)`` runs ``policy: Tensor (n, 108) → Tensor (n, 6)`` (normalized obs →
+bptt_truncation=None)`` runs ``policy: Tensor (n, obs_spec.dim) → Tensor (n, 6)`` (normalized obs →
 normalized floating-point action; a bool/integer result is a ``ValueError`` naming its
 dtype) for 288 steps on ``n`` episodes (``cases``, or ``batch_size`` fresh draws in train
 mode / the fixed cases in eval mode) without TensorDicts inside the loop and without
@@ -98,7 +100,7 @@ from ..data.dataset import BuildingDataset
 from ..data.dr import EpisodeSpec
 from .config import _UNSET, EnvConfig, RomEnsembleSpec, resolve_config
 from .core import EnvCore, EpisodeTables, check_init_noise_std, get_core
-from .layout import T_STEPS
+from .layout import T_STEPS, ObservationSpec
 from .rollout import rollout_sums
 
 __all__ = ["BuildingSim", "check_batch_size"]
@@ -134,7 +136,8 @@ class BuildingSim:
         init_noise_std: std [K] of Gaussian noise on the initial zone temperatures (train draws).
         rom_ensemble: per-episode ROMs besides ``rom`` (``None``, a list of ``ARXParams``, a
             file path or ``"dataset"``; see the module docstring).
-        config: the building settings (``dataset`` … ``occupied_hours``, ``rom_ensemble``)
+        obs: the observation (:class:`~.layout.ObservationSpec` or its fields; default the paper's).
+        config: the building settings (``dataset`` … ``occupied_hours``, ``rom_ensemble``, ``obs``)
             as one :class:`EnvConfig`, instead of the keyword arguments.
     """
 
@@ -156,6 +159,7 @@ class BuildingSim:
         init_noise_std: float = 0.0,
         *,
         rom_ensemble: RomEnsembleSpec = _UNSET,
+        obs: Any = _UNSET,
         config: EnvConfig | None = None,
     ) -> None:
         B = check_batch_size(batch_size)
@@ -170,6 +174,7 @@ class BuildingSim:
             train_months=train_months,
             occupied_hours=occupied_hours,
             rom_ensemble=rom_ensemble,
+            obs=obs,
         )
         device = cfg.device
         self.config = cfg
@@ -269,7 +274,7 @@ class BuildingSim:
         """Run ``policy`` for one full day on each case and return episode sums.
 
         Args:
-            policy: ``obs (n, 108) normalized → action (n, 6)`` normalized, floating point;
+            policy: ``obs (n, obs_spec.dim) normalized → action (n, 6)`` normalized, floating point;
                 in the lean mode the obs tensor is a reused buffer (do not keep references to it).
             cases: cases TensorDict or ``list[EpisodeSpec]`` (any ``n``); default: ``B``
                 fresh training draws (train mode, advancing the generator) or the
@@ -303,7 +308,9 @@ class BuildingSim:
         ``T_out`` (288,) °C, ``Q_solar`` (288, 5) kW, ``Q_int`` (288, 5) kW for steps
         0…287 (rows r0 … r0+287), ``T_out_hist`` (48,) °C (rows r0-48 … r0-1), ``p_bar``
         (336,) kW (P̄ of steps 0…335), ``dr_mask`` (288,) bool, ``weights`` (288, 3),
-        ``comfort_low``/``comfort_high`` (288,) °C and ``T_init`` (5,) °C.
+        ``comfort_low``/``comfort_high`` (288,) °C and ``T_init`` (5,) °C; with a forecast in the
+        observation also ``T_out_forecast`` / ``Q_solar_forecast`` (336,) (rows r0 … r0+335, °C / kW:
+        the windows the observation's forecast pieces are read from).
         """
         if cases is None:
             if self._eval_cases is None:
@@ -311,6 +318,11 @@ class BuildingSim:
             cases = self._eval_cases
         ep = self._core.episodes(cases[int(i) : int(i) + 1])
         return self._core.exogenous(ep, 0)
+
+    @property
+    def obs_spec(self) -> ObservationSpec:
+        """What the policy observes (``config.obs``): its ``dim`` is the policy's input size."""
+        return self._core.obs
 
     @property
     def rom_params(self) -> ARXParams:
@@ -343,5 +355,7 @@ class BuildingSim:
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(batch_size={self.batch_size[0]}, "
-            f"mode={self.mode!r}, dtype={self.dtype}, device={self.device})"
+            f"mode={self.mode!r}, dtype={self.dtype}, device={self.device}"
+            + ("" if self.obs_spec.is_default else f", obs=({self.obs_spec.describe()})")
+            + ")"
         )
