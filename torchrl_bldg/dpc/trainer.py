@@ -10,7 +10,10 @@ checkpoint (``state_dict`` holds the generator state) resumes it exactly.
 
 The rollout is the env's own (:meth:`torchrl_bldg.envs.BuildingEnv.evaluate_policy` with
 ``differentiable=True``): the same step and observation code as the lean ES path and the
-TorchRL path — DPC adds no dynamics or costs of its own.
+TorchRL path — DPC adds no dynamics, costs or observation of its own. The observation is the
+env's spec (``env.obs_spec``: zone history, forecasts) written by the env's one writer
+(:meth:`~torchrl_bldg.envs.core.EnvCore.write_observation`), so the gradient also flows through
+the zone-history pieces (the previous temperatures); the policy must read that spec.
 
 The policy acts with :meth:`~torchrl_bldg.modules.PolicyMLP.act` (clamp to [-1, 1], as ES
 acts and as the env clips), so the gradient is the exact gradient of the evaluated cost;
@@ -30,6 +33,7 @@ from typing import Any
 import torch
 
 from ..envs.layout import T_STEPS
+from ..modules.policy import check_obs_spec
 
 __all__ = ["DPC", "DPCConfig"]
 
@@ -129,6 +133,8 @@ class DPC:
     # ------------------------------------------------------------------ one step
     def loss(self, env, cases) -> tuple[torch.Tensor, Any]:
         """Scaled mean daily cost of ``cases`` (with grad) and the episode sums."""
+        if (spec := getattr(env, "obs_spec", None)) is not None:
+            check_obs_spec(self.policy, spec, "the DPC policy", "the env")
         out = env.evaluate_policy(self.policy.act, cases, differentiable=True, bptt_truncation=self.cfg.bptt_truncation)
         return out.get("cost").mean() * self.cfg.cost_scale, out
 

@@ -45,7 +45,7 @@ from typing import Any, Protocol, runtime_checkable
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from ..modules.policy import PolicyMLP
+from ..modules.policy import PolicyMLP, check_obs_spec
 from .noise import NoiseLayout, cases_generator, pair_seeds
 from .optim import TensorDictAdam, TensorDictSGD
 from .population import (
@@ -307,6 +307,8 @@ class OpenAIES:
         One batched rollout of ``M · E`` episodes; ``path`` selects the population forward
         (``"lowrank"``, ``"dense"``, ``"loop"``; default :meth:`default_path`).
         """
+        if (spec := getattr(task, "obs_spec", None)) is not None:  # a building task: the policy reads its observation
+            check_obs_spec(self.policy, spec, "the ES policy", "the task")
         g = self.generation if generation is None else int(generation)
         lo, hi = pair_range if pair_range is not None else (0, self.n_pairs)
         if not (0 <= lo < hi <= self.n_pairs):

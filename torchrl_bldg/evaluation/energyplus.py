@@ -15,11 +15,14 @@ cost).
   start, ``T_out``: the last completed interval's outdoor temperature). An MPC keeps its
   ROM and its perfect forecasts of the exogenous series (the dataset's baseline trace:
   same weather, same schedules).
-* **Neural policies** see the env's 108-observation (:func:`plant_observation`, the env's
-  :data:`~torchrl_bldg.envs.PIECE_KEYS` layout and :func:`~torchrl_bldg.envs.normalize_observation`)
-  built from the plant: ``T_zone`` from the plant, the ``T_out`` history of the 48 last
-  completed intervals as the plant reported them, the time features of the step, and the
-  P̄ look-ahead and weights of the case (from the env's ``episode_exogenous``).
+* **Neural policies** see the env's observation (:func:`plant_observation`: the layout of the
+  env's :class:`~torchrl_bldg.envs.ObservationSpec` — the policy's own — and
+  :func:`~torchrl_bldg.envs.normalize_observation`) built from the plant: ``T_zone`` from the
+  plant, the ``T_out`` history of the 48 last completed intervals as the plant reported them,
+  the time features of the step, and the P̄ look-ahead and weights of the case (from the env's
+  ``episode_exogenous``); a ``zone_history`` observation's previous zone temperatures as the
+  plant reported them (the lead days' before 00:00), and a forecast's windows as the env holds
+  them (the dataset's rows, perfect or noisy: what an MPC on the plant forecasts from).
 
 The test day is scored with the env's cost functions on the plant's trace
 (:func:`.kpis.stage_terms`) and returned as an :class:`~.rollout.EpisodeResult` whose
@@ -60,18 +63,29 @@ def plant_run_period(spec: EpisodeSpec, lead_days: int = 1) -> tuple[int, int, i
 
 
 def plant_observation(
-    T_zone: np.ndarray, T_out_hist: np.ndarray, weekday: bool, step: int, exo: dict[str, Any]
+    T_zone: np.ndarray,
+    T_out_hist: np.ndarray,
+    weekday: bool,
+    step: int,
+    exo: dict[str, Any],
+    spec: Any = None,
+    T_lags: np.ndarray | None = None,
 ) -> torch.Tensor:
-    """The env's normalized observation ``(1, 108)`` of step ``step`` built from plant data.
+    """The env's normalized observation ``(1, spec.dim)`` of step ``step`` built from plant data.
 
     Args:
         T_zone: ``(5,)`` zone temperatures at the step's start [°C].
         T_out_hist: ``(48,)`` outdoor temperatures of the 48 last completed intervals [°C].
         weekday: the day's weekday flag.
         step: step of the day (0..287).
-        exo: the case's ``env.episode_exogenous(i)`` (P̄ of steps 0..335, weights of steps 0..287).
+        exo: the case's ``env.episode_exogenous(i)`` (P̄ of steps 0..335, weights of steps 0..287; with a
+            forecast its windows ``T_out_forecast`` / ``Q_solar_forecast``).
+        spec: the observation (:class:`~torchrl_bldg.envs.ObservationSpec`; default the paper's).
+        T_lags: ``zone_history > 1``: ``(h - 1, 5)`` the previous steps' zone temperatures, newest first [°C].
     """
-    from ..envs import normalize_observation
+    from ..envs import DEFAULT_OBS, normalize_observation
+
+    spec = DEFAULT_OBS if spec is None else spec
 
     t = int(step)
     ang = 2.0 * math.pi * t / C.STEPS_PER_DAY
@@ -84,7 +98,12 @@ def plant_observation(
         "step_frac": f64([t / C.STEPS_PER_DAY]),
         "weights": f64(exo["weights"][t]),
     }
-    return normalize_observation(pieces)
+    if spec.zone_history > 1:
+        pieces["T_zone_lags"] = f64(np.asarray(T_lags, dtype=np.float64).reshape(spec.zone_history - 1, C.N_ZONES))
+    if spec.forecast != "none":
+        pieces["T_out_forecast"] = f64(exo["T_out_forecast"][t : t + K_HIST])
+        pieces["Q_solar_forecast"] = f64(exo["Q_solar_forecast"][t : t + K_HIST])
+    return normalize_observation(pieces, spec)
 
 
 class PlantDayController:
@@ -92,7 +111,12 @@ class PlantDayController:
     evaluated actor on it (decision times and the plant's observations recorded)."""
 
     def __init__(
-        self, actor: Actor, spec: EpisodeSpec, exo: dict[str, Any], occupied_hours: tuple[float, float]
+        self,
+        actor: Actor,
+        spec: EpisodeSpec,
+        exo: dict[str, Any],
+        occupied_hours: tuple[float, float],
+        obs_spec: Any = None,
     ) -> None:
         if isinstance(actor, ControllerActor) and isinstance(actor.controllers, (list, tuple)):
             if len(actor.controllers) != 1:
@@ -101,6 +125,9 @@ class PlantDayController:
         self.actor, self.spec, self.exo = actor, spec, exo
         self.lead = RuleBasedController(occupied_hours=occupied_hours)
         self.T_out_seen: list[float] = []  # obs["T_out"] of every recorded (non-warm-up) step = that interval's T_out
+        self.obs_spec = obs_spec  # the policy's observation (None: the paper's)
+        self._lags = max(1, getattr(obs_spec, "zone_history", 1)) - 1
+        self.T_seen: list[np.ndarray] = []  # obs["T"] of the last recorded steps (the zone-history lags)
         self.started = False
         self.decision_time = np.zeros(C.STEPS_PER_DAY)
         self.T_start = np.full((C.STEPS_PER_DAY, C.N_ZONES), np.nan)
@@ -118,7 +145,10 @@ class PlantDayController:
             return self.lead(obs)
         t = int(obs["step_of_day"])
         hist = self.T_out_seen[-K_HIST:]
+        lags = self.T_seen[::-1][: self._lags]  # T_{t-1}, T_{t-2}, … (newest first)
         self.T_out_seen.append(float(obs["T_out"]))  # run_cosimulation reports the current interval's T_out
+        if self._lags:
+            self.T_seen = [*self.T_seen, np.asarray(obs["T"], dtype=np.float64)][-self._lags :]
         if not self._is_test_day(obs):
             return self.lead(obs)
         if len(hist) < K_HIST:
@@ -129,7 +159,9 @@ class PlantDayController:
         ctl_obs["T_out"] = hist[-1]  # DESIGN.md: the last completed interval's outdoor temperature
         t0 = time.perf_counter()
         if isinstance(self.actor, PolicyActor):
-            x = plant_observation(T, np.asarray(hist), bool(obs["weekday"]), t, self.exo)
+            if len(lags) < self._lags:
+                raise RuntimeError(f"{self.spec.label}: only {len(lags)} recorded steps before step {t} for the lags")
+            x = plant_observation(T, np.asarray(hist), bool(obs["weekday"]), t, self.exo, self.obs_spec, lags)
             a = self.actor(x).to(torch.float64).clamp(-1.0, 1.0)
             action = to_physical(a).reshape(-1).numpy()
         else:
@@ -222,7 +254,8 @@ def run_plant_case(actor: Actor, spec: EpisodeSpec, env, options: PlantOptions |
         actor: :class:`PolicyActor` or a :class:`ControllerActor` with one controller.
         spec: the test day and its DR event.
         env: a ``B = 1`` eval :class:`~torchrl_bldg.envs.BuildingEnv` of ``spec`` (source of
-            the case's P̄/weights, the comfort schedule and, for MPC, the forecasts).
+            the case's P̄/weights, the comfort schedule and, for MPC, the forecasts; a policy's: of its
+            observation spec, whose layout the plant observation takes).
         options: :class:`PlantOptions`.
     """
     from ..energyplus.cosim import run_cosimulation
@@ -231,7 +264,7 @@ def run_plant_case(actor: Actor, spec: EpisodeSpec, env, options: PlantOptions |
     opt = options or PlantOptions()
     env.reset()
     exo = env.episode_exogenous(0)
-    wrapper = PlantDayController(actor, spec, exo, env.occupied_hours)
+    wrapper = PlantDayController(actor, spec, exo, env.occupied_hours, env.obs_spec)
     kw: dict[str, Any] = {"run_period": plant_run_period(spec, opt.lead_days)}
     kw["epw"] = opt.epw or DEFAULT_EPW
     kw["zone_multiplier"] = int(opt.zone_multiplier or DEFAULT_ZONE_MULTIPLIER)

@@ -6,6 +6,8 @@ worker that runs them, so Pyomo models and solver state never cross processes):
 * ``policy`` — a neural policy (``module.act`` or a callable on normalized tensors),
   e.g. loaded by the recipe with ``torchrl_bldg.tracking.load_policy(uri)``; named
   ``RL-ES`` / ``RL-PPO`` / ``RL-DPC`` from the registered model name, or any given name;
+  its cases run in an env of its own observation spec (``policy.obs_spec``: zone history,
+  forecasts; a plain callable reads the paper's), on the ROM and on the plant;
 * ``mpc`` — :class:`~torchrl_bldg.control.MPCController` on the env's ROM with the env's
   exogenous series as perfect forecast: ``MPC-ROM`` (exact ROM, h = 48), ``MPC-ROM-OF``
   (MPC-ROM with a per-zone disturbance estimate: offset-free), ``MPC-LIN`` (linearized,
@@ -96,6 +98,19 @@ class ControllerSpec:
             raise ValueError(f"controller {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}")
         if self.kind == "policy" and self.policy is None:
             raise ValueError(f"controller {self.name!r}: a policy controller needs its policy")
+
+    @property
+    def obs_spec(self) -> Any:
+        """The observation a policy reads (its ``obs_spec``; a plain callable: the paper's), the env of its
+        cases is built for it; ``None`` for the classical controllers (they read the DESIGN.md obs dict)."""
+        if self.kind != "policy":
+            return None
+        from ..envs.layout import DEFAULT_OBS
+
+        spec = getattr(self.policy, "obs_spec", DEFAULT_OBS)
+        if spec is None:
+            raise ValueError(f"controller {self.name!r}: a policy of {self.policy.obs_dim} inputs: not a building one")
+        return spec
 
     @property
     def batched(self) -> bool:
@@ -277,15 +292,16 @@ class WorkItem:
 
 
 def run_item(item: WorkItem) -> list[EpisodeResult]:
-    """Run one :class:`WorkItem` (in a worker or in-process)."""
+    """Run one :class:`WorkItem` (in a worker or in-process): a policy in an env of its own observation spec."""
+    kw = item.env_kwargs if item.spec.kind != "policy" else {**(item.env_kwargs or {}), "obs": item.spec.obs_spec}
     if item.plant == "rom":
-        env = make_eval_env(item.cases, item.env_kwargs)
+        env = make_eval_env(item.cases, kw)
         actor = item.spec.actor(env, len(item.cases))
         return rollout(env, actor, item.cases)
     if item.plant == "energyplus":
         out = []
         for case in item.cases:
-            env = make_eval_env([case], item.env_kwargs)
+            env = make_eval_env([case], kw)
             out.append(run_plant_case(item.spec.actor(env, 1), case, env, item.plant_options))
         return out
     raise ValueError(f"unknown plant {item.plant!r} (use one of {PLANTS})")

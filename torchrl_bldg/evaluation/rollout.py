@@ -3,9 +3,11 @@
 Two kinds of *actors* run through the same loop and give traces with identical columns
 (:data:`~.kpis.TRACE_COLUMNS`) and the same KPIs (:func:`~.kpis.episode_kpis`):
 
-* :class:`PolicyActor` — a neural policy ``obs (n, 108) normalized → action (n, 6)
+* :class:`PolicyActor` — a neural policy ``obs (n, env.obs_spec.dim) normalized → action (n, 6)
   normalized`` (e.g. ``module.act`` of a policy loaded with
-  ``torchrl_bldg.tracking.load_policy``); all batch entries in one call per step.
+  ``torchrl_bldg.tracking.load_policy``); all batch entries in one call per step. A policy reads
+  the observation of one spec (``policy.obs_spec``): run it in an env built for it
+  (:func:`make_eval_env` with ``obs=``; the protocol does, :mod:`.protocol`).
 * :class:`ControllerActor` — DESIGN.md classical controllers (``obs dict → (6,)``
   physical action, optional ``reset(spec)``): either one object *shared* by every batch
   entry (it must be stateless across entries, e.g. the rule-based controller) or one
@@ -220,6 +222,13 @@ def _f64(x: torch.Tensor) -> np.ndarray:
     return x.detach().to("cpu", torch.float64).numpy()
 
 
+def _zone_temperatures(td: TensorDictBase, spec) -> torch.Tensor:
+    """``T_zone`` of an env TensorDict: its physical piece, else read from the observation of ``spec``."""
+    from ..envs import split_observation
+
+    return td.get("T_zone") if "T_zone" in td.keys() else split_observation(td.get("observation"), spec)["T_zone"]
+
+
 def rollout(env, actor: Actor, specs: Sequence[EpisodeSpec] | None = None) -> list[EpisodeResult]:
     """Run ``actor`` for one day on every batch entry of an eval-mode ``env``.
 
@@ -232,9 +241,9 @@ def rollout(env, actor: Actor, specs: Sequence[EpisodeSpec] | None = None) -> li
     Returns:
         one :class:`EpisodeResult` per batch entry, in batch order.
     """
-    from ..envs import controller_obs, episode_specs, split_observation
+    from ..envs import controller_obs, episode_specs
 
-    B = env.batch_size[0]
+    B, spec = env.batch_size[0], env.obs_spec  # what a policy observes (a policy must read it: the caller's check)
     td = env.reset()
     running = episode_specs(td)  # what the env runs, read from its TensorDict
     specs = list(running if specs is None else specs)
@@ -249,6 +258,10 @@ def rollout(env, actor: Actor, specs: Sequence[EpisodeSpec] | None = None) -> li
             raise ValueError(f"batch entry {b} of the env runs {e.label}, not {s.label}")
     exo = [env.episode_exogenous(b) for b in range(B)]
     is_policy = isinstance(actor, PolicyActor)
+    if is_policy and hasattr(actor.policy, "obs_spec"):  # a policy module reads one observation: this env's?
+        from ..modules.policy import check_obs_spec
+
+        check_obs_spec(actor.policy, spec, f"policy {actor.name!r}", "this env")
     ctls: list[Controller] = [] if is_policy else actor.reset(running)
     n = C.STEPS_PER_DAY
     T0 = np.empty((n, B, C.N_ZONES))
@@ -259,7 +272,7 @@ def rollout(env, actor: Actor, specs: Sequence[EpisodeSpec] | None = None) -> li
     info = {k: np.empty((n, B)) for k in keys}
     reward = np.empty((n, B))
     for t in range(n):
-        T_zone = td.get("T_zone") if "T_zone" in td.keys() else split_observation(td.get("observation"))["T_zone"]
+        T_zone = _zone_temperatures(td, spec)
         T0[t] = _f64(T_zone)
         if is_policy:
             t0 = time.perf_counter()
@@ -271,7 +284,7 @@ def rollout(env, actor: Actor, specs: Sequence[EpisodeSpec] | None = None) -> li
             action = controller_action_to_env(phys, env.dtype)
         td.set("action", action)
         nxt = env.step(td).get("next")
-        T_next = nxt.get("T_zone") if "T_zone" in nxt.keys() else split_observation(nxt.get("observation"))["T_zone"]
+        T_next = _zone_temperatures(nxt, spec)
         T1[t] = _f64(T_next)
         act[t] = _f64(nxt.get("action_physical"))
         for k in keys:

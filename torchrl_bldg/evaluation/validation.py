@@ -123,11 +123,15 @@ class Validation:
 
     @torch.no_grad()
     def evaluate(self, act: Callable[[torch.Tensor], torch.Tensor] | Any) -> dict[str, float]:
-        """Metrics of a deterministic policy: ``act(obs (n, 108)) → action (n, 6)`` in [-1, 1],
+        """Metrics of a deterministic policy: ``act(obs (n, obs_spec.dim)) → action (n, 6)`` in [-1, 1],
         or a module with such an ``act`` method (used in preference to its ``forward``)."""
         fn = getattr(act, "act", act)
         if not callable(fn):
             raise TypeError(f"Validation.evaluate needs an observation → action callable, got {type(act).__name__}")
+        if hasattr(act, "obs_spec") and getattr(self.task, "obs_spec", None) is not None:
+            from ..modules.policy import check_obs_spec
+
+            check_obs_spec(act, self.task.obs_spec, "the validated policy", "the validation env")
         m = self.metrics(self.task.evaluate_policy(fn, self.cases))
         if self.ensemble_cases is not None:  # the mean over the ensemble's members on the same cases
             m |= {

@@ -12,6 +12,12 @@
 Every instance has the same parameter names (``layers.0 … layers.7``), so ES → PPO
 transfer is a copy of ``layers.0..6`` plus rows ``0:6`` of ``layers.7`` (:func:`copy_es_weights`).
 
+A policy knows the observation it reads: ``obs`` (an
+:class:`~torchrl_bldg.envs.layout.ObservationSpec`, ``policy.obs_spec``; its ``dim`` is the input
+size). Its config (a policy file's record) holds it only when it is not the paper's (``"obs"``,
+absent = the default: every older file is a default-spec policy); :func:`check_obs_spec` is the
+one check that a policy reads the observation of an env (an error naming both specs).
+
 ``obs_norm=True`` adds a running observation normalizer in front of the first layer (RLlib
 ES's ``MeanStdFilter``): buffers ``obs_mean`` / ``obs_std`` (not parameters: ES does not perturb
 them), ``x → clamp((x - obs_mean) / obs_std, ±OBS_NORM_CLIP)``; ES sets them from the running
@@ -37,11 +43,12 @@ from torch.nn import functional as F
 
 from ..building import constants as C
 from ..building.actions import to_physical
+from ..envs.layout import DEFAULT_OBS, ObservationSpec
 
 #: paper's hidden layer widths
 HIDDEN_SIZES: tuple[int, ...] = (256, 128, 128, 64, 64, 32, 16)
-#: observation size (PROBLEM.md §3)
-OBS_DIM: int = 108
+#: observation size of the default spec (PROBLEM.md §3); a policy's own is ``obs_spec.dim``
+OBS_DIM: int = DEFAULT_OBS.dim
 #: normalized action size
 ACTION_DIM: int = C.ACTION_DIM
 #: bound of a running-normalized input (RLlib's MeanStdFilter clips at 10)
@@ -93,7 +100,10 @@ class PolicyMLP(nn.Module):
 
     Args:
         out_dim: 6 (ES policy), 12 (PPO loc/scale) or 1 (value).
-        obs_dim: input size (108).
+        obs_dim: input size (default ``obs``'s ``dim``: 108 for the paper's observation; another
+            size without ``obs``: a network of no building observation, e.g. the ES toy task).
+        obs: the building observation it reads (:class:`~torchrl_bldg.envs.layout.ObservationSpec`
+            or its fields; default the paper's); ``obs_dim`` must then be its ``dim``.
         hidden: hidden widths (paper: ``(256, 128, 128, 64, 64, 32, 16)``).
         init: ``"normc"`` (RLlib ES: rows of norm 1, output rows of norm ``output_std``,
             zero biases) or ``"torch"`` (PyTorch's default ``nn.Linear`` init).
@@ -110,14 +120,16 @@ class PolicyMLP(nn.Module):
     def __init__(
         self,
         out_dim: int = ACTION_DIM,
-        obs_dim: int = OBS_DIM,
+        obs_dim: int | None = None,
         hidden: Sequence[int] = HIDDEN_SIZES,
         init: str = "normc",
         output_std: float = 0.01,
         seed: int | None = None,
         obs_norm: bool = False,
+        obs: ObservationSpec | Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
+        self.obs_spec, obs_dim = _obs_spec_and_dim(obs, obs_dim)
         if out_dim < 1 or obs_dim < 1 or any(h < 1 for h in hidden):
             raise ValueError(f"layer sizes must be positive: obs {obs_dim}, hidden {tuple(hidden)}, out {out_dim}")
         if init not in ("normc", "torch"):
@@ -170,7 +182,7 @@ class PolicyMLP(nn.Module):
 
     # ------------------------------------------------------------------ action helpers
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """Deterministic normalized action ``(..., 108) → (..., 6)`` in ``[-1, 1]``.
+        """Deterministic normalized action ``(..., obs_dim) → (..., 6)`` in ``[-1, 1]``.
 
         The first 6 outputs (the whole output for ES, the loc part for PPO), clipped to the
         box exactly as the env clips them.
@@ -224,12 +236,12 @@ class PolicyMLP(nn.Module):
             "init": self.init,
             "output_std": self.output_std,
         }
-        return cfg | ({"obs_norm": True} if self.obs_norm else {})
+        return cfg | ({"obs_norm": True} if self.obs_norm else {}) | obs_config(self.obs_spec)
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> "PolicyMLP":
         """Rebuild from :meth:`config` (unknown keys are rejected)."""
-        allowed = {"out_dim", "obs_dim", "hidden", "init", "output_std", "obs_norm"}
+        allowed = {"out_dim", "obs_dim", "hidden", "init", "output_std", "obs_norm", "obs"}
         extra = set(config) - allowed
         if extra:
             raise ValueError(f"unknown PolicyMLP config keys {sorted(extra)}")
@@ -237,6 +249,37 @@ class PolicyMLP(nn.Module):
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+def _obs_spec_and_dim(obs: Any, obs_dim: int | None) -> tuple[ObservationSpec | None, int]:
+    """``(spec, input size)`` of a network: ``obs`` given → its spec, whose ``dim`` ``obs_dim`` must be;
+    else the default spec when the size is the default's (or not given), no spec for another size."""
+    if obs is None:
+        size = DEFAULT_OBS.dim if obs_dim is None else int(obs_dim)
+        return (DEFAULT_OBS if size == DEFAULT_OBS.dim else None), size
+    spec = ObservationSpec.coerce(obs)
+    if obs_dim is not None and int(obs_dim) != spec.dim:
+        raise ValueError(f"obs_dim={obs_dim} differs from the size {spec.dim} of its observation ({spec.describe()})")
+    return spec, spec.dim
+
+
+def obs_config(spec: ObservationSpec | None) -> dict[str, Any]:
+    """The ``"obs"`` entry of a network's config: the spec's fields, or nothing for the default (or none)."""
+    return {} if spec is None or spec.is_default else {"obs": spec.as_dict()}
+
+
+def check_obs_spec(policy: Any, spec: ObservationSpec, source: str = "the policy", where: str = "this env") -> None:
+    """``ValueError`` unless ``policy`` (a module with ``obs_spec``, e.g. :class:`PolicyMLP`; any other
+    callable reads the default) reads the observation ``spec``, naming both specs: never a silent shape
+    mismatch (two specs may even share a size: perfect and noisy forecasts)."""
+    have = getattr(policy, "obs_spec", DEFAULT_OBS)
+    if have is None or have != spec:
+        mine = "none (not a building observation)" if have is None else f"({have.describe()})"
+        raise ValueError(
+            f"{source} reads the observation {mine} of size {getattr(policy, 'obs_dim', '?')}, but {where} "
+            f"observes ({spec.describe()}, size {spec.dim}): build the env with the policy's spec "
+            f"(EnvConfig(obs=...), a recipe's obs.* keys) or use a policy of this one"
+        )
 
 
 def copy_es_weights(es_policy: PolicyMLP, target: PolicyMLP) -> PolicyMLP:
@@ -249,6 +292,8 @@ def copy_es_weights(es_policy: PolicyMLP, target: PolicyMLP) -> PolicyMLP:
     """
     if es_policy.obs_dim != target.obs_dim or es_policy.hidden != target.hidden:
         raise ValueError("architectures differ in input or hidden sizes")
+    if es_policy.obs_spec != target.obs_spec:
+        check_obs_spec(es_policy, target.obs_spec, "the ES policy", "the target network")
     if es_policy.obs_norm and not getattr(target, "obs_norm", False):
         raise ValueError(
             "the ES policy has a running observation normalizer (policy.obs_norm=true); "

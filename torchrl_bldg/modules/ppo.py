@@ -39,11 +39,20 @@ from typing import Any
 import torch
 from torch import nn
 
-from .policy import ACTION_DIM, HIDDEN_SIZES, OBS_DIM, PolicyMLP, copy_es_weights
+from ..envs.layout import ObservationSpec
+from .policy import (
+    ACTION_DIM,
+    HIDDEN_SIZES,
+    PolicyMLP,
+    _obs_spec_and_dim,
+    check_obs_spec,
+    copy_es_weights,
+    obs_config,
+)
 
 __all__ = ["ModelConfig", "PPOActorCritic", "make_ppo_actor_critic"]
 
-_CONFIG_KEYS = {"obs_dim", "hidden", "init_std", "value_output_std", "scale_lb", "obs_norm"}
+_CONFIG_KEYS = {"obs_dim", "hidden", "init_std", "value_output_std", "scale_lb", "obs_norm", "obs"}
 
 
 @dataclass
@@ -69,27 +78,30 @@ class PPOActorCritic(nn.Module):
     """Gaussian PPO actor (ES-shaped loc network + state-independent log-std) and value critic.
 
     Args:
-        obs_dim: observation size (108).
+        obs_dim: observation size (default ``obs``'s ``dim``, 108 for the paper's observation).
         hidden: hidden widths of both networks (paper: ``(256, 128, 128, 64, 64, 32, 16)``).
         init_std: initial exploration σ of every action dimension, in normalized action units
             (the action box is ``[-1, 1]``); paper §IV-C initializes the scale to a chosen value.
         value_output_std: row norm (normc) of the fresh value head.
         scale_lb: lower bound of σ.
         seed: initialization seed (own generator: the global RNG is not consumed).
+        obs: the observation it reads (:class:`~torchrl_bldg.envs.layout.ObservationSpec` or its
+            fields; default the paper's): both networks take it.
 
     Attributes: ``actor`` (ProbabilisticActor), ``critic`` (ValueOperator), ``loc_net`` and
-    ``value_net`` (the two :class:`PolicyMLP`), ``obs_dim``.
+    ``value_net`` (the two :class:`PolicyMLP`), ``obs_dim``, ``obs_spec``.
     """
 
     def __init__(
         self,
-        obs_dim: int = OBS_DIM,
+        obs_dim: int | None = None,
         hidden: tuple[int, ...] | list[int] = HIDDEN_SIZES,
         init_std: float = 0.1,
         value_output_std: float = 1.0,
         scale_lb: float = 1e-4,
         seed: int | None = 0,
         obs_norm: bool = False,
+        obs: Any = None,
     ) -> None:
         super().__init__()
         from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
@@ -97,6 +109,7 @@ class PPOActorCritic(nn.Module):
 
         if not (init_std > scale_lb > 0):
             raise ValueError(f"init_std must exceed scale_lb > 0, got init_std={init_std}, scale_lb={scale_lb}")
+        self.obs_spec, obs_dim = _obs_spec_and_dim(obs, obs_dim)
         self.obs_dim = int(obs_dim)
         self.action_dim = ACTION_DIM
         self.hidden = tuple(int(h) for h in hidden)
@@ -105,8 +118,9 @@ class PPOActorCritic(nn.Module):
         self.scale_lb = float(scale_lb)
         self.obs_norm = bool(obs_norm)  # both networks carry the ES policy's (frozen) observation normalizer
         s0 = None if seed is None else int(seed)
+        spec = self.obs_spec
         self.loc_net = PolicyMLP(
-            out_dim=ACTION_DIM, obs_dim=self.obs_dim, hidden=self.hidden, seed=s0, obs_norm=self.obs_norm
+            out_dim=ACTION_DIM, obs_dim=self.obs_dim, hidden=self.hidden, seed=s0, obs_norm=self.obs_norm, obs=spec
         )
         self.value_net = PolicyMLP(
             out_dim=1,
@@ -115,6 +129,7 @@ class PPOActorCritic(nn.Module):
             output_std=self.value_output_std,
             seed=None if s0 is None else s0 + 1,
             obs_norm=self.obs_norm,
+            obs=spec,
         )
         self.scale_module = AddStateIndependentNormalScale(
             ACTION_DIM, scale_mapping="exp", scale_lb=self.scale_lb, init_value=math.log(self.init_std)
@@ -139,7 +154,7 @@ class PPOActorCritic(nn.Module):
     # ------------------------------------------------------------------ evaluation policy
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """Deterministic normalized action ``(..., 108) → (..., 6)`` = ``clamp(loc, -1, 1)``."""
+        """Deterministic normalized action ``(..., obs_dim) → (..., 6)`` = ``clamp(loc, -1, 1)``."""
         return self.loc_net.act(obs)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -191,7 +206,7 @@ class PPOActorCritic(nn.Module):
             "value_output_std": self.value_output_std,
             "scale_lb": self.scale_lb,
         }
-        return cfg | ({"obs_norm": True} if self.obs_norm else {})
+        return cfg | ({"obs_norm": True} if self.obs_norm else {}) | obs_config(self.obs_spec)
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> "PPOActorCritic":
@@ -208,14 +223,15 @@ class PPOActorCritic(nn.Module):
 def make_ppo_actor_critic(
     es_policy: PolicyMLP | None = None,
     init_std: float = 0.1,
-    obs_dim: int = OBS_DIM,
+    obs_dim: int | None = None,
     hidden: tuple[int, ...] | list[int] | None = None,
     value_output_std: float = 1.0,
     seed: int | None = 0,
+    obs: Any = None,
 ) -> PPOActorCritic:
     """PPO actor–critic, warm-started from ``es_policy`` when given, else freshly initialized.
 
-    With an ES policy, the architecture (obs size, hidden widths) is taken from it, the loc
+    With an ES policy, the architecture (obs size and spec, hidden widths) is taken from it, the loc
     network is an exact copy (``act`` equals ``es_policy.act``), the value network gets its
     hidden layers and a fresh head; an ES policy's running observation normalizer
     (``obs_norm``) goes to both networks as it is and stays fixed (buffers, not parameters).
@@ -226,8 +242,12 @@ def make_ppo_actor_critic(
         if hidden is not None and tuple(hidden) != es_policy.hidden:
             raise ValueError(f"hidden {tuple(hidden)} differs from the ES policy's {es_policy.hidden}")
         hidden, obs_dim = es_policy.hidden, es_policy.obs_dim
+        if obs is not None:
+            check_obs_spec(es_policy, ObservationSpec.coerce(obs), "the ES policy", "the PPO actor-critic asked for")
+        obs = es_policy.obs_spec
     ac = PPOActorCritic(
         obs_dim=obs_dim,
+        obs=obs,
         hidden=tuple(hidden or HIDDEN_SIZES),
         init_std=init_std,
         value_output_std=value_output_std,

@@ -4,9 +4,10 @@ A policy folder (:func:`save_policy`) is ``policy.pt`` (a ``state_dict``) and ``
 only; its class from the :data:`POLICY_CLASSES` whitelist, never imported or unpickled from the file).
 :func:`load_policy` takes ``models:/name@alias``, ``models:/name/version``, ``runs:/id/path``, an artifact URI, a
 folder or a checkpoint; it checks the SHA-256, reads ``weights_only`` and names what differs (keys, shapes,
-observation or action size); format-1 folders load unverified, with a warning. :func:`register_run` registers a
-run's best and final policy; alias ``last`` → final, ``champion`` → the lowest ``val_cost`` among versions with the
-same ``val_protocol`` (or none).
+observation size or spec, action size); format-1 folders load unverified, with a warning. The observation a policy
+reads is in its config (``"obs"``: the ``ObservationSpec``'s fields; absent = the paper's, as in older files).
+:func:`register_run` registers a run's best and final policy; alias ``last`` → final, ``champion`` → the lowest
+``val_cost`` among versions with the same ``val_protocol`` (or none).
 """
 
 from __future__ import annotations
@@ -75,11 +76,15 @@ def build_policy(class_name: str, config: Mapping, state_dict: Mapping, source="
     if msg := ", ".join(f"{what} {v}" for what, v in diffs.items() if v):
         raise IntegrityError(f"{source}: architecture mismatch between the weights and the {class_name} config: {msg}")
     module.load_state_dict(got, strict=True)
-    obs, act = _dims(module)
-    if obs_dim is not None and obs != obs_dim:
+    (obs, act), spec = _dims(module), _env_obs(obs_dim)
+    size, mine = getattr(spec, "dim", spec), getattr(module, "obs_spec", None)
+    both = f" (it reads {mine.describe()}; the env's is {spec.describe()})" if mine and hasattr(spec, "dim") else ""
+    if size is not None and obs != size:
         raise IntegrityError(
-            f"{source}: the policy takes observations of size {obs}, but this env's observation has {obs_dim}"
+            f"{source}: the policy takes observations of size {obs}, but this env's observation has {size}{both}"
         )
+    if mine is not None and hasattr(spec, "dim") and mine != spec:
+        raise IntegrityError(f"{source}: the policy reads another observation than the env's{both}")
     if action_dim is not None and act != action_dim:
         raise IntegrityError(f"{source}: the policy's actions have size {act}, but {action_dim} are expected")
     return module.eval()
@@ -111,10 +116,12 @@ def read_policy_record(folder: str | Path) -> dict[str, Any]:
     return record
 
 
-def _env_obs(obs_dim: int | str | None) -> int | None:
-    from ..envs import OBS_DIM
+def _env_obs(obs_dim):
+    """``obs_dim`` of the loaders: ``"env"`` (the default env's spec), an ``ObservationSpec`` (that env's), a size
+    or None (no check)."""
+    from ..envs import DEFAULT_OBS
 
-    return int(OBS_DIM) if obs_dim == "env" else obs_dim
+    return DEFAULT_OBS if isinstance(obs_dim, str) and obs_dim == "env" else obs_dim
 
 
 def load_policy_dir(folder: str | Path, obs_dim: int | str | None = "env", action_dim: int | None = None) -> nn.Module:
@@ -132,7 +139,7 @@ def load_policy_dir(folder: str | Path, obs_dim: int | str | None = "env", actio
         )
     if not isinstance(state := safe_torch_load(folder / POLICY_WEIGHTS, digest, what="policy weights"), dict):
         raise IntegrityError(f"{folder / POLICY_WEIGHTS}: expected a state_dict, got {type(state).__name__}")
-    module = build_policy(record["class"], record.get("config") or {}, state, folder, _env_obs(obs_dim), action_dim)
+    module = build_policy(record["class"], record.get("config") or {}, state, folder, obs_dim, action_dim)
     if record.get("obs_dim") not in (None, _dims(module)[0]):
         raise IntegrityError(f"{folder}: records obs_dim {record['obs_dim']} but its config has {_dims(module)[0]}")
     return module
@@ -150,7 +157,7 @@ def policy_from_checkpoint(
         args = "PolicyMLP", es["policy_config"], es["policy"]
     else:
         raise IntegrityError(f"checkpoint {path}: holds no policy (no 'policy_spec' and no ES state)")
-    return build_policy(*args, source=path, obs_dim=_env_obs(obs_dim), action_dim=action_dim)
+    return build_policy(*args, source=path, obs_dim=obs_dim, action_dim=action_dim)
 
 
 def _client(uri: str | None, reader: bool = False):
@@ -241,7 +248,8 @@ def model_version(uri: str, client=None, tracking_uri: str | None = None):
 
 def load_policy(uri: str | Path, tracking_uri=None, obs_dim: int | str | None = "env", action_dim: int | None = None):
     """A policy of any stage (see the module docstring) as a module with a deterministic ``act(obs) -> action``;
-    ``obs_dim`` and ``action_dim``: the sizes it must have (``"env"``: the env's observation size; None: any)."""
+    ``obs_dim``: what it must read (``"env"``: the default env's observation, an ``ObservationSpec``: that one,
+    both refused naming the two specs; a size; None: any — it carries its own, ``obs_spec``); ``action_dim``."""
     with _local_policy(uri, tracking_uri) as p:
         return (
             policy_from_checkpoint(p, obs_dim, action_dim) if p.is_file() else load_policy_dir(p, obs_dim, action_dim)
