@@ -53,7 +53,7 @@ def train(cfg: DPCRecipeConfig, run_dir=None, resume=False, progress=True, stop_
         # a resume rebuilds the checkpoint's own architecture (a warm start took the init policy's, normalizer included)
         policy = PolicyMLP.from_config(saved) if saved else make_policy(cfg, fresh=run.resumed)
         dpc = DPC(policy, cfg.dpc)  # Adam (or AdamW) on the policy, lr schedule over dpc.steps
-        env = make_env(cfg.task, cfg.seed, batch_size=cfg.dpc.episodes_per_step)  # train mode: July, paper DR draws
+        env = make_env(cfg.task, cfg.seed, cfg.dpc.episodes_per_step, obs=cfg.obs)  # train mode: July, paper DR draws
         if run.resumed:
             dpc.load_state_dict(run.state["dpc"])
             env.generator.set_state(run.state["env_generator"])

@@ -59,7 +59,7 @@ def train(cfg: ESRecipeConfig, run_dir=None, resume=False, progress=True, stop_a
         es = OpenAIES(policy, es_config(cfg))
         if run.resumed:
             es.load_state_dict(run.state["es"])
-        task_factory = make_env_factory(cfg.task, cfg.seed)
+        task_factory = make_env_factory(cfg.task, cfg.seed, obs=cfg.obs)  # the policy observes cfg.obs
         task = task_factory()
         backend = make_backend(cfg.backend, es, task_factory)  # None: the local vmapped population
         per_gen = cfg.es.population_size * cfg.es.episodes_per_member * int(getattr(task, "episode_steps", T_STEPS))

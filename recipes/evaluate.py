@@ -47,7 +47,7 @@ from configs.schema import (
 
 from torchrl_bldg.harness import ConfigError, as_dict, run_cli
 from torchrl_bldg.harness import load_config as _load_config
-from torchrl_bldg.harness.evaluation_run import check_pretrained, check_run_folder, resume
+from torchrl_bldg.harness.evaluation_run import check_pretrained, check_run_folder, obs_record, resume
 from torchrl_bldg.tracking import TrackingRun, load_policy
 from torchrl_bldg.tracking.registry import policy_source
 
@@ -59,8 +59,10 @@ def load_config(path: str | Path = DEFAULT_CONFIG, overrides=(), saved=None) -> 
 
 
 def load_policy_record(source: str, tracking_uri: str | None):
-    """``(policy, record)``: the policy (its action size checked) and where it comes from."""
-    return load_policy(source, tracking_uri=tracking_uri, action_dim=6), policy_source(source, tracking_uri)
+    """``(policy, record)``: the policy (its action size checked; it is evaluated in an env of its own
+    observation spec, ``policy.obs_spec``) and where it comes from."""
+    policy = load_policy(source, tracking_uri=tracking_uri, obs_dim=None, action_dim=6)
+    return policy, {**policy_source(source, tracking_uri), **obs_record(policy)}
 
 
 def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) -> dict[str, Any]:
@@ -70,7 +72,7 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) 
 
     from torchrl_bldg.data.dataset import BuildingDataset
     from torchrl_bldg.data.dr import evaluation_cases
-    from torchrl_bldg.envs import BuildingSim
+    from torchrl_bldg.envs import DEFAULT_OBS, BuildingSim
     from torchrl_bldg.evaluation.energyplus import PlantOptions
     from torchrl_bldg.evaluation.outputs import mark_folder, write_outputs, write_results_json
     from torchrl_bldg.evaluation.protocol import build_controllers, plan_with_rom, run_protocol
@@ -90,7 +92,12 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) 
         except (OSError, ValueError) as e:
             raise ConfigError(f"mpc.rom={rom_file}: {e}") from None
     check_pretrained(records, dataset)  # pretrained policies: trained on this building and ROM?
-    BuildingSim(len(cases), mode="eval", cases=cases, dataset=dataset)  # the days exist in the dataset
+    for obs in {DEFAULT_OBS} | {s.obs_spec for s in specs if s.kind == "policy"}:  # the days exist (for each obs)
+        try:
+            BuildingSim(len(cases), mode="eval", cases=cases, dataset=dataset, obs=obs)
+        except ValueError as e:  # a forecast's rows after a day, a zone history over the ROM's lags
+            who = [s.name for s in specs if s.kind == "policy" and s.obs_spec == obs] or ["the controllers"]
+            raise ConfigError(f"{', '.join(who)} (observation {obs.describe()}): {e}") from None
     plants, e = PLANT_CHOICES[cfg.plant], cfg.energyplus
     plant = (
         PlantOptions.for_dataset(dataset, e.lead_days, e.epw) if "energyplus" in plants else PlantOptions(e.lead_days)

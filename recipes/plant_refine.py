@@ -97,7 +97,8 @@ def run_rounds(cfg, out: Path, ds, done: list, first: int, step: str, tracker, p
     for r in range(first, cfg.rounds + 1):
         rdir, data = out / f"round{r}", out / f"round{r}" / "data"
         if step == "plant":
-            results = plant_days(load_policy(policy_uri, tracking_uri=t.tracking_uri, action_dim=6), cfg, ds, progress)
+            policy = load_policy(policy_uri, tracking_uri=t.tracking_uri, action_dim=6, obs_dim=None)  # its own obs
+            results = plant_days(policy, cfg, ds, progress)
             traces += [res.raw for res in results]
             cost = sum(res.totals["cost"] for res in results) / len(results)
             prov = {"round": r, "policy": policy_uri, "policy_plant_cost_train_days": cost}

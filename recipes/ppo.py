@@ -96,7 +96,7 @@ def train(cfg: PPORecipeConfig, run_dir=None, resume=False, progress=True, stop_
             weights = {"actor_critic": ac.state_dict(), "actor_critic_config": ac.config(), "source": source}
             return {**weights, "optimizer": optim.state_dict(), "env_rng": rng}
 
-        validation = make_validation(cfg.validation, make_env(cfg.task, cfg.seed))
+        validation = make_validation(cfg.validation, make_env(cfg.task, cfg.seed, obs=cfg.obs))
         info = {"num_parameters": ac.num_parameters(), "frames_per_batch": p.frames_per_batch, "init": source}
         tags = {"stage": "ppo", **info}  # the analysis finds the two-stage PPO child by its stage (Fig. 2)
         n_batches = -(-cfg.train.total_env_steps // p.frames_per_batch)

@@ -37,7 +37,7 @@ def make_collector(cfg: Any, ac):
 
     p, per = cfg.ppo, cfg.ppo.num_envs // cfg.ppo.num_workers
     factories = [
-        make_env_factory(cfg.task, cfg.seed + 1000 * w, per, stepping=True, physical_pieces=False)
+        make_env_factory(cfg.task, cfg.seed + 1000 * w, per, stepping=True, obs=cfg.obs, physical_pieces=False)
         for w in range(p.num_workers)
     ]
     # the PPO reward is -cost * reward_scale: TorchRL's transform, applied to each collected batch
@@ -70,9 +70,8 @@ def make_actor_critic(cfg: Any, checkpoint: dict | None = None):
         return make_ppo_actor_critic(
             pol, init_std=m.init_std, value_output_std=m.value_output_std, seed=cfg.seed
         ), f"es:{cfg.init_policy}"
-    return make_ppo_actor_critic(
-        None, init_std=m.init_std, hidden=tuple(m.hidden), value_output_std=m.value_output_std, seed=cfg.seed
-    ), "scratch"
+    kw = dict(init_std=m.init_std, hidden=tuple(m.hidden), value_output_std=m.value_output_std, seed=cfg.seed)
+    return make_ppo_actor_critic(None, obs=cfg.obs.spec(), **kw), "scratch"
 
 
 def make_loss(ac, p):

@@ -12,12 +12,13 @@ from typing import Any
 
 
 def make_env_factory(
-    task: Any, seed: int, batch_size: int = 1, stepping: bool = False, **kwargs: Any
+    task: Any, seed: int, batch_size: int = 1, stepping: bool = False, obs: Any = None, **kwargs: Any
 ) -> Callable[[], Any]:
     """Picklable zero-argument factory of the training task ``task`` (``TaskConfig``), one per
     process / Ray actor: the building simulation (``BuildingSim``: whole-day rollouts, what ES, DPC
-    and validation use), or with ``stepping`` the TorchRL env (``BuildingEnv``: PPO's collector);
-    ``kwargs`` go to it (e.g. ``physical_pieces=False``)."""
+    and validation use), or with ``stepping`` the TorchRL env (``BuildingEnv``: PPO's collector),
+    observing ``obs`` (the recipe's ``obs:`` section; None: the paper's); ``kwargs`` go to it (e.g.
+    ``physical_pieces=False``)."""
     if task.name == "tracking":
         from torchrl_bldg.es.tasks import TrackingTask
 
@@ -25,6 +26,7 @@ def make_env_factory(
     from torchrl_bldg.envs import BuildingEnv, BuildingSim
 
     kw: dict[str, Any] = {"mode": "train", "seed": int(seed), "init_noise_std": task.init_noise_std, **kwargs}
+    kw["obs"] = obs.spec() if hasattr(obs, "spec") else obs
     if task.rom_ensemble:  # one member per training episode ("dataset": the dataset's rom_ensemble.json)
         kw["rom_ensemble"] = task.rom_ensemble
     if task.dataset:
@@ -37,6 +39,11 @@ def make_env_factory(
 def make_env(task: Any, seed: int, batch_size: int = 1, **kwargs: Any):
     """The training task itself (see :func:`make_env_factory`)."""
     return make_env_factory(task, seed, batch_size, **kwargs)()
+
+
+def obs_spec(cfg: Any):
+    """The recipe's ``obs:`` section as the env's ``ObservationSpec``."""
+    return cfg.obs.spec()
 
 
 def make_backend(b: Any, es, task_factory):
@@ -65,10 +72,11 @@ def make_validation(v: Any, env):
 
 
 def load_init_policy(cfg: Any):
-    """``cfg.init_policy`` (any URI ``load_policy`` accepts; ``models:/`` in the run's store)."""
+    """``cfg.init_policy`` (any URI ``load_policy`` accepts; ``models:/`` in the run's store), which must read
+    the run's observation (``obs:``; an error naming both specs otherwise)."""
     from torchrl_bldg.tracking import load_policy
 
-    return load_policy(cfg.init_policy, tracking_uri=cfg.tracking.tracking_uri)
+    return load_policy(cfg.init_policy, tracking_uri=cfg.tracking.tracking_uri, obs_dim=obs_spec(cfg))
 
 
 def make_policy(cfg: Any, fresh: bool = False):
@@ -88,7 +96,13 @@ def make_policy(cfg: Any, fresh: bool = False):
         return policy
     p = cfg.policy
     policy = PolicyMLP(
-        out_dim=6, seed=int(cfg.seed), hidden=tuple(p.hidden), init=p.init, output_std=p.output_std, obs_norm=p.obs_norm
+        out_dim=6,
+        seed=int(cfg.seed),
+        hidden=tuple(p.hidden),
+        init=p.init,
+        output_std=p.output_std,
+        obs_norm=p.obs_norm,
+        obs=obs_spec(cfg) if cfg.task.name == "building" else None,
     )
     if p.init_action == "rule-based":  # start at the rule-based controller's mean action on the validation days
         import torch

@@ -1,6 +1,7 @@
 # DPC: the shared policy MLP trained by backpropagation through the differentiable ROM rollout
 # (recipes/dpc.py). From scratch by default; ES -> DPC (global then gradient local search):
 #   python recipes/dpc.py init_policy=models:/bldg-es@champion
+# What the policy observes (obs:, the paper's 108-vector by default): e.g. obs.zone_history=3 obs.forecast=perfect
 # The defaults of every key (and what it means): recipes/configs/schema.py DPCRecipeConfig and the library
 # sections it names (--help lists them all); below only what this recipe sets differently, and why.
 defaults:

@@ -2,6 +2,7 @@
 # command line: python recipes/es.py es.population_size=256 train.generations=300
 # Fine-tuning ablation (paper Fig. 2) as a sweep:
 #   python recipes/es.py -m init_policy=models:/bldg-es@champion es.lr=5e-6,1e-5,1e-6 'run_name=ft-lr${es.lr}'
+# What the policy observes (obs:, the paper's 108-vector by default): e.g. obs.zone_history=3 obs.forecast=perfect
 # The defaults of every key (and what it means): recipes/configs/schema.py ESRecipeConfig and the library
 # sections it names (--help lists them all); below only what this recipe sets differently, and why.
 defaults:

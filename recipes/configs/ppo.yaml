@@ -1,5 +1,6 @@
 # Stage 2: PPO on the default building (recipes/ppo.py), fine-tuning an ES policy or from scratch.
 # python recipes/ppo.py init_policy=models:/bldg-es@champion ppo.actor_lr=5e-6
+# What the policy observes (obs:, the paper's 108-vector by default): e.g. obs.zone_history=3 obs.forecast=perfect
 # The defaults of every key (and what it means): recipes/configs/schema.py PPORecipeConfig and the library
 # sections it names (--help lists them all); below only what this recipe sets differently, and why.
 defaults:

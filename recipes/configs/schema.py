@@ -19,7 +19,15 @@ from typing import Any, Optional
 from torchrl_bldg.control.forecast import FORECAST_MODES, ForecastNoise
 from torchrl_bldg.dpc import DPCConfig
 from torchrl_bldg.es import ESConfig
-from torchrl_bldg.harness import MlflowConfig, RecipeConfig, TrackingConfig, TrainConfig, load_config, register_schema
+from torchrl_bldg.harness import (
+    MlflowConfig,
+    ObservationConfig,
+    RecipeConfig,
+    TrackingConfig,
+    TrainConfig,
+    load_config,
+    register_schema,
+)
 from torchrl_bldg.modules import ModelConfig, PolicyConfig
 from torchrl_bldg.ppo import PPOConfig
 
@@ -84,6 +92,11 @@ def _building_only(cfg: Any, learner: str) -> None:
         raise ValueError(f"task.name={cfg.task.name!r}: {learner} trains on the building env only ('building')")
 
 
+def _obs_needs_building(cfg: Any) -> None:
+    if cfg.task.name != "building" and not cfg.obs.spec().is_default:
+        raise ValueError(f"obs: {cfg.obs.spec().describe()} is the building's observation; task.name={cfg.task.name!r}")
+
+
 # ============================================================================ recipes/es.py
 @dataclass
 class ESBackendConfig:
@@ -122,12 +135,17 @@ class ESRecipeConfig(RecipeConfig):
     # ES fine-tuning: models:/<name>@<alias>, runs:/<id>/policy, a policy folder or a checkpoint; null: from scratch
     init_policy: Optional[str] = None
     task: TaskConfig = field(default_factory=TaskConfig)
+    obs: ObservationConfig = field(default_factory=ObservationConfig)  # what the policy observes (a warm start's own)
     policy: PolicyConfig = field(default_factory=PolicyConfig)  # the shared MLP (torchrl_bldg/modules/policy.py)
     es: ESConfig = field(default_factory=ESConfig)  # OpenAI-ES (torchrl_bldg/es/core.py ESConfig)
     train: ESTrainConfig = field(default_factory=ESTrainConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
     backend: ESBackendConfig = field(default_factory=ESBackendConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _obs_needs_building(self)
 
 
 # ============================================================================ recipes/dpc.py
@@ -137,6 +155,7 @@ class DPCRecipeConfig(RecipeConfig):
     # scratch
     init_policy: Optional[str] = None
     task: TaskConfig = field(default_factory=TaskConfig)
+    obs: ObservationConfig = field(default_factory=ObservationConfig)  # what the policy observes (a warm start's own)
     policy: PolicyConfig = field(default_factory=PolicyConfig)  # the shared MLP (torchrl_bldg/modules/policy.py)
     dpc: DPCConfig = field(default_factory=DPCConfig)  # gradient steps through the ROM (torchrl_bldg/dpc DPCConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -167,6 +186,7 @@ class PPORecipeConfig(RecipeConfig):
     # null: from scratch
     init_policy: Optional[str] = None
     task: TaskConfig = field(default_factory=TaskConfig)
+    obs: ObservationConfig = field(default_factory=ObservationConfig)  # what the policy observes (a warm start's own)
     model: ModelConfig = field(default_factory=ModelConfig)  # PPOActorCritic (torchrl_bldg/modules/ppo.py)
     ppo: PPOConfig = field(default_factory=PPOConfig)  # torchrl_bldg.ppo.PPOConfig (the loop: recipes/ppo.py)
     train: PPOTrainConfig = field(default_factory=PPOTrainConfig)
@@ -264,6 +284,7 @@ class TwoStageConfig(RecipeConfig):
     # "Two-stage")
     local: str = "dpc"
     budget: Budget = field(default_factory=Budget)
+    obs: ObservationConfig = field(default_factory=ObservationConfig)  # what the policy observes, in both stages
     es: ESStage = field(default_factory=ESStage)
     ppo: PPOStage = field(default_factory=PPOStage)
     dpc: DPCStage = field(default_factory=DPCStage)
@@ -281,10 +302,13 @@ class TwoStageConfig(RecipeConfig):
 
 def stage_configs(cfg: TwoStageConfig, run_dir: Path) -> tuple[ESRecipeConfig, Any]:
     """The checked ES and local-stage configs: their recipes' YAML + the two-stage keys + overrides."""
-    t, v, loc, name = cfg.tracking, cfg.validation, cfg.local, cfg.run_name or "check"
+    t, v, loc, name, o = cfg.tracking, cfg.validation, cfg.local, cfg.run_name or "check", cfg.obs
     common = [
         f"seed={cfg.seed}",
         f"threads={cfg.threads}",
+        f"obs.zone_history={o.zone_history}",
+        f"obs.forecast={o.forecast}",
+        f"obs.forecast_seed={o.forecast_seed}",
         f"validation.days={json.dumps(v.days).replace(' ', '')}",
         f"validation.dr_seed={v.dr_seed}",
         f"tracking.enabled={str(t.enabled).lower()}",

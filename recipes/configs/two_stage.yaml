@@ -3,6 +3,7 @@
 # (recipes/ppo.py, the paper's). Default: <= 30 min for both stages together on a 2-core machine
 # (one torch thread). The paper's settings for a cluster: python recipes/two_stage.py preset=paper
 # (the config group recipes/configs/preset/paper.yaml).
+# What the policy observes (obs:, the paper's 108-vector by default): e.g. obs.zone_history=3 obs.forecast=perfect
 # The defaults of every key (and what it means): recipes/configs/schema.py TwoStageConfig (--help
 # lists them all); below only what this recipe sets differently, and why.
 defaults:

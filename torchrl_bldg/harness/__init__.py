@@ -7,7 +7,7 @@
   checkpoints, resume, stops, validation and the best policy); :mod:`.outcome` — how it ends
   (final policy, registration, summary, exit status).
 * :mod:`.sections` — the config sections every training recipe has (:class:`RecipeConfig`,
-  :class:`TrainConfig`, :class:`TrackingConfig`).
+  :class:`TrainConfig`, :class:`TrackingConfig`, :class:`ObservationConfig`).
 * :mod:`.policies` — the best policies of several runs as evaluation entries (command line);
   :mod:`.pretrained` — the shipped pretrained policies (list, register, refresh).
 * the bookkeeping of the recipes that run other recipes or evaluations, so their scripts stay the
@@ -19,7 +19,7 @@ from .cli import CliArgs, run_cli, training_main
 from .config import ConfigError, as_dict, compose_config, load_config, register_schema, sweep_jobs
 from .outcome import EXIT_SIGNAL
 from .run import RecipeRun
-from .sections import MlflowConfig, RecipeConfig, TrackingConfig, TrainConfig
+from .sections import MlflowConfig, ObservationConfig, RecipeConfig, TrackingConfig, TrainConfig
 
 __all__ = [
     "EXIT_SIGNAL",
@@ -28,6 +28,7 @@ __all__ = [
     "RecipeConfig",
     "RecipeRun",
     "MlflowConfig",
+    "ObservationConfig",
     "TrackingConfig",
     "TrainConfig",
     "as_dict",

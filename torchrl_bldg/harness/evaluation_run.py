@@ -1,6 +1,6 @@
 """The bookkeeping of ``recipes/evaluate.py``'s run folder: replacing one (``force``), resuming one
-(``--resume``: a finished evaluation is kept, a cut one runs again) and checking that a pretrained
-policy belongs to the evaluated building."""
+(``--resume``: a finished evaluation is kept, a cut one runs again), checking that a pretrained
+policy belongs to the evaluated building and recording the observation a policy reads."""
 
 from __future__ import annotations
 
@@ -24,6 +24,13 @@ def check_pretrained(records: dict[str, dict[str, Any]], dataset) -> None:
             pretrained_folder(source.removeprefix(PREFIX), dataset)
         except ValueError as e:
             raise ConfigError(f"controllers: {e}") from None
+
+
+def obs_record(policy: Any) -> dict[str, Any]:
+    """``{"obs": fields}`` of a policy that reads another observation than the paper's (its record in
+    controllers.json: the env it is evaluated in), else ``{}``."""
+    spec = getattr(policy, "obs_spec", None)
+    return {"obs": spec.as_dict()} if spec is not None and not spec.is_default else {}
 
 
 def check_run_folder(out: Path, force: bool) -> None:

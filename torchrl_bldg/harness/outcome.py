@@ -110,6 +110,8 @@ class RunOutcome:
                 raise RuntimeError(f"tracking went offline before registering ({tr.offline_reason})")
             protocol = self._validation.protocol_id() if self._validation is not None else None
             tags = {"seed": self.cfg.seed, **{k: v for k, v in self.meta.items() if isinstance(v, (str, int, float))}}
+            spec = getattr(self._policy, "obs_spec", None)  # the observation it reads, when not the paper's
+            tags |= {"obs_spec": spec.describe()} if spec is not None and not spec.is_default else {}
             return register_run(
                 tr.run_id,
                 tc.register_name,

@@ -145,9 +145,9 @@ def plan(
             done.append(finished_round(out, r, policy))
             continue
         step = next_step(rdir, r)
-        dpc_config(cfg, rdir, policy, step)  # a bad finetune key, or a resumed round's data gone
-        if step != "resume":  # the plant days or the fine-tuning start from it: a bad URI fails now
-            load_policy(policy, tracking_uri=cfg.tracking.tracking_uri, action_dim=6)
+        dcfg = dpc_config(cfg, rdir, policy, step)  # a bad finetune key, or a resumed round's data gone
+        if step != "resume":  # the plant days and the fine-tuning (its obs.*: the policy's) start from it
+            load_policy(policy, tracking_uri=cfg.tracking.tracking_uri, action_dim=6, obs_dim=dcfg.obs.spec())
         return done, r, step
     return done, None, None
 

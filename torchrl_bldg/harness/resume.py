@@ -9,6 +9,7 @@ from typing import Any
 
 import yaml
 
+from ..envs.layout import DEFAULT_OBS
 from ..tracking.run import flatten_dict
 from .config import ConfigError
 
@@ -21,9 +22,15 @@ def saved_config(folder: str | Path) -> dict[str, Any]:
     return yaml.safe_load(path.read_text()) or {}
 
 
+#: sections added to the training configs after runs were started: a saved config without one ran with these values
+ADDED_SECTIONS: dict[str, dict[str, Any]] = {"obs": DEFAULT_OBS.as_dict()}
+
+
 def frozen_change(old: Mapping[str, Any], new: Mapping[str, Any], mutable: Sequence[str]) -> tuple | None:
     """``(key, was, now)`` of the first dotted key (sorted) whose value differs between the saved
-    config ``old`` and the resumed ``new`` and that no prefix of ``mutable`` lets change; None if none."""
+    config ``old`` and the resumed ``new`` and that no prefix of ``mutable`` lets change; None if none.
+    A section of :data:`ADDED_SECTIONS` the saved config lacks counts as its values there."""
+    old = {**{k: v for k, v in ADDED_SECTIONS.items() if k in new}, **old}
     o, n = flatten_dict(old), flatten_dict(new)
     for key in sorted(set(o) | set(n)):
         if o.get(key) != n.get(key) and not key.startswith(tuple(mutable)):

@@ -1,9 +1,11 @@
-"""The config sections every training recipe has: the top keys, ``train:`` and ``tracking:``."""
+"""The config sections every training recipe has: the top keys, ``train:``, ``tracking:`` and ``obs:``."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Optional
+
+from ..envs.layout import DEFAULT_OBS, ObservationSpec
 
 
 @dataclass
@@ -73,3 +75,22 @@ class TrackingConfig(MlflowConfig):
     # moved to this run's best version when its validation cost is the best of the model's versions so far
     # (on the same validation protocol)
     register_alias: str = "champion"
+
+
+@dataclass
+class ObservationConfig:
+    """What the policy observes (``obs:``; torchrl_bldg/envs/layout.py ObservationSpec, docs/PROBLEM.md §3)."""
+
+    # 1: the zone temperatures T_t (the paper's); h > 1: also T_(t-1) … T_(t-h+1), at most the ROM's lags (shipped: 3)
+    zone_history: int = DEFAULT_OBS.zone_history
+    # none (the paper's) | perfect | noisy: the next 48 steps' T_out and building solar gain, as MPC-ROM forecasts them
+    forecast: str = DEFAULT_OBS.forecast
+    # the noisy forecast's error is drawn from (forecast_seed, month, day), as MPC's (mpc.forecast_seed); 0 unless noisy
+    forecast_seed: int = DEFAULT_OBS.forecast_seed
+
+    def __post_init__(self) -> None:
+        self.spec()  # checked by ObservationSpec (the one place)
+
+    def spec(self) -> ObservationSpec:
+        """The section as the env's :class:`~torchrl_bldg.envs.layout.ObservationSpec`."""
+        return ObservationSpec(self.zone_history, self.forecast, self.forecast_seed)
