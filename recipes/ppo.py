@@ -109,6 +109,8 @@ def train(cfg: PPORecipeConfig, run_dir=None, resume=False, progress=True, stop_
                 with torch.no_grad():
                     advantage(data)  # GAE(gamma, lambda) once, with the critic that saw the batch
                 t_collect = time.time() - t0
+                for group, lr in zip(optim.param_groups, p.lrs_at(it, n_batches)):  # ppo.lr_schedule
+                    group["lr"] = lr
                 # critic-only batches first: a warm-started actor would follow noisy advantages
                 stats = update(data, advantage, loss_fn, optim, p, warmup=it < p.value_warmup_batches)
                 if env is None:
@@ -119,6 +121,7 @@ def train(cfg: PPORecipeConfig, run_dir=None, resume=False, progress=True, stop_
                 m |= {f"train/{day}_{k}": float(data["next", k].double().sum(-1).mean()) for k in TERMS}
                 m |= {"ppo/entropy": ac.entropy(), "ppo/std_mean": float(ac.std().mean())}
                 m |= {"ppo/value_warmup": float(it < p.value_warmup_batches), "time/collect_s": t_collect}
+                m |= {"ppo/actor_lr": optim.param_groups[0]["lr"], "ppo/critic_lr": optim.param_groups[1]["lr"]}
                 run.log({**m, "time/batch_s": time.time() - t0})
         finally:
             collector.shutdown()

@@ -163,3 +163,25 @@ def test_config_errors_before_any_run_folder(tmp_path):
     # the parallelism ablation (paper Fig. 3) is a sweep over ppo.num_envs under one budget
     jobs = sweep_jobs(["ppo.num_envs=1,8,64,512", "train.total_env_steps=2000000"])
     assert [j[0] for j in jobs] == [f"ppo.num_envs={n}" for n in (1, 8, 64, 512)]
+
+
+def test_lr_schedule_decays_both_learning_rates_batch_by_batch(tmp_path):
+    s = ppo_recipe.train(
+        tiny_cfg(tmp_path, "run_name=lin", "ppo.lr_schedule=linear", "ppo.lr_final=0.5", "ppo.critic_lr=2e-3"),
+        progress=False,
+    )
+    assert s["stopped"] == "completed" and s["batches"] == 6
+    rows = [json.loads(line)["metrics"] for line in (tmp_path / "lin" / "tracking" / "metrics.jsonl").open()]
+    actor = [r["ppo/actor_lr"] for r in rows if "ppo/actor_lr" in r]
+    critic = [r["ppo/critic_lr"] for r in rows if "ppo/critic_lr" in r]
+    # from the configured rate at the first batch to half of it at the sixth, in five equal steps
+    assert actor == pytest.approx([1e-3 * (1 - 0.1 * k) for k in range(6)])
+    assert critic == pytest.approx([2e-3 * (1 - 0.1 * k) for k in range(6)])
+    cos = ppo_recipe.load_config(ppo_recipe.DEFAULT_CONFIG, ["ppo.lr_schedule=cosine"]).ppo
+    assert cos.lrs_at(0, 11)[0] == pytest.approx(5e-5) and cos.lrs_at(10, 11)[0] == pytest.approx(5e-6)
+    assert cos.lrs_at(5, 11)[0] == pytest.approx(0.55 * 5e-5)  # the cosine's midpoint is the mean
+    with pytest.raises(ConfigError, match="lr_schedule='exp'"):
+        ppo_recipe.train(tiny_cfg(tmp_path, "run_name=bad", "ppo.lr_schedule=exp"), progress=False)
+    with pytest.raises(ConfigError, match="lr_final=0"):
+        ppo_recipe.train(tiny_cfg(tmp_path, "run_name=bad", "ppo.lr_final=0"), progress=False)
+    assert not (tmp_path / "bad").exists()

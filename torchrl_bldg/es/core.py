@@ -46,6 +46,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from ..modules.policy import PolicyMLP, check_obs_spec
+from ..modules.schedules import SCHEDULES, scheduled
 from .noise import NoiseLayout, cases_generator, pair_seeds
 from .optim import TensorDictAdam, TensorDictSGD
 from .population import (
@@ -151,21 +152,7 @@ class ESConfig:
         return scheduled(self.sigma, self.sigma_schedule, self.sigma_final, generation, self.schedule_generations)
 
 
-SCHEDULES = ("constant", "linear", "cosine")
 SHAPINGS = ("centered_rank", "pair_rank", "none")
-
-
-def scheduled(start: float, schedule: str, final: float, generation: int, span: int) -> float:
-    """``start`` decayed to ``final · start`` over ``span`` generations (then held)."""
-    if schedule == "constant":
-        return float(start)
-    if span < 1:
-        raise ValueError(f"a {schedule!r} schedule needs schedule_generations >= 1 (the generations it spans)")
-    frac = min(max(generation, 0) / span, 1.0)
-    end = start * final
-    if schedule == "linear":
-        return float(start + (end - start) * frac)
-    return float(end + (start - end) * 0.5 * (1.0 + math.cos(math.pi * frac)))
 
 
 @dataclass

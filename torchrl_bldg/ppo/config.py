@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..modules.schedules import SCHEDULES, scheduled
+
 
 @dataclass
 class PPOConfig:
@@ -23,6 +25,10 @@ class PPOConfig:
     # days, 3e-4 diverged (KL 2.6)
     actor_lr: float = 5e-5
     critic_lr: float = 1e-3  # critic Adam step size
+    # constant | linear | cosine: both learning rates decay from their value at the first batch to lr_final x it at
+    # the last (CleanRL's anneal_lr is linear to 0); a function of the batch index only, so a resume keeps it
+    lr_schedule: str = "constant"
+    lr_final: float = 0.1  # the schedule's end lr as a fraction of actor_lr / critic_lr, in (0, 1]
     adam_eps: float = 1e-5  # Adam epsilon of both optimizers
     max_grad_norm: float = 0.5  # per network; 0 disables clipping
     entropy_coeff: float = 0.0  # weight of the entropy bonus in the loss
@@ -50,9 +56,20 @@ class PPOConfig:
         for k in ("max_grad_norm", "entropy_coeff", "critic_coeff", "value_warmup_batches"):
             if not 0 <= getattr(self, k) < math.inf:
                 raise ValueError(f"{k}={getattr(self, k)}: must be a finite number >= 0")
+        if self.lr_schedule not in SCHEDULES:
+            raise ValueError(f"lr_schedule={self.lr_schedule!r}: use one of {', '.join(SCHEDULES)}")
+        if not 0 < self.lr_final <= 1:
+            raise ValueError(f"lr_final={self.lr_final}: must be in (0, 1] (a fraction of actor_lr / critic_lr)")
         if self.loss_critic_type not in ("l2", "smooth_l1", "l1"):
             raise ValueError(f"loss_critic_type={self.loss_critic_type!r}: use l2, smooth_l1 or l1")
 
     @property
     def frames_per_batch(self) -> int:
         return self.num_envs * self.steps_per_env
+
+    def lrs_at(self, batch: int, n_batches: int) -> tuple[float, float]:
+        """``(actor lr, critic lr)`` of the 0-based ``batch`` of a run of ``n_batches``."""
+        span = max(1, n_batches - 1)
+        return tuple(
+            scheduled(lr, self.lr_schedule, self.lr_final, batch, span) for lr in (self.actor_lr, self.critic_lr)
+        )
