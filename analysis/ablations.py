@@ -1,10 +1,12 @@
-"""What moves ES and PPO: one-knob variants of each stage, trained, evaluated on the test protocol, tabled.
+"""What moves ES, PPO and DPC, and what a forecast is worth: one-knob variants of each stage, trained,
+evaluated on the test protocol, tabled.
 
 Usage::
 
     python -m analysis.ablations train --seeds 0 [--variants paper,pair-rank] [--budget 1] [--jobs 2]
     python -m analysis.ablations train --stage ppo --seeds 0 --budget 0.5 --jobs 2
-    python -m analysis.ablations evaluate        # the test protocol on the ROM: every trained variant + MPC-ROM
+    python -m analysis.ablations train --stage dpc --variants default,forecast-perfect --seeds 0
+    python -m analysis.ablations evaluate        # the test protocol on the ROM: every trained variant + the planners
     python -m analysis.ablations table           # analysis/ablations.json and ablations.md (the report's section)
 
 An ES variant is the ES stage of ``make reproduce`` (``recipes/es.py``: population 128, 2 days per
@@ -13,16 +15,22 @@ env steps per generation (population, days per member) gets the generations that
 of the budget. A PPO variant is the PPO stage (``recipes/ppo.py``, 5.6 M frames = 1×, its 840 s
 wall-time cap, doubled here so that runs sharing the cores still compare at equal frames) with
 the overrides of :data:`PPO_VARIANTS`, warm-started from the ES row
-:data:`PPO_PARENT` of the same seed and budget 1 (its ``policy_best``). The ES rows pin
+:data:`PPO_PARENT` of the same seed and budget 1 (its ``policy_best``); a DPC variant likewise
+(``recipes/dpc.py``, 400 steps = 1×, make reproduce's 900 s cap doubled). The observation variants
+:data:`OBS_VARIANTS` (zone history, forecast) are rows of every stage: the ES row is the shipped
+defaults plus the observation, and its PPO and DPC rows start from that ES row. The ES rows pin
 :data:`ES_BASELINE` (the settings before this study), so the ``paper`` row stays what it was. A run is
 ``<out>/<stage>/<variant>-b<budget>-s<seed>/``; a finished one is kept, a cut one is resumed.
 
-``evaluate`` runs ``recipes/evaluate.py plant=rom`` on the Table III cases: MPC-ROM once, then every
+``evaluate`` runs ``recipes/evaluate.py plant=rom`` on the Table III cases: the planners of
+:data:`REFERENCE` once (MPC-ROM, MPC-ROM with the noisy forecast, MPC-ROM-OF), then every
 trained run's best-validated policy in one run, and each ratio is paired by case; the interval is
 :func:`analysis.stats.stratified_bootstrap_ci` (seeds and cases; one seed: cases only). ``table``
 also reads each ES run's mean gradient signal-to-noise (``es/snr``,
 :func:`torchrl_bldg.es.core.pair_spread`) from its metrics file, and marks rows with fewer than
-three seeds as one-seed screens.
+three seeds as one-seed screens. ``table`` keeps the rows of the committed table whose runs are not
+under ``--out`` (trained on another machine; refused when MPC-ROM's cost moved), so a new row does
+not need the whole study retrained (``--fresh``: only the runs under ``--out``).
 """
 
 from __future__ import annotations
@@ -43,7 +51,7 @@ from torchrl_bldg.cli import run_main
 from torchrl_bldg.data.dataset import ASSETS_DIR, DEFAULT_SITE, file_sha256
 
 from .sources import EvalRun, daily_costs, seed_name
-from .stats import _case_matrix, goal_verdict, stratified_bootstrap_ci
+from .stats import _case_matrix, stratified_bootstrap_ci
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "outputs" / "ablations"
@@ -103,11 +111,36 @@ PPO_VARIANTS: dict[str, tuple[list[str], str]] = {
     "entropy-1e-3": (["ppo.entropy_coeff=0.001"], "entropy coefficient 1e-3"),
     "minibatch-512": (["ppo.minibatch_size=512", "ppo.epochs=2"], "minibatches of 512, 2 epochs"),
     "reward-scale-1e-3": (["ppo.reward_scale=0.001"], "reward scale 1e-3"),
+    "lr-cosine": (["ppo.lr_schedule=cosine"], "both learning rates cosine-decayed to 0.1× over the run"),
 }
-STAGES = {"es": ES_VARIANTS, "ppo": PPO_VARIANTS}
-#: the ES row whose policy (budget 1, same seed) every PPO variant fine-tunes: the shipped ES defaults
+#: the ES row whose policy (budget 1, same seed) every PPO and DPC variant fine-tunes: the shipped ES defaults
 PPO_PARENT = "init-rb+obs-norm"
+#: what the policy observes beyond the paper's 108-vector (envs/layout.py ObservationSpec): variant ->
+#: (overrides, what it adds). Each is an ES row (the shipped ES defaults plus it) and a PPO and a DPC row
+#: warm-started from that ES row, so the value of information is measured learner by learner
+OBS_VARIANTS: dict[str, tuple[list[str], str]] = {
+    "zh-3": (["obs.zone_history=3"], "the zone temperatures of the last 3 steps (the ROM's order) in the observation"),
+    "forecast-perfect": (
+        ["obs.forecast=perfect"],
+        "the next 48 steps' T_out and solar gain, exact, in the observation",
+    ),
+    "forecast-noisy": (
+        ["obs.forecast=noisy"],
+        "the next 48 steps' T_out and solar gain with MPC's noisy-forecast error, in the observation",
+    ),
+}
+_SHIPPED_ES = ES_VARIANTS[PPO_PARENT][0]
+ES_VARIANTS.update({v: ([*_SHIPPED_ES, *ov], f"`{PPO_PARENT}` with {w}") for v, (ov, w) in OBS_VARIANTS.items()})
+PPO_VARIANTS.update({v: (ov, f"{w}, from the ES row `{v}`") for v, (ov, w) in OBS_VARIANTS.items()})
+#: variant -> (recipes/dpc.py overrides, what it changes): ES -> DPC as make reproduce runs it
+DPC_VARIANTS: dict[str, tuple[list[str], str]] = {
+    "default": ([], "ES -> DPC as make reproduce runs it: 400 steps of 128 days, full 288-step BPTT"),
+    **{v: (ov, f"{w}, from the ES row `{v}`") for v, (ov, w) in OBS_VARIANTS.items()},
+}
+STAGES = {"es": ES_VARIANTS, "ppo": PPO_VARIANTS, "dpc": DPC_VARIANTS}
 PPO_FRAMES, PPO_WALL_S = 5_600_000, 840
+#: make reproduce's DPC stage: its wall-time cap (doubled here, as PPO's, so rows compare at equal steps)
+DPC_WALL_S = 900
 
 
 def _override(overrides: list[str], key: str, default: int) -> int:
@@ -132,9 +165,14 @@ def overrides(stage: str, variant: str) -> list[str]:
     return [f"{k}={v}" for k, v in merged.items()]
 
 
-def ppo_parent(out: Path, seed: int) -> Path:
-    """The ES policy a PPO variant of ``seed`` starts from."""
-    return out / "es" / run_name(PPO_PARENT, 1.0, seed) / "policy_best"
+def parent_variant(variant: str) -> str:
+    """The ES row a PPO or DPC variant starts from: its own observation's, else the shipped defaults'."""
+    return variant if variant in OBS_VARIANTS else PPO_PARENT
+
+
+def ppo_parent(out: Path, seed: int, variant: str = "default") -> Path:
+    """The ES policy a PPO or DPC variant of ``seed`` starts from."""
+    return out / "es" / run_name(parent_variant(variant), 1.0, seed) / "policy_best"
 
 
 def run_name(variant: str, budget: float, seed: int) -> str:
@@ -158,7 +196,16 @@ def train_command(variant: str, budget: float, seed: int, out: Path, stage: str 
             f"train.generations={generations(variant, budget)}",
             *overrides(stage, variant),
         ]
-    parent = ppo_parent(out, seed)
+    parent = ppo_parent(out, seed, variant)
+    if stage == "dpc":
+        return [
+            "recipes/dpc.py",
+            *common,
+            f"init_policy={parent}",
+            f"dpc.steps={round(budget * 400)}",
+            f"train.max_wall_time_s={2 * budget * DPC_WALL_S:g}",  # twice the stage's cap: rows compare at equal steps
+            *overrides(stage, variant),
+        ]
     return [
         "recipes/ppo.py",
         *common,
@@ -181,14 +228,15 @@ def train_one(stage: str, variant: str, budget: float, seed: int, out: Path) -> 
     if _finished(run):
         return f"{run}: finished, kept"
     cmd = [sys.executable, *train_command(variant, budget, seed, out, stage)]
-    parent = ppo_parent(out, seed)
-    if stage == "ppo" and not parent.is_dir():
+    parent = ppo_parent(out, seed, variant)
+    if stage != "es" and not parent.is_dir():
         raise FileNotFoundError(
-            f"{run.name}: its ES parent {parent} is not trained (train --variants {PPO_PARENT} --seeds {seed})"
+            f"{run.name}: its ES parent {parent} is not trained "
+            f"(train --variants {parent_variant(variant)} --seeds {seed})"
         )
     if (run / "config.yaml").is_file():
         cmd = [sys.executable, f"recipes/{stage}.py", "--no-progress", "--resume", str(run)]
-    log = out / "logs" / f"{run.name}.log"
+    log = out / "logs" / f"{stage}-{run.name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     with log.open("a") as fh:
@@ -232,14 +280,30 @@ def _evaluate_command(out: Path, name: str, entries: list[str], days: list[list[
     ]
 
 
-def evaluate(out: Path, days: list[list[int]] = DAYS) -> Path:
-    """MPC-ROM on the test cases once (``<out>/reference``), then every finished run's ``policy_best``
-    in one ``recipes/evaluate.py plant=rom`` run (``<out>/eval``, rerun whenever called: seconds)."""
+#: the planners on the same cases (``<out>/reference``): MPC-ROM (the ratios' denominator) with the perfect
+#: forecast, with MPC's noisy one, and the offset-free MPC-ROM-OF, so the value-of-information table
+#: holds the learners beside the planner with the same information
+REFERENCE = {"mpc-rom": "MPC-ROM", "mpc-rom-noisy": "MPC-ROM (noisy)", "mpc-rom-of": "MPC-ROM-OF"}
+
+
+def _reference_done(folder: Path, planners: list[str]) -> bool:
+    try:
+        return {REFERENCE[p] for p in planners} <= set(EvalRun.load(folder).table_iii["controller"])
+    except (OSError, ValueError):
+        return False
+
+
+def evaluate(out: Path, days: list[list[int]] = DAYS, planners: list[str] = list(REFERENCE)) -> Path:
+    """The planners of :data:`REFERENCE` on the test cases once (``<out>/reference``), then every finished
+    run's ``policy_best`` in one ``recipes/evaluate.py plant=rom`` run (``<out>/eval``, rerun whenever
+    called: seconds)."""
     runs = trained_runs(out)
     if not runs:
         raise FileNotFoundError(f"{out}/es: no finished ablation run (python -m analysis.ablations train first)")
-    if not (out / "reference" / "results.json").is_file():
-        subprocess.run(_evaluate_command(out, "reference", ["mpc-rom"], days), cwd=ROOT, check=True)
+    if "mpc-rom" not in planners:
+        raise ValueError(f"planners={planners}: MPC-ROM is the ratios' denominator, it must be among them")
+    if not _reference_done(out / "reference", planners):
+        subprocess.run(_evaluate_command(out, "reference", planners, days), cwd=ROOT, check=True)
     entries = [f"{entry(r)}={r['dir'] / 'policy_best'}" for r in runs]
     subprocess.run(_evaluate_command(out, "eval", entries, days), cwd=ROOT, check=True)
     return out / "eval"
@@ -258,8 +322,10 @@ def mean_snr(run: Path) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-def table(out: Path) -> dict[str, Any]:
-    """Ratios to MPC-ROM of every (stage, variant, budget) over its seeds, paired by case."""
+def table(out: Path, previous: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Ratios to MPC-ROM of every (stage, variant, budget) over its seeds, paired by case, and of the
+    other planners of :data:`REFERENCE`; a row of ``previous`` (the committed table) whose runs are not
+    under ``out`` is kept (see :func:`merge`)."""
     runs = trained_runs(out)
     ev, ref = EvalRun.load(out / "eval"), EvalRun.load(out / "reference")
     if ev.cases != ref.cases:
@@ -298,7 +364,17 @@ def table(out: Path) -> dict[str, Any]:
             ratio, ci = stratified_bootstrap_ci(mm[:-1], mm[-1])
             row["ratio_to_mpc_rom"][key], row["ci95"][key] = ratio, list(ci)
         stages[stage].append(row)
-    return {
+    planners = {}
+    for name in REFERENCE.values():
+        if name == "MPC-ROM" or name not in names:
+            continue
+        planners[name] = {"ratio_to_mpc_rom": {}, "ci95": {}}
+        for key, flag in DAY_TYPES:
+            mm = _case_matrix(d[d["has_dr"] == flag], [name, "MPC-ROM"], name)
+            ratio, ci = stratified_bootstrap_ci(mm[:-1], mm[-1])
+            planners[name]["ratio_to_mpc_rom"][key], planners[name]["ci95"][key] = ratio, list(ci)
+    ref_cost = {k: float(d[(d["controller"] == "MPC-ROM") & (d["has_dr"] == f)]["cost"].mean()) for k, f in DAY_TYPES}
+    res = {
         "protocol": {
             "plant": "rom",
             "days": sorted({(c["month"], c["day"]) for c in ev.cases}),
@@ -312,8 +388,41 @@ def table(out: Path) -> dict[str, Any]:
         "evaluation": {"policies": _shown(out / "eval"), "reference": _shown(out / "reference")},
         # every run trained and was evaluated on the shipped dataset's ROM
         "rom": {"file": _shown(SHIPPED_ROM), "sha256": file_sha256(SHIPPED_ROM)},
+        # MPC-ROM's mean daily cost on the cases: a kept row's denominator must be this one
+        "reference_cost": ref_cost,
+        "planners": planners,
         "stages": stages,
+        "kept": [],  # rows of the previous table kept because their runs are not here (merge)
     }
+    return merge(res, previous) if previous else res
+
+
+def merge(res: dict[str, Any], previous: dict[str, Any]) -> dict[str, Any]:
+    """``res`` plus every row of ``previous`` that ``res`` does not recompute over at least its seeds
+    (runs trained on another machine: only their table is committed); the kept rows are listed in
+    ``res["kept"]``. Refused when the two tables ran different protocols or ROMs, or when MPC-ROM's
+    daily cost moved by more than 0.1 % (the kept ratios would then not be over the same denominator)."""
+    for key in ("protocol", "rom"):
+        if json.loads(json.dumps(previous.get(key))) != json.loads(json.dumps(res[key])):  # as the JSON holds them
+            raise ValueError(f"the previous table's {key} {previous.get(key)} is not this one's {res[key]}: not merged")
+    old_cost = previous.get("reference_cost") or res["reference_cost"]
+    for k, c in res["reference_cost"].items():
+        if abs(c / old_cost[k] - 1) > 1e-3:
+            raise ValueError(
+                f"MPC-ROM's {k} cost moved from {old_cost[k]:.3f} to {c:.3f}: the kept rows would not pair"
+            )
+    kept = []
+    for stage, rows in previous.get("stages", {}).items():
+        new = {(r["variant"], r["budget"]): r for r in res["stages"].setdefault(stage, [])}
+        for r in rows:
+            mine = new.get((r["variant"], r["budget"]))
+            if mine is None or not set(r["seeds"]) <= set(mine["seeds"]):
+                new[(r["variant"], r["budget"])] = r
+                kept.append(f"{stage} {r['variant']} {r['budget']:g}x")
+        order = {v: i for i, v in enumerate(STAGES[stage])}
+        res["stages"][stage] = sorted(new.values(), key=lambda r: (order.get(r["variant"], len(order)), r["budget"]))
+    res["kept"] = kept
+    return res
 
 
 def _shown(path: Path) -> str:
@@ -342,115 +451,6 @@ def _mean(xs: list[float | None]) -> float | None:
     return float(np.mean(xs)) if xs else None
 
 
-def md_table(rows: list[dict[str, Any]], snr: bool) -> str:
-    """The rows of one stage's table (ES: with the mean SNR; PPO: where its best policy was saved)."""
-    last = " mean SNR |" if snr else " best policy at (M frames, per seed) |"
-    head = "| variant | what | budget | seeds | DR / MPC-ROM | non-DR / MPC-ROM |" + last
-    lines = [head, "|---" * 7 + "|"]
-    for r in rows:
-        cells = []
-        for key, _ in DAY_TYPES:
-            lo, hi = r["ci95"][key]
-            cells.append(f"{r['ratio_to_mpc_rom'][key]:.3f}× [{lo:.3f}–{hi:.3f}]")
-        seeds = ",".join(map(str, r["seeds"])) + (" (screen)" if r["screen"] else "")
-        line = f"| `{r['variant']}` | {r['what']} | {r['budget']:g}× | {seeds} | {cells[0]} | {cells[1]} |"
-        if snr:
-            line += " – |" if r["snr"] is None else f" {r['snr']:.3f} |"
-        else:
-            at = r.get("best_at_env_steps") or []
-            line += " " + ", ".join("–" if b is None else f"{b / 1e6:.2f}" for b in at) + " |"
-        lines.append(line)
-    return "\n".join(lines)
-
-
-#: what issue-sized parts of the study these tables do not hold yet (said under them, not hidden)
-NOT_MEASURED = {
-    "es": "a zone-temperature history in the observation (`obs.zone_history`), the 48-step weather forecast "
-    "(`obs.forecast`) and the 4× rows beyond one-seed screens of `paper` and `init-rb+obs-norm`",
-    "ppo": "a learning-rate schedule, the zone history and the forecast in the observation, the 1× row beyond a "
-    "one-seed screen, and 4×",
-}
-#: the paper's ratios to MPC-ROM (Table III) that each stage's rows are held against
-PAPER = {"es": {"dr": 1.37, "non_dr": 1.13}, "ppo": {"dr": 1.19, "non_dr": 1.08}}
-DAY_WORD = {"dr": "DR", "non_dr": "non-DR"}
-
-
-def findings(res: dict[str, Any], stage: str) -> list[str]:
-    """Measured sentences: the best row with three seeds against the paper's ratio, and PPO against its parent."""
-    rows = [r for r in res["stages"][stage] if not r["screen"]]
-    if not rows:
-        return [f"- No {stage.upper()} row has three seeds yet: the screens decide nothing."]
-    best = min(rows, key=lambda r: sum(r["ratio_to_mpc_rom"].values()))
-    out = []
-    for key, _ in DAY_TYPES:
-        r, (lo, hi) = best["ratio_to_mpc_rom"][key], best["ci95"][key]
-        goal = PAPER[stage][key]
-        v = goal_verdict((lo, hi), upper=goal)
-        gap = {
-            "met": "",
-            "not met": f": even the interval's lower end is {lo - goal:.3f} above it",
-            "undecided": f": the interval's upper end is {hi - goal:.3f} above it",
-        }[v]
-        out.append(
-            f"- Best {stage.upper()} row over three seeds, `{best['variant']}` ({best['budget']:g}×), {DAY_WORD[key]}: "
-            f"{r:.3f}× [{lo:.3f}–{hi:.3f}] against the paper's {goal}×: **{v}**{gap}."
-        )
-    if stage == "ppo":
-        parent = next(
-            (r for r in res["stages"]["es"] if r["variant"] == res["base"]["ppo"]["parent"] and r["budget"] == 1), None
-        )
-        if parent is not None:
-            for key, _ in DAY_TYPES:
-                ahead = best["ci95"][key][1] < parent["ci95"][key][0]
-                out.append(
-                    f"- {DAY_WORD[key]}: `{best['variant']}` {best['ratio_to_mpc_rom'][key]:.3f}× against its ES "
-                    f"parent's {parent['ratio_to_mpc_rom'][key]:.3f}×: "
-                    + ("ahead (the intervals do not overlap)." if ahead else "not shown ahead (the intervals overlap).")
-                )
-    return out
-
-
-def md_section(res: dict[str, Any]) -> list[str]:
-    """The report's "What moves ES" and "What moves PPO" sections from ``ablations.json``."""
-    b = res["base"]["es"]
-    L = [
-        "## What moves ES",
-        "",
-        "Generated by `python -m analysis.ablations table` from `analysis/ablations.json`. Each row is the ES "
-        f"stage of `make reproduce` (population {b['population']}, {b['episodes_per_member']} days per member, "
-        f"{b['generations']} generations = 1×) with the row's change, at equal env steps; its best-validated policy "
-        "runs the Table III test cases on the ROM, over MPC-ROM on the same cases (paired by case; 95 % "
-        "stratified-bootstrap interval over seeds and cases, over the cases alone for a one-seed screen). "
-        "Mean SNR: the fitness spread between the two members of an antithetic pair (same days) over the spread "
-        "of the pair means (different days), averaged over the generations. Each row's command is in the JSON "
-        "(`stages.<stage>[].command`); `python -m analysis.ablations train --variants <v> --seeds 0,1,2` reruns one.",
-        "",
-        md_table(res["stages"]["es"], snr=True) if res["stages"]["es"] else "Not measured yet.",
-        "",
-        *findings(res, "es"),
-        f"- Not measured here yet: {NOT_MEASURED['es']}.",
-        "",
-    ]
-    if res["stages"].get("ppo"):
-        p = res["base"]["ppo"]
-        L += [
-            "## What moves PPO",
-            "",
-            f"The PPO stage ({p['frames'] / 1e6:g} M frames = 1×; its {p['max_wall_time_s']} s cap × the budget "
-            "doubled, so rows compare at equal frames) "
-            f"warm-started from the policy of the ES row `{p['parent']}` (same seed, 1×), with one change; "
-            "the same protocol. Its best-validated policy is the one registered; the last column says after how "
-            "many of the run's frames it was saved (0.00: the ES parent itself, PPO never validated better).",
-            "",
-            md_table(res["stages"]["ppo"], snr=False),
-            "",
-            *findings(res, "ppo"),
-            f"- Not measured here yet: {NOT_MEASURED['ppo']}.",
-            "",
-        ]
-    return L
-
-
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="python -m analysis.ablations", description=__doc__.split("\n\n")[0])
     ap.add_argument("command", choices=("train", "evaluate", "table"))
@@ -463,6 +463,16 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON, help="the table (default analysis/ablations.json)")
     ap.add_argument(
         "--days", default=None, help="evaluate: test days as JSON, e.g. [[8,1]] (default: Table III's ten August days)"
+    )
+    ap.add_argument(
+        "--planners",
+        default=",".join(REFERENCE),
+        help=f"evaluate: the planners run once on the cases (default {','.join(REFERENCE)}; mpc-rom is required)",
+    )
+    ap.add_argument(
+        "--fresh",
+        action="store_true",
+        help="table: only the runs under --out (default: also keep the rows of --json whose runs are not there)",
     )
     a = ap.parse_args(argv)
     known = STAGES[a.stage]
@@ -482,10 +492,16 @@ def main(argv: list[str]) -> int:
             for msg in pool.map(lambda j: train_one(a.stage, *j, a.out), jobs):
                 print(msg, flush=True)
     elif a.command == "evaluate":
-        print(evaluate(a.out, json.loads(a.days) if a.days else DAYS))
+        planners = [p for p in a.planners.split(",") if p]
+        bad = sorted(set(planners) - set(REFERENCE))
+        if bad:
+            raise ValueError(f"--planners: unknown {bad}; known: {', '.join(REFERENCE)}")
+        print(evaluate(a.out, json.loads(a.days) if a.days else DAYS, planners))
     else:
-        res = table(a.out)
+        res = table(a.out, json.loads(a.json.read_text()) if a.json.is_file() and not a.fresh else None)
         a.json.write_text(json.dumps(res, indent=1, ensure_ascii=False) + "\n")
+        from .ablations_report import md_section  # the report renders this module's table
+
         md = "\n".join(md_section(res))
         a.json.with_suffix(".md").write_text(md)
         print(md)
