@@ -24,7 +24,10 @@ defaults plus the observation, and its PPO and DPC rows start from that ES row. 
 
 ``evaluate`` runs ``recipes/evaluate.py plant=rom`` on the Table III cases: the planners of
 :data:`REFERENCE` once (MPC-ROM, MPC-ROM with the noisy forecast, MPC-ROM-OF), then every
-trained run's best-validated policy in one run, and each ratio is paired by case; the interval is
+trained run's best-validated policy in one run, and each ratio is paired by case. The value of
+information (the forecast rows with each learner's no-forecast row and the planners) is evaluated
+the same way on the test days but the dataset's last one (``<out>/voi-*``: a forecast observation
+needs the 48 rows after a day); the interval is
 :func:`analysis.stats.stratified_bootstrap_ci` (seeds and cases; one seed: cases only). ``table``
 also reads each ES run's mean gradient signal-to-noise (``es/snr``,
 :func:`torchrl_bldg.es.core.pair_spread`) from its metrics file, and marks rows with fewer than
@@ -293,19 +296,42 @@ def _reference_done(folder: Path, planners: list[str]) -> bool:
         return False
 
 
+#: the forecast variants: their policies need the 48 rows after a test day, which the shipped dataset
+#: lacks after its last day, so they are evaluated on the value-of-information cases only
+FORECAST_VARIANTS = ("forecast-perfect", "forecast-noisy")
+#: the dataset's last day (no rows after it for a forecast; MPC truncates its horizon at midnight)
+LAST_DATA_DAY = (8, 10)
+
+
+def in_voi(r: dict[str, Any]) -> bool:
+    """A run of the value-of-information study: a learner's no-forecast row or a forecast row, at 1×."""
+    none = {"es": PPO_PARENT, "ppo": "default", "dpc": "default"}[r["stage"]]
+    return r["budget"] == 1 and r["variant"] in (none, *FORECAST_VARIANTS)
+
+
+def voi_days(days: list[list[int]]) -> list[list[int]]:
+    """The value-of-information cases: ``days`` without the dataset's last day."""
+    return [d for d in days if tuple(d) != LAST_DATA_DAY]
+
+
 def evaluate(out: Path, days: list[list[int]] = DAYS, planners: list[str] = list(REFERENCE)) -> Path:
     """The planners of :data:`REFERENCE` on the test cases once (``<out>/reference``), then every finished
-    run's ``policy_best`` in one ``recipes/evaluate.py plant=rom`` run (``<out>/eval``, rerun whenever
-    called: seconds)."""
+    run's ``policy_best`` but the forecast variants' in one ``recipes/evaluate.py plant=rom`` run
+    (``<out>/eval``, rerun whenever called: seconds); then the value of information the same way on
+    :func:`voi_days` (``<out>/voi-reference``, ``<out>/voi``: the no-forecast and forecast rows)."""
     runs = trained_runs(out)
     if not runs:
         raise FileNotFoundError(f"{out}/es: no finished ablation run (python -m analysis.ablations train first)")
     if "mpc-rom" not in planners:
         raise ValueError(f"planners={planners}: MPC-ROM is the ratios' denominator, it must be among them")
-    if not _reference_done(out / "reference", planners):
-        subprocess.run(_evaluate_command(out, "reference", planners, days), cwd=ROOT, check=True)
-    entries = [f"{entry(r)}={r['dir'] / 'policy_best'}" for r in runs]
-    subprocess.run(_evaluate_command(out, "eval", entries, days), cwd=ROOT, check=True)
+    studies = [("", [r for r in runs if r["variant"] not in FORECAST_VARIANTS], days)]
+    if any(r["variant"] in FORECAST_VARIANTS for r in runs):
+        studies.append(("voi-", [r for r in runs if in_voi(r)], voi_days(days)))
+    for prefix, chosen, cases in studies:
+        if not _reference_done(out / f"{prefix}reference", planners):
+            subprocess.run(_evaluate_command(out, f"{prefix}reference", planners, cases), cwd=ROOT, check=True)
+        entries = [f"{entry(r)}={r['dir'] / 'policy_best'}" for r in chosen]
+        subprocess.run(_evaluate_command(out, f"{prefix}eval", entries, cases), cwd=ROOT, check=True)
     return out / "eval"
 
 
@@ -322,16 +348,27 @@ def mean_snr(run: Path) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-def table(out: Path, previous: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Ratios to MPC-ROM of every (stage, variant, budget) over its seeds, paired by case, and of the
-    other planners of :data:`REFERENCE`; a row of ``previous`` (the committed table) whose runs are not
-    under ``out`` is kept (see :func:`merge`)."""
-    runs = trained_runs(out)
-    ev, ref = EvalRun.load(out / "eval"), EvalRun.load(out / "reference")
+def _costs(out: Path, prefix: str = "") -> pd.DataFrame:
+    """Daily ROM costs of ``<out>/<prefix>eval`` and ``<out>/<prefix>reference``, checked to pair."""
+    ev, ref = EvalRun.load(out / f"{prefix}eval"), EvalRun.load(out / f"{prefix}reference")
     if ev.cases != ref.cases:
-        raise ValueError(f"{out}/eval and {out}/reference ran different cases: the ratios would not pair")
+        raise ValueError(f"{out}/{prefix}eval and {prefix}reference ran different cases: the ratios would not pair")
     d = pd.concat([daily_costs(ev.traces), daily_costs(ref.traces)], ignore_index=True)
-    d = d[d["plant"] == "rom"]
+    return d[d["plant"] == "rom"]
+
+
+def _ratio(d: pd.DataFrame, names: list[str], what: str) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """``names``' ratio to MPC-ROM per day type with its interval (paired by case)."""
+    ratio, ci = {}, {}
+    for key, flag in DAY_TYPES:
+        mm = _case_matrix(d[d["has_dr"] == flag], [*names, "MPC-ROM"], what)
+        ratio[key], lohi = stratified_bootstrap_ci(mm[:-1], mm[-1])
+        ci[key] = list(lohi)
+    return ratio, ci
+
+
+def _rows(runs: list[dict[str, Any]], d: pd.DataFrame) -> dict[str, list[dict[str, Any]]]:
+    """One row per (stage, variant, budget) of ``runs`` evaluated in ``d``, over its seeds."""
     names = set(d["controller"])
     groups: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
     for r in runs:
@@ -341,6 +378,7 @@ def table(out: Path, previous: dict[str, Any] | None = None) -> dict[str, Any]:
     order = {(st, v): i for st, vs in STAGES.items() for i, v in enumerate(vs)}
     for (stage, variant, budget), g in sorted(groups.items(), key=lambda kv: (order[kv[0][:2]], kv[0][2])):
         g = sorted(g, key=lambda r: r["seed"])
+        ratio, ci = _ratio(d, [*map(entry, g)], f"{stage} {variant} {budget:g}x")
         row: dict[str, Any] = {
             "variant": variant,
             "what": STAGES[stage][variant][1],
@@ -354,46 +392,64 @@ def table(out: Path, previous: dict[str, Any] | None = None) -> dict[str, Any]:
             "wall_time_s": _mean([_summary(r["dir"]).get("wall_time_s") for r in g]),
             # env steps of this run (not of its parent) at which its best-validated policy was saved: 0 = the start
             "best_at_env_steps": [_best_at(r["dir"]) for r in g],
-            "ratio_to_mpc_rom": {},
-            "ci95": {},
+            # the best policy's validation cost (the July training days of the recipe's validation section)
+            "val_cost": _mean([(_summary(r["dir"]).get("best") or {}).get("val_cost") for r in g]),
+            "ratio_to_mpc_rom": ratio,
+            "ci95": ci,
         }
         if stage == "es":
             row["generations"] = generations(variant, budget)
-        for key, flag in DAY_TYPES:
-            mm = _case_matrix(d[d["has_dr"] == flag], [*map(entry, g), "MPC-ROM"], f"{stage} {variant} {budget:g}x")
-            ratio, ci = stratified_bootstrap_ci(mm[:-1], mm[-1])
-            row["ratio_to_mpc_rom"][key], row["ci95"][key] = ratio, list(ci)
         stages[stage].append(row)
-    planners = {}
+    return stages
+
+
+def _planners(d: pd.DataFrame) -> dict[str, dict[str, Any]]:
+    """The planners of :data:`REFERENCE` but MPC-ROM over MPC-ROM (over the cases alone)."""
+    out = {}
     for name in REFERENCE.values():
-        if name == "MPC-ROM" or name not in names:
-            continue
-        planners[name] = {"ratio_to_mpc_rom": {}, "ci95": {}}
-        for key, flag in DAY_TYPES:
-            mm = _case_matrix(d[d["has_dr"] == flag], [name, "MPC-ROM"], name)
-            ratio, ci = stratified_bootstrap_ci(mm[:-1], mm[-1])
-            planners[name]["ratio_to_mpc_rom"][key], planners[name]["ci95"][key] = ratio, list(ci)
+        if name != "MPC-ROM" and name in set(d["controller"]):
+            ratio, ci = _ratio(d, [name], name)
+            out[name] = {"ratio_to_mpc_rom": ratio, "ci95": ci}
+    return out
+
+
+def _protocol(d: pd.DataFrame) -> dict[str, Any]:
+    days = sorted({(int(m), int(dd)) for m, dd in zip(d["month"], d["day"])})
+    return {"plant": "rom", "days": [list(x) for x in days], "dr_seed": DR_SEED, "reference": "MPC-ROM"}
+
+
+def table(out: Path, previous: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Ratios to MPC-ROM of every (stage, variant, budget) over its seeds, paired by case, and of the
+    other planners of :data:`REFERENCE`; the value-of-information rows on their own cases
+    (``voi``); a row of ``previous`` (the committed table) whose runs are not under ``out`` is kept
+    (see :func:`merge`)."""
+    runs = trained_runs(out)
+    d = _costs(out)
     ref_cost = {k: float(d[(d["controller"] == "MPC-ROM") & (d["has_dr"] == f)]["cost"].mean()) for k, f in DAY_TYPES}
     res = {
-        "protocol": {
-            "plant": "rom",
-            "days": sorted({(c["month"], c["day"]) for c in ev.cases}),
-            "dr_seed": DR_SEED,
-            "reference": "MPC-ROM",
-        },
+        "protocol": _protocol(d),
         "base": {
             "es": {"population": BASE_POP, "episodes_per_member": BASE_EPISODES, "generations": BASE_GENERATIONS},
             "ppo": {"frames": PPO_FRAMES, "max_wall_time_s": PPO_WALL_S, "parent": PPO_PARENT},
+            "dpc": {"steps": 400, "max_wall_time_s": DPC_WALL_S},
         },
         "evaluation": {"policies": _shown(out / "eval"), "reference": _shown(out / "reference")},
         # every run trained and was evaluated on the shipped dataset's ROM
         "rom": {"file": _shown(SHIPPED_ROM), "sha256": file_sha256(SHIPPED_ROM)},
         # MPC-ROM's mean daily cost on the cases: a kept row's denominator must be this one
         "reference_cost": ref_cost,
-        "planners": planners,
-        "stages": stages,
+        "planners": _planners(d),
+        "stages": _rows([r for r in runs if r["variant"] not in FORECAST_VARIANTS], d),
         "kept": [],  # rows of the previous table kept because their runs are not here (merge)
     }
+    if (out / "voi-eval").is_dir():
+        dv = _costs(out, "voi-")
+        res["voi"] = {
+            "protocol": _protocol(dv),
+            "evaluation": {"policies": _shown(out / "voi-eval"), "reference": _shown(out / "voi-reference")},
+            "planners": _planners(dv),
+            "stages": _rows([r for r in runs if in_voi(r)], dv),
+        }
     return merge(res, previous) if previous else res
 
 
@@ -421,6 +477,9 @@ def merge(res: dict[str, Any], previous: dict[str, Any]) -> dict[str, Any]:
                 kept.append(f"{stage} {r['variant']} {r['budget']:g}x")
         order = {v: i for i, v in enumerate(STAGES[stage])}
         res["stages"][stage] = sorted(new.values(), key=lambda r: (order.get(r["variant"], len(order)), r["budget"]))
+    if "voi" not in res and "voi" in previous:  # its runs are not here either
+        res["voi"] = previous["voi"]
+        kept.append("voi")
     res["kept"] = kept
     return res
 

@@ -34,9 +34,10 @@ def md_table(rows: list[dict[str, Any]], snr: bool) -> str:
 
 #: what issue-sized parts of the study these tables do not hold yet (said under them, not hidden)
 NOT_MEASURED = {
-    "es": "the 4× rows beyond one-seed screens of `paper` and `init-rb+obs-norm`",
-    "ppo": "a learning-rate schedule, the 1× row beyond a one-seed screen, and 4×",
-    "dpc": "budgets other than 1×",
+    "es": "the 4× rows beyond one-seed screens of `paper` and `init-rb+obs-norm` (the forecast rows are in the "
+    "value-of-information table below)",
+    "ppo": "the 1× row beyond a one-seed screen, 4×, the zone history and the forecasts",
+    "dpc": "budgets other than 1× and the zone history (the forecast rows are in the value-of-information table)",
 }
 #: the ratios to MPC-ROM that each stage's rows are held against: the paper's (Table III) for ES and
 #: PPO, the issue's 1.02× for the best learner (DPC)
@@ -156,45 +157,62 @@ VOI_FORECASTS = (("none", None), ("perfect", "forecast-perfect"), ("noisy", "for
 
 
 def voi_section(res: dict[str, Any]) -> list[str]:
-    """The value of information: each learner with no / a perfect / a noisy 48-step forecast in its
-    observation, beside the planners with the same information, and how much of the DR-day gap the
-    forecast closes."""
+    """The value of information (``res["voi"]``): each learner with no / a perfect / a noisy 48-step
+    forecast in its observation, beside the planners with the same information, on the same cases,
+    and how much of the learner's gap to MPC-ROM the forecast closes."""
+    voi = res.get("voi")
+    if not voi:
+        return []
     rows = []
     for stage, none_variant, name in VOI_LEARNERS:
         for fc, variant in VOI_FORECASTS:
-            r = _row(res, stage, variant or none_variant)
+            r = _row(voi, stage, variant or none_variant)
             if r is not None:
                 seeds = ",".join(map(str, r["seeds"])) + (" (screen)" if r["screen"] else "")
                 rows.append((name, fc, f"`{stage}` `{r['variant']}`", seeds, r))
-    if not rows:
-        return []
+    days = voi["protocol"]["days"]
     L = [
         "## The value of information",
         "",
         "The learners with the 48-step weather forecast in the observation (`obs.forecast`: none = the paper's "
         "state, perfect = the exogenous rows MPC-ROM plans with, noisy = MPC's noisy-forecast error) beside the "
         "planners on the same cases: MPC-ROM (perfect forecast: the ratios' denominator), MPC-ROM with the noisy "
-        "forecast and the offset-free MPC-ROM-OF. Rows from the tables above (1×); planners over the cases alone.",
+        "forecast and the offset-free MPC-ROM-OF. The runs are the 1× rows of the stages above (the forecast "
+        "rows' PPO and DPC start from the ES row with the same observation), evaluated again on "
+        f"{len(days)} of the test days ({days[0][0]}-{days[0][1]:02d} to {days[-1][0]}-{days[-1][1]:02d}, DR seed "
+        f"{voi['protocol']['dr_seed']}): the dataset has no rows after its last day for a forecast. "
+        "Planners over the cases alone.",
         "",
         "| controller | forecast | row | seeds | DR / MPC-ROM | non-DR / MPC-ROM |",
         "|---|---|---|---|---|---|",
     ]
     for name, fc, src, seeds, r in rows:
         L.append(f"| {name} | {fc} | {src} | {seeds} | {_cell(r, 'dr')} | {_cell(r, 'non_dr')} |")
-    for pname, p in res.get("planners", {}).items():
+    for pname, p in voi.get("planners", {}).items():
         fc = "noisy" if "noisy" in pname else "perfect"
         L.append(f"| {pname} | {fc} | – | – | {_cell(p, 'dr')} | {_cell(p, 'non_dr')} |")
     L.append("")
     for stage, none_variant, name in VOI_LEARNERS:
-        base, best = _row(res, stage, none_variant), _row(res, stage, "forecast-perfect")
+        base, best = _row(voi, stage, none_variant), _row(voi, stage, "forecast-perfect")
         if base is None or best is None:
             continue
+        seeds = "one-seed screen" if best["screen"] or base["screen"] else "three seeds"
         for key, _ in DAY_TYPES:
             gap, with_fc = base["ratio_to_mpc_rom"][key] - 1, best["ratio_to_mpc_rom"][key] - 1
-            share = (gap - with_fc) / gap if gap > 0 else float("nan")
+            head = (
+                f"- {name}, {DAY_WORD[key]} ({seeds}): {1 + gap:.3f}× without a forecast, "
+                f"{1 + with_fc:.3f}× with the perfect one"
+            )
+            if gap > 0 and with_fc < gap:
+                share = 100 * (gap - with_fc) / gap
+                L.append(f"{head}: the forecast closes {share:.0f} % of the gap to MPC-ROM; the rest is learning.")
+            else:
+                L.append(f"{head}: the forecast does not close the gap to MPC-ROM.")
+        vb, vf = base.get("val_cost"), best.get("val_cost")
+        if vb is not None and vf is not None:
             L.append(
-                f"- {name}, {DAY_WORD[key]}: {1 + gap:.3f}× without a forecast, {1 + with_fc:.3f}× with the perfect "
-                f"one: the forecast closes {100 * share:.0f} % of the gap to MPC-ROM "
-                f"({'one-seed screen' if best['screen'] or base['screen'] else 'three seeds'}); the rest is learning."
+                f"- {name}: on its validation days (the July training days) the perfect-forecast policy costs {vf:.2f} "
+                f"a day against {vb:.2f} without the forecast ({100 * (vf / vb - 1):+.1f} %): what it learns from the "
+                "forecast on the training month is measured here on the August test days."
             )
     return L + [""]

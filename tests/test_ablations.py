@@ -117,15 +117,27 @@ def test_value_of_information_says_what_share_of_the_gap_the_forecast_closes():
             "seeds": [0] if screen else [0, 1, 2],
         }
 
-    res = {
+    voi = {
+        "protocol": {"days": [[8, 1], [8, 9]], "dr_seed": 2026},
         "stages": {"dpc": [r("default", 1.08, 1.04), r("forecast-perfect", 1.02, 1.03, screen=True)]},
         "planners": {"MPC-ROM (noisy)": r("x", 1.05, 1.01)},
     }
+    res = {"voi": voi}
     md = "\n".join(ablations_report.voi_section(res))
     assert "| ES→DPC | none | `dpc` `default` | 0,1,2 | 1.080× [1.070–1.090]" in md
     assert "| ES→DPC | perfect | `dpc` `forecast-perfect` | 0 (screen) |" in md
     assert "| MPC-ROM (noisy) | noisy | – | – | 1.050×" in md
     # (0.08 - 0.02) / 0.08 = 75 % of the DR gap, (0.04 - 0.03) / 0.04 = 25 % of the non-DR one
-    assert "ES→DPC, DR: 1.080× without a forecast, 1.020× with the perfect one: the forecast closes 75 %" in md
-    assert "ES→DPC, non-DR: 1.040× without a forecast, 1.030× with the perfect one: the forecast closes 25 %" in md
-    assert "one-seed screen" in md and ablations_report.voi_section({"stages": {}}) == []
+    assert (
+        "ES→DPC, DR (one-seed screen): 1.080× without a forecast, 1.020× with the perfect one: the forecast closes 75 %"
+        in md
+    )
+    assert "ES→DPC, non-DR (one-seed screen): 1.040× without a forecast, 1.030× with the perfect one: " in md
+    assert "the forecast closes 25 %" in md
+    assert "2 of the test days (8-01 to 8-09" in md and "validation days" not in md  # no validation costs given
+    voi["stages"]["dpc"][1].update(ratio_to_mpc_rom={"dr": 1.1, "non_dr": 1.05}, val_cost=99.0)
+    voi["stages"]["dpc"][0]["val_cost"] = 100.0
+    md = "\n".join(ablations_report.voi_section(res))
+    assert "1.080× without a forecast, 1.100× with the perfect one: the forecast does not close the gap" in md
+    assert "the perfect-forecast policy costs 99.00 a day against 100.00 without the forecast (-1.0 %)" in md
+    assert ablations_report.voi_section({"stages": {}}) == []
