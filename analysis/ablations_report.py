@@ -102,6 +102,15 @@ def md_section(res: dict[str, Any]) -> list[str]:
         "of the pair means (different days), averaged over the generations. Each row's command is in the JSON "
         "(`stages.<stage>[].command`); `python -m analysis.ablations train --variants <v> --seeds 0,1,2` reruns one.",
         "",
+        *(
+            [
+                f"{len(res['kept'])} of the rows below were trained on an earlier machine and are kept from the "
+                "committed table (their runs are not under `outputs/`; the JSON's `kept` lists them).",
+                "",
+            ]
+            if res.get("kept")
+            else []
+        ),
         md_table(res["stages"]["es"], snr=True) if res["stages"]["es"] else "Not measured yet.",
         "",
         *findings(res, "es"),

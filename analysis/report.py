@@ -34,7 +34,7 @@ import numpy as np
 
 from torchrl_bldg.cli import run_main
 
-from .ablations import md_section as ablations_section
+from .ablations_report import md_section as ablations_section
 from .compute_curve import md_section
 from .plant import (
     md_rom_to_plant,
