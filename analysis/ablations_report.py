@@ -104,7 +104,7 @@ def md_section(res: dict[str, Any]) -> list[str]:
         "",
         *(
             [
-                f"{len(res['kept'])} of the rows below were trained on an earlier machine and are kept from the "
+                f"{len(res['kept'])} of the rows on this page were trained on an earlier machine and are kept from the "
                 "committed table (their runs are not under `outputs/`; the JSON's `kept` lists them).",
                 "",
             ]
