@@ -96,7 +96,9 @@ def evaluate(cfg: EvaluateConfig, progress: bool = True, resumed: bool = False) 
         try:
             BuildingSim(len(cases), mode="eval", cases=cases, dataset=dataset, obs=obs)
         except ValueError as e:  # a forecast's rows after a day, a zone history over the ROM's lags
-            who = [s.name for s in specs if s.kind == "policy" and s.obs_spec == obs] or ["the controllers"]
+            if obs.is_default:  # the days themselves: every controller needs them
+                raise ConfigError(str(e)) from None
+            who = [s.name for s in specs if s.kind == "policy" and s.obs_spec == obs]
             raise ConfigError(f"{', '.join(who)} (observation {obs.describe()}): {e}") from None
     plants, e = PLANT_CHOICES[cfg.plant], cfg.energyplus
     plant = (
