@@ -37,7 +37,7 @@ NOT_MEASURED = {
     "es": "the 4× rows beyond one-seed screens of `paper` and `init-rb+obs-norm` (the forecast rows are in the "
     "value-of-information table below)",
     "ppo": "the 1× row beyond a one-seed screen, 4×, the zone history and the forecasts",
-    "dpc": "budgets other than 1× and the zone history (the forecast rows are in the value-of-information table)",
+    "dpc": "budgets beyond 2× and the zone history (the forecast rows are in the value-of-information table)",
 }
 #: the ratios to MPC-ROM that each stage's rows are held against: the paper's (Table III) for ES and
 #: PPO, the issue's 1.02× for the best learner (DPC)
