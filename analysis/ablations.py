@@ -173,7 +173,7 @@ def parent_variant(variant: str) -> str:
     return variant if variant in OBS_VARIANTS else PPO_PARENT
 
 
-def ppo_parent(out: Path, seed: int, variant: str = "default") -> Path:
+def es_parent(out: Path, seed: int, variant: str = "default") -> Path:
     """The ES policy a PPO or DPC variant of ``seed`` starts from."""
     return out / "es" / run_name(parent_variant(variant), 1.0, seed) / "policy_best"
 
@@ -199,7 +199,7 @@ def train_command(variant: str, budget: float, seed: int, out: Path, stage: str 
             f"train.generations={generations(variant, budget)}",
             *overrides(stage, variant),
         ]
-    parent = ppo_parent(out, seed, variant)
+    parent = es_parent(out, seed, variant)
     if stage == "dpc":
         return [
             "recipes/dpc.py",
@@ -231,7 +231,7 @@ def train_one(stage: str, variant: str, budget: float, seed: int, out: Path) -> 
     if _finished(run):
         return f"{run}: finished, kept"
     cmd = [sys.executable, *train_command(variant, budget, seed, out, stage)]
-    parent = ppo_parent(out, seed, variant)
+    parent = es_parent(out, seed, variant)
     if stage != "es" and not parent.is_dir():
         raise FileNotFoundError(
             f"{run.name}: its ES parent {parent} is not trained "
@@ -303,10 +303,13 @@ FORECAST_VARIANTS = ("forecast-perfect", "forecast-noisy")
 LAST_DATA_DAY = (8, 10)
 
 
+#: each learner's no-forecast row in the value-of-information study (ES: the shipped defaults)
+VOI_NONE = {"es": PPO_PARENT, "ppo": "default", "dpc": "default"}
+
+
 def in_voi(r: dict[str, Any]) -> bool:
     """A run of the value-of-information study: a learner's no-forecast row or a forecast row, at 1×."""
-    none = {"es": PPO_PARENT, "ppo": "default", "dpc": "default"}[r["stage"]]
-    return r["budget"] == 1 and r["variant"] in (none, *FORECAST_VARIANTS)
+    return r["budget"] == 1 and r["variant"] in (VOI_NONE[r["stage"]], *FORECAST_VARIANTS)
 
 
 def voi_days(days: list[list[int]]) -> list[list[int]]:
@@ -378,6 +381,7 @@ def _rows(runs: list[dict[str, Any]], d: pd.DataFrame) -> dict[str, list[dict[st
     order = {(st, v): i for st, vs in STAGES.items() for i, v in enumerate(vs)}
     for (stage, variant, budget), g in sorted(groups.items(), key=lambda kv: (order[kv[0][:2]], kv[0][2])):
         g = sorted(g, key=lambda r: r["seed"])
+        sums = [_summary(r["dir"]) for r in g]
         ratio, ci = _ratio(d, [*map(entry, g)], f"{stage} {variant} {budget:g}x")
         row: dict[str, Any] = {
             "variant": variant,
@@ -388,12 +392,12 @@ def _rows(runs: list[dict[str, Any]], d: pd.DataFrame) -> dict[str, list[dict[st
             "command": "python "
             + " ".join(train_command(variant, budget, g[0]["seed"], Path("outputs/ablations"), stage)),
             "snr": _mean([mean_snr(r["dir"]) for r in g]) if stage == "es" else None,
-            "env_steps": _mean([_summary(r["dir"]).get("env_steps") for r in g]),
-            "wall_time_s": _mean([_summary(r["dir"]).get("wall_time_s") for r in g]),
+            "env_steps": _mean([x.get("env_steps") for x in sums]),
+            "wall_time_s": _mean([x.get("wall_time_s") for x in sums]),
             # env steps of this run (not of its parent) at which its best-validated policy was saved: 0 = the start
-            "best_at_env_steps": [_best_at(r["dir"]) for r in g],
+            "best_at_env_steps": [_best_at(x) for x in sums],
             # the best policy's validation cost (the July training days of the recipe's validation section)
-            "val_cost": _mean([(_summary(r["dir"]).get("best") or {}).get("val_cost") for r in g]),
+            "val_cost": _mean([(x.get("best") or {}).get("val_cost") for x in sums]),
             "ratio_to_mpc_rom": ratio,
             "ci95": ci,
         }
@@ -492,8 +496,8 @@ def _shown(path: Path) -> str:
         return str(path)
 
 
-def _best_at(run: Path) -> int | None:
-    s = _summary(run)
+def _best_at(s: dict[str, Any]) -> int | None:
+    """Env steps of a run (its ``summary.json``) at which its best policy was saved, past its start."""
     best = (s.get("best") or {}).get("env_steps")
     return None if best is None else int(best) - int(s.get("env_steps_offset") or 0)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .ablations import DAY_TYPES, DPC_WALL_S, OBS_VARIANTS, PPO_PARENT
+from .ablations import DAY_TYPES, DPC_WALL_S, OBS_VARIANTS, PPO_PARENT, VOI_NONE
 from .stats import goal_verdict
 
 
@@ -161,7 +161,7 @@ def _cell(r: dict[str, Any], key: str) -> str:
 
 
 #: the value-of-information table's learners: (stage, its no-forecast row, its name in the report)
-VOI_LEARNERS = (("es", PPO_PARENT, "ES"), ("ppo", "default", "ES→PPO"), ("dpc", "default", "ES→DPC"))
+VOI_LEARNERS = tuple((st, VOI_NONE[st], name) for st, name in (("es", "ES"), ("ppo", "ES→PPO"), ("dpc", "ES→DPC")))
 VOI_FORECASTS = (("none", None), ("perfect", "forecast-perfect"), ("noisy", "forecast-noisy"))
 
 
